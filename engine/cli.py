@@ -1,0 +1,35 @@
+"""The `hetflow` command. Each sub-command lives in its own module, which exposes
+`add_cli(subparsers)`; that function adds its parser and sets `func(args) -> int`.
+Modules keep heavy imports (numba, trimesh, rerun) inside `func`, so `hetflow --help` is fast."""
+import argparse
+import importlib
+import sys
+
+from .errors import HetflowError
+
+COMMAND_MODULES = (
+    "hetflow.commands",        # run, info
+    "hetflow.tools.bench",     # bench fluid | paper | gpu ...
+    "hetflow.tools.voxelize",  # voxelize MESH -o assets/NAME.npz
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hetflow", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).add_cli(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HetflowError as exc:
+        print(f"hetflow: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

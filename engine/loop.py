@@ -1,0 +1,113 @@
+"""Fixed-timestep frame loop.
+
+step(): one frame of frame_dt_s, split into n equal substeps with n the smallest count that
+keeps each substep within the stability bound
+    dt <= lambda * h / (c + |v|max)          (CFL, c = sqrt(k))
+    dt <= lambda / sqrt(k_wall)              (penalty wall spring)
+    dt <= 0.125 * h^2 * rho0 / mu            (viscous diffusion)
+Needing more than max_substeps is a CFLError (never a silently larger step).
+
+tick(real_dt): accumulates real time and runs whole frames, at most max_catch_up_frames per
+call; time beyond that is dropped and counted in `dropped_s` (never silently). Returns the
+render interpolation alpha = leftover / frame_dt.
+"""
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import CFLError, NonFiniteStateError, ParameterError
+
+
+@dataclass(frozen=True)
+class FrameReport:
+    frame: int
+    substeps: int
+    dt_s: float
+    max_speed_m_s: float
+
+
+class FrameLoop:
+    def __init__(self, world):
+        self.world = world
+        self.accumulator_s = 0.0
+        self.dropped_s = 0.0
+        self.last_report = None
+        self.observers = []  # callables(world, report) run after every frame (recording)
+
+    def max_speed(self):
+        v = self.world.fluid.host("v")
+        if len(v) == 0:
+            return 0.0
+        vmax = float(np.sqrt(np.einsum("ij,ij->i", v, v).max()))
+        if not math.isfinite(vmax):
+            raise NonFiniteStateError(f"fluid velocity is not finite in frame {self.world.frame}",
+                                      frame=self.world.frame)
+        return vmax
+
+    def stable_dt(self, vmax_m_s):
+        """The largest stable substep for the current state (see module doc)."""
+        p = self.world.params
+        f, s = p.fluid, p.solver
+        bounds = [s.cfl_lambda * f.smoothing_length_m / (f.sound_speed_m_s + vmax_m_s),
+                  s.cfl_lambda / math.sqrt(p.container.wall_stiffness_1_s2)]
+        if f.viscosity_pa_s > 0:
+            bounds.append(0.125 * f.smoothing_length_m ** 2 * f.rest_density_kg_m3
+                          / f.viscosity_pa_s)
+        bounds.extend(extra(self.world) for extra in getattr(self.world, "dt_bounds", ()))
+        return min(bounds)
+
+    def substep(self, dt_s):
+        if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
+            raise ParameterError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        bound = self.stable_dt(self.max_speed())
+        if dt_s > bound * (1 + 1e-9):
+            raise CFLError(f"dt {dt_s:.3e} s exceeds the stability bound {bound:.3e} s "
+                           "(CFL dt <= lambda h / (c + |v|max)); use a smaller dt or world.step()")
+        self._advance(dt_s)
+
+    def _advance(self, dt_s):
+        w = self.world
+        w.scheduler.run(w, dt_s)
+        w.time_s += dt_s
+        w.substeps += 1
+
+    def step(self):
+        w = self.world
+        frame_dt = w.params.solver.frame_dt_s
+        vmax = self.max_speed()
+        n = max(1, math.ceil(frame_dt / self.stable_dt(vmax) - 1e-9))
+        if n > w.params.solver.max_substeps:
+            raise CFLError(
+                f"frame {w.frame} needs {n} substeps of at most {self.stable_dt(vmax):.3e} s "
+                f"(|v|max {vmax:.3g} m/s) but max_substeps is {w.params.solver.max_substeps}; "
+                "raise SolverParams.max_substeps, lower frame_dt_s or stiffness")
+        dt = frame_dt / n
+        for _ in range(n):
+            self._advance(dt)
+        w.frame += 1
+        self.last_report = FrameReport(w.frame, n, dt, vmax)
+        for observer in self.observers:
+            observer(w, self.last_report)
+        return self.last_report
+
+    def tick(self, real_dt_s):
+        if not (isinstance(real_dt_s, (int, float)) and math.isfinite(real_dt_s)
+                and real_dt_s >= 0):
+            raise ParameterError(f"real_dt_s must be a finite number >= 0, got {real_dt_s!r}")
+        s = self.world.params.solver
+        self.accumulator_s += real_dt_s
+        frames = 0
+        while self.accumulator_s >= s.frame_dt_s and frames < s.max_catch_up_frames:
+            self.step()
+            self.accumulator_s -= s.frame_dt_s
+            frames += 1
+        if self.accumulator_s >= s.frame_dt_s:
+            drop = self.accumulator_s - self.accumulator_s % s.frame_dt_s
+            self.dropped_s += drop
+            self.accumulator_s -= drop
+            warnings.warn(f"tick: fell behind, dropped {drop:.4f} s of simulation time after "
+                          f"{frames} catch-up frames (total dropped {self.dropped_s:.4f} s)",
+                          RuntimeWarning, stacklevel=3)
+        return self.accumulator_s / s.frame_dt_s
