@@ -1,0 +1,104 @@
+"""`hetflow run SCENE` and `hetflow info`."""
+import json
+import time
+
+
+def add_cli(sub):
+    run = sub.add_parser("run", help="run a named scene and print timings and physics stats")
+    run.add_argument("scene", help="scene name (hetflow info lists them)")
+    run.add_argument("--frames", type=int, default=200, help="frames to run (default 200)")
+    run.add_argument("--backend", default=None, help="cpu or cuda (default: $HETFLOW_BACKEND or cpu)")
+    run.add_argument("--json", action="store_true", help="print one JSON object of the results")
+    run.add_argument("--option", "-o", action="append", default=[], metavar="KEY=VALUE",
+                     help="scene option, e.g. -o resolution=20 (repeatable)")
+    for hook in RUN_HOOKS:
+        hook.add_arguments(run)
+    run.set_defaults(func=run_scene)
+    info = sub.add_parser("info", help="what hardware and scenes hetflow found")
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=show_info)
+
+
+# Extensions of `run` (recording): objects with add_arguments(parser) and attach(world, args),
+# whose attach returns a closer or None.
+RUN_HOOKS = []
+
+
+def parse_options(pairs):
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            from .errors import SceneError
+            raise SceneError(f"scene option {pair!r} is not KEY=VALUE")
+        try:
+            options[key] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key] = value
+    return options
+
+
+def run_scene(args):
+    from . import scenes
+    from .errors import ParameterError
+    from .progress import Progress
+    from .stats import world_stats
+    if args.frames < 1:
+        raise ParameterError(f"--frames must be >= 1, got {args.frames}")
+    world = scenes.make(args.scene, backend=args.backend, **parse_options(args.option))
+    closers = [hook.attach(world, args) for hook in RUN_HOOKS]
+    t0 = time.perf_counter()
+    world.step()  # first frame compiles the kernels
+    compile_s = time.perf_counter() - t0
+    bar = Progress(args.frames, f"{args.scene}")
+    t1 = time.perf_counter()
+    for k in range(1, args.frames):
+        world.step()
+        bar.update(k + 1)
+    bar.close()
+    run_s = time.perf_counter() - t1
+    for close in closers:
+        if close:
+            close()
+    stats = world_stats(world)
+    result = {"scene": args.scene, "frames": args.frames, "first_frame_s": compile_s,
+              "wall_s_after_first": run_s,
+              "ms_per_frame": 1e3 * run_s / max(args.frames - 1, 1), "stats": stats,
+              "systems": {n: {"device": t.device, "calls": t.calls, "ms_per_call": t.mean_ms}
+                          for n, t in world.scheduler.timings.items()}}
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"scene {args.scene}: {args.frames} frames, {world.substeps} substeps, "
+          f"{stats['time_s']:.3f} s simulated")
+    print(f"first frame (includes compile) {compile_s:.2f} s; then "
+          f"{result['ms_per_frame']:.1f} ms/frame")
+    print(world.scheduler.timing_table())
+    print("physics:")
+    for key, value in stats.items():
+        print(f"  {key:<22} {value:.6g}" if isinstance(value, float) else f"  {key:<22} {value}")
+    return 0
+
+
+def show_info(args):
+    import os
+    from . import scenes
+    from .backend import ENV_VAR, cuda_available
+    found = {"cpu_cores": os.cpu_count(), "cuda": cuda_available(),
+             "backend_env": os.environ.get(ENV_VAR), "scenes": scenes.names()}
+    if found["cuda"]:
+        from numba import cuda
+        dev = cuda.get_current_device()
+        found["cuda_device"] = dev.name.decode() if isinstance(dev.name, bytes) else dev.name
+        found["compute_capability"] = list(dev.compute_capability)
+    try:
+        import numba
+        found["numba"] = numba.__version__
+    except ImportError:
+        found["numba"] = None
+    if args.json:
+        print(json.dumps(found))
+    else:
+        for key, value in found.items():
+            print(f"{key:<20} {value}")
+    return 0

@@ -1,0 +1,23 @@
+"""`hetflow bench ...`: speed is measured here, never in tests.
+
+Each benchmark module exposes `add_bench_cli(bench_subparsers)`. Every benchmark takes --json
+and then prints exactly one JSON object with its figures."""
+import importlib
+
+BENCH_MODULES = (
+    "hetflow.tools.bench_fluid",
+    "hetflow.tools.voxelize_bench",
+)
+
+
+def add_cli(sub):
+    bench = sub.add_parser("bench", help="benchmarks (fluid, paper, voxelize, ...)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    for name in BENCH_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:  # a real import error inside the module
+                raise
+            continue  # benchmark module not written yet
+        module.add_bench_cli(bench_sub)

@@ -1,0 +1,57 @@
+"""`hetflow bench fluid`: fluid-only steps (sort, density, forces, integrate) at given sizes.
+One step is one pass of every system (one substep). First-call compile time is excluded
+from the rate and reported on its own."""
+import json
+import platform
+import time
+
+
+def add_bench_cli(bench_sub):
+    p = bench_sub.add_parser("fluid", help="fluid step rate at given particle counts")
+    p.add_argument("--particles", default="8192,65536", help="comma-separated counts")
+    p.add_argument("--steps", type=int, default=40, help="timed steps per size")
+    p.add_argument("--backend", default=None, help="cpu or cuda")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def bench_size(n, steps, backend=None):
+    from hetflow.scenes.fluid import fluid_block
+    world = fluid_block(particles=n, backend=backend)
+    dt = world.loop.stable_dt(0.0) * 0.5
+    t0 = time.perf_counter()
+    world.substep(dt)
+    compile_s = time.perf_counter() - t0
+    for t in world.scheduler.timings.values():
+        t.calls, t.total_s = 0, 0.0
+    t1 = time.perf_counter()
+    for _ in range(steps):
+        world.loop._advance(dt)
+    if world.scheduler.device_of and "cuda" in world.scheduler.device_of.values():
+        from numba import cuda
+        cuda.synchronize()
+    wall = time.perf_counter() - t1
+    count = len(world.fluid)
+    return {"particles": count, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+            "particle_steps_per_s": count * steps / wall, "compile_s": compile_s,
+            "systems_ms": {k: t.mean_ms for k, t in world.scheduler.timings.items()},
+            "devices": dict(world.scheduler.device_of)}
+
+
+def run(args):
+    sizes = [int(s) for s in str(args.particles).split(",") if s.strip()]
+    from hetflow.errors import ParameterError
+    if not sizes or min(sizes) < 8 or args.steps < 1:
+        raise ParameterError("--particles needs counts >= 8 and --steps >= 1")
+    results = [bench_size(n, args.steps, args.backend) for n in sizes]
+    out = {"bench": "fluid", "machine": platform.node(), "processor": platform.processor(),
+           "results": results}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"{'particles':>10}{'ms/step':>10}{'p-steps/s':>12}{'compile s':>11}  split (ms)")
+    for r in results:
+        split = ", ".join(f"{k} {v:.2f}" for k, v in r["systems_ms"].items())
+        print(f"{r['particles']:>10}{r['ms_per_step']:>10.2f}{r['particle_steps_per_s']:>12.3e}"
+              f"{r['compile_s']:>11.2f}  {split}")
+    return 0
