@@ -1,0 +1,343 @@
+"""`hetflow voxelize`: mesh -> rigid-body particle asset by depth peeling (paper section 3.2,
+Fig. 2). The ray casting and pairing live in `depth_peel.py`; this module checks the mesh and
+the parameters, finds a radius for a wanted particle count, builds the asset and runs the CLI.
+
+    hetflow voxelize assets/teapot.obj -o assets/teapot_76.npz --count 76
+    hetflow voxelize part.stl -o assets/part.npz --radius 0.01 --shell --axes x,y,z
+
+Heavy imports (trimesh, rerun) stay inside functions so `hetflow --help` stays fast.
+"""
+import hashlib
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hetflow.errors import MeshError, ParameterError, RecordingError
+
+from . import depth_peel
+
+TOOL_VERSION = "hetflow-voxelize 1.0"
+DEFAULT_MAX_MEMORY_BYTES = 2 << 30  # 2 GiB
+DEFAULT_AXES = "x,y,z"
+MODES = ("solid", "shell")
+PAIRINGS = ("winding", "parity")
+COMBINES = ("all", "any", "majority")
+# A face is degenerate when its area is below this fraction of the bounding-box diagonal^2.
+DEGENERATE_AREA_REL = 1e-14
+# Jobs with more (triangle, pixel) candidates than this print a progress line on stderr.
+PROGRESS_MIN_CANDIDATES = 4_000_000
+# Radius search for --count: bisection steps, then a local scan of this many radii.
+COUNT_BISECT_STEPS = 48
+COUNT_SCAN_RADII = 96
+
+
+# ---------------------------------------------------------------- parameters and mesh checks
+def parse_axes(text: str) -> tuple:
+    """'x,y,z' / 'xz' / 'z' -> axis numbers (0, 1, 2), in order, without repeats."""
+    names = [c for c in str(text).lower() if c not in ", "]
+    if not names or any(c not in "xyz" for c in names) or len(set(names)) != len(names):
+        raise ParameterError(f"axes must be some of x,y,z without repeats (e.g. 'x,y,z' or 'z'), "
+                             f"got {text!r}")
+    return tuple("xyz".index(c) for c in names)
+
+
+def check_choice(name: str, value: str, choices) -> str:
+    if value not in choices:
+        raise ParameterError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def check_radius(radius_m) -> float:
+    try:
+        radius_m = float(radius_m)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"radius must be a number, got {radius_m!r}") from exc
+    if not math.isfinite(radius_m) or radius_m <= 0:
+        raise ParameterError(f"radius must be positive and finite (pitch = 2 * radius), "
+                             f"got {radius_m}")
+    return radius_m
+
+
+def read_mesh(path):
+    """Load any mesh trimesh reads (OBJ, STL, PLY, GLB, OFF...) as one unprocessed Trimesh."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: no such mesh file")
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for unreadable or unknown files
+        raise MeshError(f"{path}: not a mesh trimesh can read ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise MeshError(f"{path}: holds no triangle mesh (trimesh gave {type(mesh).__name__})")
+    return mesh
+
+
+def prepare_mesh(mesh, repair: bool = False, pairing: str = "winding") -> tuple:
+    """Validate a mesh for depth peeling; returns (mesh, actions). Always: merge duplicate
+    vertices (STL/PLY store them unwelded) and drop zero-area faces (they cross no ray); both
+    are reported. Not watertight -> MeshError unless `repair`."""
+    import trimesh
+
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    if len(vertices) == 0 or len(faces) == 0:
+        raise MeshError(f"mesh is empty ({len(vertices)} vertices, {len(faces)} faces)")
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        raise MeshError(f"mesh has {int(bad.sum())} non-finite (NaN/inf) vertices, "
+                        f"e.g. index {int(np.flatnonzero(bad)[0])}; fix the file")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise MeshError("mesh faces reference vertices that do not exist")
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    actions = []
+    n_vertices = len(mesh.vertices)
+    mesh.merge_vertices()
+    if len(mesh.vertices) != n_vertices:
+        actions.append(f"merged {n_vertices - len(mesh.vertices)} duplicate vertices")
+    diag2 = float(np.sum((mesh.bounds[1] - mesh.bounds[0]) ** 2))
+    good = mesh.area_faces > DEGENERATE_AREA_REL * diag2
+    if not good.any():
+        raise MeshError(f"all {len(mesh.faces)} faces have zero area: nothing to voxelize")
+    if not good.all():
+        actions.append(f"dropped {int((~good).sum())} zero-area faces")
+        mesh.update_faces(good)
+        mesh.remove_unreferenced_vertices()
+    if repair:
+        actions += repair_mesh(mesh)
+    if not mesh.is_watertight:
+        hint = ("repair could not close it" if repair else
+                "pass --repair (repair=True) to try merge/fill_holes/fix_normals")
+        raise MeshError(f"mesh is not watertight: {boundary_edge_count(mesh)} edges are not "
+                        f"shared by exactly two faces; {hint}")
+    if pairing == "winding" and not mesh.is_winding_consistent:
+        raise MeshError("mesh faces are not consistently wound, so entry/exit cannot be told "
+                        "from the normals; pass --repair (fix_normals) or --pairing parity")
+    return mesh, actions
+
+
+def repair_mesh(mesh) -> list:
+    """trimesh repairs, in place: duplicate faces, fix_normals, fill_holes. Returns actions."""
+    import trimesh
+
+    actions = []
+    unique = mesh.unique_faces()
+    if not unique.all():
+        actions.append(f"removed {int((~unique).sum())} duplicate faces")
+        mesh.update_faces(unique)
+    n_faces, boundary = len(mesh.faces), boundary_edge_count(mesh)
+    if boundary:
+        trimesh.repair.fill_holes(mesh)
+        actions.append(f"fill_holes: {boundary} open edges, added {len(mesh.faces) - n_faces} faces")
+    if not mesh.is_winding_consistent or mesh.volume < 0:
+        trimesh.repair.fix_normals(mesh, multibody=True)
+        actions.append("fix_normals: made winding consistent and outward")
+    return actions
+
+
+def boundary_edge_count(mesh) -> int:
+    """Edges not shared by exactly two faces."""
+    _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    return int(np.count_nonzero(counts != 2))
+
+
+def mesh_sha256(mesh) -> str:
+    h = hashlib.sha256(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------- voxelization
+def voxelize_mesh(mesh, radius_m, mode="solid", axes=DEFAULT_AXES, pairing="winding",
+                  combine="all", max_memory_bytes=DEFAULT_MAX_MEMORY_BYTES, progress=False):
+    """Particle centres (N,3) float64 in mesh coordinates and a stats dict. `mesh` must have
+    passed `prepare_mesh`. Pitch = 2 * radius (equal spheres touching, section 3.2)."""
+    radius_m = check_radius(radius_m)
+    axes_t = parse_axes(axes)
+    check_choice("mode", mode, MODES), check_choice("pairing", pairing, PAIRINGS)
+    check_choice("combine", combine, COMBINES)
+    t0 = time.perf_counter()
+    tri_m = np.asarray(mesh.triangles, dtype=np.float64)
+    tri_ids = np.asarray(mesh.faces, dtype=np.int64)
+    lattice = depth_peel.lattice_around(np.asarray(mesh.bounds, np.float64), 2.0 * radius_m)
+    need = depth_peel.estimate_bytes(tri_m, lattice, axes_t, mode)
+    if need > max_memory_bytes or lattice.cell_count > 2 ** 62:
+        raise ParameterError(
+            f"grid too large: {lattice.dims[0]}x{lattice.dims[1]}x{lattice.dims[2]} cells at "
+            f"pitch {lattice.pitch_m:g} would need about {need / 2**30:.2f} GiB "
+            f"(limit {max_memory_bytes / 2**30:.2f} GiB); use a larger radius or raise "
+            f"max_memory_bytes (--max-memory-gb)")
+    report = _progress_printer() if progress else None
+    stats = {"triangles": len(tri_m), "dims": lattice.dims, "pitch_m": lattice.pitch_m,
+             "layers": {}, "intervals": {}, "unbalanced_rays": {}}
+    keys, points = [], []
+    for axis in axes_t:
+        name = depth_peel.AXIS_NAMES[axis]
+        ray, depth, sign = depth_peel.cast_layers(tri_m, tri_ids, lattice, axis, report)
+        ray, start, end, unbalanced = depth_peel.pair_layers(ray, depth, sign, pairing)
+        stats["layers"][name], stats["intervals"][name] = len(depth), len(start)
+        stats["unbalanced_rays"][name] = unbalanced
+        if mode == "solid":
+            keys.append(depth_peel.solid_cells(ray, start, end, lattice, axis))
+        else:
+            points.append(depth_peel.shell_points(ray, start, end, lattice, axis, radius_m))
+    if report is not None:
+        print(file=sys.stderr)
+    if mode == "solid":
+        cells = depth_peel.combine_axes(keys, combine)
+        centres_m = lattice.centres_m(lattice.unkey(cells))
+    else:
+        centres_m = depth_peel.unique_per_cell(np.concatenate(points), lattice)
+    stats["particles"] = len(centres_m)
+    stats["seconds"] = time.perf_counter() - t0
+    return centres_m, stats
+
+
+def _progress_printer():
+    last = [0.0]
+
+    def report(axis_name, done, total):
+        now = time.perf_counter()
+        if total >= PROGRESS_MIN_CANDIDATES and (now - last[0] > 0.5 or done == total):
+            last[0] = now
+            print(f"\rvoxelize: axis {axis_name}: {100.0 * done / max(total, 1):5.1f}% of "
+                  f"{total} ray/triangle tests", end="", file=sys.stderr, flush=True)
+    return report
+
+
+def radius_for_count(mesh, count: int, **kwargs) -> tuple:
+    """Find a radius that gives exactly `count` particles (e.g. the paper's 76-particle teapot).
+    The count falls roughly as volume / (2R)^3 but not monotonically (Fig. 2: 600 spheres at
+    0.9, 668 at 1.0), so: bisection in log R, then a scan around the final bracket. Returns
+    (radius_m, particles_found, evaluations); the nearest reachable count if none is exact."""
+    if int(count) != count or count < 1:
+        raise ParameterError(f"count must be a positive integer, got {count!r}")
+    cache = {}
+
+    def particles(r):
+        if r not in cache:
+            cache[r] = len(voxelize_mesh(mesh, r, **kwargs)[0])
+        return cache[r]
+
+    volume_m3 = abs(float(mesh.volume)) or float(np.prod(mesh.extents))
+    r_lo = r_hi = 0.5 * (volume_m3 / count) ** (1.0 / 3.0)
+    while particles(r_lo) < count and len(cache) < 200:  # r_lo: count or more particles
+        r_lo *= 0.7
+    while particles(r_hi) > count and len(cache) < 200:  # r_hi: count or fewer
+        r_hi *= 1.4
+    for _ in range(COUNT_BISECT_STEPS):
+        if particles(r_lo) == count or r_hi / r_lo < 1 + 1e-9:
+            break
+        mid = math.sqrt(r_lo * r_hi)
+        if particles(mid) == count:
+            return mid, count, len(cache)
+        r_lo, r_hi = (mid, r_hi) if particles(mid) > count else (r_lo, mid)
+    if particles(r_lo) == count:
+        return r_lo, count, len(cache)
+    for r in np.geomspace(r_lo * 0.9, r_hi * 1.1, COUNT_SCAN_RADII):
+        particles(float(r))
+    best = min(cache, key=lambda r: (abs(cache[r] - count), -r))
+    return best, cache[best], len(cache)
+
+
+def voxelize_file(path, radius_m=None, count=None, mode="solid", axes=DEFAULT_AXES,
+                  pairing="winding", combine="all", repair=False,
+                  max_memory_bytes=DEFAULT_MAX_MEMORY_BYTES, progress=False):
+    """Mesh file -> (ParticleAsset, report dict). Exactly one of radius_m / count."""
+    from hetflow.asset import file_sha256, make_asset
+
+    if (radius_m is None) == (count is None):
+        raise ParameterError("give exactly one of radius (m) or count (particles)")
+    mesh, actions = prepare_mesh(read_mesh(path), repair=repair, pairing=pairing)
+    opts = dict(mode=mode, axes=axes, pairing=pairing, combine=combine,
+                max_memory_bytes=max_memory_bytes)
+    report = {"mesh": str(path), "actions": actions, "requested_count": count}
+    if count is not None:
+        radius_m, found, evaluations = radius_for_count(mesh, count, **opts)
+        report.update(count_found=found, count_exact=found == count, evaluations=evaluations)
+    centres_m, stats = voxelize_mesh(mesh, radius_m, progress=progress, **opts)
+    if len(centres_m) == 0:
+        raise MeshError(f"{path}: no particle centre falls inside the mesh at radius "
+                        f"{radius_m:g}; use a smaller radius")
+    report.update(stats, radius_m=radius_m)
+    asset = make_asset(centres_m, radius_m, mesh_sha256=file_sha256(path), mode=mode,
+                       axes=",".join(depth_peel.AXIS_NAMES[a] for a in parse_axes(axes)),
+                       pairing=pairing, combine=combine, tool_version=TOOL_VERSION)
+    return asset, report
+
+
+# ---------------------------------------------------------------- Rerun and CLI
+def record_rerun(path, mesh_path, asset) -> None:
+    """Write the mesh and its particles (in mesh coordinates) to a Rerun .rrd file."""
+    try:
+        import rerun as rr
+    except ImportError as exc:
+        raise RecordingError("--record needs rerun-sdk (pip install rerun-sdk)") from exc
+    mesh = read_mesh(mesh_path)
+    try:
+        rec = rr.RecordingStream("hetflow_voxelize")
+        rec.save(str(path))
+        rec.log("mesh", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
+                                  triangle_indices=np.asarray(mesh.faces, np.uint32),
+                                  vertex_normals=np.asarray(mesh.vertex_normals, np.float32)))
+        centres = asset.centres_body_m + asset.com_mesh_m.astype(np.float32)
+        rec.log("particles", rr.Points3D(centres, radii=np.float32(asset.radius_m)))
+        rec.flush()
+    except Exception as exc:
+        raise RecordingError(f"cannot write Rerun recording {path}: {exc}") from exc
+
+
+def run_cli(args) -> int:
+    from hetflow.asset import save_asset
+
+    asset, report = voxelize_file(
+        args.mesh, radius_m=args.radius, count=args.count, mode=args.mode, axes=args.axes,
+        pairing=args.pairing, combine=args.combine, repair=args.repair,
+        max_memory_bytes=int(args.max_memory_gb * 2 ** 30), progress=True)
+    for action in report["actions"]:
+        print(f"voxelize: mesh: {action}", file=sys.stderr)
+    if args.count is not None and not report["count_exact"]:
+        print(f"voxelize: {args.count} particles not reachable; nearest is "
+              f"{report['count_found']}", file=sys.stderr)
+    if any(report["unbalanced_rays"].values()):
+        print(f"voxelize: warning: rays whose layers do not pair up (dropped): "
+              f"{report['unbalanced_rays']}", file=sys.stderr)
+    save_asset(asset, args.output)
+    print(f"{args.output}: {asset.count} particles, radius {asset.radius_m:.6g}, "
+          f"{asset.mode}, axes {asset.axes}, volume {asset.volume_m3:.6g}, "
+          f"{report['triangles']} triangles, {report['seconds']:.3f} s")
+    if args.record:
+        record_rerun(args.record, args.mesh, asset)
+        print(f"{args.record}: Rerun recording of the mesh and its particles")
+    return 0
+
+
+def add_cli(subparsers) -> None:
+    p = subparsers.add_parser("voxelize", help="mesh -> rigid-body particle asset (depth peeling)",
+                              description=__doc__.split("\n")[0])
+    p.add_argument("mesh", help="OBJ, STL, PLY, GLB, OFF... (anything trimesh reads)")
+    p.add_argument("-o", "--output", required=True, help="asset file to write (.npz)")
+    size = p.add_mutually_exclusive_group(required=True)
+    size.add_argument("--radius", type=float, help="particle radius R in mesh units (pitch 2R)")
+    size.add_argument("--count", type=int, help="find the radius that gives N particles")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--solid", dest="mode", action="store_const", const="solid",
+                      help="fill the inside (default)")
+    mode.add_argument("--shell", dest="mode", action="store_const", const="shell",
+                      help="surface layers only (one particle a radius in from each crossing)")
+    p.set_defaults(mode="solid")
+    p.add_argument("--axes", default=DEFAULT_AXES, help="axes to peel along (default x,y,z)")
+    p.add_argument("--combine", choices=COMBINES, default="all",
+                   help="solid, several axes: keep a cell inside along all/any/a majority")
+    p.add_argument("--pairing", choices=PAIRINGS, default="winding",
+                   help="entry/exit by face normal (winding, default) or even-odd (parity)")
+    p.add_argument("--repair", action="store_true",
+                   help="try to make a non-watertight mesh watertight (fill_holes, fix_normals)")
+    p.add_argument("--max-memory-gb", type=float, default=DEFAULT_MAX_MEMORY_BYTES / 2 ** 30,
+                   help="refuse jobs estimated to need more memory (default 2)")
+    p.add_argument("--record", metavar="FILE.rrd", help="write the mesh and particles to Rerun")
+    p.set_defaults(func=run_cli)
