@@ -36,17 +36,26 @@ class System:
 
 @dataclass
 class SystemTiming:
+    """Wall time per call on its device. The first call (compilation) is kept apart in
+    first_s and left out of calls/total_s/mean_ms/ema_s."""
     device: str
+    first_s: float = None
     calls: int = 0
     total_s: float = 0.0
     last_s: float = 0.0
     ema_s: float = 0.0
 
     def add(self, seconds, alpha=0.1):
+        self.last_s = seconds
+        if self.first_s is None:
+            self.first_s = seconds
+            return
         self.calls += 1
         self.total_s += seconds
-        self.last_s = seconds
         self.ema_s = seconds if self.calls == 1 else (1 - alpha) * self.ema_s + alpha * seconds
+
+    def reset(self):
+        self.calls, self.total_s, self.ema_s = 0, 0.0, 0.0
 
     @property
     def mean_ms(self):

@@ -5,8 +5,11 @@ and then prints exactly one JSON object with its figures."""
 import importlib
 
 BENCH_MODULES = (
-    "hetflow.tools.bench_fluid",
-    "hetflow.tools.voxelize_bench",
+    "hetflow.tools.bench_fluid",     # fluid only, CPU or CUDA
+    "hetflow.tools.bench_paper",     # paper scenes S1-S4, culling on/off (Table 1/2)
+    "hetflow.tools.bench_gpu",       # GPU scaling series, launches per step
+    "hetflow.tools.bench_record",    # Rerun recording overhead
+    "hetflow.tools.voxelize_bench",  # mesh -> particles
 )
 
 

@@ -23,7 +23,7 @@ def bench_size(n, steps, backend=None):
     world.substep(dt)
     compile_s = time.perf_counter() - t0
     for t in world.scheduler.timings.values():
-        t.calls, t.total_s = 0, 0.0
+        t.reset()
     t1 = time.perf_counter()
     for _ in range(steps):
         world.loop._advance(dt)
