@@ -111,7 +111,7 @@ def prepare_mesh(mesh, repair: bool = False, pairing: str = "winding") -> tuple:
         actions += repair_mesh(mesh)
     if not mesh.is_watertight:
         hint = ("repair could not close it" if repair else
-                "pass --repair (repair=True) to try merge/fill_holes/fix_normals")
+                "pass --repair (repair=True) to cap holes and fix normals")
         raise MeshError(f"mesh is not watertight: {boundary_edge_count(mesh)} edges are not "
                         f"shared by exactly two faces; {hint}")
     if pairing == "winding" and not mesh.is_winding_consistent:
@@ -121,22 +121,94 @@ def prepare_mesh(mesh, repair: bool = False, pairing: str = "winding") -> tuple:
 
 
 def repair_mesh(mesh) -> list:
-    """trimesh repairs, in place: duplicate faces, fix_normals, fill_holes. Returns actions."""
-    import trimesh
-
+    """Repairs, in place: duplicate faces, holes (fan caps), winding (outward). trimesh's own
+    fill_holes/fix_normals need networkx, which hetflow does not depend on, so these are ours.
+    Returns the actions taken."""
     actions = []
     unique = mesh.unique_faces()
     if not unique.all():
         actions.append(f"removed {int((~unique).sum())} duplicate faces")
         mesh.update_faces(unique)
-    n_faces, boundary = len(mesh.faces), boundary_edge_count(mesh)
-    if boundary:
-        trimesh.repair.fill_holes(mesh)
-        actions.append(f"fill_holes: {boundary} open edges, added {len(mesh.faces) - n_faces} faces")
-    if not mesh.is_winding_consistent or mesh.volume < 0:
-        trimesh.repair.fix_normals(mesh, multibody=True)
-        actions.append("fix_normals: made winding consistent and outward")
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    loops = boundary_loops(faces)
+    if loops:
+        vertices, faces = cap_loops(vertices, faces, loops)
+        actions.append(f"fill holes: capped {len(loops)} open loops "
+                       f"({sum(map(len, loops))} edges) with triangle fans")
+    faces, flipped, shells = orient_shells(vertices, faces)
+    if flipped:
+        actions.append(f"fix normals: flipped {flipped} of {len(faces)} faces "
+                       f"({shells} shells wound consistently and outward)")
+    mesh.vertices, mesh.faces = vertices, faces
     return actions
+
+
+def boundary_loops(faces) -> list:
+    """Ordered vertex loops of the directed edges used by only one face (manifold holes)."""
+    faces = np.asarray(faces)
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    _, inverse, counts = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True,
+                                   return_counts=True)
+    following = dict(directed[counts[inverse.reshape(-1)] == 1].tolist())
+    loops, seen = [], set()
+    for start in following:
+        loop, v = [], start
+        while v not in seen and v in following:
+            seen.add(v)
+            loop.append(v)
+            v = following[v]
+        if len(loop) >= 3:
+            loops.append(np.array(loop))
+    return loops
+
+
+def cap_loops(vertices, faces, loops) -> tuple:
+    """Close each loop with a fan from a new vertex at its centroid."""
+    centres = np.array([vertices[loop].mean(axis=0) for loop in loops])
+    caps = [np.column_stack([np.full(len(loop), len(vertices) + k), np.roll(loop, -1), loop])
+            for k, loop in enumerate(loops)]
+    return np.concatenate([vertices, centres]), np.concatenate([faces] + caps)
+
+
+def orient_shells(vertices, faces) -> tuple:
+    """Make the winding consistent across every edge shared by two faces (breadth-first over
+    face adjacency), then flip each connected shell with negative signed volume.
+    Returns (faces, number flipped, number of shells)."""
+    faces = np.asarray(faces).copy()
+    n = len(faces)
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    owner = np.tile(np.arange(n), 3)
+    key = np.sort(directed, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, directed, owner = key[order], directed[order], owner[order]
+    pair = np.flatnonzero(np.all(key[1:] == key[:-1], axis=1))
+    fa, fb = owner[pair], owner[pair + 1]
+    same = directed[pair, 0] == directed[pair + 1, 0]  # same direction: one face must flip
+    neighbours = [[] for _ in range(n)]
+    for a, b, s in zip(fa.tolist(), fb.tolist(), same.tolist()):
+        neighbours[a].append((b, s))
+        neighbours[b].append((a, s))
+    flip = np.zeros(n, dtype=bool)
+    shell = np.full(n, -1)
+    n_shells = 0
+    for seed in range(n):
+        if shell[seed] >= 0:
+            continue
+        shell[seed], stack = n_shells, [seed]
+        while stack:
+            f = stack.pop()
+            for g, s in neighbours[f]:
+                if shell[g] < 0:
+                    shell[g], flip[g] = n_shells, flip[f] ^ s
+                    stack.append(g)
+        n_shells += 1
+    faces[flip] = faces[flip][:, ::-1]
+    tri = vertices[faces]
+    signed = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    inverted = np.bincount(shell, weights=signed, minlength=n_shells) < 0
+    outward = inverted[shell]
+    faces[outward] = faces[outward][:, ::-1]
+    return faces, int(np.count_nonzero(flip ^ outward)), n_shells
 
 
 def boundary_edge_count(mesh) -> int:
@@ -283,12 +355,23 @@ def record_rerun(path, mesh_path, asset) -> None:
         rec.save(str(path))
         rec.log("mesh", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
                                   triangle_indices=np.asarray(mesh.faces, np.uint32),
-                                  vertex_normals=np.asarray(mesh.vertex_normals, np.float32)))
+                                  vertex_normals=vertex_normals(mesh)))
         centres = asset.centres_body_m + asset.com_mesh_m.astype(np.float32)
         rec.log("particles", rr.Points3D(centres, radii=np.float32(asset.radius_m)))
         rec.flush()
     except Exception as exc:
         raise RecordingError(f"cannot write Rerun recording {path}: {exc}") from exc
+
+
+def vertex_normals(mesh) -> np.ndarray:
+    """Area-weighted vertex normals (float32); trimesh's own need scipy."""
+    tri = np.asarray(mesh.triangles, np.float64)
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = np.zeros((len(mesh.vertices), 3))
+    for k in range(3):
+        np.add.at(normals, np.asarray(mesh.faces)[:, k], face_n)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return (normals / np.where(length > 0, length, 1.0)).astype(np.float32)
 
 
 def run_cli(args) -> int:
