@@ -37,13 +37,24 @@ class FrameLoop:
         self.observers = []  # callables(world, report) run after every frame (recording)
 
     def max_speed(self):
-        v = self.world.fluid.host("v")
+        """|v|max of the fluid, checking the state the frame starts from: a NaN/inf or an
+        over-limit speed put there from outside the systems is reported here, by entity."""
+        w = self.world
+        x, v = w.fluid.host("x"), w.fluid.host("v")
         if len(v) == 0:
             return 0.0
-        vmax = float(np.sqrt(np.einsum("ij,ij->i", v, v).max()))
-        if not math.isfinite(vmax):
-            raise NonFiniteStateError(f"fluid velocity is not finite in frame {self.world.frame}",
-                                      frame=self.world.frame)
+        speed2 = np.einsum("ij,ij->i", v, v)
+        vmax = float(np.sqrt(speed2.max()))
+        limit = w.params.solver.speed_limit_m_s
+        if not (math.isfinite(vmax) and vmax <= limit and np.isfinite(x).all()):
+            bad = ~(np.isfinite(speed2) & (speed2 <= limit * limit) & np.isfinite(x).all(axis=1))
+            row = int(np.argmax(bad))
+            entity = w.entity_of_row("fluid", row)
+            raise NonFiniteStateError(
+                f"fluid particle id {int(w.fluid.host('id')[row])} (entity {entity}) has "
+                f"x={x[row]}, v={v[row]} at the start of frame {w.frame}: set outside the "
+                f"systems (speed limit {limit} m/s)", system=None, entity=entity, index=row,
+                frame=w.frame)
         return vmax
 
     def stable_dt(self, vmax_m_s):
