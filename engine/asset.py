@@ -93,6 +93,8 @@ def cube_mass_properties(centres_m: np.ndarray, pitch_m: float) -> tuple:
 
 def make_asset(centres_mesh_m: np.ndarray, radius_m: float, **meta) -> ParticleAsset:
     """Build an asset from particle centres in mesh coordinates (float64 preferred)."""
+    if len(centres_mesh_m) == 0:
+        raise AssetError("no particles: an asset needs at least one")
     pitch_m = 2.0 * float(radius_m)
     volume_m3, com_m, inertia = cube_mass_properties(centres_mesh_m, pitch_m)
     body = (np.asarray(centres_mesh_m, np.float64) - com_m).astype(np.float32)

@@ -324,7 +324,12 @@ def voxelize_file(path, radius_m=None, count=None, mode="solid", axes=DEFAULT_AX
 
     if (radius_m is None) == (count is None):
         raise ParameterError("give exactly one of radius (m) or count (particles)")
-    mesh, actions = prepare_mesh(read_mesh(path), repair=repair, pairing=pairing)
+    try:
+        mesh, actions = prepare_mesh(read_mesh(path), repair=repair, pairing=pairing)
+    except MeshError as exc:
+        if str(path) in str(exc):
+            raise
+        raise MeshError(f"{path}: {exc}") from exc
     opts = dict(mode=mode, axes=axes, pairing=pairing, combine=combine,
                 max_memory_bytes=max_memory_bytes)
     report = {"mesh": str(path), "actions": actions, "requested_count": count}
