@@ -1,0 +1,84 @@
+"""The fluid grid finds exactly the neighbour pairs a brute-force search finds, including
+particles on cell boundaries and outside the grid's nominal box."""
+import numba
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from hetflow.systems import grid
+from hetflow.systems.grid import GridSpec
+from hetflow.table import ColumnSpec, Table
+
+H = 0.1
+
+
+@numba.njit
+def grid_pairs(x, cell_start, grid_f, grid_i, h2):
+    out = []
+    for i in range(x.shape[0]):
+        ix, iy, iz = grid.cell_coords(x[i, 0], x[i, 1], x[i, 2], grid_f, grid_i)
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                j0, j1 = grid.row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
+                for j in range(j0, j1):
+                    d = x[i] - x[j]
+                    if j != i and d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < h2:
+                        out.append((i, j))
+    return out
+
+
+def sorted_table(points):
+    t = Table("p", {"x": ColumnSpec(np.float32, (3,)), "tag": ColumnSpec(np.int32)})
+    t.append(len(points), x=points, tag=np.arange(len(points)))
+    g = Table("g", {"cell_start": ColumnSpec(np.int32)})
+    spec = GridSpec.covering((0, 0, 0), (1, 1, 1), H, margin_cells=0)
+    order = grid.sort_by_cell(t, spec, g)
+    return t, g, spec, order
+
+
+def brute_pairs(x):
+    d = x[:, None, :] - x[None, :, :]
+    r2 = np.einsum("ijk,ijk->ij", d, d)
+    i, j = np.nonzero((r2 < np.float32(H * H)) & ~np.eye(len(x), dtype=bool))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def check(points):
+    t, g, spec, order = sorted_table(np.asarray(points, np.float32))
+    x = t.host("x")
+    grid_f, grid_i = spec.packed()
+    found = grid_pairs(x, g["cell_start"].host, grid_f, grid_i, np.float32(H * H))
+    assert len(found) == len(set(found)), "a pair was visited twice"
+    assert set(found) == brute_pairs(x)
+    np.testing.assert_array_equal(t.host("tag"), order)  # columns moved with the sort
+
+
+coord = st.one_of(
+    st.floats(-0.25, 1.25, width=32),                          # inside and outside the box
+    st.integers(-3, 13).map(lambda k: np.float32(k * H)),   # exactly on cell boundaries
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(coord, coord, coord), min_size=2, max_size=120))
+def test_grid_pairs_equal_brute_force(points):
+    check(points)
+
+
+def test_dense_cloud_with_outliers():
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.uniform(0, 1, (1500, 3)), rng.uniform(-2, 3, (200, 3)),
+                          np.round(rng.uniform(0, 1, (200, 3)) / H) * H])
+    check(pts)
+
+
+def test_sort_is_stable_and_cell_start_is_a_scan():
+    rng = np.random.default_rng(0)
+    t, g, spec, order = sorted_table(rng.uniform(-0.2, 1.2, (500, 3)))
+    cs = g["cell_start"].host
+    assert cs[0] == 0 and cs[-1] == 500 and np.all(np.diff(cs) >= 0)
+    grid_f, grid_i = spec.packed()
+    cells = np.empty(500, np.int32)
+    grid.cell_index_cpu(t.host("x"), grid_f, grid_i, cells)
+    assert np.all(np.diff(cells) >= 0)
+    for c in np.unique(cells):  # stable: rows of one cell keep their old relative order
+        assert np.all(np.diff(order[cells == c]) > 0)
