@@ -145,8 +145,8 @@ def test_shipped_teapot_assets():
     assert asset.mesh_sha256 == file_sha256(TEAPOT)
 
 
-def test_count_unreachable_reports_nearest(unit_sphere):
-    mesh = prepared(unit_sphere)
+def test_count_unreachable_reports_nearest():
+    mesh = prepared(trimesh.creation.icosphere(subdivisions=3, radius=1.0))
     radius_m, found, _ = vz.radius_for_count(mesh, 8)
     assert found == 8 and len(vz.voxelize_mesh(mesh, radius_m)[0]) == 8
     radius_m, found, _ = vz.radius_for_count(mesh, 2)  # symmetric lattice: 1 or >= 7
@@ -182,7 +182,7 @@ def test_cli_shell_record_and_progress(tmp_path, unit_cube, monkeypatch, capsys)
     err = capsys.readouterr().err
     assert "voxelize: axis y: 100.0%" in err and "merged" in err
     assert load_asset(out).mode == "shell" and load_asset(out).axes == "x,y"
-    assert rrd.stat().st_size > 1000
+    assert rrd.stat().st_size > 1000 and rrd.read_bytes()[:4] == b"RRF2"  # Rerun file magic
 
 
 def test_cli_reports_typed_errors(tmp_path, capsys):
@@ -231,7 +231,7 @@ def test_bad_meshes_raise_mesh_error(tmp_path):
         with pytest.raises(MeshError) as info:
             vz.voxelize_file(path, radius_m=0.1)
         assert str(path) in str(info.value), name
-    with pytest.raises(MeshError, match="empty"):
+    with pytest.raises(MeshError, match="empty"):  # an in-memory mesh without faces
         vz.prepare_mesh(trimesh.Trimesh())
     with pytest.raises(MeshError, match="zero area"):
         vz.prepare_mesh(trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]],

@@ -32,6 +32,7 @@ PROGRESS_MIN_CANDIDATES = 4_000_000
 # Radius search for --count: bisection steps, then a local scan of this many radii.
 COUNT_BISECT_STEPS = 48
 COUNT_SCAN_RADII = 96
+COUNT_RADIUS_RTOL = 1e-7  # bisection stops when the bracket is this narrow
 
 
 # ---------------------------------------------------------------- parameters and mesh checks
@@ -74,6 +75,9 @@ def read_mesh(path):
         raise MeshError(f"{path}: not a mesh trimesh can read ({type(exc).__name__}: {exc})") from exc
     if not isinstance(mesh, trimesh.Trimesh):
         raise MeshError(f"{path}: holds no triangle mesh (trimesh gave {type(mesh).__name__})")
+    if len(mesh.faces) == 0:
+        raise MeshError(f"{path}: mesh is empty: no triangles could be read from its "
+                        f"{path.stat().st_size} bytes (an empty mesh, or not a mesh file)")
     return mesh
 
 
@@ -230,7 +234,8 @@ def voxelize_mesh(mesh, radius_m, mode="solid", axes=DEFAULT_AXES, pairing="wind
     passed `prepare_mesh`. Pitch = 2 * radius (equal spheres touching, section 3.2)."""
     radius_m = check_radius(radius_m)
     axes_t = parse_axes(axes)
-    check_choice("mode", mode, MODES), check_choice("pairing", pairing, PAIRINGS)
+    check_choice("mode", mode, MODES)
+    check_choice("pairing", pairing, PAIRINGS)
     check_choice("combine", combine, COMBINES)
     t0 = time.perf_counter()
     tri_m = np.asarray(mesh.triangles, dtype=np.float64)
@@ -302,7 +307,7 @@ def radius_for_count(mesh, count: int, **kwargs) -> tuple:
     while particles(r_hi) > count and len(cache) < 200:  # r_hi: count or fewer
         r_hi *= 1.4
     for _ in range(COUNT_BISECT_STEPS):
-        if particles(r_lo) == count or r_hi / r_lo < 1 + 1e-9:
+        if particles(r_lo) == count or r_hi / r_lo < 1 + COUNT_RADIUS_RTOL:
             break
         mid = math.sqrt(r_lo * r_hi)
         if particles(mid) == count:
