@@ -1,4 +1,15 @@
-"""The frame, as an ordered list of systems (paper Fig. 3-5)."""
+"""The frame, as an ordered list of systems (paper Fig. 3-5).
+
+Fluid only (no bodies, no static particles): sort, density, forces, integrate.
+
+With rigid bodies (paper Fig. 5, section 5): the broad phase (CPU cores, 5.2) runs first and
+decides which bodies enter the narrow phase; while the GPU would sort the fluid, the flagged
+bodies are transformed (5.3) and sorted into the dynamic rigid grid (section 4; the static
+grid is rebuilt only when static bodies change). SPH density and forces (3.1) run on the
+fluid alone; the DEM contacts (5.4, eq. 12-13) then add the fluid-rigid and fluid-static
+forces into fluid.a and store each rigid particle's force; the segmented reduction (5.5)
+sums them per body, and both integrators (5.5) advance.
+"""
 
 
 def fluid_pipeline():
@@ -8,4 +19,20 @@ def fluid_pipeline():
         sph.DENSITY,             # eq. 4, eq. 9
         sph.FORCES,              # eq. 7, 8, 10
         integrate.INTEGRATE_FLUID,  # section 5.5, semi-implicit Euler, box walls
+    ]
+
+
+def rigid_pipeline():
+    from hetflow.systems import broadphase, dem, grid, integrate, reduce, rigid, rigidgrid, sph
+    return [
+        broadphase.BROAD_PHASE,      # 5.2, Fig. 6-7: AABB flags F/R/S, compacted arrays
+        rigid.TRANSFORM_BODIES,      # 5.3: flagged bodies' particles to world space
+        grid.SORT_FLUID,             # section 4: fluid grid, cell h
+        rigidgrid.SORT_RIGID,        # section 4: dynamic rigid grid (+ static grid if changed)
+        sph.DENSITY,                 # eq. 4, 9
+        sph.FORCES,                  # eq. 7, 8, 10 -> fluid.a
+        dem.DEM_CONTACTS,            # 5.4, eq. 12-13: += fluid.a, rigid_particle.force
+        reduce.REDUCE_BODIES,        # 5.5: segmented reduction -> body force, torque
+        integrate.INTEGRATE_FLUID,   # 5.5: fluid semi-implicit Euler
+        rigid.INTEGRATE_BODIES,      # 5.5: bodies, quaternion update + renormalisation
     ]

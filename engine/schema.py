@@ -19,3 +19,59 @@ FLUID = {
 GRID = {
     "cell_start": ColumnSpec(I32, (), "", "first sorted row of each cell; ncells + 1 entries"),
 }
+
+# --- rigid bodies (paper section 3.2, 4, 5.2-5.5; docs/rigid.md) ----------------------------
+BODY_F, BODY_R, BODY_S = 1, 2, 4  # broad-phase flags: touches fluid, a body, a static body
+
+BODY = {
+    "x": ColumnSpec(F32, (3,), "m", "centre of mass"),
+    "q": ColumnSpec(F32, (4,), "", "orientation, unit quaternion (w, x, y, z)"),
+    "v": ColumnSpec(F32, (3,), "m/s", "centre-of-mass velocity"),
+    "w": ColumnSpec(F32, (3,), "rad/s", "angular velocity (world frame)"),
+    "mass_kg": ColumnSpec(F32, (), "kg", "mass"),
+    "inertia_body": ColumnSpec(F32, (3, 3), "kg m^2", "inertia about the com, body frame"),
+    "inv_inertia_body": ColumnSpec(F32, (3, 3), "1/(kg m^2)", "inverse inertia, body frame"),
+    "shape": ColumnSpec(I32, (), "", "index into world.shapes"),
+    "first_particle": ColumnSpec(I32, (), "", "first row of the body in rigid_particle"),
+    "particle_count": ColumnSpec(I32, (), "", "rows of the body in rigid_particle"),
+    "radius_m": ColumnSpec(F32, (), "m", "particle radius of the body's shape"),
+    "bound_m": ColumnSpec(F32, (), "m", "bounding-sphere radius about the com"),
+    "flags": ColumnSpec(I32, (), "", "broad phase: 1 touches fluid F, 2 a body R, 4 static S",
+                        derived=True),
+    "aabb_min": ColumnSpec(F32, (3,), "m", "world AABB, low corner", derived=True),
+    "aabb_max": ColumnSpec(F32, (3,), "m", "world AABB, high corner", derived=True),
+    "force": ColumnSpec(F32, (3,), "N", "contact force (segmented reduction)", derived=True),
+    "torque": ColumnSpec(F32, (3,), "N m", "contact torque about the com", derived=True),
+    "entity": ColumnSpec(I32, (), "", "owning body entity"),
+}
+
+RIGID_PARTICLE = {
+    "offset": ColumnSpec(F32, (3,), "m", "body-space centre relative to the com"),
+    "body": ColumnSpec(I32, (), "", "owning body row"),
+    "x": ColumnSpec(F32, (3,), "m", "world position (current for flagged bodies only)"),
+    "v": ColumnSpec(F32, (3,), "m/s", "world velocity (current for flagged bodies only)"),
+    "force": ColumnSpec(F32, (3,), "N", "DEM force (zero unless the body is flagged)"),
+}
+
+STATIC_PARTICLE = {
+    "x": ColumnSpec(F32, (3,), "m", "world position (never moves); rows sorted by hash cell"),
+    "radius_m": ColumnSpec(F32, (), "m", "particle radius"),
+    "id": ColumnSpec(I32, (), "", "persistent static particle id"),
+    "entity": ColumnSpec(I32, (), "", "owning static entity"),
+}
+
+# Compacted arrays of the flagged bodies (paper Fig. 7): body row, offset of its first
+# particle in the compacted particle arrays, particle count. Rebuilt by the broad phase.
+ACTIVE_BODY = {
+    "body": ColumnSpec(I32, (), "", "flagged body row (ascending)"),
+    "offset": ColumnSpec(I32, (), "", "first compacted particle slot of the body"),
+    "count": ColumnSpec(I32, (), "", "particle count of the body"),
+}
+
+# Particles of flagged bodies, sorted by dynamic-grid hash cell (the narrow phase's input).
+RIGID_SORTED = {
+    "x": ColumnSpec(F32, (3,), "m", "world position"),
+    "v": ColumnSpec(F32, (3,), "m/s", "world velocity"),
+    "particle": ColumnSpec(I32, (), "", "row in rigid_particle"),
+    "body": ColumnSpec(I32, (), "", "body row"),
+}

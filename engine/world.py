@@ -4,7 +4,12 @@
     water = world.add_fluid_block(positions_m)
     world.step()                # one fixed frame (CFL-bounded substeps)
     alpha = world.tick(real_dt) # accumulator: runs 0..n frames, returns render alpha
+
+Rigid bodies (docs/rigid.md): `world.add_body(shape, position_m, ...)` and
+`world.add_static(positions_m, radius_m)`. The first one switches the frame to the rigid
+pipeline (engine/pipeline.py); a fluid-only world runs the fluid systems only.
 """
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,7 +18,9 @@ from . import schema
 from .errors import ParameterError, NonFiniteStateError
 from .loop import FrameLoop
 from .params import WorldParams
-from .pipeline import fluid_pipeline
+from .pipeline import fluid_pipeline, rigid_pipeline
+from .rigid import (DemParams, RigidState, Shape, check_positive, check_quaternion, check_vec3,
+                    contact_dt_bound, quat_matrix, rigid_stats)
 from .scheduler import Scheduler
 from .table import Table
 
@@ -28,7 +35,8 @@ class Entity:
 
 
 class World:
-    def __init__(self, params: WorldParams = None, *, backend=None, systems=None):
+    def __init__(self, params: WorldParams = None, *, backend=None, systems=None,
+                 dem: DemParams = None):
         from hetflow.systems.grid import GridSpec
         from hetflow.systems.sph import pack_material
         self.params = params or WorldParams()
@@ -44,7 +52,22 @@ class World:
         self.substeps = 0
         self.scheduler = Scheduler(systems if systems is not None else fluid_pipeline(),
                                    placement=backend)
+        self._backend, self._custom_systems = backend, systems is not None
         self.loop = FrameLoop(self)
+        self.dt_bounds = []        # callables world -> seconds (read by loop.stable_dt)
+        self.stats_providers = []  # callables world -> dict (merged into world_stats)
+        # rigid bodies: tables exist from the start (empty), systems join on the first body
+        for name, spec in (("body", schema.BODY), ("rigid_particle", schema.RIGID_PARTICLE),
+                           ("static_particle", schema.STATIC_PARTICLE),
+                           ("active_body", schema.ACTIVE_BODY),
+                           ("rigid_sorted", schema.RIGID_SORTED),
+                           ("rigid_grid", schema.GRID), ("static_grid", schema.GRID)):
+            self.tables[name] = Table(name, spec)
+        if dem is not None and not isinstance(dem, DemParams):
+            raise ParameterError(f"dem must be a DemParams, got {type(dem).__name__}")
+        self.shapes = []           # Shape registry; body.shape indexes it
+        self.rigid = RigidState(dem or DemParams(), 0.5 * self.params.fluid.particle_spacing_m)
+        self._rigid_on = False
 
     # --- components -------------------------------------------------------------------
     @property
@@ -74,6 +97,125 @@ class World:
         self.fluid.append(len(x), x=x, v=v, id=ids, entity=np.full(len(x), eid, np.int32))
         self.entities[eid] = Entity(eid, "fluid", "fluid", first_id, len(x))
         return eid
+
+    # --- rigid bodies -------------------------------------------------------------------
+    def add_shape(self, shape: Shape) -> int:
+        """Register a shape (once per Shape object); returns its index in world.shapes."""
+        if not isinstance(shape, Shape):
+            raise ParameterError(f"shape must be a hetflow.rigid.Shape, got {type(shape).__name__}")
+        for i, s in enumerate(self.shapes):
+            if s is shape:
+                return i
+        if shape.count == 0:
+            raise ParameterError(f"shape {shape.name!r} has no particles")
+        self.shapes.append(shape)
+        return len(self.shapes) - 1
+
+    def add_body(self, shape, position_m, orientation=(1.0, 0.0, 0.0, 0.0),
+                 velocity_m_s=(0.0, 0.0, 0.0), angular_velocity_rad_s=(0.0, 0.0, 0.0),
+                 density_kg_m3=1000.0) -> int:
+        """A dynamic rigid body of `shape` (a Shape or an index into world.shapes) with its
+        centre of mass at position_m; mass and inertia from the shape's particles at
+        density_kg_m3. Returns the entity id."""
+        if isinstance(shape, (int, np.integer)):
+            if not 0 <= shape < len(self.shapes):
+                raise ParameterError(f"shape index {shape} is not in world.shapes "
+                                     f"({len(self.shapes)} shapes)")
+            shape = self.shapes[int(shape)]
+        sid = self.add_shape(shape)
+        density = check_positive("density_kg_m3", density_kg_m3)
+        x = check_vec3("position_m", position_m)
+        v = check_vec3("velocity_m_s", velocity_m_s)
+        w = check_vec3("angular_velocity_rad_s", angular_velocity_rad_s)
+        q = check_quaternion(orientation)
+        mass, inertia = shape.mass_properties(density)
+        check_positive(f"mass of body (shape {shape.name!r})", mass)
+        if np.linalg.eigvalsh(inertia).min() <= 0:
+            raise ParameterError(f"shape {shape.name!r} has a non-positive-definite inertia")
+        body, rp = self.tables["body"], self.tables["rigid_particle"]
+        row, first, n = len(body), len(rp), shape.count
+        eid = len(self.entities)
+        body.append(1, x=x, q=q, v=v, w=w, mass_kg=mass, inertia_body=inertia,
+                    inv_inertia_body=np.linalg.inv(inertia), shape=sid, first_particle=first,
+                    particle_count=n, radius_m=shape.radius_m, bound_m=shape.bound_m, entity=eid)
+        rot = quat_matrix(q)
+        arm = shape.offsets_m.astype(np.float64) @ rot.T
+        rp.append(n, offset=shape.offsets_m, body=np.full(n, row, np.int32), x=x + arm,
+                  v=v + np.cross(w, arm))
+        self.entities[eid] = Entity(eid, "body", "body", row, 1)
+        r = self.rigid
+        r.narrow_steps = np.concatenate([r.narrow_steps, np.zeros(1, np.int64)])
+        r.force_from_fluid = np.zeros((len(rp), 3), np.float32)
+        r.rigid_radius_max_m = max(r.rigid_radius_max_m, shape.radius_m)
+        r.dyn_cell_m = 2.0 * r.rigid_radius_max_m
+        self._rigid_changed()
+        return eid
+
+    def add_static(self, positions_m, radius_m) -> int:
+        """A static body (floor, wall, container mesh): particles of radius_m at world
+        positions that never move. Returns the entity id; the static grid is rebuilt."""
+        radius = check_positive("radius_m", radius_m)
+        x = np.asarray(positions_m, np.float64)
+        if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
+            raise ParameterError(f"static positions_m must have shape (N>0, 3), got {x.shape}")
+        if not np.isfinite(x).all():
+            row = int(np.argmax(~np.isfinite(x).all(axis=1)))
+            raise NonFiniteStateError(f"static positions_m row {row} is not finite: {x[row]}",
+                                      index=row)
+        st = self.tables["static_particle"]
+        eid, first = len(self.entities), len(st)
+        st.append(len(x), x=x, radius_m=np.full(len(x), radius), id=np.arange(first, first + len(x)),
+                  entity=np.full(len(x), eid, np.int32))
+        self.entities[eid] = Entity(eid, "static", "static_particle", first, len(x))
+        r = self.rigid
+        r.static_lo = np.vstack([r.static_lo, (x.min(0) - radius)[None]]).astype(np.float32)
+        r.static_hi = np.vstack([r.static_hi, (x.max(0) + radius)[None]]).astype(np.float32)
+        r.static_radius_max_m = max(r.static_radius_max_m, radius)
+        r.static_cell_m = 2.0 * r.static_radius_max_m
+        r.static_dirty = True
+        self._rigid_changed()
+        return eid
+
+    def _rigid_changed(self):
+        from hetflow.systems.dem import pack_dem
+        r, f = self.rigid, self.params.fluid
+        r.packed = pack_dem(r.dem, r.fluid_radius_m, f.particle_mass_kg,
+                            r.rigid_radius_max_m, r.static_radius_max_m)
+        r.dt_bound_s = self._contact_dt_bound()
+        if not self._rigid_on:
+            self._rigid_on = True
+            if not self._custom_systems:
+                self.scheduler = Scheduler(rigid_pipeline(), placement=self._backend)
+            self.dt_bounds.append(lambda world: world.rigid.dt_bound_s)
+            self.stats_providers.append(rigid_stats)
+
+    def _contact_dt_bound(self):
+        """Substep bound that resolves every contact kind in dem.steps_per_contact steps.
+        A body's per-particle mass m/N stands for its contact mass (conservative: a face of
+        n contacts carries more than m/N each)."""
+        r, body = self.rigid, self.tables["body"]
+        steps, d = r.dem.steps_per_contact, r.dem
+        m_f = self.params.fluid.particle_mass_kg
+        bounds = []
+        if len(body):
+            m_p = float((body.host("mass_kg") / body.host("particle_count")).min())
+            if len(body) > 1:
+                bounds.append((d.rigid_rigid, 0.5 * m_p))
+            if len(self.tables["static_particle"]):
+                bounds.append((d.rigid_static, m_p))
+            bounds.append((d.fluid_rigid, m_f * m_p / (m_f + m_p)))
+        if len(self.tables["static_particle"]):
+            bounds.append((d.fluid_static, m_f))
+        return min([contact_dt_bound(c.stiffness_n_m, c.damping_n_s_m, m, steps)
+                    for c, m in bounds] + [math.inf])
+
+    def body_state(self, entity):
+        """(x, q, v, w) of a body entity, float64 copies."""
+        e = self.entities[entity]
+        if e.kind != "body":
+            raise ParameterError(f"entity {entity} is a {e.kind}, not a body")
+        b = self.tables["body"]
+        return tuple(b.host(k)[e.start].astype(np.float64) for k in ("x", "q", "v", "w"))
 
     def entity_of_row(self, table, row):
         if "entity" in self.tables[table].columns:

@@ -1,0 +1,289 @@
+"""Rigid bodies made of particles (paper section 3.2): shapes, mass properties, contact
+parameters and input validation.
+
+A Shape is a set of equal-radius particles in body space, centred on the centre of mass.
+Mass model (the same as the voxelizer's assets, hetflow.asset): each particle stands for a
+cube of side 2R of the body's material, so volume = N (2R)^3 and the inertia is the
+parallel-axis sum plus each cube's own m (2R)^2 / 6. Mass and inertia are the shape's
+per-unit-density figures times the body's density.
+"""
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import NonFiniteStateError, ParameterError
+
+QUAT_UNIT_TOL = 1e-4  # |q| must be within this of 1 (float32 state is renormalised each step)
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    name: str
+    offsets_m: np.ndarray       # (N,3) float32 body-space particle centres, mean zero
+    radius_m: float             # particle radius R
+    volume_m3: float            # mass per unit density
+    inertia_m5: np.ndarray      # (3,3) float64 inertia about the com per unit density
+
+    @property
+    def count(self) -> int:
+        return int(self.offsets_m.shape[0])
+
+    @property
+    def bound_m(self) -> float:
+        """Radius of the bounding sphere about the com, particle radius included."""
+        return float(np.sqrt((self.offsets_m.astype(np.float64) ** 2).sum(1)).max()) \
+            + self.radius_m
+
+    def mass_properties(self, density_kg_m3):
+        """(mass_kg, inertia about the com in kg m^2) at a uniform density."""
+        check_positive("density_kg_m3", density_kg_m3)
+        return self.volume_m3 * density_kg_m3, self.inertia_m5 * density_kg_m3
+
+
+def check_positive(name, value):
+    if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and value > 0):
+        raise ParameterError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def make_shape(offsets_m, radius_m, name="shape") -> Shape:
+    """A shape from particle centres (any frame: they are re-centred on their centroid)."""
+    radius_m = check_positive(f"shape {name!r} radius_m", radius_m)
+    c = np.asarray(offsets_m, np.float64)
+    if c.ndim != 2 or c.shape[1] != 3 or len(c) == 0:
+        raise ParameterError(f"shape {name!r} needs particle offsets of shape (N>0, 3), "
+                             f"got {c.shape}")
+    if not np.isfinite(c).all():
+        raise ParameterError(f"shape {name!r} has non-finite particle offsets")
+    pitch = 2.0 * radius_m
+    cell = pitch ** 3
+    c = c - c.mean(axis=0)
+    second = cell * (c.T @ c)
+    inertia = np.trace(second) * np.eye(3) - second + np.eye(3) * cell * len(c) * pitch ** 2 / 6
+    offsets = c.astype(np.float32)
+    offsets.setflags(write=False)
+    inertia.setflags(write=False)
+    return Shape(name, offsets, radius_m, cell * len(c), inertia)
+
+
+def shape_from_asset(asset, radius_m=None, name="asset") -> Shape:
+    """A shape from a voxelized ParticleAsset (hetflow.asset), optionally rescaled so that
+    its particle radius is `radius_m` (volume scales as s^3, inertia as s^5)."""
+    s = 1.0 if radius_m is None else check_positive("radius_m", radius_m) / asset.radius_m
+    offsets = (asset.centres_body_m.astype(np.float64) * s).astype(np.float32)
+    inertia = np.array(asset.inertia_com_m5, np.float64) * s ** 5
+    offsets.setflags(write=False)
+    inertia.setflags(write=False)
+    return Shape(name, offsets, asset.radius_m * s, asset.volume_m3 * s ** 3, inertia)
+
+
+def box_shape(counts, radius_m, name="box") -> Shape:
+    """A box of counts = (nx, ny, nz) particles on a cubic lattice of pitch 2R."""
+    counts = tuple(int(n) for n in counts)
+    if len(counts) != 3 or min(counts) < 1:
+        raise ParameterError(f"box counts must be three integers >= 1, got {counts}")
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in counts], indexing="ij"), -1)
+    return make_shape(idx.reshape(-1, 3) * 2.0 * radius_m, radius_m, name)
+
+
+def cluster_shape(count, radius_m, aspect=(1.0, 1.0, 1.0), name="cluster") -> Shape:
+    """The `count` lattice sites (pitch 2R) nearest the centre of an ellipsoid of axis
+    ratios `aspect`: a compact blob (ties broken by a fixed order, so it is deterministic)."""
+    if int(count) < 1:
+        raise ParameterError(f"cluster count must be >= 1, got {count}")
+    n = int(math.ceil(count ** (1 / 3) * 2 * max(aspect) / min(aspect))) + 2
+    r = np.arange(-n, n + 1, dtype=np.float64) + 0.5
+    idx = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+    d2 = ((idx / np.asarray(aspect, np.float64)) ** 2).sum(1)
+    keep = np.lexsort((idx[:, 2], idx[:, 1], idx[:, 0], d2))[:int(count)]
+    return make_shape(idx[keep] * 2.0 * radius_m, radius_m, name)
+
+
+TEAPOT_ASSET = Path(__file__).resolve().parent.parent / "assets" / "teapot_76.npz"
+
+
+def teapot_shape(radius_m=0.006) -> Shape:
+    """The paper's 76-particle teapot: assets/teapot_76.npz (the voxelizer's asset) rescaled
+    to particle radius `radius_m`; while that file does not exist, a 76-particle
+    teapot-sized blob (aspect 1.6 : 1 : 1.1) stands in."""
+    path = Path(TEAPOT_ASSET)
+    if path.is_file():
+        try:
+            from hetflow.asset import load_asset
+        except ImportError:  # pragma: no cover - loader not shipped
+            load_asset = None
+        if load_asset is not None:
+            return shape_from_asset(load_asset(path), radius_m, "teapot_76")
+    return cluster_shape(76, radius_m, (1.6, 1.0, 1.1), "teapot_76_standin")
+
+
+# --- poses ---------------------------------------------------------------------------------
+def check_vec3(name, value):
+    a = np.asarray(value, np.float64)
+    if a.shape != (3,):
+        raise ParameterError(f"{name} must be three numbers, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise NonFiniteStateError(f"{name} is not finite: {a}")
+    return a
+
+
+def check_quaternion(q):
+    """A unit quaternion (w, x, y, z); not unit within QUAT_UNIT_TOL is a ParameterError
+    (nothing is silently normalised)."""
+    a = np.asarray(q, np.float64)
+    if a.shape != (4,):
+        raise ParameterError(f"orientation must be a quaternion (w, x, y, z), got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise NonFiniteStateError(f"orientation is not finite: {a}")
+    norm = float(np.sqrt((a * a).sum()))
+    if abs(norm - 1.0) > QUAT_UNIT_TOL:
+        raise ParameterError(f"orientation {a} is not a unit quaternion (|q| = {norm:.6g}); "
+                             "normalise it first")
+    return a
+
+
+def quat_about(axis, angle_rad):
+    """Unit quaternion (w, x, y, z) of a rotation by angle_rad about axis."""
+    axis = np.asarray(axis, np.float64)
+    axis = axis / np.linalg.norm(axis)
+    return np.array([math.cos(angle_rad / 2), *(math.sin(angle_rad / 2) * axis)])
+
+
+def quat_matrix(q):
+    """3x3 rotation matrix of a unit quaternion (w, x, y, z), float64."""
+    w, x, y, z = (float(c) for c in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+# --- contact parameters --------------------------------------------------------------------
+@dataclass(frozen=True)
+class ContactParams:
+    """One DEM contact law (eq. 12-13) for one kind of particle pair.
+    stiffness_n_m: k of eq. 12; damping_n_s_m: eta of eq. 13 (normal relative velocity);
+    friction: Coulomb coefficient of the tangential force, which is viscous
+    (tangential_damping_n_s_m * |v_t|) and capped at friction * |f_n|."""
+    stiffness_n_m: float
+    damping_n_s_m: float = 0.0
+    friction: float = 0.0
+    tangential_damping_n_s_m: float = 0.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.stiffness_n_m) and self.stiffness_n_m > 0):
+            raise ParameterError(f"ContactParams.stiffness_n_m must be a finite number > 0, "
+                                 f"got {self.stiffness_n_m!r}")
+        for name in ("damping_n_s_m", "friction", "tangential_damping_n_s_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ParameterError(f"ContactParams.{name} must be a finite number >= 0, "
+                                     f"got {value!r}")
+
+    @classmethod
+    def for_restitution(cls, stiffness_n_m, restitution, mass_eff_kg, **kw):
+        """The damping that gives restitution e for a head-on contact of effective mass m:
+        e = exp(-pi zeta / sqrt(1 - zeta^2)), zeta = eta / (2 sqrt(k m))."""
+        if not 0 < restitution <= 1:
+            raise ParameterError(f"restitution must be in (0, 1], got {restitution!r}")
+        lne = math.log(restitution)
+        zeta = -lne / math.sqrt(math.pi ** 2 + lne * lne)
+        return cls(stiffness_n_m, 2 * zeta * math.sqrt(stiffness_n_m * mass_eff_kg), **kw)
+
+
+@dataclass(frozen=True)
+class DemParams:
+    """Contact laws per pair kind, and how finely a contact is resolved in time: the world's
+    substep is bounded so that a contact lasts >= steps_per_contact steps."""
+    rigid_rigid: ContactParams = ContactParams(1.0e4, 2.0, 0.5, 2.0)
+    rigid_static: ContactParams = ContactParams(1.0e4, 2.0, 0.5, 2.0)
+    fluid_rigid: ContactParams = ContactParams(400.0, 0.05)
+    fluid_static: ContactParams = ContactParams(400.0, 0.05)
+    steps_per_contact: float = 10.0
+
+    def __post_init__(self):
+        for name in ("rigid_rigid", "rigid_static", "fluid_rigid", "fluid_static"):
+            if not isinstance(getattr(self, name), ContactParams):
+                raise ParameterError(f"DemParams.{name} must be a ContactParams")
+        if not (math.isfinite(self.steps_per_contact) and self.steps_per_contact >= 1):
+            raise ParameterError(f"DemParams.steps_per_contact must be >= 1, "
+                                 f"got {self.steps_per_contact!r}")
+
+    def kinds(self):
+        return (self.rigid_rigid, self.rigid_static, self.fluid_rigid, self.fluid_static)
+
+
+def contact_dt_bound(k, eta, m_eff, steps):
+    """Largest substep that resolves a contact of spring k, dashpot eta, mass m_eff in
+    `steps` steps: t_c = pi / sqrt(k/m - (eta/2m)^2) (validation.md), and explicit damping
+    stays stable (dt < m/eta)."""
+    omega2 = k / m_eff - (eta / (2 * m_eff)) ** 2
+    t_c = math.pi / math.sqrt(k / m_eff) if omega2 <= 0 else math.pi / math.sqrt(omega2)
+    bound = t_c / steps
+    if eta > 0:
+        bound = min(bound, m_eff / eta)
+    return bound
+
+
+# --- world-level rigid state ---------------------------------------------------------------
+class RigidState:
+    """What the rigid systems keep between steps that is not a table column: contact
+    constants, grid parameters, the broad phase's compacted particle list and pair list, and
+    the per-stage counters reported in world stats."""
+
+    STAGES = ("broad_phase", "narrow_phase")
+
+    def __init__(self, dem: DemParams, fluid_radius_m: float):
+        self.dem = dem
+        self.culling = True
+        self.fluid_radius_m = float(fluid_radius_m)
+        self.dyn_cell_m = 2.0 * self.fluid_radius_m
+        self.static_cell_m = 2.0 * self.fluid_radius_m
+        self.static_dirty = True
+        self.static_lo = np.zeros((0, 3), np.float32)
+        self.static_hi = np.zeros((0, 3), np.float32)
+        self.rigid_radius_max_m = 0.0
+        self.static_radius_max_m = 0.0
+        self.packed = None
+        self.dyn_hash_f = self.static_hash_f = np.array([1.0], np.float32)
+        self.dyn_hash_i = self.static_hash_i = np.array([63], np.int64)
+        self.active_particles = np.zeros(0, np.int32)
+        self.pairs = np.zeros((0, 2), np.int32)
+        self.narrow_steps = np.zeros(0, np.int64)
+        self.force_from_fluid = np.zeros((0, 3), np.float32)
+        self.fluid_force_from_rigid = np.zeros((0, 3), np.float32)
+        self.flag_counts = (0, 0, 0)
+        self.dt_bound_s = math.inf
+        self.reset_counters()
+
+    def reset_counters(self):
+        # stage -> [calls, bodies last, particles last, bodies total, particles total]
+        self.counters = {s: [0, 0, 0, 0, 0] for s in self.STAGES}
+
+    def count_stage(self, stage, bodies, particles):
+        c = self.counters[stage]
+        c[0] += 1
+        c[1], c[2] = bodies, particles
+        c[3] += bodies
+        c[4] += particles
+
+
+def rigid_stats(world) -> dict:
+    """Per-stage body and particle counts (last step and mean per step) for world_stats."""
+    r = world.rigid
+    out = {"bodies": len(world.tables["body"]),
+           "rigid_particles": len(world.tables["rigid_particle"]),
+           "static_particles": len(world.tables["static_particle"]),
+           "culling": r.culling, "broad_phase_pairs": len(r.pairs),
+           "flagged_fluid": r.flag_counts[0], "flagged_body": r.flag_counts[1],
+           "flagged_static": r.flag_counts[2]}
+    for stage, (calls, nb, npart, tb, tp) in r.counters.items():
+        out[f"{stage}_bodies"] = nb
+        out[f"{stage}_particles"] = npart
+        out[f"{stage}_bodies_mean"] = tb / calls if calls else 0.0
+        out[f"{stage}_particles_mean"] = tp / calls if calls else 0.0
+    out["culled_bodies"] = out["bodies"] - out["narrow_phase_bodies"]
+    out["culled_particles"] = out["rigid_particles"] - out["narrow_phase_particles"]
+    return out

@@ -1,0 +1,163 @@
+"""Broad phase (paper section 5.2, Fig. 6-7), on all CPU cores.
+
+Each body's world AABB is its centre of mass +- its bounding-sphere radius (rotation
+invariant, so no particle is transformed to find it). In parallel over bodies (prange), each
+body is tested against the fluid's AABB (F), against every other body's AABB (R) and against
+the static bodies' AABBs (S), and the flag array gets F=1 | R=2 | S=4. A second pass writes
+the overlapping body pairs (i < j) at offsets from a scan of the per-body counts, so the pair
+list is in a fixed order. Then a serial compaction writes the paper's compacted arrays
+(Fig. 7) of only the flagged bodies: body row, offset of its first particle in the compacted
+particle arrays, particle count, and the list of their particles. Only those particles are
+transformed, sorted into the dynamic grid and narrow-phased; the rest integrate their
+centre of mass (and orientation) only.
+
+With culling off (world.rigid.culling = False) every body is flagged F|R|S: every rigid
+particle goes through every stage each step (the paper's GPU-bound baseline).
+"""
+import numpy as np
+from numba import prange
+
+from hetflow.schema import BODY_F, BODY_R, BODY_S
+
+from .jit import CPU_KERNEL, CPU_SERIAL, for_target
+
+
+def build(jit):
+    @jit
+    def overlaps(alo, ahi, i, blo, bhi, j):
+        """AABB a[i] and b[j] overlap (closed intervals on all three axes)."""
+        return (alo[i, 0] <= bhi[j, 0] and blo[j, 0] <= ahi[i, 0]
+                and alo[i, 1] <= bhi[j, 1] and blo[j, 1] <= ahi[i, 1]
+                and alo[i, 2] <= bhi[j, 2] and blo[j, 2] <= ahi[i, 2])
+
+    return (overlaps,)
+
+
+(overlaps,) = for_target(build, "cpu")
+
+
+@CPU_KERNEL
+def body_aabb_cpu(x, bound, lo, hi):
+    for b in prange(x.shape[0]):
+        for d in range(3):
+            lo[b, d] = x[b, d] - bound[b]
+            hi[b, d] = x[b, d] + bound[b]
+
+
+@CPU_KERNEL
+def flag_bodies_cpu(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling,
+                    # outputs
+                    flags, pair_count):
+    """flags[b] (F|R|S) and pair_count[b] = number of bodies j > b whose AABB overlaps b's."""
+    n = lo.shape[0]
+    for b in prange(n):
+        f = 0
+        if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
+            f |= BODY_F
+        for s in range(static_lo.shape[0]):
+            if overlaps(lo, hi, b, static_lo, static_hi, s):
+                f |= BODY_S
+                break
+        c = 0
+        for j in range(n):
+            if j != b and overlaps(lo, hi, b, lo, hi, j):
+                f |= BODY_R
+                if j > b:
+                    c += 1
+        if not culling:
+            f = BODY_F | BODY_R | BODY_S
+        flags[b] = f
+        pair_count[b] = c
+
+
+@CPU_KERNEL
+def write_pairs_cpu(lo, hi, pair_start, pairs):
+    n = lo.shape[0]
+    for b in prange(n):
+        k = pair_start[b]
+        for j in range(b + 1, n):
+            if overlaps(lo, hi, b, lo, hi, j):
+                pairs[k, 0] = b
+                pairs[k, 1] = j
+                k += 1
+
+
+@CPU_SERIAL
+def compact_cpu(flags, first, count, active_body, active_offset, active_count,
+                active_particles, narrow_steps):
+    """Compacted arrays of the flagged bodies (paper Fig. 7); returns (bodies, particles)."""
+    nb = 0
+    npart = 0
+    for b in range(flags.shape[0]):
+        if flags[b] != 0:
+            active_body[nb] = b
+            active_offset[nb] = npart
+            active_count[nb] = count[b]
+            for k in range(count[b]):
+                active_particles[npart + k] = first[b] + k
+            npart += count[b]
+            narrow_steps[b] += 1
+            nb += 1
+    return nb, npart
+
+
+def fluid_aabb(world, pad_m):
+    x = world.fluid.host("x")
+    if len(x) == 0:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+    return ((x.min(axis=0) - pad_m)[None].astype(np.float32),
+            (x.max(axis=0) + pad_m)[None].astype(np.float32))
+
+
+def broad_phase_cpu(world, dt_s):
+    r = world.rigid
+    body = world.tables["body"]
+    n = len(body)
+    lo, hi = body["aabb_min"].host, body["aabb_max"].host
+    body_aabb_cpu(body["x"].host, body["bound_m"].host, lo, hi)
+    flo, fhi = fluid_aabb(world, r.fluid_radius_m)
+    flags = body["flags"].host
+    pair_count = np.empty(n, np.int32)
+    flag_bodies_cpu(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags, pair_count)
+    pair_start = np.zeros(n + 1, np.int64)
+    np.cumsum(pair_count, out=pair_start[1:])
+    r.pairs = np.empty((int(pair_start[-1]), 2), np.int32)
+    write_pairs_cpu(lo, hi, pair_start, r.pairs)
+    act = world.tables["active_body"]
+    act.resize(n)
+    particles = np.empty(len(world.tables["rigid_particle"]), np.int32)
+    nb, npart = compact_cpu(flags, body["first_particle"].host, body["particle_count"].host,
+                            act["body"].host, act["offset"].host, act["count"].host,
+                            particles, r.narrow_steps)
+    _truncate(act, nb)
+    r.active_particles = particles[:npart]
+    r.count_stage("broad_phase", n, len(world.tables["rigid_particle"]))
+    r.count_stage("narrow_phase", nb, npart)
+    r.flag_counts = (int(np.count_nonzero(flags & BODY_F)), int(np.count_nonzero(flags & BODY_R)),
+                     int(np.count_nonzero(flags & BODY_S)))
+
+
+def _truncate(table, n):
+    for col in table.columns.values():
+        col.replace(col.host[:n].copy())
+
+
+def brute_force_pairs(lo, hi):
+    """Reference for tests: every pair (i < j) of overlapping AABBs, in order, with numpy."""
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    ov = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
+    i, j = np.nonzero(np.triu(ov, 1))
+    return np.stack([i, j], 1).astype(np.int32)
+
+
+def _system():
+    from hetflow.scheduler import System
+    return System("broad_phase", reads=("body.x", "body.bound_m", "fluid.x"),
+                  writes=("body.flags", "body.aabb_min", "body.aabb_max", "active_body.body",
+                          "active_body.offset", "active_body.count"),
+                  cpu=broad_phase_cpu,
+                  doc="AABB culling on all CPU cores; flags F/R/S and compacted arrays "
+                      "(section 5.2, Fig. 6-7)")
+
+
+BROAD_PHASE = _system()

@@ -1,0 +1,268 @@
+"""DEM contacts (paper section 5.4, eq. 12-13) between particle pairs:
+fluid-rigid, rigid-rigid, rigid-static and fluid-static.
+
+One pure function, `contact_force`, gives the force on particle a from particle b:
+    f = k (t_rad - |r|) n + eta (v_ab . n) n + f_t        (eq. 12 spring, eq. 13 damper)
+with r = x_a - x_b, n = r / |r|, v_ab = v_b - v_a, t_rad = R_a + R_b, and a tangential
+friction f_t = min(kt |v_t|, mu |f_n|) v_t / |v_t| (v_t the tangential part of v_ab).
+Every pair is evaluated in a canonical order (a = the rigid particle of a fluid-rigid or
+rigid-static pair, the lower rigid_particle row of a rigid-rigid pair, the fluid particle of
+a fluid-static pair) by the same arithmetic on the same inputs, so the two sides get exactly
+opposite forces (Newton's third law) without any scatter or atomics: each particle gathers
+its own sum in parallel.
+
+Kernels: rigid_contacts (one thread per sorted dynamic particle: dynamic grid R, static grid
+S, fluid grid F, each queried only if the body's broad-phase flag has it) and
+fluid_contacts (one thread per fluid particle: dynamic and static grids), which adds f / m
+to fluid.a, so this system runs after sph_forces and before integrate_fluid.
+
+Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
+four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle radius), C_INV_MF
+(1 / fluid particle mass), C_RMAX (largest rigid particle radius), C_SMAX (largest static
+particle radius).
+"""
+import math
+
+import numpy as np
+import numba
+from numba import prange
+
+from hetflow.schema import BODY_F, BODY_R, BODY_S
+
+from . import grid, rigidgrid
+from .jit import for_target
+
+K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
+C_RF, C_INV_MF, C_RMAX, C_SMAX = 16, 17, 18, 19
+DEM_SIZE = 20
+
+# No fastmath here: the two sides of a pair must round identically (no FMA contraction that
+# could differ between the rigid and the fluid kernel).
+DEM_KERNEL = numba.njit(parallel=True)
+
+
+def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,
+             static_radius_max_m) -> np.ndarray:
+    out = np.zeros(DEM_SIZE, np.float32)
+    for kind, c in enumerate(dem_params.kinds()):
+        out[kind * 4:kind * 4 + 4] = (c.stiffness_n_m, c.damping_n_s_m, c.friction,
+                                      c.tangential_damping_n_s_m)
+    out[C_RF], out[C_INV_MF] = fluid_radius_m, 1.0 / fluid_mass_kg
+    out[C_RMAX], out[C_SMAX] = rigid_radius_max_m, static_radius_max_m
+    return out
+
+
+def build(jit):
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+
+    @jit
+    def contact_force(dx, dy, dz, dvx, dvy, dvz, t_rad, dem, kind):
+        """Force on a from b (eq. 12-13): d = x_a - x_b, dv = v_b - v_a, t_rad = R_a + R_b."""
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 >= t_rad * t_rad or r2 <= zero:
+            return zero, zero, zero
+        r = math.sqrt(r2)
+        inv = one / r
+        nx, ny, nz = dx * inv, dy * inv, dz * inv
+        base = kind * 4
+        vn = dvx * nx + dvy * ny + dvz * nz
+        fn = dem[base] * (t_rad - r) + dem[base + 1] * vn  # eq. 12 spring + eq. 13 damper
+        fx, fy, fz = fn * nx, fn * ny, fn * nz
+        kt = dem[base + 3]
+        if kt > zero:
+            tx, ty, tz = dvx - vn * nx, dvy - vn * ny, dvz - vn * nz
+            vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+            if vt > zero:
+                ft = kt * vt
+                cap = dem[base + 2] * abs(fn)
+                if ft > cap:
+                    ft = cap
+                s = ft / vt
+                fx, fy, fz = fx + s * tx, fy + s * ty, fz + s * tz
+        return fx, fy, fz
+
+    return (contact_force,)
+
+
+(contact_force,) = for_target(build, "cpu")
+cell_of, hash_cell, same_cell = rigidgrid.cell_of, rigidgrid.hash_cell, rigidgrid.same_cell
+cell_coords = grid.cell_coords
+
+
+@DEM_KERNEL
+def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
+                       stx, strad, st_start, st_f, st_i,
+                       fx, fv, f_start, fgrid_f, fgrid_i, dem,
+                       # outputs
+                       pforce, pforce_fluid):
+    """Total DEM force on each flagged rigid particle (sorted slot k -> rigid_particle row),
+    and separately the fluid's part of it."""
+    for k in prange(sx.shape[0]):
+        xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
+        vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
+        b = sbody[k]
+        p = spart[k]
+        ri = bradius[b]
+        flags = bflags[b]
+        ax = ay = az = np.float32(0.0)
+        if flags & BODY_R:  # other bodies' particles in the dynamic grid
+            inv, mask = dyn_f[0], dyn_i[0]
+            d = ri + dem[C_RMAX]
+            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
+                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
+                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
+                        h = hash_cell(cx, cy, cz, mask)
+                        for j in range(dyn_start[h], dyn_start[h + 1]):
+                            bj = sbody[j]
+                            if bj == b or not same_cell(sx[j, 0], sx[j, 1], sx[j, 2], inv,
+                                                        cx, cy, cz):
+                                continue
+                            t_rad = ri + bradius[bj]
+                            if p < spart[j]:  # canonical order: lower row is a
+                                gx, gy, gz = contact_force(
+                                    xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                    sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
+                                    t_rad, dem, K_RR)
+                                ax, ay, az = ax + gx, ay + gy, az + gz
+                            else:
+                                gx, gy, gz = contact_force(
+                                    sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                                    vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                                    t_rad, dem, K_RR)
+                                ax, ay, az = ax - gx, ay - gy, az - gz
+        if flags & BODY_S:  # static particles
+            inv, mask = st_f[0], st_i[0]
+            d = ri + dem[C_SMAX]
+            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
+                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
+                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
+                        h = hash_cell(cx, cy, cz, mask)
+                        for j in range(st_start[h], st_start[h + 1]):
+                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                                continue
+                            gx, gy, gz = contact_force(
+                                xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
+                                -vxi, -vyi, -vzi, ri + strad[j], dem, K_RS)
+                            ax, ay, az = ax + gx, ay + gy, az + gz
+        ux = uy = uz = np.float32(0.0)
+        if flags & BODY_F:  # fluid particles in the fluid grid (cell h)
+            t_rad = ri + dem[C_RF]
+            n = int(math.ceil(t_rad * fgrid_f[3]))
+            ix, iy, iz = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
+            x0 = max(ix - n, 0)
+            x1 = min(ix + n, fgrid_i[0] - 1)
+            for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
+                for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
+                    base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
+                    for j in range(f_start[base + x0], f_start[base + x1 + 1]):
+                        gx, gy, gz = contact_force(
+                            xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
+                            fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi,
+                            t_rad, dem, K_FR)
+                        ux, uy, uz = ux + gx, uy + gy, uz + gz
+        pforce[p, 0], pforce[p, 1], pforce[p, 2] = ax + ux, ay + uy, az + uz
+        pforce_fluid[p, 0], pforce_fluid[p, 1], pforce_fluid[p, 2] = ux, uy, uz
+
+
+@DEM_KERNEL
+def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
+                       stx, strad, st_start, st_f, st_i, dem,
+                       # outputs
+                       a, f_rigid):
+    """DEM acceleration of each fluid particle from rigid (F-flagged bodies inside `box`,
+    their union AABB) and static particles, added to `a`; f_rigid gets the rigid part."""
+    rf = dem[C_RF]
+    inv_m = dem[C_INV_MF]
+    for i in prange(fx.shape[0]):
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
+        ux = uy = uz = np.float32(0.0)
+        if (box[0] <= xi <= box[3] and box[1] <= yi <= box[4] and box[2] <= zi <= box[5]):
+            inv, mask = dyn_f[0], dyn_i[0]
+            d = rf + dem[C_RMAX]
+            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
+                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
+                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
+                        h = hash_cell(cx, cy, cz, mask)
+                        for j in range(dyn_start[h], dyn_start[h + 1]):
+                            bj = sbody[j]
+                            if not (bflags[bj] & BODY_F) or not same_cell(
+                                    sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                                continue
+                            # canonical order: the rigid particle is a
+                            gx, gy, gz = contact_force(
+                                sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                                vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                                bradius[bj] + rf, dem, K_FR)
+                            ux, uy, uz = ux - gx, uy - gy, uz - gz
+        sx_ = sy_ = sz_ = np.float32(0.0)
+        if stx.shape[0] > 0:
+            inv, mask = st_f[0], st_i[0]
+            d = rf + dem[C_SMAX]
+            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
+                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
+                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
+                        h = hash_cell(cx, cy, cz, mask)
+                        for j in range(st_start[h], st_start[h + 1]):
+                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                                continue
+                            gx, gy, gz = contact_force(
+                                xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
+                                -vxi, -vyi, -vzi, rf + strad[j], dem, K_FS)
+                            sx_, sy_, sz_ = sx_ + gx, sy_ + gy, sz_ + gz
+        f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
+        a[i, 0] += (ux + sx_) * inv_m
+        a[i, 1] += (uy + sy_) * inv_m
+        a[i, 2] += (uz + sz_) * inv_m
+
+
+def fluid_box(world):
+    """Union AABB of the F-flagged bodies [lo, hi] (6 float32), empty (lo > hi) if none."""
+    body = world.tables["body"]
+    flags = body["flags"].host
+    mask = (flags & BODY_F) != 0
+    if not mask.any():
+        return np.array([1, 1, 1, -1, -1, -1], np.float32)
+    pad = world.rigid.fluid_radius_m
+    return np.concatenate([body["aabb_min"].host[mask].min(0) - pad,
+                           body["aabb_max"].host[mask].max(0) + pad]).astype(np.float32)
+
+
+def dem_contacts_cpu(world, dt_s):
+    r = world.rigid
+    f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
+    body, st = world.tables["body"], world.tables["static_particle"]
+    dyn_start = world.tables["rigid_grid"]["cell_start"].host
+    st_start = world.tables["static_grid"]["cell_start"].host
+    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
+    f_start = world.tables["fluid_grid"]["cell_start"].host
+    dem = r.packed
+    rigid_contacts_cpu(srt["x"].host, srt["v"].host, srt["body"].host, srt["particle"].host,
+                       dyn_start, r.dyn_hash_f, r.dyn_hash_i, body["flags"].host,
+                       body["radius_m"].host, st["x"].host, st["radius_m"].host, st_start,
+                       r.static_hash_f, r.static_hash_i, f["x"].host, f["v"].host, f_start,
+                       fgrid_f, fgrid_i, dem, rp["force"].host, r.force_from_fluid)
+    if len(f) == 0:
+        return
+    if len(r.fluid_force_from_rigid) != len(f):
+        r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
+    fluid_contacts_cpu(f["x"].host, f["v"].host, fluid_box(world), srt["x"].host, srt["v"].host,
+                       srt["body"].host, body["flags"].host, body["radius_m"].host, dyn_start,
+                       r.dyn_hash_f, r.dyn_hash_i, st["x"].host, st["radius_m"].host, st_start,
+                       r.static_hash_f, r.static_hash_i, dem, f["a"].host,
+                       r.fluid_force_from_rigid)
+
+
+def _system():
+    from hetflow.scheduler import System
+    return System("dem_contacts",
+                  reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",
+                         "rigid_sorted.particle", "rigid_grid.cell_start", "body.flags",
+                         "static_particle.x", "static_grid.cell_start", "fluid.x", "fluid.v",
+                         "fluid.a", "fluid_grid.cell_start"),
+                  writes=("rigid_particle.force", "fluid.a"), cpu=dem_contacts_cpu,
+                  doc="DEM spring-damper contacts, eq. 12-13 (section 5.4)")
+
+
+DEM_CONTACTS = _system()

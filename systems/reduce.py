@@ -1,0 +1,60 @@
+"""Per-body force and torque (paper section 5.5): a segmented reduction over each body's
+contiguous particle range in rigid_particle.
+
+The paper runs a backward inclusive segmented scan (CUDPP) and reads each segment's sum from
+its first element. Here each segment (body) is summed by one thread, in particle order, in
+parallel over bodies: the same sums, in a fixed order, so the result is deterministic (no
+float atomics, no unordered accumulation). Only flagged bodies have contact forces; the rest
+get zero force and torque.
+
+    F_b = sum_p f_p,   tau_b = sum_p (x_p - x_b) x f_p
+"""
+import numpy as np
+from numba import prange
+
+from .jit import CPU_KERNEL
+
+
+@CPU_KERNEL
+def reduce_bodies_cpu(flags, first, count, bx, px, pforce,
+                      # outputs
+                      force, torque):
+    for b in prange(flags.shape[0]):
+        fx = fy = fz = np.float32(0.0)
+        tx = ty = tz = np.float32(0.0)
+        if flags[b] != 0:
+            for p in range(first[b], first[b] + count[b]):  # one segment, in order
+                gx, gy, gz = pforce[p, 0], pforce[p, 1], pforce[p, 2]
+                rx, ry, rz = px[p, 0] - bx[b, 0], px[p, 1] - bx[b, 1], px[p, 2] - bx[b, 2]
+                fx += gx
+                fy += gy
+                fz += gz
+                tx += ry * gz - rz * gy
+                ty += rz * gx - rx * gz
+                tz += rx * gy - ry * gx
+        force[b, 0], force[b, 1], force[b, 2] = fx, fy, fz
+        torque[b, 0], torque[b, 1], torque[b, 2] = tx, ty, tz
+
+
+def segment_sums(values, first, count):
+    """Reference (tests): per-segment sums of `values` rows in float64."""
+    return np.stack([values[f:f + c].astype(np.float64).sum(0) for f, c in zip(first, count)])
+
+
+def reduce_bodies_system_cpu(world, dt_s):
+    b, rp = world.tables["body"], world.tables["rigid_particle"]
+    reduce_bodies_cpu(b["flags"].host, b["first_particle"].host, b["particle_count"].host,
+                      b["x"].host, rp["x"].host, rp["force"].host, b["force"].host,
+                      b["torque"].host)
+
+
+def _system():
+    from hetflow.scheduler import System
+    return System("reduce_bodies",
+                  reads=("body.flags", "body.x", "rigid_particle.x", "rigid_particle.force"),
+                  writes=("body.force", "body.torque"), cpu=reduce_bodies_system_cpu,
+                  doc="segmented reduction of particle forces into body force and torque "
+                      "(section 5.5)")
+
+
+REDUCE_BODIES = _system()

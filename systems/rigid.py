@@ -1,0 +1,129 @@
+"""Rigid-body systems (paper sections 5.3 and 5.5).
+
+transform_bodies: for the flagged bodies only (the broad phase's compacted list), each
+particle's world position x = x_com + R(q) offset and velocity v = v_com + w x (R offset).
+
+integrate_bodies: semi-implicit Euler for every body, flagged or not:
+    v += dt (F / m + g);  x += dt v
+    L = I_w w + dt tau,  w = I_w^-1 L  with I_w = R I_body R^T (angular momentum form, so a
+                                        torque-free body keeps L and precesses correctly)
+    q += dt/2 (0, w) q;  q /= |q|
+Per-step constants travel as one float32 array [dt, gx, gy, gz].
+"""
+import math
+
+import numpy as np
+from numba import prange
+
+from .jit import CPU_KERNEL, for_target
+
+
+def build(jit):
+    one, two, half = np.float32(1.0), np.float32(2.0), np.float32(0.5)
+
+    @jit
+    def quat_rotate(q0, q1, q2, q3, x, y, z):
+        """R(q) (x, y, z) for a unit quaternion (w=q0, x=q1, y=q2, z=q3)."""
+        # t = 2 (qv x v); v' = v + w t + qv x t
+        tx = two * (q2 * z - q3 * y)
+        ty = two * (q3 * x - q1 * z)
+        tz = two * (q1 * y - q2 * x)
+        return (x + q0 * tx + (q2 * tz - q3 * ty),
+                y + q0 * ty + (q3 * tx - q1 * tz),
+                z + q0 * tz + (q1 * ty - q2 * tx))
+
+    @jit
+    def quat_unrotate(q0, q1, q2, q3, x, y, z):
+        """R(q)^T (x, y, z)."""
+        return quat_rotate(q0, -q1, -q2, -q3, x, y, z)
+
+    @jit
+    def mat3_vec(m, b, x, y, z):
+        """m[b] (3x3) times (x, y, z)."""
+        return (m[b, 0, 0] * x + m[b, 0, 1] * y + m[b, 0, 2] * z,
+                m[b, 1, 0] * x + m[b, 1, 1] * y + m[b, 1, 2] * z,
+                m[b, 2, 0] * x + m[b, 2, 1] * y + m[b, 2, 2] * z)
+
+    @jit
+    def quat_step(q0, q1, q2, q3, wx, wy, wz, dt):
+        """q + dt/2 (0, w) q, renormalised."""
+        h = half * dt
+        n0 = q0 + h * (-wx * q1 - wy * q2 - wz * q3)
+        n1 = q1 + h * (wx * q0 + wy * q3 - wz * q2)
+        n2 = q2 + h * (wy * q0 + wz * q1 - wx * q3)
+        n3 = q3 + h * (wz * q0 + wx * q2 - wy * q1)
+        inv = one / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+        return n0 * inv, n1 * inv, n2 * inv, n3 * inv
+
+    return quat_rotate, quat_unrotate, mat3_vec, quat_step
+
+
+quat_rotate, quat_unrotate, mat3_vec, quat_step = for_target(build, "cpu")
+
+
+@CPU_KERNEL
+def transform_cpu(active_body, bx, bq, bv, bw, first, count, offset,
+                  # outputs
+                  px, pv):
+    for k in prange(active_body.shape[0]):
+        b = active_body[k]
+        q0, q1, q2, q3 = bq[b, 0], bq[b, 1], bq[b, 2], bq[b, 3]
+        wx, wy, wz = bw[b, 0], bw[b, 1], bw[b, 2]
+        for p in range(first[b], first[b] + count[b]):
+            rx, ry, rz = quat_rotate(q0, q1, q2, q3, offset[p, 0], offset[p, 1], offset[p, 2])
+            px[p, 0] = bx[b, 0] + rx
+            px[p, 1] = bx[b, 1] + ry
+            px[p, 2] = bx[b, 2] + rz
+            pv[p, 0] = bv[b, 0] + (wy * rz - wz * ry)
+            pv[p, 1] = bv[b, 1] + (wz * rx - wx * rz)
+            pv[p, 2] = bv[b, 2] + (wx * ry - wy * rx)
+
+
+@CPU_KERNEL
+def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
+    dt = s[0]
+    for b in prange(x.shape[0]):
+        inv_m = np.float32(1.0) / mass[b]
+        for d in range(3):
+            v[b, d] += dt * (force[b, d] * inv_m + s[1 + d])
+            x[b, d] += dt * v[b, d]
+        q0, q1, q2, q3 = q[b, 0], q[b, 1], q[b, 2], q[b, 3]
+        # L = R I R^T w + dt tau  (body frame: R^T L = I R^T w + dt R^T tau)
+        ax, ay, az = quat_unrotate(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2])
+        lx, ly, lz = mat3_vec(inertia, b, ax, ay, az)
+        tx, ty, tz = quat_unrotate(q0, q1, q2, q3, torque[b, 0], torque[b, 1], torque[b, 2])
+        ax, ay, az = mat3_vec(inv_inertia, b, lx + dt * tx, ly + dt * ty, lz + dt * tz)
+        wx, wy, wz = quat_rotate(q0, q1, q2, q3, ax, ay, az)
+        w[b, 0], w[b, 1], w[b, 2] = wx, wy, wz
+        q[b, 0], q[b, 1], q[b, 2], q[b, 3] = quat_step(q0, q1, q2, q3, wx, wy, wz, dt)
+
+
+def transform_bodies_cpu(world, dt_s):
+    b, rp = world.tables["body"], world.tables["rigid_particle"]
+    transform_cpu(world.tables["active_body"]["body"].host, b["x"].host, b["q"].host,
+                  b["v"].host, b["w"].host, b["first_particle"].host, b["particle_count"].host,
+                  rp["offset"].host, rp["x"].host, rp["v"].host)
+
+
+def integrate_bodies_system_cpu(world, dt_s):
+    b = world.tables["body"]
+    s = np.array([dt_s, *world.gravity_m_s2()], np.float32)
+    integrate_bodies_cpu(b["x"].host, b["q"].host, b["v"].host, b["w"].host, b["mass_kg"].host,
+                         b["inertia_body"].host, b["inv_inertia_body"].host, b["force"].host,
+                         b["torque"].host, s)
+
+
+def _systems():
+    from hetflow.scheduler import System
+    pose = ("body.x", "body.q", "body.v", "body.w")
+    return (System("transform_bodies",
+                   reads=pose + ("active_body.body", "rigid_particle.offset"),
+                   writes=("rigid_particle.x", "rigid_particle.v"), cpu=transform_bodies_cpu,
+                   doc="body space to world space for flagged bodies (section 5.3)"),
+            System("integrate_bodies",
+                   reads=pose + ("body.force", "body.torque", "body.mass_kg"),
+                   writes=pose, cpu=integrate_bodies_system_cpu,
+                   doc="semi-implicit Euler, quaternion update + renormalisation (5.5)"))
+
+
+TRANSFORM_BODIES, INTEGRATE_BODIES = _systems()

@@ -1,0 +1,126 @@
+"""Rigid grids (paper section 4): the static grid (built once, rebuilt only when static bodies
+change) and the dynamic grid of the flagged bodies' particles (rebuilt every step).
+
+Both are unbounded hash grids: cell (ix, iy, iz) = floor(x / cell) hashes into a power-of-two
+bucket table (at least twice the particle count), and particles are counting-sorted by bucket
+(count, exclusive scan, stable scatter: deterministic). A query visits every cell that a
+sphere of the contact distance d can touch, so the cell size (the rigid particle diameter) is
+independent of h and of the querying particle's radius; a candidate is accepted only if its
+own cell is the visited cell, so two cells sharing a bucket never count a particle twice.
+
+Hash parameters travel as grid_f = [1/cell] (float32) and grid_i = [mask] (int64).
+"""
+import math
+
+import numpy as np
+from numba import prange
+
+from .grid import counting_sort_cpu, gather_rows_cpu
+from .jit import CPU_KERNEL, for_target
+
+HASH_MIN_BUCKETS = 64
+
+
+def build(jit):
+    @jit
+    def cell_of(x, inv):
+        return int(math.floor(x * inv))
+
+    @jit
+    def hash_cell(ix, iy, iz, mask):
+        return ((ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791)) & mask
+
+    @jit
+    def same_cell(px, py, pz, inv, ix, iy, iz):
+        return cell_of(px, inv) == ix and cell_of(py, inv) == iy and cell_of(pz, inv) == iz
+
+    return cell_of, hash_cell, same_cell
+
+
+cell_of, hash_cell, same_cell = for_target(build, "cpu")
+
+
+def bucket_count(n):
+    return max(HASH_MIN_BUCKETS, 1 << int(math.ceil(math.log2(max(2 * n, 1)))))
+
+
+def pack_hash(cell_m, nbuckets):
+    return np.array([1.0 / cell_m], np.float32), np.array([nbuckets - 1], np.int64)
+
+
+@CPU_KERNEL
+def hash_keys_cpu(x, rows, hash_f, hash_i, key):
+    """key[k] = bucket of x[rows[k]] (rows: the particles to sort, e.g. compacted slots)."""
+    inv, mask = hash_f[0], hash_i[0]
+    for k in prange(rows.shape[0]):
+        p = rows[k]
+        key[k] = hash_cell(cell_of(x[p, 0], inv), cell_of(x[p, 1], inv),
+                           cell_of(x[p, 2], inv), mask)
+
+
+@CPU_KERNEL
+def gather_sorted_cpu(order, rows, px, pv, pbody, sx, sv, spart, sbody):
+    for k in prange(order.shape[0]):
+        p = rows[order[k]]
+        for d in range(3):
+            sx[k, d] = px[p, d]
+            sv[k, d] = pv[p, d]
+        spart[k] = p
+        sbody[k] = pbody[p]
+
+
+def sort_into_hash(x, rows, cell_m, grid_table):
+    """Counting-sort particles x[rows] by hash bucket; fills grid_table.cell_start and
+    returns (order, hash_f, hash_i): sorted slot k holds rows[order[k]]."""
+    n = len(rows)
+    nb = bucket_count(n)
+    hash_f, hash_i = pack_hash(cell_m, nb)
+    key = np.empty(n, np.int32)
+    hash_keys_cpu(x, rows, hash_f, hash_i, key)
+    grid_table.resize(nb + 1)
+    order = np.empty(n, np.int32)
+    counting_sort_cpu(key, grid_table["cell_start"].host, order)
+    grid_table["cell_start"].written("cpu")
+    return order, hash_f, hash_i
+
+
+def build_static_grid(world):
+    """Sort the static particle rows by hash bucket (only when static bodies changed)."""
+    r = world.rigid
+    st = world.tables["static_particle"]
+    rows = np.arange(len(st), dtype=np.int32)
+    order, r.static_hash_f, r.static_hash_i = sort_into_hash(
+        st.host("x"), rows, r.static_cell_m, world.tables["static_grid"])
+    for col in st.columns.values():
+        src = col.on("cpu")
+        dst = np.empty_like(src)
+        gather_rows_cpu(order, src, dst)
+        col.replace(dst)
+    r.static_dirty = False
+
+
+def sort_rigid_cpu(world, dt_s):
+    r = world.rigid
+    if r.static_dirty:
+        build_static_grid(world)
+    rp, srt = world.tables["rigid_particle"], world.tables["rigid_sorted"]
+    rows = r.active_particles
+    order, r.dyn_hash_f, r.dyn_hash_i = sort_into_hash(rp["x"].host, rows, r.dyn_cell_m,
+                                                       world.tables["rigid_grid"])
+    srt.resize(len(rows))
+    gather_sorted_cpu(order, rows, rp["x"].host, rp["v"].host, rp["body"].host,
+                      srt["x"].host, srt["v"].host, srt["particle"].host, srt["body"].host)
+
+
+def _system():
+    from hetflow.scheduler import System
+    return System("sort_rigid", reads=("rigid_particle.x", "rigid_particle.v",
+                                       "rigid_particle.body"),
+                  writes=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.particle",
+                          "rigid_sorted.body", "rigid_grid.cell_start"),
+                  cpu=sort_rigid_cpu,
+                  doc="dynamic rigid grid: hash counting sort of flagged bodies' particles "
+                      "(section 4); static grid rebuilt when static bodies change")
+
+
+SORT_RIGID = _system()
