@@ -102,3 +102,6 @@ def show_info(args):
         for key, value in found.items():
             print(f"{key:<20} {value}")
     return 0
+
+
+from .recording import RECORD_HOOK; RUN_HOOKS.append(RECORD_HOOK)  # noqa: E402,E702 (issue 6)

@@ -1,0 +1,313 @@
+"""Rerun recordings of a world: every frame (or every N-th), viewable and testable.
+
+    with Recorder(world, path="out.rrd", every=1, color_by="density") as rec:
+        for _ in range(300):
+            world.step()          # the recorder is a world.loop observer: logs after each frame
+
+Sinks: `path=` (an .rrd file), `spawn=True` (start a viewer), `connect=ADDR` (a running viewer;
+'' for the local default); any combination. Timelines `frame` (sequence) and `sim_time`
+(duration). Entity paths are listed in engine/recording_layout.py and docs/recording.md.
+
+rerun-sdk is imported only when a Recorder is made: `import hetflow`, `import
+hetflow.recording` and stepping a world never import it (GPU servers may lack it).
+
+Body poses: each body is an entity `world/bodies/<entity>` whose Transform3D places its static
+body-space particles. Logging one small Transform3D per body per frame costs ~40-70 us each
+in the SDK, so poses are buffered and sent per body as columns every `pose_batch` recorded
+frames (and at close): in a live viewer bodies' particles trail by up to that many frames. The
+shape meshes (`world/shapes/<k>/mesh`, when shapes carry one) are instanced with one
+InstancePoses3D per shape and frame, so they are live.
+"""
+import atexit
+import time
+
+import numpy as np
+
+from . import recording_layout as L
+from .errors import ParameterError, RecordingError
+
+
+class Recorder:
+    """Logs `world` to Rerun after every `every`-th frame (and its state at attach time)."""
+
+    def __init__(self, world, path=None, *, spawn=False, connect=None, every=1,
+                 color_by="density", pose_batch=32, density_range=None, speed_range_m_s=None,
+                 application_id="hetflow", recording_name=None, blueprint=True):
+        L.check_options(every, color_by)
+        if path is None and not spawn and connect is None:
+            raise ParameterError("Recorder needs a sink: path='out.rrd', spawn=True or "
+                                 "connect='host:port' ('' for the local viewer)")
+        if not isinstance(pose_batch, int) or pose_batch < 1:
+            raise ParameterError(f"pose_batch must be an integer >= 1, got {pose_batch!r}")
+        if path is not None:
+            L.check_writable(path)
+        try:
+            import rerun as rr
+        except ImportError as exc:
+            raise RecordingError("recording needs rerun-sdk, which is not installed here "
+                                 "(pip install rerun-sdk)") from exc
+        self.rr, self.world = rr, world
+        self.path, self.every, self.color_by = path, every, color_by
+        self.pose_batch = pose_batch
+        self.frames_recorded = 0
+        self.record_s = 0.0  # wall time spent in this recorder (logging), for the benchmark
+        p = world.params.fluid
+        rho0 = p.rest_density_kg_m3
+        self.density_range = tuple(density_range or (0.97 * rho0, 1.03 * rho0))
+        # Scenes put the flow speed near Mach 0.1 of the sound speed (FluidMaterial.water).
+        self.speed_range = tuple(speed_range_m_s or (0.0, 0.1 * p.sound_speed_m_s))
+        self.rec = rr.RecordingStream(application_id)
+        if not self.rec.is_enabled():
+            raise RecordingError("Rerun logging is disabled in this process (RERUN=off?); "
+                                 "unset RERUN or set RERUN=on to record")
+        self._open_sinks(path, spawn, connect, blueprint)
+        if recording_name or getattr(world, "scene_info", None):
+            self.rec.send_recording_name(recording_name or world.scene_info.get("name", "world"))
+        self._log_count = 0          # scheduler log lines already sent
+        self._prev_cum = {}          # system -> cumulative seconds at the last recorded frame
+        self._prev_frame = world.frame
+        self._poses = []             # buffered (frame, sim_time_s, entities, x, q_xyzw)
+        self._bodies_static = set()  # body entities whose static particles are logged
+        self._shapes_static = set()
+        self._closed = False
+        t0 = time.perf_counter()
+        self._log_static()
+        if world.frame % every == 0:
+            self._log_frame(None)
+        self.record_s += time.perf_counter() - t0
+        world.loop.observers.append(self)
+        atexit.register(self.close)
+
+    # --- sinks ---------------------------------------------------------------------------
+    def _open_sinks(self, path, spawn, connect, blueprint):
+        rr = self.rr
+        sinks = []
+        try:
+            if path is not None:
+                sinks.append(rr.FileSink(str(path)))
+            if spawn:
+                rr.spawn(port=9876, connect=False, recording=self.rec)
+                sinks.append(rr.GrpcSink(L.grpc_url("")))
+            if connect is not None:
+                url = L.grpc_url(connect)
+                if not spawn or url != L.grpc_url(""):
+                    sinks.append(rr.GrpcSink(url))
+            self.rec.set_sinks(*sinks, default_blueprint=self.blueprint() if blueprint else None)
+        except (RuntimeError, OSError, ValueError) as exc:
+            raise RecordingError(f"cannot open the Rerun sink ({exc}); check the path, that the "
+                                 "`rerun` viewer is installed (for --spawn) or the address (for "
+                                 "--connect)") from exc
+
+    def blueprint(self):
+        """3D view of the world beside the timing plots, stats and the scheduler log."""
+        import rerun.blueprint as rrb
+        stats = [rrb.TimeSeriesView(origin=f"{L.STATS}/{k}", name=k) for k in
+                 ("density_error_max", "density_error_mean", "kinetic_energy_J",
+                  "max_speed_m_s", "substeps", "dt_s")]
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Spatial3DView(origin=L.WORLD, name="world"),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin=L.TIMING, name="system time (ms per frame)"),
+                    rrb.Tabs(*stats, rrb.TimeSeriesView(origin=L.DEVICES,
+                                                        name="device (0 cpu, 1 cuda)")),
+                    rrb.TextLogView(origin="scheduler", name="scheduler"),
+                    row_shares=[2, 2, 1]),
+                column_shares=[3, 2]),
+            collapse_panels=True)
+
+    # --- static data ---------------------------------------------------------------------
+    def _log_static(self):
+        rr, rec, w = self.rr, self.rec, self.world
+        rec.log(L.WORLD, rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)  # gravity is -y
+        c = w.params.container
+        lo, hi = np.asarray(c.min_m, np.float32), np.asarray(c.max_m, np.float32)
+        rec.log(L.CONTAINER, rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[[200, 200, 200]]),
+                static=True)
+        for name, t in w.scheduler.timings.items():
+            rec.log(f"{L.TIMING}/{name}", rr.SeriesLines(names=name), static=True)
+        self._radius = np.float32(0.5 * w.params.fluid.particle_spacing_m)
+
+    def _log_body_statics(self, entities, shapes):
+        """Static body-space particles (and instanced meshes) of bodies not yet logged."""
+        rr, rec = self.rr, self.rec
+        all_shapes = getattr(self.world, "shapes", ())
+        for e, k in zip(entities.tolist(), shapes.tolist()):
+            if e in self._bodies_static:
+                continue
+            self._bodies_static.add(e)
+            if not 0 <= k < len(all_shapes):
+                continue
+            offsets, radius = L.shape_offsets(all_shapes[k])
+            if offsets is not None:
+                rec.log(f"{L.BODIES}/{e}/{L.BODY_PARTICLES}",
+                        rr.Points3D(offsets, radii=np.float32(radius or self._radius),
+                                    colors=L.body_color(e)), static=True)
+            if k not in self._shapes_static:
+                self._shapes_static.add(k)
+                mesh = L.shape_mesh(all_shapes[k])
+                if mesh is not None:
+                    rec.log(f"{L.SHAPES}/{k}/mesh",
+                            rr.Mesh3D(vertex_positions=mesh[0], triangle_indices=mesh[1],
+                                      albedo_factor=[0.8, 0.8, 0.85, 0.6]), static=True)
+
+    # --- per frame -----------------------------------------------------------------------
+    def __call__(self, world, report):
+        """world.loop observer: log this frame if its number is a multiple of `every`."""
+        if self._closed or world.frame % self.every:
+            return
+        t0 = time.perf_counter()
+        self._log_frame(report)
+        self.record_s += time.perf_counter() - t0
+
+    def _log_frame(self, report):
+        rr, rec, w = self.rr, self.rec, self.world
+        rec.set_time("frame", sequence=int(w.frame))
+        rec.set_time("sim_time", duration=float(w.time_s))
+        self._log_fluid()
+        if "body" in w.tables and len(w.tables["body"]):
+            self._log_bodies()
+        self._log_timings()
+        self._log_stats(report)
+        log = w.scheduler.log
+        for line in log[self._log_count:]:
+            level = "WARN" if "switch" in line else "INFO"
+            rec.log(L.SCHEDULER_LOG, rr.TextLog(line, level=level))
+        self._log_count = len(log)
+        self.frames_recorded += 1
+
+    def _log_fluid(self):
+        rr, w = self.rr, self.world
+        f = w.fluid
+        if len(f) == 0:
+            return
+        x = f.host("x")
+        colors = None
+        if self.color_by == "density":
+            colors = L.colormap(f.host("rho"), *self.density_range)
+        elif self.color_by == "speed":
+            v = f.host("v")
+            colors = L.colormap(np.sqrt(np.einsum("ij,ij->i", v, v)), *self.speed_range)
+        self.rec.log(L.FLUID, rr.Points3D(x, radii=self._radius, colors=colors))
+        lo, hi = x.min(axis=0), x.max(axis=0)
+        self.rec.log(L.FLUID_AABB, rr.Boxes3D(mins=[lo], sizes=[hi - lo],
+                                              colors=[[60, 160, 255]]))
+
+    def _log_bodies(self):
+        rr, rec, b = self.rr, self.rec, self.world.tables["body"]
+        cols = b.columns
+        n = len(b)
+        entities = (b.host("entity") if "entity" in cols else np.arange(n)).astype(np.int64)
+        order = np.argsort(entities, kind="stable")
+        entities = entities[order]
+        shapes = b.host("shape")[order] if "shape" in cols else np.full(n, -1)
+        self._log_body_statics(entities, shapes)
+        x = np.asarray(b.host("x")[order], np.float32)
+        q = np.asarray(b.host("q")[order], np.float32)[:, [1, 2, 3, 0]]  # wxyz -> xyzw
+        if self._poses and not np.array_equal(self._poses[-1][2], entities):
+            self.flush_poses()  # bodies came or went: send what is buffered under the old set
+        self._poses.append((int(self.world.frame), float(self.world.time_s), entities, x, q))
+        if len(self._poses) >= self.pose_batch:
+            self.flush_poses()
+        if "aabb_min" in cols and "aabb_max" in cols:
+            lo, hi = b.host("aabb_min")[order], b.host("aabb_max")[order]
+            flags = (b.host("flags")[order] if "flags" in cols else np.zeros(n, np.int32)) & 3
+            rec.log(L.BODY_AABB, rr.Boxes3D(mins=lo, sizes=hi - lo,
+                                            colors=L.FLAG_COLORS[flags]))
+        for k in sorted(self._shapes_static):
+            path = f"{L.SHAPES}/{k}/mesh"
+            sel = shapes == k
+            if path and sel.any():
+                rec.log(path, rr.InstancePoses3D(translations=x[sel], quaternions=q[sel]))
+
+    def flush_poses(self):
+        """Send the buffered body poses: one column batch per body (see module doc)."""
+        if not self._poses:
+            return
+        rr = self.rr
+        frames = np.array([p[0] for p in self._poses], np.int64)
+        times = np.array([p[1] for p in self._poses], np.float64)
+        entities = self._poses[0][2]
+        xs = np.stack([p[3] for p in self._poses], 1)  # (bodies, frames, 3)
+        qs = np.stack([p[4] for p in self._poses], 1)
+        self._poses = []
+        index = [rr.TimeColumn("frame", sequence=frames),
+                 rr.TimeColumn("sim_time", duration=times)]
+        for i, e in enumerate(entities.tolist()):
+            self.rec.send_columns(f"{L.BODIES}/{e}", indexes=index,
+                                  columns=rr.Transform3D.columns(translation=xs[i],
+                                                                 quaternion=qs[i]))
+
+    def _log_timings(self):
+        rr, rec, s = self.rr, self.rec, self.world.scheduler
+        frames = max(self.world.frame - self._prev_frame, 1)
+        self._prev_frame = self.world.frame
+        for name, t in s.timings.items():
+            cum = t.total_s + (t.first_s or 0.0)
+            prev = self._prev_cum.get(name, 0.0)
+            delta = cum - prev if cum >= prev else cum  # timings were reset in between
+            self._prev_cum[name] = cum
+            rec.log(f"{L.TIMING}/{name}", rr.Scalars(1e3 * delta / frames))
+            rec.log(f"{L.DEVICES}/{name}", rr.Scalars(L.DEVICE_CODE.get(t.device, -1.0)))
+
+    def _log_stats(self, report):
+        from .stats import world_stats
+        rr, rec = self.rr, self.rec
+        for key, value in world_stats(self.world).items():
+            if key in ("frame", "time_s", "substeps_total") or isinstance(value, bool):
+                continue
+            if isinstance(value, (int, float, np.integer, np.floating)):
+                rec.log(f"{L.STATS}/{key}", rr.Scalars(float(value)))
+
+    # --- end -----------------------------------------------------------------------------
+    def close(self):
+        """Send buffered poses, flush and close the sinks (the .rrd is complete after this)."""
+        if self._closed:
+            return
+        self._closed = True
+        atexit.unregister(self.close)
+        if self in self.world.loop.observers:
+            self.world.loop.observers.remove(self)
+        t0 = time.perf_counter()
+        try:
+            self.flush_poses()
+            self.rec.flush()
+            self.rec.disconnect()
+        except (RuntimeError, OSError) as exc:
+            raise RecordingError(f"could not finish the recording {self.path!r}: {exc}") from exc
+        self.record_s += time.perf_counter() - t0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+class RecordHook:
+    """`hetflow run` extension (engine/commands.py RUN_HOOKS): --record/--spawn/--connect."""
+
+    def add_arguments(self, parser):
+        g = parser.add_argument_group("recording (Rerun)")
+        g.add_argument("--record", metavar="OUT.rrd", default=None,
+                       help="save every recorded frame to an .rrd file")
+        g.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream to it")
+        g.add_argument("--connect", nargs="?", const="", default=None, metavar="ADDR",
+                       help="stream to a running viewer (host:port or URL; default local)")
+        g.add_argument("--record-every", type=int, default=1, metavar="N",
+                       help="record every N-th frame (default 1: every frame)")
+        g.add_argument("--color-by", choices=L.COLOR_BY, default="density",
+                       help="fluid point colour (default density)")
+
+    def attach(self, world, args):
+        wanted = args.record is not None or args.spawn or args.connect is not None
+        if not wanted:
+            if args.record_every != 1:
+                raise ParameterError("--record-every needs --record, --spawn or --connect")
+            return None
+        return Recorder(world, path=args.record, spawn=args.spawn, connect=args.connect,
+                        every=args.record_every, color_by=args.color_by).close
+
+
+RECORD_HOOK = RecordHook()
