@@ -68,7 +68,10 @@ class Recorder:
         self._prev_frame = world.frame
         self._poses = []             # buffered (frame, sim_time_s, entities, x, q_xyzw)
         self._bodies_static = set()  # body entities whose static particles are logged
-        self._shapes_static = set()
+        self._shapes_static = set()  # shapes whose mesh (if any) was looked at
+        self._shapes_meshed = set()  # shapes with a static mesh to instance
+        self._static_count = 0       # static_particle rows already logged
+        self._scheduler = None       # the scheduler whose log lines are being sent
         self._closed = False
         t0 = time.perf_counter()
         self._log_static()
@@ -104,6 +107,9 @@ class Recorder:
         stats = [rrb.TimeSeriesView(origin=f"{L.STATS}/{k}", name=k) for k in
                  ("density_error_max", "density_error_mean", "kinetic_energy_J",
                   "max_speed_m_s", "substeps", "dt_s")]
+        stats.append(rrb.TimeSeriesView(origin=L.STATS, name="bodies (broad phase)", contents=[
+            f"{L.STATS}/{k}" for k in ("bodies", "culled_bodies", "broad_phase_bodies",
+                                       "narrow_phase_bodies", "broad_phase_pairs")]))
         return rrb.Blueprint(
             rrb.Horizontal(
                 rrb.Spatial3DView(origin=L.WORLD, name="world"),
@@ -124,8 +130,6 @@ class Recorder:
         lo, hi = np.asarray(c.min_m, np.float32), np.asarray(c.max_m, np.float32)
         rec.log(L.CONTAINER, rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[[200, 200, 200]]),
                 static=True)
-        for name, t in w.scheduler.timings.items():
-            rec.log(f"{L.TIMING}/{name}", rr.SeriesLines(names=name), static=True)
         self._radius = np.float32(0.5 * w.params.fluid.particle_spacing_m)
 
     def _log_body_statics(self, entities, shapes):
@@ -147,6 +151,7 @@ class Recorder:
                 self._shapes_static.add(k)
                 mesh = L.shape_mesh(all_shapes[k])
                 if mesh is not None:
+                    self._shapes_meshed.add(k)
                     rec.log(f"{L.SHAPES}/{k}/mesh",
                             rr.Mesh3D(vertex_positions=mesh[0], triangle_indices=mesh[1],
                                       albedo_factor=[0.8, 0.8, 0.85, 0.6]), static=True)
@@ -169,12 +174,27 @@ class Recorder:
             self._log_bodies()
         self._log_timings()
         self._log_stats(report)
+        if "static_particle" in w.tables and len(w.tables["static_particle"]) != \
+                self._static_count:
+            self._log_static_particles()
+        if w.scheduler is not self._scheduler:  # a new pipeline (first body): a new log
+            self._scheduler, self._log_count = w.scheduler, 0
         log = w.scheduler.log
         for line in log[self._log_count:]:
             level = "WARN" if "switch" in line else "INFO"
             rec.log(L.SCHEDULER_LOG, rr.TextLog(line, level=level))
         self._log_count = len(log)
         self.frames_recorded += 1
+
+    def _log_static_particles(self):
+        """Static bodies (floor, walls): their particles never move, logged once as static
+        (again only if static bodies are added later)."""
+        st = self.world.tables["static_particle"]
+        self._static_count = len(st)
+        if not len(st):
+            return
+        self.rec.log(L.STATIC, self.rr.Points3D(st.host("x"), radii=st.host("radius_m"),
+                                                colors=[[120, 110, 100]]), static=True)
 
     def _log_fluid(self):
         rr, w = self.rr, self.world
@@ -214,11 +234,11 @@ class Recorder:
             flags = (b.host("flags")[order] if "flags" in cols else np.zeros(n, np.int32)) & 3
             rec.log(L.BODY_AABB, rr.Boxes3D(mins=lo, sizes=hi - lo,
                                             colors=L.FLAG_COLORS[flags]))
-        for k in sorted(self._shapes_static):
-            path = f"{L.SHAPES}/{k}/mesh"
+        for k in sorted(self._shapes_meshed):
             sel = shapes == k
-            if path and sel.any():
-                rec.log(path, rr.InstancePoses3D(translations=x[sel], quaternions=q[sel]))
+            if sel.any():
+                rec.log(f"{L.SHAPES}/{k}/mesh",
+                        rr.InstancePoses3D(translations=x[sel], quaternions=q[sel]))
 
     def flush_poses(self):
         """Send the buffered body poses: one column batch per body (see module doc)."""

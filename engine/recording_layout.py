@@ -16,6 +16,7 @@ CONTAINER = "world/container"         # static Boxes3D: the tank walls
 FLUID = "world/fluid"                 # Points3D per recorded frame
 BODIES = "world/bodies"               # world/bodies/<entity>: Transform3D per recorded frame
 BODY_PARTICLES = "particles"          # world/bodies/<entity>/particles: static body-space points
+STATIC = "world/static"               # static Points3D: static bodies' particles (floor, walls)
 SHAPES = "world/shapes"               # world/shapes/<k>/mesh: static Mesh3D + InstancePoses3D
 BODY_AABB = "world/broadphase/bodies"  # Boxes3D per recorded frame, coloured by flag
 FLUID_AABB = "world/broadphase/fluid"  # Boxes3D per recorded frame: the fluid's AABB

@@ -265,9 +265,32 @@ def test_body_transforms_move_with_bodies(tmp_path):
     assert len(set(colors[-1])) == 3  # three different flags, three colours
 
 
-def test_real_body_scene(tmp_path):
-    """Once a rigid-body scene exists (engine/scenes/rigid.py), record it for real."""
-    names = [n for n in scenes.names() if n.upper().startswith("S1") or "rigid" in n]
-    if not names:
-        pytest.skip("no rigid-body scene registered yet")
-    pytest.skip("real rigid scene not wired into this test yet")
+@pytest.mark.slow  # compiles the rigid pipeline (~20-50 s alone; shared with the rigid tests)
+def test_real_bodies_fall_in_the_recording(tmp_path):
+    """Real rigid bodies (world.add_body, rigid pipeline): teapots dropped into the tank
+    fall under gravity, and their recorded transforms follow world.body_state."""
+    from hetflow.rigid import teapot_shape
+    world = tiny_world()
+    shape = teapot_shape(0.01)
+    bodies = [world.add_body(shape, (0.15 + 0.2 * i, 0.35, 0.02)) for i in range(2)]
+    out = tmp_path / "teapots.rrd"
+    frames = 3
+    with scenes_recorder(world, out) as rec:
+        for _ in range(frames):
+            world.step()
+    assert rec.frames_recorded == frames + 1
+    data = read_rrd(out)
+    for e in bodies:
+        path = f"/world/bodies/{e}"
+        assert frames_of(data[path]["temporal"]) == list(range(frames + 1))
+        tr = np.array([t[0] for t in column(data[path]["temporal"], "Transform3D:translation")])
+        assert (np.diff(tr[:, 1]) < 0).all(), tr  # falling: y decreases every frame
+        x, q, _, _ = world.body_state(e)
+        np.testing.assert_allclose(tr[-1], x, atol=1e-6)
+        quat = column(data[path]["temporal"], "Transform3D:quaternion")[-1][0]
+        np.testing.assert_allclose(quat, [q[1], q[2], q[3], q[0]], atol=1e-6)  # xyzw
+        pts = column(data[f"{path}/particles"]["static"], "Points3D:positions")
+        assert len(pts[0]) == shape.count
+    boxes = column(data["/world/broadphase/bodies"]["temporal"], "Boxes3D:half_sizes")
+    assert [len(b) for b in boxes] == [2] * (frames + 1)
+    assert frames_of(data["/timing/broad_phase"]["temporal"]) == list(range(frames + 1))
