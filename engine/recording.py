@@ -11,12 +11,12 @@ Sinks: `path=` (an .rrd file), `spawn=True` (start a viewer), `connect=ADDR` (a 
 rerun-sdk is imported only when a Recorder is made: `import hetflow`, `import
 hetflow.recording` and stepping a world never import it (GPU servers may lack it).
 
-Body poses: each body is an entity `world/bodies/<entity>` whose Transform3D places its static
-body-space particles. Logging one small Transform3D per body per frame costs ~40-70 us each
-in the SDK, so poses are buffered and sent per body as columns every `pose_batch` recorded
-frames (and at close): in a live viewer bodies' particles trail by up to that many frames. The
-shape meshes (`world/shapes/<k>/mesh`, when shapes carry one) are instanced with one
-InstancePoses3D per shape and frame, so they are live.
+Cost: the SDK spends ~40-140 us per log call whatever its size, so small per-entity data
+(each body's Transform3D at `world/bodies/<entity>`, every scalar of `timing/`, `devices/`,
+`stats/`) is buffered and sent as one column batch per entity every `batch` recorded frames
+(and at close); in a live viewer those trail by up to `batch` frames (batch=1: no lag). The
+big per-frame data (fluid points, AABB boxes, instanced shape meshes, scheduler text) is
+logged at once, one call each.
 """
 import atexit
 import time
@@ -31,14 +31,14 @@ class Recorder:
     """Logs `world` to Rerun after every `every`-th frame (and its state at attach time)."""
 
     def __init__(self, world, path=None, *, spawn=False, connect=None, every=1,
-                 color_by="density", pose_batch=32, density_range=None, speed_range_m_s=None,
+                 color_by="density", batch=16, density_range=None, speed_range_m_s=None,
                  application_id="hetflow", recording_name=None, blueprint=True):
         L.check_options(every, color_by)
         if path is None and not spawn and connect is None:
             raise ParameterError("Recorder needs a sink: path='out.rrd', spawn=True or "
                                  "connect='host:port' ('' for the local viewer)")
-        if not isinstance(pose_batch, int) or pose_batch < 1:
-            raise ParameterError(f"pose_batch must be an integer >= 1, got {pose_batch!r}")
+        if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
+            raise ParameterError(f"batch must be an integer >= 1 (frames), got {batch!r}")
         if path is not None:
             L.check_writable(path)
         try:
@@ -48,7 +48,7 @@ class Recorder:
                                  "(pip install rerun-sdk)") from exc
         self.rr, self.world = rr, world
         self.path, self.every, self.color_by = path, every, color_by
-        self.pose_batch = pose_batch
+        self.batch = batch
         self.frames_recorded = 0
         self.record_s = 0.0  # wall time spent in this recorder (logging), for the benchmark
         p = world.params.fluid
@@ -66,7 +66,8 @@ class Recorder:
         self._log_count = 0          # scheduler log lines already sent
         self._prev_cum = {}          # system -> cumulative seconds at the last recorded frame
         self._prev_frame = world.frame
-        self._poses = []             # buffered (frame, sim_time_s, entities, x, q_xyzw)
+        self._columns = {}           # path -> (kind, frames, sim times, values): see flush
+        self._buffered = 0           # recorded frames since the last flush
         self._bodies_static = set()  # body entities whose static particles are logged
         self._shapes_static = set()  # shapes whose mesh (if any) was looked at
         self._shapes_meshed = set()  # shapes with a static mesh to instance
@@ -167,8 +168,9 @@ class Recorder:
 
     def _log_frame(self, report):
         rr, rec, w = self.rr, self.rec, self.world
-        rec.set_time("frame", sequence=int(w.frame))
-        rec.set_time("sim_time", duration=float(w.time_s))
+        self._frame, self._time_s = int(w.frame), float(w.time_s)
+        rec.set_time("frame", sequence=self._frame)
+        rec.set_time("sim_time", duration=self._time_s)
         self._log_fluid()
         if "body" in w.tables and len(w.tables["body"]):
             self._log_bodies()
@@ -185,6 +187,9 @@ class Recorder:
             rec.log(L.SCHEDULER_LOG, rr.TextLog(line, level=level))
         self._log_count = len(log)
         self.frames_recorded += 1
+        self._buffered += 1
+        if self._buffered >= self.batch:
+            self.flush()
 
     def _log_static_particles(self):
         """Static bodies (floor, walls): their particles never move, logged once as static
@@ -224,11 +229,8 @@ class Recorder:
         self._log_body_statics(entities, shapes)
         x = np.asarray(b.host("x")[order], np.float32)
         q = np.asarray(b.host("q")[order], np.float32)[:, [1, 2, 3, 0]]  # wxyz -> xyzw
-        if self._poses and not np.array_equal(self._poses[-1][2], entities):
-            self.flush_poses()  # bodies came or went: send what is buffered under the old set
-        self._poses.append((int(self.world.frame), float(self.world.time_s), entities, x, q))
-        if len(self._poses) >= self.pose_batch:
-            self.flush_poses()
+        for i, e in enumerate(entities.tolist()):
+            self._buffer(f"{L.BODIES}/{e}", "pose", (x[i], q[i]))
         if "aabb_min" in cols and "aabb_max" in cols:
             lo, hi = b.host("aabb_min")[order], b.host("aabb_max")[order]
             flags = (b.host("flags")[order] if "flags" in cols else np.zeros(n, np.int32)) & 3
@@ -240,23 +242,27 @@ class Recorder:
                 rec.log(f"{L.SHAPES}/{k}/mesh",
                         rr.InstancePoses3D(translations=x[sel], quaternions=q[sel]))
 
-    def flush_poses(self):
-        """Send the buffered body poses: one column batch per body (see module doc)."""
-        if not self._poses:
-            return
-        rr = self.rr
-        frames = np.array([p[0] for p in self._poses], np.int64)
-        times = np.array([p[1] for p in self._poses], np.float64)
-        entities = self._poses[0][2]
-        xs = np.stack([p[3] for p in self._poses], 1)  # (bodies, frames, 3)
-        qs = np.stack([p[4] for p in self._poses], 1)
-        self._poses = []
-        index = [rr.TimeColumn("frame", sequence=frames),
-                 rr.TimeColumn("sim_time", duration=times)]
-        for i, e in enumerate(entities.tolist()):
-            self.rec.send_columns(f"{L.BODIES}/{e}", indexes=index,
-                                  columns=rr.Transform3D.columns(translation=xs[i],
-                                                                 quaternion=qs[i]))
+    def _buffer(self, path, kind, value):
+        entry = self._columns.get(path)
+        if entry is None:
+            entry = self._columns[path] = (kind, [], [], [])
+        entry[1].append(self._frame)
+        entry[2].append(self._time_s)
+        entry[3].append(value)
+
+    def flush(self):
+        """Send the buffered columns: per entity, one batch of all its buffered frames."""
+        rr, columns = self.rr, self._columns
+        self._columns, self._buffered = {}, 0
+        for path, (kind, frames, times, values) in columns.items():
+            index = [rr.TimeColumn("frame", sequence=np.asarray(frames, np.int64)),
+                     rr.TimeColumn("sim_time", duration=np.asarray(times, np.float64))]
+            if kind == "pose":
+                cols = rr.Transform3D.columns(translation=np.stack([v[0] for v in values]),
+                                              quaternion=np.stack([v[1] for v in values]))
+            else:
+                cols = rr.Scalars.columns(scalars=np.asarray(values, np.float64))
+            self.rec.send_columns(path, indexes=index, columns=cols)
 
     def _log_timings(self):
         rr, rec, s = self.rr, self.rec, self.world.scheduler
@@ -267,8 +273,8 @@ class Recorder:
             prev = self._prev_cum.get(name, 0.0)
             delta = cum - prev if cum >= prev else cum  # timings were reset in between
             self._prev_cum[name] = cum
-            rec.log(f"{L.TIMING}/{name}", rr.Scalars(1e3 * delta / frames))
-            rec.log(f"{L.DEVICES}/{name}", rr.Scalars(L.DEVICE_CODE.get(t.device, -1.0)))
+            self._buffer(f"{L.TIMING}/{name}", "scalar", 1e3 * delta / frames)
+            self._buffer(f"{L.DEVICES}/{name}", "scalar", L.DEVICE_CODE.get(t.device, -1.0))
 
     def _log_stats(self, report):
         from .stats import world_stats
@@ -277,7 +283,7 @@ class Recorder:
             if key in ("frame", "time_s", "substeps_total") or isinstance(value, bool):
                 continue
             if isinstance(value, (int, float, np.integer, np.floating)):
-                rec.log(f"{L.STATS}/{key}", rr.Scalars(float(value)))
+                self._buffer(f"{L.STATS}/{key}", "scalar", float(value))
 
     # --- end -----------------------------------------------------------------------------
     def close(self):
@@ -290,7 +296,7 @@ class Recorder:
             self.world.loop.observers.remove(self)
         t0 = time.perf_counter()
         try:
-            self.flush_poses()
+            self.flush()
             self.rec.flush()
             self.rec.disconnect()
         except (RuntimeError, OSError) as exc:

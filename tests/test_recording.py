@@ -237,7 +237,7 @@ def test_body_transforms_move_with_bodies(tmp_path):
     world = fake_body_world(3)
     out = tmp_path / "bodies.rrd"
     frames = 5
-    with scenes_recorder(world, out, pose_batch=2) as rec:  # batches of 2: flushes mid-run too
+    with scenes_recorder(world, out, batch=2) as rec:  # batches of 2: flushes mid-run too
         for _ in range(frames):
             world.step()
     assert rec.frames_recorded == frames + 1

@@ -1,0 +1,119 @@
+"""`hetflow bench record`: what recording to Rerun adds to the step time.
+
+Two worlds of the same scene are built and stepped in lockstep, frame by frame: one bare, one
+with a Recorder (every N-th frame to an .rrd file). The physics is deterministic, so both do
+the same substeps; interleaving the frames spreads machine noise over both. Reported:
+
+    ratio          wall time of the recorded world / the bare world (1.20 = +20 %)
+    recorder_ratio (bare step time + the recorder's own logging time) / bare step time
+                   (less noisy: the recorder times itself)
+
+The first frames (kernel compilation) are stepped before timing and not counted. Default
+scene: the paper's S1 (4096 fluid particles + 200 teapots) when registered, else
+fluid-block with 4096 particles.
+"""
+import json
+import os
+import platform
+import tempfile
+import time
+
+
+def add_bench_cli(bench_sub):
+    p = bench_sub.add_parser("record", help="Rerun recording overhead (step time ratio)")
+    p.add_argument("--scene", default=None, help="scene name (default: S1, else fluid-block)")
+    p.add_argument("--option", "-o", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene option (repeatable); fluid-block defaults to particles=4096")
+    p.add_argument("--frames", type=int, default=20, help="timed frames (default 20)")
+    p.add_argument("--warmup", type=int, default=2, help="untimed frames first (compile)")
+    p.add_argument("--every", type=int, default=1, help="record every N-th frame (default 1)")
+    p.add_argument("--color-by", default="density", help="density, speed or none")
+    p.add_argument("--backend", default=None, help="cpu or cuda (default cpu)")
+    p.add_argument("--out", default=None, help="keep the .rrd here (default: a temp file)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def default_scene():
+    from hetflow import scenes
+    names = scenes.names()
+    for name in ("S1", "s1", "paper-s1"):
+        if name in names:
+            return name, {}
+    return "fluid-block", {"particles": 4096}
+
+
+def bench(scene=None, options=None, frames=20, warmup=2, every=1, color_by="density",
+          backend=None, out=None):
+    from hetflow import scenes
+    from hetflow.errors import ParameterError
+    from hetflow.recording import Recorder
+    if frames < 1 or warmup < 1:
+        raise ParameterError("--frames and --warmup must be >= 1 (the first frame compiles)")
+    if scene is None:
+        scene, defaults = default_scene()
+        options = {**defaults, **(options or {})}
+    options = options or {}
+    bare = scenes.make(scene, backend=backend, **options)
+    recorded = scenes.make(scene, backend=backend, **options)
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="hetflow-bench-record-")
+        out = os.path.join(tmp.name, "bench.rrd")
+    rec = Recorder(recorded, path=out, every=every, color_by=color_by)
+    try:
+        for _ in range(warmup):
+            bare.step()
+            recorded.step()
+        rec.record_s = 0.0
+        bare_s = rec_s = 0.0
+        substeps = 0
+        for _ in range(frames):
+            t0 = time.perf_counter()
+            report = bare.step()
+            t1 = time.perf_counter()
+            recorded.step()
+            t2 = time.perf_counter()
+            bare_s += t1 - t0
+            rec_s += t2 - t1
+            substeps += report.substeps
+        logging_s = rec.record_s
+        t3 = time.perf_counter()
+        rec.close()
+        close_s = time.perf_counter() - t3
+        size = os.path.getsize(out)
+    finally:
+        rec.close()
+        if tmp is not None:
+            tmp.cleanup()
+    bodies = len(bare.tables["body"]) if "body" in bare.tables else 0
+    return {"bench": "record", "scene": scene, "options": options,
+            "fluid_particles": len(bare.fluid), "bodies": bodies, "frames": frames,
+            "every": every, "color_by": color_by, "substeps_per_frame": substeps / frames,
+            "ms_per_frame_bare": 1e3 * bare_s / frames,
+            "ms_per_frame_recorded": 1e3 * rec_s / frames,
+            "ms_per_frame_recorder": 1e3 * logging_s / frames,
+            "ratio": rec_s / bare_s, "recorder_ratio": (bare_s + logging_s) / bare_s,
+            "close_s": close_s, "rrd_bytes_per_frame": size / (frames + warmup + 1),
+            "devices": sorted(set(bare.scheduler.device_of.values())),
+            "machine": platform.node(), "processor": platform.processor() or platform.machine(),
+            "cpu_cores": os.cpu_count()}
+
+
+def run(args):
+    from hetflow.commands import parse_options
+    r = bench(args.scene, parse_options(args.option), args.frames, args.warmup, args.every,
+              args.color_by, args.backend, args.out)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print(f"scene {r['scene']} {r['options']}: {r['fluid_particles']} fluid particles, "
+          f"{r['bodies']} bodies, {r['substeps_per_frame']:.1f} substeps/frame, "
+          f"{r['frames']} frames, recording every {r['every']}")
+    print(f"bare     {r['ms_per_frame_bare']:9.2f} ms/frame")
+    print(f"recorded {r['ms_per_frame_recorded']:9.2f} ms/frame  ratio {r['ratio']:.3f}")
+    print(f"recorder {r['ms_per_frame_recorder']:9.2f} ms/frame  "
+          f"(bare + recorder) / bare {r['recorder_ratio']:.3f}")
+    print(f"rrd {r['rrd_bytes_per_frame'] / 1024:.0f} KiB/frame; close {r['close_s']:.2f} s; "
+          f"{r['cpu_cores']} cores, {r['processor']}")
+    return 0
