@@ -95,6 +95,7 @@ class Recorder:
             if connect is not None:
                 url = L.grpc_url(connect)
                 if not spawn or url != L.grpc_url(""):
+                    L.check_listening(url)
                     sinks.append(rr.GrpcSink(url))
             self.rec.set_sinks(*sinks, default_blueprint=self.blueprint() if blueprint else None)
         except (RuntimeError, OSError, ValueError) as exc:

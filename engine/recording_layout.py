@@ -69,6 +69,20 @@ def grpc_url(addr):
     return f"rerun+http://{addr}/proxy"
 
 
+def check_listening(url, timeout_s=2.0):
+    """Raise RecordingError now if nothing accepts TCP connections at the viewer's address."""
+    import socket
+    from urllib.parse import urlparse
+    u = urlparse(url)
+    host, port = u.hostname or "127.0.0.1", u.port or 9876
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise RecordingError(f"no Rerun viewer is listening at {url} ({exc}); start one with "
+                             "`rerun` (or use --spawn), or check the address") from exc
+
+
 def check_writable(path):
     """Raise RecordingError now if an .rrd cannot be created at `path` (not after the run)."""
     p = Path(path)

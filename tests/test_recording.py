@@ -153,6 +153,18 @@ def test_unwritable_path_fails_at_start(tmp_path):
             check_writable(locked / "x.rrd")
 
 
+def test_connect_without_viewer_fails_at_start():
+    import socket
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    world = tiny_world()
+    with pytest.raises(RecordingError, match="no Rerun viewer is listening"):
+        from hetflow.recording import Recorder
+        Recorder(world, connect=f"127.0.0.1:{port}")
+    assert not world.loop.observers
+
+
 def test_cli_record_fails_before_running(tmp_path, capsys):
     from hetflow.cli import main
     rc = main(["run", "dam-break", "-o", "resolution=4", "-o", "depth_cells=2", "--frames", "2",
