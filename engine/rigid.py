@@ -201,7 +201,7 @@ class DemParams:
     rigid_static: ContactParams = ContactParams(1.0e4, 2.0, 0.5, 2.0)
     fluid_rigid: ContactParams = ContactParams(400.0, 0.05)
     fluid_static: ContactParams = ContactParams(400.0, 0.05)
-    steps_per_contact: float = 10.0
+    steps_per_contact: float = 20.0  # >= 10; at 10, e is ~3% high for zeta = 0.2
 
     def __post_init__(self):
         for name in ("rigid_rigid", "rigid_static", "fluid_rigid", "fluid_static"):

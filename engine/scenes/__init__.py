@@ -25,3 +25,4 @@ def names():
 
 def _load_all():
     from . import fluid  # noqa: F401  (registers dam-break, column, fluid-block)
+    from . import rigid  # noqa: F401  (box-drop, box-stack, floating-box, paper-s1..s4)

@@ -1,0 +1,195 @@
+"""Rigid-body scenes: a box dropped on a floor, a stack of three boxes, a floating box, and
+the paper's benchmark scenes S1-S4 (Tables 1-3: 4096/8192 fluid particles, 200/400
+teapots of 76 particles)."""
+import math
+
+import numpy as np
+
+from ..errors import SceneError
+from ..params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+from ..rigid import ContactParams, DemParams, box_shape, teapot_shape
+from ..world import World
+from . import scene
+from .fluid import _wall_params, lattice_block
+
+BOX_RADIUS_M = 0.01     # particle radius of the demo boxes (pitch 2 cm)
+BOX_COUNTS = (4, 4, 4)  # 8 cm boxes of 64 particles
+
+
+def plate(lo_m, hi_m, pitch_m, y_m):
+    """Particle centres of a horizontal plate at height y_m covering [lo, hi] in x and z."""
+    xs = np.arange(lo_m[0], hi_m[0] + 0.5 * pitch_m, pitch_m)
+    zs = np.arange(lo_m[1], hi_m[1] + 0.5 * pitch_m, pitch_m)
+    gx, gz = np.meshgrid(xs, zs, indexing="ij")
+    return np.stack([gx.ravel(), np.full(gx.size, y_m), gz.ravel()], 1)
+
+
+def tank(lo_m, hi_m, pitch_m):
+    """An open-top box of particles (floor and four walls): a container 'mesh'."""
+    lo, hi = np.asarray(lo_m, float), np.asarray(hi_m, float)
+    pts = [plate((lo[0], lo[2]), (hi[0], hi[2]), pitch_m, lo[1])]
+    ys = np.arange(lo[1] + pitch_m, hi[1] + 0.5 * pitch_m, pitch_m)
+    for axis, other in ((0, 2), (2, 0)):
+        for side in (lo[axis], hi[axis]):
+            os_ = np.arange(lo[other], hi[other] + 0.5 * pitch_m, pitch_m)
+            g1, g2 = np.meshgrid(os_, ys, indexing="ij")
+            p = np.empty((g1.size, 3))
+            p[:, axis], p[:, other], p[:, 1] = side, g1.ravel(), g2.ravel()
+            pts.append(p)
+    return np.unique(np.round(np.vstack(pts), 9), axis=0)
+
+
+def box_dem(radius_m=BOX_RADIUS_M, counts=BOX_COUNTS, density_kg_m3=1000.0, stiffness_n_m=1e4,
+            zeta=0.5, friction=0.5):
+    """Contact laws for the demo boxes: a per-particle damping ratio zeta."""
+    m_p = density_kg_m3 * (2 * radius_m) ** 3
+    eta = 2 * zeta * math.sqrt(stiffness_n_m * m_p)
+    solid = ContactParams(stiffness_n_m, eta, friction, eta)
+    return DemParams(rigid_rigid=solid, rigid_static=solid)
+
+
+def _rigid_world(container, dem, backend, fluid=None, **solver):
+    params = WorldParams(fluid or FluidMaterial(), container, SolverParams(**solver))
+    return World(params, backend=backend, dem=dem)
+
+
+@scene("box-drop")
+def box_drop(height_m=0.2, backend=None, zeta=0.5, **solver):
+    """One 64-particle box dropped from height_m onto a static floor plate."""
+    r = BOX_RADIUS_M
+    world = _rigid_world(BoxContainer((0, -0.1, 0), (0.5, 0.5, 0.5)), box_dem(zeta=zeta),
+                         backend, **solver)
+    world.add_static(plate((0.1, 0.1), (0.4, 0.4), 2 * r, 0.0), r)
+    world.add_body(box_shape(BOX_COUNTS, r), (0.25, height_m, 0.25))
+    world.scene_info = {"name": "box-drop", "floor_top_m": r, "half_height_m": 4 * r}
+    return world
+
+
+@scene("box-stack")
+def box_stack(backend=None, zeta=0.5, gap_m=0.002, **solver):
+    """Three boxes stacked face to face on a floor plate, released at rest."""
+    r = BOX_RADIUS_M
+    world = _rigid_world(BoxContainer((0, -0.1, 0), (0.5, 0.6, 0.5)), box_dem(zeta=zeta),
+                         backend, **solver)
+    world.add_static(plate((0.1, 0.1), (0.4, 0.4), 2 * r, 0.0), r)
+    shape = box_shape(BOX_COUNTS, r)
+    side = BOX_COUNTS[1] * 2 * r
+    for k in range(3):  # box particles sit over the floor's pockets: offset by r
+        world.add_body(shape, (0.25 + r, r + 0.5 * side + k * (side + gap_m) + gap_m, 0.25 + r))
+    world.scene_info = {"name": "box-stack", "side_m": side, "floor_top_m": r}
+    return world
+
+
+@scene("floating-box")
+def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cells=10,
+                 backend=None, settle_s=0.3, **solver):
+    """A 64-particle box of density_kg_m3 placed on water in a penalty-walled tank; it floats
+    at the Archimedes draft if lighter than water and sinks otherwise."""
+    s = spacing_m
+    depth = depth_cells * s
+    mat = FluidMaterial.water(s, 2 * depth, viscosity_pa_s=0.1)
+    w = width_cells * s
+    box = BoxContainer((0, 0, 0), (w, 4 * depth, w), **_wall_params(s, mat.sound_speed_m_s))
+    r = s  # body particle radius = fluid spacing: box pitch 2 s
+    m_p = density_kg_m3 * (2 * r) ** 3
+    k_rf = 400.0 * mat.particle_mass_kg / 1e-3  # ~400 N/m for 1 g fluid particles
+    dem = DemParams(fluid_rigid=ContactParams(k_rf, 2 * 0.5 * math.sqrt(k_rf * mat.particle_mass_kg)),
+                    rigid_static=ContactParams(1e4, 2 * 0.5 * math.sqrt(1e4 * m_p)))
+    world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend, dem=dem)
+    world.add_fluid_block(lattice_block((0, 0, 0), (width_cells, depth_cells, width_cells), s))
+    shape = box_shape(BOX_COUNTS, r)
+    half = BOX_COUNTS[1] * r
+    # start with the bottom at the expected draft, so it settles quickly
+    draft = min(density_kg_m3 / mat.rest_density_kg_m3, 1.0) * 2 * half
+    world.add_body(shape, (0.5 * w, depth - draft + half + r, 0.5 * w),
+                   density_kg_m3=density_kg_m3)
+    world.scene_info = {"name": "floating-box", "spacing_m": s, "fluid_depth_m": depth,
+                        "box_height_m": 2 * half, "density_ratio":
+                        density_kg_m3 / mat.rest_density_kg_m3}
+    return world
+
+
+PAPER_SCENES = {"S1": (4096, 200), "S2": (4096, 400), "S3": (8192, 200), "S4": (8192, 400)}
+TEAPOT_RADIUS_M = 0.006
+
+
+def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, into_fluid=0.1,
+                **solver):
+    """Fluid (a block of fluid_particles at spacing_m) in a tank of static particles that
+    holds a small part of the world, and `bodies` 76-particle teapots spread on a jittered
+    lattice around it at 0.1-0.7 m, a fraction `into_fluid` of them above the tank."""
+    if fluid_particles < 8 or bodies < 1:
+        raise SceneError("paper scene needs >= 8 fluid particles and >= 1 body")
+    rng = np.random.default_rng(seed)
+    s = spacing_m
+    n = max(1, round(fluid_particles ** (1 / 3)))
+    while n > 1 and fluid_particles % (n * n):
+        n -= 1  # exact counts: 4096 = 16^3, 8192 = 16 x 32 x 16
+    counts = (n, fluid_particles // (n * n), n)
+    size = np.array(counts) * s
+    mat = FluidMaterial.water(s, size[1])
+    tank_w = 1.5 * size[0]
+    world_w = 2.4
+    c = 0.5 * world_w
+    lo = np.array([c - 0.5 * tank_w, 0.0, c - 0.5 * tank_w])
+    hi = np.array([c + 0.5 * tank_w, 2.0 * size[1], c + 0.5 * tank_w])
+    rs = 0.5 * s  # tank particle radius
+    box = BoxContainer(tuple(lo - 2 * s), tuple(hi + [2 * s, 4 * size[1], 2 * s]),
+                       **_wall_params(s, mat.sound_speed_m_s))
+    shape = teapot_shape(TEAPOT_RADIUS_M)
+    density = 700.0
+    m_p = shape.volume_m3 * density / shape.count
+    m_f = mat.particle_mass_kg
+    dt = 0.4 * mat.smoothing_length_m / mat.sound_speed_m_s  # the fluid's CFL substep
+    k = lambda m: m * (math.pi / (10.5 * dt)) ** 2  # noqa: E731  contact spans >= 10 substeps
+    eta = lambda kk, m, z: 2 * z * math.sqrt(kk * m)  # noqa: E731
+    k_rr, k_rs, k_fr, k_fs = k(0.5 * m_p), k(m_p), k(m_f * m_p / (m_f + m_p)), k(m_f)
+    dem = DemParams(rigid_rigid=ContactParams(k_rr, eta(k_rr, 0.5 * m_p, 0.3), 0.4, eta(k_rr, m_p, 0.3)),
+                    rigid_static=ContactParams(k_rs, eta(k_rs, m_p, 0.3), 0.4, eta(k_rs, m_p, 0.3)),
+                    fluid_rigid=ContactParams(k_fr, eta(k_fr, m_f, 0.2)),
+                    fluid_static=ContactParams(k_fs, eta(k_fs, m_f, 0.2)))
+    world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend, dem=dem)
+    world.add_fluid_block(lattice_block(lo + [0.25 * size[0], rs + 0.5 * s, 0.25 * size[0]],
+                                        counts, s))
+    world.add_static(tank(lo - [rs, 0, rs], hi + [rs, 0, rs], 2 * rs), rs)
+    world.add_static(plate((0.0, 0.0), (world_w, world_w), 2 * TEAPOT_RADIUS_M, -rs - 0.02),
+                     TEAPOT_RADIUS_M)
+    n_in = int(round(into_fluid * bodies))
+    pitch = 0.16
+    sites = []
+    g = np.arange(0.1, world_w - 0.05, pitch)
+    for y in np.arange(0.12, 0.9, pitch):
+        for x in g:
+            for z in g:
+                if not (lo[0] - 0.1 < x < hi[0] + 0.1 and lo[2] - 0.1 < z < hi[2] + 0.1):
+                    sites.append((x, y, z))
+    sites = np.array(sites)
+    if len(sites) < bodies - n_in:
+        raise SceneError(f"paper scene has room for {len(sites)} bodies around the tank")
+    order = np.lexsort((sites[:, 2], sites[:, 0], sites[:, 1]))  # lowest layers first
+    out = sites[order[:bodies - n_in]] + rng.uniform(-0.02, 0.02, (bodies - n_in, 3))
+    top = hi[1] + 0.1
+    quad = 0.5 * max(0.09, 0.5 * tank_w - 2 * shape.bound_m)  # four per layer, apart
+    above = [(c + quad * (1 if i % 2 else -1), top + 0.09 * (i // 4),
+              c + quad * (1 if (i // 2) % 2 else -1)) for i in range(n_in)]
+    for i, p in enumerate(list(out) + above):
+        angle = rng.uniform(0, 2 * math.pi)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        q = np.array([math.cos(angle / 2), *(math.sin(angle / 2) * axis)])
+        world.add_body(shape, p, orientation=q, density_kg_m3=density)
+    world.scene_info = {"name": "paper", "fluid_particles": len(world.fluid), "bodies": bodies,
+                        "teapot_shape": shape.name, "into_fluid": n_in}
+    return world
+
+
+def _register_paper(tag, fluid_particles, bodies):
+    @scene(f"paper-{tag.lower()}")
+    def make(backend=None, **options):
+        return paper_scene(fluid_particles, bodies, backend=backend, **options)
+    make.__doc__ = f"Paper scene {tag}: {fluid_particles} fluid + {bodies} teapots."
+    return make
+
+
+for _tag, (_cf, _rb) in PAPER_SCENES.items():
+    _register_paper(_tag, _cf, _rb)

@@ -1,0 +1,127 @@
+"""DEM contacts (eq. 12-13): the pure pair force, head-on restitution against the
+spring-dashpot formula (validation.md), contact resolution in time, parameter validation."""
+import math
+
+import numpy as np
+import pytest
+
+from hetflow.errors import ParameterError
+from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+from hetflow.rigid import ContactParams, DemParams, make_shape
+from hetflow.systems.dem import K_RR, contact_force, pack_dem
+from hetflow.world import World
+
+RESTITUTION_RTOL = 0.02    # validation.md: measured e within 2% of the formula
+ELASTIC_TOL = 1e-3         # zeta = 0 gives e = 1 within 1e-3
+MIN_STEPS_PER_CONTACT = 10
+
+R_M, RHO, K_N_M, V0 = 0.01, 1000.0, 1.0e4, 0.1
+
+
+def expected_e(zeta):
+    return math.exp(-math.pi * zeta / math.sqrt(1 - zeta * zeta))
+
+
+def two_spheres(zeta, steps_per_contact=DemParams().steps_per_contact):
+    m = RHO * (2 * R_M) ** 3
+    m_eff = 0.5 * m
+    eta = 2 * zeta * math.sqrt(K_N_M * m_eff)
+    c = ContactParams(K_N_M, eta)
+    dem = DemParams(rigid_rigid=c, rigid_static=c, steps_per_contact=steps_per_contact)
+    params = WorldParams(FluidMaterial(smoothing_length_m=0.05, particle_spacing_m=0.025),
+                         BoxContainer((0, 0, 0), (0.2, 0.2, 0.2)),
+                         SolverParams(gravity_m_s2=(0, 0, 0), frame_dt_s=1 / 240))
+    world = World(params, dem=dem)
+    sphere = make_shape([[0.0, 0.0, 0.0]], R_M, "sphere")
+    a = world.add_body(sphere, (0.1 - 1.5 * R_M, 0.1, 0.1), velocity_m_s=(V0, 0, 0))
+    b = world.add_body(sphere, (0.1 + 1.5 * R_M, 0.1, 0.1), velocity_m_s=(-V0, 0, 0))
+    return world, a, b, m_eff, eta
+
+
+def run_collision(world, a, b):
+    """0.1 s: the spheres meet after 0.05 s, touch ~2 ms and separate; returns
+    e = -(vb' - va') / (vb - va)."""
+    for _ in range(24):
+        world.step()
+    gap = world.body_state(b)[0][0] - world.body_state(a)[0][0] - 2 * R_M
+    va, vb = world.body_state(a)[2][0], world.body_state(b)[2][0]
+    assert gap > 0 and vb > va, "the spheres did not collide and separate"
+    return (vb - va) / (2 * V0)
+
+
+@pytest.mark.parametrize("zeta", [0.05, 0.2, 0.4])
+def test_head_on_restitution_matches_spring_dashpot(zeta):
+    world, a, b, m_eff, eta = two_spheres(zeta)
+    e = run_collision(world, a, b)
+    assert e == pytest.approx(expected_e(zeta), rel=RESTITUTION_RTOL)
+
+
+def test_zero_damping_is_elastic():
+    world, a, b, _, _ = two_spheres(0.0)
+    e = run_collision(world, a, b)
+    assert abs(e - 1.0) < ELASTIC_TOL
+
+
+def test_contact_resolved_in_at_least_ten_steps():
+    world, a, b, m_eff, eta = two_spheres(0.2)
+    t_c = math.pi / math.sqrt(K_N_M / m_eff - (eta / (2 * m_eff)) ** 2)
+    dt = world.loop.stable_dt(0.0)
+    assert t_c / dt >= MIN_STEPS_PER_CONTACT
+    # and count them: substeps of the world's own size while the spheres overlap
+    steps = 0
+    for _ in range(2000):
+        world.substep(dt)
+        xa, xb = world.body_state(a)[0], world.body_state(b)[0]
+        if xb[0] - xa[0] < 2 * R_M:
+            steps += 1
+        elif steps:
+            break
+    assert steps >= MIN_STEPS_PER_CONTACT
+
+
+def test_pair_force_is_exactly_antisymmetric():
+    dem = pack_dem(DemParams(rigid_rigid=ContactParams(1e4, 3.0, 0.5, 2.0)), 0.005, 1e-3,
+                   0.01, 0.01)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        d = rng.normal(size=3).astype(np.float32) * np.float32(0.008)
+        dv = rng.normal(size=3).astype(np.float32)
+        f_ab = contact_force(*d, *dv, np.float32(0.02), dem, K_RR)
+        f_ba = contact_force(*(-d), *(-dv), np.float32(0.02), dem, K_RR)
+        assert f_ab == tuple(-c for c in f_ba)
+
+
+def test_pair_force_spring_and_damper_values():
+    dem = pack_dem(DemParams(rigid_rigid=ContactParams(100.0, 2.0)), 0.005, 1e-3, 0.01, 0.01)
+    # overlap 0.002 along +x, b approaching a at 0.5 m/s: f = k*0.002 + eta*0.5 along +x
+    fx, fy, fz = contact_force(np.float32(0.018), np.float32(0), np.float32(0),
+                               np.float32(0.5), np.float32(0), np.float32(0),
+                               np.float32(0.02), dem, K_RR)
+    assert fx == pytest.approx(100.0 * 0.002 + 2.0 * 0.5, rel=1e-5)
+    assert fy == 0 and fz == 0
+    assert contact_force(np.float32(0.021), np.float32(0), np.float32(0), np.float32(1),
+                         np.float32(0), np.float32(0), np.float32(0.02), dem, K_RR) == (0, 0, 0)
+
+
+@pytest.mark.parametrize("bad", [dict(stiffness_n_m=0.0), dict(stiffness_n_m=-1.0),
+                                 dict(stiffness_n_m=float("nan")),
+                                 dict(stiffness_n_m=1.0, damping_n_s_m=-1.0),
+                                 dict(stiffness_n_m=1.0, friction=float("inf"))])
+def test_contact_params_reject_bad_values(bad):
+    with pytest.raises(ParameterError):
+        ContactParams(**bad)
+
+
+def test_dem_params_reject_bad_values():
+    with pytest.raises(ParameterError, match="steps_per_contact"):
+        DemParams(steps_per_contact=0.5)
+    with pytest.raises(ParameterError, match="rigid_rigid"):
+        DemParams(rigid_rigid=1e4)
+    with pytest.raises(ParameterError, match="restitution"):
+        ContactParams.for_restitution(1e4, 1.5, 1e-3)
+
+
+def test_for_restitution_inverts_the_formula():
+    c = ContactParams.for_restitution(1e4, 0.5, 4e-3)
+    zeta = c.damping_n_s_m / (2 * math.sqrt(1e4 * 4e-3))
+    assert expected_e(zeta) == pytest.approx(0.5, rel=1e-12)
