@@ -40,9 +40,12 @@ class FrameLoop:
         """|v|max of the fluid, checking the state the frame starts from: a NaN/inf or an
         over-limit speed put there from outside the systems is reported here, by entity."""
         w = self.world
-        x, v = w.fluid.host("x"), w.fluid.host("v")
-        if len(v) == 0:
+        if len(w.fluid) == 0:
             return 0.0
+        fast = self._device_max_speed()
+        if fast is not None:
+            return fast
+        x, v = w.fluid.host("x"), w.fluid.host("v")
         speed2 = np.einsum("ij,ij->i", v, v)
         vmax = float(np.sqrt(speed2.max()))
         limit = w.params.solver.speed_limit_m_s
@@ -56,6 +59,21 @@ class FrameLoop:
                 f"systems (speed limit {limit} m/s)", system=None, entity=entity, index=row,
                 frame=w.frame)
         return vmax
+
+    def _device_max_speed(self):
+        """|v|max by a reduction on the GPU when the velocities live there (4 bytes move,
+        not the column); None (use the host path) when they are on the host, or when the
+        result is non-finite or over the limit, so the host path names the particle."""
+        w = self.world
+        v_col, x_col = w.fluid["v"], w.fluid["x"]
+        if getattr(w, "cuda", None) is None or "cpu" in v_col.current \
+                or "cuda" not in v_col.current or "cuda" not in x_col.current:
+            return None
+        from hetflow.systems.checks import max_speed_cuda
+        vmax = max_speed_cuda(w, v_col.on("cuda"), x_col.on("cuda"))
+        if math.isfinite(vmax) and vmax <= w.params.solver.speed_limit_m_s:
+            return vmax
+        return None
 
     def stable_dt(self, vmax_m_s):
         """The largest stable substep for the current state (see module doc)."""
@@ -77,6 +95,8 @@ class FrameLoop:
             raise CFLError(f"dt {dt_s:.3e} s exceeds the stability bound {bound:.3e} s "
                            "(CFL dt <= lambda h / (c + |v|max)); use a smaller dt or world.step()")
         self._advance(dt_s)
+        w = self.world
+        w.scheduler.end_frame(w)
 
     def _advance(self, dt_s):
         w = self.world
@@ -97,6 +117,7 @@ class FrameLoop:
         dt = frame_dt / n
         for _ in range(n):
             self._advance(dt)
+        w.scheduler.end_frame(w)  # CUDA: segment timings, device-side NaN/limit flags
         w.frame += 1
         self.last_report = FrameReport(w.frame, n, dt, vmax)
         for observer in self.observers:

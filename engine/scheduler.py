@@ -6,7 +6,16 @@ each substep: it makes the declared reads current on the system's device (column
 when the other side wrote them last), runs the system, marks its writes, keeps per-system
 timings, and checks the written columns for non-finite values so a NaN is reported by the
 system and the entity that produced it, in the frame it happened.
+
+Contiguous systems placed on CUDA form a segment that runs as one unit on the CUDA context's
+stream (`engine/cuda_graph.py`): its columns are made current on the device once, its
+launches are captured into a CUDA graph and replayed, and it is timed with CUDA events (one
+entry "cuda: first..last" in `timings`). Each CUDA system's written float columns are checked
+on the device (`systems/checks.py`); the flags are read back once per frame (`end_frame`).
+`profile_cuda=True` (or HETFLOW_CUDA_PROFILE=1) runs the CUDA systems one by one instead,
+synchronising after each so that each gets its own time (slower: for attributing time).
 """
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -26,6 +35,11 @@ class System:
     cpu: Callable
     cuda: Optional[Callable] = None
     doc: str = ""
+    checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
+
+    @property
+    def checked(self):
+        return self.writes if self.checks is None else self.checks
 
     def impl(self, backend):
         fn = self.cpu if backend == CPU else self.cuda
@@ -69,6 +83,7 @@ class Scheduler:
     systems: list
     placement: object = None
     check_finite: bool = True
+    profile_cuda: bool = None
     timings: dict = field(default_factory=dict)
     log: list = field(default_factory=list)
 
@@ -82,6 +97,26 @@ class Scheduler:
             s.impl(self.device_of[s.name])  # fails now, not mid-frame, if a kernel is missing
             self.timings[s.name] = SystemTiming(self.device_of[s.name])
             self.log.append(f"placed {s.name} on {self.device_of[s.name]}")
+        if self.profile_cuda is None:
+            self.profile_cuda = os.environ.get("HETFLOW_CUDA_PROFILE", "0") == "1"
+        self.segments = []  # [(device, [systems], timing name or None)]
+        for s in self.systems:
+            dev = self.device_of[s.name]
+            if self.segments and self.segments[-1][0] == dev:
+                self.segments[-1][1].append(s)
+            else:
+                self.segments.append((dev, [s], None))
+        for k, (dev, group, _) in enumerate(self.segments):
+            if dev == CUDA:
+                name = f"cuda: {group[0].name}..{group[-1].name}"
+                self.segments[k] = (dev, group, name)
+                self.timings[name] = SystemTiming(CUDA)
+        self._pending_events = []
+        self._event_pool = []
+        self._step_consts = {}
+        self._columns_of = {}
+        self._substep_count = 0
+        self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
 
     def _resolve(self, placement):
         pins = placement if isinstance(placement, dict) else {}
@@ -92,20 +127,128 @@ class Scheduler:
         return {s.name: resolve_backend(pins.get(s.name, default)) for s in self.systems}
 
     def run(self, world, dt_s):
-        for system in self.systems:
-            device = self.device_of[system.name]
-            for name in system.reads:
-                world.column(name).on(device)
+        for device, group, seg_name in self.segments:
+            if device == CPU:
+                for system in group:
+                    self._run_one(world, dt_s, system, CPU)
+            else:
+                self._run_cuda(world, dt_s, group, seg_name)
+
+    def _run_one(self, world, dt_s, system, device):
+        for name in system.reads:
+            world.column(name).on(device)
+        t0 = time.perf_counter()
+        system.impl(device)(world, dt_s)
+        if device == CUDA:
+            world.cuda.synchronize()
+        self.timings[system.name].add(time.perf_counter() - t0)
+        for name in system.writes:
+            world.column(name).written(device)
+        if self.check_finite and device == CPU:
+            check_finite(world, system)
+
+    # --- CUDA segments -------------------------------------------------------------------
+    def cuda_context(self, world):
+        ctx = getattr(world, "cuda", None)
+        if ctx is None:
+            from .cuda_graph import CudaContext
+            ctx = world.cuda = CudaContext()
+            self.log.append(f"CUDA context: graphs {'on' if ctx.use_graphs else 'off'}"
+                            f"{' (simulator)' if ctx.simulator else ''}")
+        return ctx
+
+    def _segment_columns(self, world, group):
+        tables = []
+        for system in group:
+            for name in system.reads + system.writes:
+                t = name.split(".")[0]
+                if t not in tables:
+                    tables.append(t)
+        return [c for t in tables for c in world.tables[t].columns.values()]
+
+    def _run_cuda(self, world, dt_s, group, seg_name):
+        from hetflow.systems.checks import check_columns_cuda, tick_cuda
+        ctx = self.cuda_context(world)
+        consts = (dt_s, world.gravity_m_s2())
+        if consts != self._step_consts.get(id(ctx)):  # dt changes per frame at most
+            from hetflow.systems.integrate import step_constants
+            ctx.begin_substep(step_constants(world, dt_s))
+            self._step_consts[id(ctx)] = consts
+        cols = self._columns_of.get(seg_name)
+        if cols is None or any(c is not world.column(c.name) for c in cols[:1]):
+            cols = self._columns_of[seg_name] = self._segment_columns(world, group)
+        for col in cols:
+            if CUDA not in col.current:
+                col.on(CUDA)
+        limit = world.params.solver.speed_limit_m_s
+        if self.profile_cuda:
+            tick_cuda(ctx)
+            for system in group:
+                self._run_one(world, dt_s, system, CUDA)
+                if self.check_finite:
+                    check_columns_cuda(ctx, world, system.checked, limit, system.name)
+            return
+
+        def launch_all():
+            tick_cuda(ctx)
+            for system in group:
+                system.impl(CUDA)(world, dt_s)
+                if self.check_finite:
+                    check_columns_cuda(ctx, world, system.checked, limit, system.name)
+
+        key = tuple([id(c.device) for c in cols] + [id(c.spare) for c in cols]
+                    + [len(c) for c in cols])
+        timed = self._substep_count % self.cuda_timing_every == 0
+        self._substep_count += 1
+        if timed:
+            ev0, ev1 = self._events(ctx)
+            ev0.record(ctx.stream)
             t0 = time.perf_counter()
-            system.impl(device)(world, dt_s)
-            if device == CUDA:
-                from numba import cuda
-                cuda.synchronize()
-            self.timings[system.name].add(time.perf_counter() - t0)
+        ctx.run(key, launch_all, cols)
+        if timed:
+            host_s = time.perf_counter() - t0
+            ev1.record(ctx.stream)
+            self._pending_events.append((seg_name, ev0, ev1, host_s))
+        for system in group:
             for name in system.writes:
-                world.column(name).written(device)
-            if self.check_finite and device == CPU:
-                check_finite(world, system)
+                world.column(name).written(CUDA)
+        if len(self._pending_events) >= 64:
+            self._drain_events(world)
+
+    def _events(self, ctx):
+        if self._event_pool:
+            return self._event_pool.pop()
+        return ctx.event(), ctx.event()
+
+    def _drain_events(self, world):
+        if not self._pending_events:
+            return
+        world.cuda.synchronize()
+        for name, ev0, ev1, host_s in self._pending_events:
+            t = self.timings[name]
+            t.add(1e-3 * ev0.elapsed_time(ev1))
+            t.host_s = getattr(t, "host_s", 0.0) + host_s
+            self._event_pool.append((ev0, ev1))
+        self._pending_events.clear()
+
+    def end_frame(self, world):
+        """Once per frame: collect CUDA segment times and read the device-side check flags
+        (a few bytes); a flagged value raises NonFiniteStateError naming the system that
+        wrote it first (earliest substep, then pipeline order), the row and the entity."""
+        if getattr(world, "cuda", None) is None:
+            return
+        self._drain_events(world)
+        if not self.check_finite:
+            return
+        bad = world.cuda.read_flags()
+        if not bad:
+            return
+        order = {s.name: k for k, s in enumerate(self.systems)}
+        system, column, seq, row, entity = min(bad, key=lambda b: (b[2], order.get(b[0], 0)))
+        raise NonFiniteStateError(
+            f"non-finite or over-limit value in {column} written by system {system!r} on CUDA "
+            f"at row {row} (entity {entity}) in frame {world.frame} (CUDA substep {seq})",
+            system=system, entity=entity, index=row, frame=world.frame)
 
     def timing_table(self):
         rows = [(name, t.device, t.calls, t.mean_ms) for name, t in self.timings.items()]

@@ -51,31 +51,47 @@ TRANSFERS = TransferLog()
 
 
 class Column:
-    """One field of a table: host array, optional device array, and which of them is current."""
+    """One field of a table: host array, optional device array (plus a spare device buffer for
+    double-buffered reorders), and which of them is current."""
 
     def __init__(self, name, spec: ColumnSpec, host: np.ndarray):
         self.name, self.spec = name, spec
         self.host = host
         self.device = None
+        self.spare = None
         self.current = {CPU}
+
+    @property
+    def shape(self):
+        """Shape of the current data (the device copy's when only it is current)."""
+        if CPU not in self.current and self.device is not None:
+            return tuple(self.device.shape)
+        return self.host.shape
+
+    def __len__(self):
+        return self.shape[0]
 
     def on(self, backend):
         """The array for `backend`, copied over first if the other side wrote last."""
         if backend == CPU:
             if CPU not in self.current:
+                if self.host.shape != self.device.shape:
+                    self.host = np.empty(self.device.shape, self.spec.dtype)
                 self.device.copy_to_host(self.host)
                 TRANSFERS.count(self.name, CPU, self.host.nbytes)
                 self.current.add(CPU)
             return self.host
         if backend == CUDA:
             from numba import cuda
+            if CUDA in self.current and self.device is not None:
+                return self.device
             if self.device is None or self.device.shape != self.host.shape:
                 self.device = cuda.device_array(self.host.shape, self.host.dtype)
                 self.current.discard(CUDA)
-            if CUDA not in self.current:
+            if self.host.size:
                 self.device.copy_to_device(self.host)
-                TRANSFERS.count(self.name, CUDA, self.host.nbytes)
-                self.current.add(CUDA)
+            TRANSFERS.count(self.name, CUDA, self.host.nbytes)
+            self.current.add(CUDA)
             return self.device
         raise BackendError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
 
@@ -90,6 +106,37 @@ class Column:
         self.host = host
         self.current = {CPU}
 
+    # --- device-only state (CUDA reorders without touching the host) -------------------
+    def device_out(self, shape=None):
+        """A device array of `shape` (default: the current shape) to be written whole by a
+        kernel; allocated only when the shape changes. Call `written("cuda")` after."""
+        from numba import cuda
+        shape = tuple(shape) if shape is not None else self.shape
+        if self.device is None or tuple(self.device.shape) != shape:
+            self.device = cuda.device_array(shape, self.spec.dtype)
+            self.current.discard(CUDA)
+        return self.device
+
+    def spare_device(self):
+        """The second device buffer of the current shape, for a reorder that writes
+        out-of-place; `replace_device` then swaps it in. Allocated once."""
+        from numba import cuda
+        if self.spare is None or tuple(self.spare.shape) != self.shape:
+            self.spare = cuda.device_array(self.shape, self.spec.dtype)
+        return self.spare
+
+    def replace_device(self, arr):
+        """Make `arr` the device copy (the old one becomes the spare); host goes stale."""
+        self.spare, self.device = self.device, arr
+        self.current = {CUDA}
+
+    def device_state(self):
+        return (self.device, self.spare, frozenset(self.current))
+
+    def restore_device_state(self, state):
+        self.device, self.spare, current = state
+        self.current = set(current)
+
 
 class Table:
     """Rows of one component kind (fluid particles, bodies, rigid particles...)."""
@@ -101,7 +148,7 @@ class Table:
                         for k, s in self.schema.items()}
 
     def __len__(self):
-        return len(next(iter(self.columns.values())).host) if self.columns else 0
+        return len(next(iter(self.columns.values()))) if self.columns else 0
 
     def __getitem__(self, key) -> Column:
         return self.columns[key]
@@ -129,5 +176,5 @@ class Table:
     def resize(self, n):
         """Set the row count to n (zeroed if grown): for derived tables such as grids."""
         for col in self.columns.values():
-            if len(col.host) != n:
+            if len(col) != n:
                 col.replace(np.zeros((n, *col.spec.row_shape), col.spec.dtype))

@@ -19,6 +19,9 @@ from numba import prange
 from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 
 
+MAX_CELLS = 1 << 24  # 64 MiB of cell_start
+
+
 @dataclass(frozen=True)
 class GridSpec:
     origin_m: tuple
@@ -26,11 +29,19 @@ class GridSpec:
     dims: tuple
 
     @classmethod
-    def covering(cls, lo_m, hi_m, cell_m, margin_cells=1):
+    def covering(cls, lo_m, hi_m, cell_m, margin_cells=1, max_cells=MAX_CELLS):
+        """The grid of cell_m cells over the box lo_m..hi_m plus a margin. Raises
+        ParameterError, before allocating, if that is more than max_cells cells."""
         lo = np.asarray(lo_m, np.float64) - margin_cells * cell_m
         hi = np.asarray(hi_m, np.float64) + margin_cells * cell_m
-        dims = tuple(int(d) for d in np.maximum(np.ceil((hi - lo) / cell_m), 1))
-        return cls(tuple(float(c) for c in lo), float(cell_m), dims)
+        cells = np.maximum(np.ceil((hi - lo) / cell_m), 1)
+        if float(np.prod(cells)) > max_cells:
+            from hetflow.errors import ParameterError
+            raise ParameterError(
+                f"a grid of {cell_m:g} m cells over {lo.round(4).tolist()}..{hi.round(4).tolist()}"
+                f" needs {float(np.prod(cells)):.3g} cells, more than {max_cells:.3g}; use a "
+                "smaller container or a larger cell (smoothing length)")
+        return cls(tuple(float(c) for c in lo), float(cell_m), tuple(int(d) for d in cells))
 
     @property
     def ncells(self):
@@ -43,13 +54,17 @@ class GridSpec:
 
 
 def build(jit):
+    zero = np.float32(0.0)
+
     @jit
     def clamp_cell(q, n):
-        """Cell coordinate of q = (x - origin)/cell, clamped to 0..n-1 (NaN goes to 0)."""
+        """Cell coordinate of q = (x - origin)/cell, clamped to 0..n-1 (NaN goes to 0).
+        The bounds are compared as float32 (exact for n < 2^24): comparing a float32 with an
+        int would promote both to float64, on the GPU too."""
         c = 0
-        if q >= n - 1:
+        if q >= np.float32(n - 1):
             c = n - 1
-        elif q > 0:
+        elif q > zero:
             c = int(q)
         return c
 
@@ -142,7 +157,227 @@ def _system():
     return System("sort_fluid", reads=("fluid.x",),
                   writes=("fluid.x", "fluid.v", "fluid.id", "fluid.entity",
                           "fluid_grid.cell_start"),
-                  cpu=sort_fluid_cpu, doc="counting sort of fluid particles by cell (section 4)")
+                  cpu=sort_fluid_cpu, cuda=sort_fluid_cuda,
+                  checks=(),  # it only permutes rows: nothing new to check
+                  doc="counting sort of fluid particles by cell (section 4)")
+
+
+# --- CUDA ------------------------------------------------------------------------------
+# Counting sort in five launches, all with fixed shapes (capturable in a CUDA graph):
+#   count_cells   cell of each particle; rank = atomic slot in its cell's count
+#   tile_sums     sum of each SCAN_TILE cells of the count
+#   scan_cells    per tile: offset = sum of earlier tiles, scan the tile -> cell_start;
+#                 zeroes the count for the next step
+#   scatter       order[cell_start[c] + rank] = i          (unstable inside a cell)
+#   gather_stable stable rank inside the cell (count members with a smaller old row), then
+#                 write every reordered column at that row: the same order as the CPU sort
+SCAN_THREADS = 256
+SCAN_ITEMS = 8
+SCAN_TILE = SCAN_THREADS * SCAN_ITEMS
+_cuda = {}
+
+
+def cuda_kernels():
+    if _cuda:
+        return _cuda
+    global cuda
+    from numba import cuda
+    _, cell_coords_d, linear_cell_d, _ = for_target(build, "cuda")
+
+    @cuda.jit(fastmath=True)
+    def count_cells_cuda(x, grid_f, grid_i, cell_of, rank, count):
+        i = cuda.grid(1)
+        if i < x.shape[0]:
+            ix, iy, iz = cell_coords_d(x[i, 0], x[i, 1], x[i, 2], grid_f, grid_i)
+            c = linear_cell_d(ix, iy, iz, grid_i)
+            cell_of[i] = c
+            rank[i] = cuda.atomic.add(count, c, 1)
+
+    @cuda.jit
+    def tile_sums_cuda(count, sums):
+        sh = cuda.shared.array(SCAN_THREADS, np.int32)
+        t = cuda.threadIdx.x
+        base = cuda.blockIdx.x * SCAN_TILE
+        s = 0
+        for k in range(SCAN_ITEMS):
+            c = base + k * SCAN_THREADS + t
+            if c < count.shape[0]:
+                s += count[c]
+        sh[t] = s
+        cuda.syncthreads()
+        step = SCAN_THREADS // 2
+        while step > 0:
+            if t < step:
+                sh[t] += sh[t + step]
+            cuda.syncthreads()
+            step //= 2
+        if t == 0:
+            sums[cuda.blockIdx.x] = sh[0]
+
+    @cuda.jit
+    def scan_cells_cuda(count, sums, cell_start):
+        """cell_start[c + 1] = sum of count[0..c]; cell_start[0] = 0; count := 0."""
+        sh = cuda.shared.array(SCAN_THREADS, np.int32)
+        t = cuda.threadIdx.x
+        b = cuda.blockIdx.x
+        # offset of this tile: sum of the earlier tiles' sums
+        s = 0
+        k = t
+        while k < b:
+            s += sums[k]
+            k += SCAN_THREADS
+        sh[t] = s
+        cuda.syncthreads()
+        step = SCAN_THREADS // 2
+        while step > 0:
+            if t < step:
+                sh[t] += sh[t + step]
+            cuda.syncthreads()
+            step //= 2
+        offset = sh[0]
+        cuda.syncthreads()
+        # this thread's SCAN_ITEMS contiguous cells
+        first = b * SCAN_TILE + t * SCAN_ITEMS
+        local = 0
+        for k in range(SCAN_ITEMS):
+            c = first + k
+            if c < count.shape[0]:
+                local += count[c]
+        sh[t] = local
+        cuda.syncthreads()
+        step = 1
+        while step < SCAN_THREADS:  # Hillis-Steele inclusive scan of the thread sums
+            v = 0
+            if t >= step:
+                v = sh[t - step]
+            cuda.syncthreads()
+            sh[t] += v
+            cuda.syncthreads()
+            step *= 2
+        run = offset + sh[t] - local
+        for k in range(SCAN_ITEMS):
+            c = first + k
+            if c < count.shape[0]:
+                run += count[c]
+                cell_start[c + 1] = run
+                count[c] = 0
+        if b == 0 and t == 0:
+            cell_start[0] = 0
+
+    @cuda.jit
+    def scatter_cuda(cell_of, rank, cell_start, order):
+        i = cuda.grid(1)
+        if i < cell_of.shape[0]:
+            order[cell_start[cell_of[i]] + rank[i]] = i
+
+    @cuda.jit(device=True)
+    def stable_row(order, cell_of, cell_start, k):
+        """(old row i, sorted row) of slot k: rank among the cell's members by old row."""
+        i = order[k]
+        c = cell_of[i]
+        s0 = cell_start[c]
+        r = s0
+        for m in range(s0, cell_start[c + 1]):
+            if order[m] < i:
+                r += 1
+        return i, r
+
+    @cuda.jit
+    def gather_stable_cuda(order, cell_of, cell_start, perm):
+        k = cuda.grid(1)
+        if k < order.shape[0]:
+            i, r = stable_row(order, cell_of, cell_start, k)
+            perm[r] = i
+
+    @cuda.jit
+    def gather_fluid_cuda(order, cell_of, cell_start, x, v, pid, ent, x2, v2, pid2, ent2):
+        """Fused stable gather of the fluid's carried columns (x, v, id, entity)."""
+        k = cuda.grid(1)
+        if k < order.shape[0]:
+            i, r = stable_row(order, cell_of, cell_start, k)
+            for d in range(3):
+                x2[r, d] = x[i, d]
+                v2[r, d] = v[i, d]
+            pid2[r] = pid[i]
+            ent2[r] = ent[i]
+
+    @cuda.jit
+    def gather_rows_cuda(perm, src, dst):
+        k = cuda.grid(1)
+        if k < perm.shape[0]:
+            dst[k] = src[perm[k]]
+
+    @cuda.jit
+    def gather_rows3_cuda(perm, src, dst):
+        k = cuda.grid(1)
+        if k < perm.shape[0]:
+            for d in range(src.shape[1]):
+                dst[k, d] = src[perm[k], d]
+
+    _cuda.update(count=count_cells_cuda, tile_sums=tile_sums_cuda, scan=scan_cells_cuda,
+                 scatter=scatter_cuda, gather_stable=gather_stable_cuda,
+                 gather_fluid=gather_fluid_cuda, gather_rows=gather_rows_cuda,
+                 gather_rows3=gather_rows3_cuda)
+    return _cuda
+
+
+def counting_sort_cuda(ctx, x_dev, spec: GridSpec, cell_start_dev, tag):
+    """Launch count, tile sums and scan, scatter; returns (order, cell_of) device scratch
+    (order unstable within a cell: the gather makes it stable). `tag` names the scratch."""
+    k = cuda_kernels()
+    n = x_dev.shape[0]
+    grid_f, grid_i = spec.packed()
+    gf, gi = ctx.const(f"{tag}.grid_f", grid_f), ctx.const(f"{tag}.grid_i", grid_i)
+    cell_of = ctx.scratch_array(f"{tag}.cell_of", n, np.int32)
+    rank = ctx.scratch_array(f"{tag}.rank", n, np.int32)
+    order = ctx.scratch_array(f"{tag}.order", n, np.int32)
+    if f"{tag}.count" not in ctx.scratch or ctx.scratch[f"{tag}.count"].shape != (spec.ncells,):
+        ctx.scratch_array(f"{tag}.count", spec.ncells, np.int32).copy_to_device(
+            np.zeros(spec.ncells, np.int32))  # then kept zero by scan_cells
+    count = ctx.scratch[f"{tag}.count"]
+    tiles = (spec.ncells + SCAN_TILE - 1) // SCAN_TILE
+    sums = ctx.scratch_array(f"{tag}.tile_sums", tiles, np.int32)
+    ctx.launch(k["count"], n, x_dev, gf, gi, cell_of, rank, count)
+    ctx.launch_blocks(k["tile_sums"], tiles, SCAN_THREADS, count, sums)
+    ctx.launch_blocks(k["scan"], tiles, SCAN_THREADS, count, sums, cell_start_dev)
+    ctx.launch(k["scatter"], n, cell_of, rank, cell_start_dev, order)
+    return order, cell_of
+
+
+def sort_by_cell_cuda(ctx, table, spec: GridSpec, grid_table, position_key="x", tag=None):
+    """CUDA twin of `sort_by_cell`: the same stable order, reordering every non-derived column
+    into its spare device buffer and swapping it in (host copies untouched, now stale).
+    Returns the permutation (device scratch: sorted row k was old row perm[k])."""
+    tag = tag or table.name
+    k = cuda_kernels()
+    x = table[position_key].on("cuda")
+    n = x.shape[0]
+    cell_start = grid_table["cell_start"].device_out((spec.ncells + 1,))
+    order, cell_of = counting_sort_cuda(ctx, x, spec, cell_start, tag)
+    grid_table["cell_start"].written("cuda")
+    carried = [c for c in table.columns.values() if not c.spec.derived]
+    keys = [c.name.split(".")[-1] for c in carried]
+    if keys == ["x", "v", "id", "entity"]:
+        srcs = [c.on("cuda") for c in carried]
+        dsts = [c.spare_device() for c in carried]
+        ctx.launch(k["gather_fluid"], n, order, cell_of, cell_start, *srcs, *dsts)
+        perm = None
+    else:
+        perm = ctx.scratch_array(f"{tag}.perm", n, np.int32)
+        ctx.launch(k["gather_stable"], n, order, cell_of, cell_start, perm)
+        dsts = []
+        for c in carried:
+            src, dst = c.on("cuda"), c.spare_device()
+            ctx.launch(k["gather_rows3"] if src.ndim == 2 else k["gather_rows"], n, perm, src, dst)
+            dsts.append(dst)
+    for c, dst in zip(carried, dsts):
+        c.replace_device(dst)
+    return perm
+
+
+def sort_fluid_cuda(world, dt_s):
+    sort_by_cell_cuda(world.cuda, world.fluid, world.fluid_grid_spec,
+                      world.tables["fluid_grid"], tag="fluid")
 
 
 SORT_FLUID = _system()

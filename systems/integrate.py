@@ -63,10 +63,42 @@ def integrate_system_cpu(world, dt_s):
     integrate_cpu(f["x"].host, f["v"].host, f["a"].host, step_constants(world, dt_s))
 
 
+# --- CUDA ------------------------------------------------------------------------------
+_cuda = {}
+
+
+def cuda_kernels():
+    if _cuda:
+        return _cuda
+    global cuda
+    from numba import cuda
+    _, euler_axis_d = for_target(build, "cuda")
+
+    @cuda.jit(fastmath=True)
+    def integrate_cuda(x, v, a, s):
+        i = cuda.grid(1)
+        if i < x.shape[0]:
+            for d in range(3):
+                x[i, d], v[i, d] = euler_axis_d(x[i, d], v[i, d], a[i, d], s, d)
+
+    _cuda.update(integrate=integrate_cuda)
+    return _cuda
+
+
+def integrate_system_cuda(world, dt_s):
+    """dt and gravity come from world.cuda.step, refreshed by the scheduler each substep
+    (from `step_constants`), so the launch is the same every step (graph replay)."""
+    f = world.fluid
+    x = f["x"].on("cuda")
+    world.cuda.launch(cuda_kernels()["integrate"], x.shape[0], x, f["v"].on("cuda"),
+                      f["a"].on("cuda"), world.cuda.step)
+
+
 def _system():
     from hetflow.scheduler import System
     return System("integrate_fluid", reads=("fluid.x", "fluid.v", "fluid.a"),
                   writes=("fluid.x", "fluid.v"), cpu=integrate_system_cpu,
+                  cuda=integrate_system_cuda, checks=("fluid.v",),
                   doc="semi-implicit Euler with gravity and penalty walls (section 5.5)")
 
 

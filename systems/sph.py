@@ -138,13 +138,109 @@ def forces_system_cpu(world, dt_s):
                world.material, f["a"].host)
 
 
+# --- CUDA ------------------------------------------------------------------------------
+# One thread per sorted particle; the same physics functions, compiled by cuda.jit.
+_cuda = {}
+CUDA_BLOCK = 128
+
+
+def cuda_kernels():
+    if _cuda:
+        return _cuda
+    global cuda
+    from numba import cuda
+    poly6_d, pressure_d, pair_d = for_target(build, "cuda")
+    _, cell_coords_d, _, row_range_d = for_target(grid.build, "cuda")
+
+    @cuda.jit(fastmath=True)
+    def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p):
+        i = cuda.grid(1)
+        if i >= x.shape[0]:
+            return
+        h2 = mat[M_H2]
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        ix, iy, iz = cell_coords_d(xi, yi, zi, grid_f, grid_i)
+        s = np.float32(0.0)
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                j0, j1 = row_range_d(cell_start, grid_i, ix, iy + dy, iz + dz)
+                for j in range(j0, j1):
+                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+                    s += poly6_d(rx * rx + ry * ry + rz * rz, h2)
+        rho_i = mat[M_MASS] * mat[M_POLY6] * s  # eq. 4
+        rho[i] = rho_i
+        p[i] = pressure_d(rho_i, mat)  # eq. 9
+
+    @cuda.jit(fastmath=True)
+    def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, a):
+        i = cuda.grid(1)
+        if i >= x.shape[0]:
+            return
+        h2 = mat[M_H2]
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        vxi, vyi, vzi = v[i, 0], v[i, 1], v[i, 2]
+        p_i = p[i]
+        ix, iy, iz = cell_coords_d(xi, yi, zi, grid_f, grid_i)
+        fx = np.float32(0.0)
+        fy = np.float32(0.0)
+        fz = np.float32(0.0)
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                j0, j1 = row_range_d(cell_start, grid_i, ix, iy + dy, iz + dz)
+                for j in range(j0, j1):
+                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+                    r2 = rx * rx + ry * ry + rz * rz
+                    if r2 < h2 and j != i and r2 > np.float32(0.0):
+                        gx, gy, gz = pair_d(rx, ry, rz, r2, v[j, 0] - vxi, v[j, 1] - vyi,
+                                            v[j, 2] - vzi, p_i, p[j], rho[j], mat)  # eq. 7, 8
+                        fx += gx
+                        fy += gy
+                        fz += gz
+        inv_rho = np.float32(1.0) / rho[i]  # eq. 10
+        a[i, 0] = fx * inv_rho
+        a[i, 1] = fy * inv_rho
+        a[i, 2] = fz * inv_rho
+
+    _cuda.update(density=density_cuda, forces=forces_cuda)
+    return _cuda
+
+
+def _grid_args_cuda(world):
+    ctx = world.cuda
+    grid_f, grid_i = world.fluid_grid_spec.packed()
+    return (world.tables["fluid_grid"]["cell_start"].on("cuda"),
+            ctx.const("fluid.grid_f", grid_f), ctx.const("fluid.grid_i", grid_i),
+            ctx.const("fluid.material", world.material))
+
+
+def density_system_cuda(world, dt_s):
+    f = world.fluid
+    x = f["x"].on("cuda")
+    n = x.shape[0]
+    world.cuda.launch(cuda_kernels()["density"], n, x, *_grid_args_cuda(world),
+                      f["rho"].device_out((n,)), f["p"].device_out((n,)), block=CUDA_BLOCK)
+
+
+def forces_system_cuda(world, dt_s):
+    f = world.fluid
+    x = f["x"].on("cuda")
+    n = x.shape[0]
+    world.cuda.launch(cuda_kernels()["forces"], n, x, f["v"].on("cuda"), f["rho"].on("cuda"),
+                      f["p"].on("cuda"), *_grid_args_cuda(world), f["a"].device_out((n, 3)),
+                      block=CUDA_BLOCK)
+
+
 def _systems():
     from hetflow.scheduler import System
     grid_cols = ("fluid_grid.cell_start",)
     return (System("sph_density", reads=("fluid.x",) + grid_cols, writes=("fluid.rho", "fluid.p"),
-                   cpu=density_system_cpu, doc="eq. 4 density, eq. 9 pressure"),
+                   cpu=density_system_cpu, cuda=density_system_cuda,
+                   checks=("fluid.rho",),
+                   doc="eq. 4 density, eq. 9 pressure"),
             System("sph_forces", reads=("fluid.x", "fluid.v", "fluid.rho", "fluid.p") + grid_cols,
-                   writes=("fluid.a",), cpu=forces_system_cpu, doc="eq. 7, 8, 10"))
+                   writes=("fluid.a",), cpu=forces_system_cpu, cuda=forces_system_cuda,
+                   checks=("fluid.a",),
+                   doc="eq. 7, 8, 10"))
 
 
 DENSITY, FORCES = _systems()

@@ -1,0 +1,268 @@
+"""CUDA execution context: one stream, counted launches, reusable scratch buffers, device-side
+checks, and CUDA-graph capture and replay of the GPU part of a step.
+
+Every hetflow CUDA launcher launches through `ctx.launch(kernel, n_threads, *args)` on
+`ctx.stream`, passes only device arrays (never numpy arrays, which numba would copy) and reads
+per-substep values (dt, gravity) from `ctx.step`, a small device array that
+`ctx.begin_substep` refreshes by one 52-byte copy when it changes. A launcher is then
+*capturable*: a run of contiguous CUDA systems is recorded once into a CUDA graph
+(cuStreamBeginCapture on the numba stream, cuStreamEndCapture, cuGraphInstantiate) and
+replayed by one cuGraphLaunch per substep.
+
+A graph is keyed by everything its launches baked in: the device pointers of the columns the
+systems touch, the row counts, and `ctx.generation` (bumped whenever a scratch buffer or a
+constant array is re-allocated or re-uploaded). A new key runs plainly once (compiling,
+allocating), is captured on its second occurrence, then replayed. Launchers may swap column
+buffers (`Column.replace_device`); the column state after capture is stored with the graph and
+restored after each replay, so double buffers alternate between two graphs.
+
+`HETFLOW_CUDA_GRAPHS=0` (or `CudaContext(use_graphs=False)`) selects the plain path: the
+same launches, one by one; under numba's simulator graphs are always off.
+"""
+import os
+
+import numpy as np
+
+from .errors import BackendError
+
+GRAPHS_ENV = "HETFLOW_CUDA_GRAPHS"
+BLOCK = 256
+NO_BAD_ROW = np.int32(2 ** 31 - 1)
+
+
+def simulator_enabled():
+    from numba.cuda import config
+    return bool(config.ENABLE_CUDASIM)
+
+
+class GraphError(BackendError):
+    """A CUDA graph call failed (capture, instantiate or launch)."""
+
+
+def _check(result, what):
+    err = result[0] if isinstance(result, tuple) else result
+    from cuda.bindings import driver
+    if err != driver.CUresult.CUDA_SUCCESS:
+        raise GraphError(f"{what} failed: {err!r}")
+    return result[1] if isinstance(result, tuple) and len(result) > 1 else None
+
+
+def _kernel_name(kernel):
+    fn = getattr(kernel, "py_func", None)
+    return getattr(fn, "__name__", None) or getattr(kernel, "__name__", repr(kernel))
+
+
+class CapturedStep:
+    """An instantiated graph of one step's launches and the column state it leaves behind."""
+
+    def __init__(self, graph, exec_, end_state, kernels):
+        self.graph, self.exec, self.end_state, self.kernels = graph, exec_, end_state, kernels
+        self.replays = 0
+
+    def launch(self, stream_handle):
+        from cuda.bindings import driver
+        _check(driver.cuGraphLaunch(self.exec, stream_handle), "cuGraphLaunch")
+        self.replays += 1
+
+    def destroy(self):
+        from cuda.bindings import driver
+        driver.cuGraphExecDestroy(self.exec)
+        driver.cuGraphDestroy(self.graph)
+
+
+class CudaContext:
+    """Per-world CUDA state (see module doc)."""
+
+    def __init__(self, use_graphs=None):
+        from numba import cuda
+        self.cuda = cuda
+        self.simulator = simulator_enabled()
+        if use_graphs is None:
+            use_graphs = os.environ.get(GRAPHS_ENV, "1").strip() not in ("0", "false", "off")
+        self.use_graphs = bool(use_graphs) and not self.simulator
+        self.stream = cuda.stream()
+        self.launches = 0          # kernel launches issued from Python (plain or while capturing)
+        self.graph_launches = 0
+        self.memcpys = 0           # small host->device copies of step constants
+        self.generation = 0
+        self.scratch = {}
+        self.consts = {}
+        self.graphs = {}
+        self.seen = set()
+        self.capturing = False
+        self.log = []
+        self.step = None
+        self.seq = None  # int32[1] device substep counter (systems/checks.py)
+        self._step_bytes = None
+        self.check_slots = []  # device-side checks, see check_slot
+        self.profile_kernels = None  # a list: record (kernel, start, end) events per launch
+        self.flags = None
+        self._host_flags = None
+
+    # --- launching ----------------------------------------------------------------------
+    def launch(self, kernel, n, *args, block=BLOCK):
+        self.launch_blocks(kernel, (int(n) + block - 1) // block, block, *args)
+
+    def launch_blocks(self, kernel, blocks, block, *args):
+        if self.profile_kernels is not None and not self.capturing:
+            ev0, ev1 = self.event(), self.event()
+            ev0.record(self.stream)
+            kernel[max(1, int(blocks)), block, self.stream](*args)
+            ev1.record(self.stream)
+            self.profile_kernels.append((_kernel_name(kernel), ev0, ev1))
+        else:
+            kernel[max(1, int(blocks)), block, self.stream](*args)
+        self.launches += 1
+
+    def event(self):
+        """A timing event (the simulator's events take no arguments and time nothing)."""
+        return self.cuda.event() if self.simulator else self.cuda.event(timing=True)
+
+    def kernel_times_ms(self):
+        """{kernel name: [ms per launch]} of the launches since profile_kernels = []."""
+        self.synchronize()
+        out = {}
+        for name, ev0, ev1 in self.profile_kernels or ():
+            out.setdefault(name, []).append(ev0.elapsed_time(ev1))
+        return out
+
+    def stream_handle(self):
+        from cuda.bindings import driver
+        h = self.stream.handle
+        if isinstance(h, driver.CUstream):
+            return h
+        return driver.CUstream(int(getattr(h, "value", h)))
+
+    def synchronize(self):
+        self.stream.synchronize()
+
+    # --- buffers ------------------------------------------------------------------------
+    def scratch_array(self, name, shape, dtype):
+        """A device buffer reused across steps; re-allocated (and graphs dropped) on resize."""
+        shape = tuple(int(s) for s in (shape if isinstance(shape, tuple) else (shape,)))
+        arr = self.scratch.get(name)
+        if arr is None or arr.shape != shape or arr.dtype != np.dtype(dtype):
+            self._changing(f"scratch {name} {shape}")
+            arr = self.cuda.device_array(shape, dtype)
+            self.scratch[name] = arr
+        return arr
+
+    def const(self, name, host):
+        """A small constant array on the device, re-uploaded only when its bytes change."""
+        host = np.ascontiguousarray(host)
+        entry = self.consts.get(name)
+        if entry is None or entry[0] != host.tobytes():
+            self._changing(f"const {name}")
+            entry = (host.tobytes(), self.cuda.to_device(host))
+            self.consts[name] = entry
+        return entry[1]
+
+    def _changing(self, what):
+        if self.capturing:
+            raise GraphError(f"{what} changed while capturing a CUDA graph; a launcher must "
+                             "allocate and upload on its first (plain) call")
+        self.generation += 1
+        self._drop_graphs()
+
+    def _drop_graphs(self):
+        for g in self.graphs.values():
+            g.destroy()
+        self.graphs.clear()
+        self.seen.clear()
+
+    # --- per-substep constants ----------------------------------------------------------
+    def begin_substep(self, step_host):
+        """Upload the packed step constants (dt, gravity, walls...) if they changed. The copy
+        is asynchronous on the stream from pageable memory (staged at once, so the host
+        array may be reused immediately)."""
+        b = step_host.tobytes()
+        if self.step is None or self.step.shape != step_host.shape:
+            self.step = self.cuda.to_device(step_host)
+            self.generation += 1
+            self._drop_graphs()
+        elif b != self._step_bytes:
+            self.step.copy_to_device(step_host, stream=self.stream)
+            self.memcpys += 1
+        self._step_bytes = b
+
+    # --- device-side checks -------------------------------------------------------------
+    def check_slot(self, system_name, column):
+        """Index of (system, column) in the flags array (allocated on first use). A slot is
+        [substep of first bad value (atomic min), its row, its entity]."""
+        key = (system_name, column)
+        if key not in self.check_slots:
+            self.check_slots.append(key)
+            self.flags = None
+        if self.flags is None:
+            self._changing("check flags")
+            n = len(self.check_slots)
+            self._host_flags = np.empty(3 * n, np.int32)
+            self._flags_init = np.full(3 * n, NO_BAD_ROW, np.int32)
+            self.flags = self.cuda.to_device(self._flags_init)
+        return self.check_slots.index(key)
+
+    def read_flags(self):
+        """Copy the flags back (a few bytes, synchronising) and reset them if any is set.
+        Returns [(system, column, substep, row, entity)] of every slot that saw a bad value."""
+        if self.flags is None:
+            return []
+        self.flags.copy_to_host(self._host_flags, stream=self.stream)
+        self.stream.synchronize()
+        f = self._host_flags
+        bad = [(sysname, col, int(f[3 * k]), int(f[3 * k + 1]), int(f[3 * k + 2]))
+               for k, (sysname, col) in enumerate(self.check_slots) if f[3 * k] != NO_BAD_ROW]
+        if bad:
+            self.flags.copy_to_device(self._flags_init, stream=self.stream)
+        return bad
+
+    # --- graphs -------------------------------------------------------------------------
+    def run(self, key, launch_all, columns):
+        """Run `launch_all()` (the launches of one step segment): plainly, or captured once
+        per `key` and replayed. `columns` are the Column objects the launches touch."""
+        if not self.use_graphs:
+            launch_all()
+            return "plain"
+        key = (key, self.generation)
+        entry = self.graphs.get(key)
+        if entry is None:
+            if key not in self.seen:
+                self.seen.add(key)
+                launch_all()
+                return "plain"
+            entry = self._capture(key, launch_all, columns)
+            if entry is None:
+                return "plain"
+        entry.launch(self.stream_handle())
+        self.graph_launches += 1
+        for col, state in zip(columns, entry.end_state):
+            col.restore_device_state(state)
+        return "graph"
+
+    def _capture(self, key, launch_all, columns):
+        from cuda.bindings import driver
+        handle = self.stream_handle()
+        mode = driver.CUstreamCaptureMode.CU_STREAM_CAPTURE_MODE_GLOBAL
+        n0 = self.launches
+        _check(driver.cuStreamBeginCapture(handle, mode), "cuStreamBeginCapture")
+        self.capturing = True
+        try:
+            launch_all()
+        except BaseException:
+            self.capturing = False
+            res = driver.cuStreamEndCapture(handle)
+            if res[0] == driver.CUresult.CUDA_SUCCESS and res[1] is not None:
+                driver.cuGraphDestroy(res[1])
+            raise
+        self.capturing = False
+        graph = _check(driver.cuStreamEndCapture(handle), "cuStreamEndCapture")
+        exec_ = _check(driver.cuGraphInstantiate(graph, 0), "cuGraphInstantiate")
+        kernels = self.launches - n0
+        self.launches = n0  # launches made while capturing ran nothing; count replays instead
+        entry = CapturedStep(graph, exec_, [c.device_state() for c in columns], kernels)
+        self.graphs[key] = entry
+        self.log.append(f"captured a CUDA graph of {kernels} kernels ({len(self.graphs)} held)")
+        return entry
+
+    def kernels_per_replay(self):
+        return max((g.kernels for g in self.graphs.values()), default=0)
+

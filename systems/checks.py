@@ -1,0 +1,119 @@
+"""Device-side state checks for CUDA steps (no column leaves the GPU).
+
+`check_columns_cuda` runs once per substep at the end of the CUDA part of the step (inside the
+captured graph): for every float column the step wrote it records, per column, the first row
+holding NaN/inf (atomic min) and that row's entity, and for velocity columns a speed above
+the limit. The scheduler reads the few flag bytes back once per frame and names the first
+system (in pipeline order) whose written column was flagged: a bad value propagates only
+downstream within a step, so that system produced it.
+
+`max_speed_cuda` is the frame loop's |v|max: a block reduction and one atomic max per block,
+4 bytes back. A non-finite speed or position comes back as +inf (the loop then looks on the
+host for the particle to name). These kernels are compiled without fastmath, which would
+let the compiler assume no NaN/inf and drop the tests.
+"""
+import math
+
+import numpy as np
+
+_cuda = {}
+BLOCK = 256
+
+
+def cuda_kernels():
+    if _cuda:
+        return _cuda
+    global cuda
+    from numba import cuda
+
+    @cuda.jit
+    def check_rows_cuda(arr, ent, limit2, is_velocity, seq_dev, flags, slot):
+        i = cuda.grid(1)
+        if i >= arr.shape[0]:
+            return
+        bad = False
+        s2 = np.float32(0.0)
+        for d in range(arr.shape[1]):
+            q = arr[i, d]
+            if not math.isfinite(q):
+                bad = True
+            s2 += q * q
+        if is_velocity and not (s2 <= limit2):
+            bad = True
+        if bad:
+            seq = seq_dev[0]
+            old = cuda.atomic.min(flags, 3 * slot, seq)
+            if seq < old:  # the first thread to flag this substep records row and entity
+                flags[3 * slot + 1] = i
+                flags[3 * slot + 2] = ent[i]
+
+    @cuda.jit
+    def max_speed2_cuda(v, x, out):
+        sh = cuda.shared.array(BLOCK, np.float32)
+        i = cuda.grid(1)
+        t = cuda.threadIdx.x
+        m = np.float32(0.0)
+        if i < v.shape[0]:
+            s2 = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
+            xs = x[i, 0] + x[i, 1] + x[i, 2]
+            if math.isfinite(s2) and math.isfinite(xs):
+                m = s2
+            else:
+                m = np.float32(math.inf)
+        sh[t] = m
+        cuda.syncthreads()
+        step = BLOCK // 2
+        while step > 0:
+            if t < step and sh[t + step] > sh[t]:
+                sh[t] = sh[t + step]
+            cuda.syncthreads()
+            step //= 2
+        if t == 0:
+            cuda.atomic.max(out, 0, sh[0])
+
+    @cuda.jit
+    def tick_cuda_kernel(seq_dev):
+        """Advance the device substep counter read by the checks (no host copy per step)."""
+        if cuda.grid(1) == 0:
+            seq_dev[0] += 1
+
+    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, tick=tick_cuda_kernel)
+    return _cuda
+
+
+def tick_cuda(ctx):
+    if ctx.seq is None:
+        ctx.seq = ctx.scratch_array("substep_counter", 1, np.int32)
+        ctx.seq.copy_to_device(np.zeros(1, np.int32))
+    ctx.launch(cuda_kernels()["tick"], 1, ctx.seq, block=32)
+
+
+def check_columns_cuda(ctx, world, column_names, speed_limit_m_s, system_name):
+    """Launch one row check per float column in `column_names` (qualified names) that
+    `system_name` wrote; flags go to the (system, column) slot."""
+    k = cuda_kernels()["check"]
+    limit2 = np.float32(np.float32(speed_limit_m_s) ** 2)
+    checked = []
+    for name in column_names:
+        col = world.column(name)
+        table = world.tables[name.split(".")[0]]
+        if np.dtype(col.spec.dtype).kind == "f" and "entity" in table.columns and len(col):
+            checked.append((name, col, table))
+    slots = [ctx.check_slot(system_name, name) for name, _, _ in checked]  # before launching
+    for slot, (name, col, table) in zip(slots, checked):
+        arr = col.on("cuda")
+        n = arr.shape[0]
+        arr2 = arr.reshape(n, int(np.prod(arr.shape[1:], dtype=np.int64)))
+        ctx.launch(k, n, arr2, table["entity"].on("cuda"), limit2, name.endswith(".v"),
+                   ctx.seq, ctx.flags, slot, block=BLOCK)
+
+
+def max_speed_cuda(world, v_dev, x_dev):
+    """max |v| over rows (float; +inf if any v or x is not finite). Moves 4 bytes."""
+    ctx = world.cuda
+    out = ctx.scratch_array("max_speed2", 1, np.float32)
+    out.copy_to_device(np.zeros(1, np.float32), stream=ctx.stream)
+    ctx.launch(cuda_kernels()["max_speed2"], v_dev.shape[0], v_dev, x_dev, out, block=BLOCK)
+    host = out.copy_to_host(stream=ctx.stream)
+    ctx.stream.synchronize()
+    return float(np.sqrt(np.float64(host[0])))

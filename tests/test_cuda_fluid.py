@@ -1,0 +1,212 @@
+"""The fluid systems' CUDA paths (sort, SPH density, SPH forces, integrate) against their CPU
+paths on the same input, with named tolerances; the device-side max speed and NaN flags.
+In CI under NUMBA_ENABLE_CUDASIM=1 at tiny sizes; on a real GPU with HETFLOW_REAL_GPU=1."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cuda_util import FLUID_PARTICLES, REAL_GPU, SUBSTEPS, gpu_only
+from hetflow.errors import NonFiniteStateError
+from hetflow.scenes.fluid import fluid_block
+from hetflow.systems import grid, sph
+from hetflow.table import CUDA, TRANSFERS
+
+# float32 on both sides; the kernels differ only in rounding (fastmath sqrt/div, FMA)
+RHO_RTOL = 2e-5            # density, relative
+ACC_RTOL = 2e-4            # SPH acceleration, relative to max |a|
+X_ATOL_M = 1e-6            # positions after SUBSTEPS substeps
+V_RTOL = 1e-3              # velocities, relative to max |v| (+ 1e-6 m/s)
+
+
+def stepped_pair(n=FLUID_PARTICLES, substeps=SUBSTEPS, **kw):
+    worlds = {}
+    for backend in ("cpu", "cuda"):
+        w = fluid_block(particles=n, backend=backend, **kw)
+        w.velocity_seed = np.random.default_rng(3).normal(0, 0.05, (len(w.fluid), 3))
+        w.fluid.host("v")[:] = w.velocity_seed
+        w.fluid["v"].written("cpu")
+        dt = w.loop.stable_dt(0.2) * 0.5
+        for _ in range(substeps):
+            w.substep(dt)
+        worlds[backend] = w
+    return worlds["cpu"], worlds["cuda"]
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return stepped_pair()
+
+
+def test_sort_matches_cpu_exactly():
+    rng = np.random.default_rng(0)
+    w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    x = w.fluid.host("x")
+    x += rng.uniform(-0.02, 0.02, x.shape).astype(np.float32)  # shuffle cells
+    w.fluid["x"].written("cpu")
+    perm = rng.permutation(len(x))
+    for key in ("x", "v", "id", "entity"):
+        w.fluid[key].replace(w.fluid.host(key)[perm].copy())
+    want_x = w.fluid.host("x").copy()
+    from hetflow.table import Table
+    from hetflow.schema import FLUID, GRID
+    cpu_t = Table("fluid", FLUID)
+    cpu_t.append(len(x), x=want_x, id=w.fluid.host("id"))
+    cpu_g = Table("fluid_grid", GRID)
+    order = grid.sort_by_cell(cpu_t, w.fluid_grid_spec, cpu_g)
+    w.scheduler.cuda_context(w)
+    grid.sort_by_cell_cuda(w.cuda, w.fluid, w.fluid_grid_spec, w.tables["fluid_grid"])
+    assert w.fluid["x"].current == {CUDA}
+    np.testing.assert_array_equal(w.tables["fluid_grid"].host("cell_start"),
+                                  cpu_g.host("cell_start"))
+    np.testing.assert_array_equal(w.fluid.host("id"), cpu_t.host("id"))
+    np.testing.assert_array_equal(w.fluid.host("x"), want_x[order])
+
+
+def test_density_and_forces_match_cpu_on_same_input(pair):
+    cpu, gpu = pair
+    np.testing.assert_array_equal(cpu.fluid.host("id"), gpu.fluid.host("id"))
+    np.testing.assert_allclose(gpu.fluid.host("rho"), cpu.fluid.host("rho"),
+                               rtol=RHO_RTOL * max(1, SUBSTEPS / 2))
+    # same input: the CPU world's current state through both paths
+    grid.sort_fluid_cpu(cpu, 0.0)
+    sph.density_system_cpu(cpu, 0.0)
+    sph.forces_system_cpu(cpu, 0.0)
+    f = cpu.fluid
+    rho_c = f.host("rho")
+    gpu.scheduler.cuda_context(gpu)
+    for key in ("x", "v", "rho", "p"):
+        gpu.fluid[key].replace(f.host(key).copy())
+    gpu.tables["fluid_grid"]["cell_start"].replace(
+        cpu.tables["fluid_grid"].host("cell_start").copy())
+    sph.forces_system_cuda(gpu, 0.0)
+    gpu.fluid["a"].written(CUDA)
+    a_c, a_g = f.host("a"), gpu.fluid.host("a")
+    scale = np.abs(a_c).max()
+    assert scale > 0
+    np.testing.assert_allclose(a_g, a_c, atol=ACC_RTOL * scale)
+    sph.density_system_cuda(gpu, 0.0)
+    gpu.fluid["rho"].written(CUDA)
+    np.testing.assert_allclose(gpu.fluid.host("rho"), rho_c, rtol=RHO_RTOL)
+
+
+def test_whole_steps_match_cpu(pair):
+    cpu, gpu = pair
+    xc, vc = cpu.fluid_state()
+    xg, vg = gpu.fluid_state()
+    np.testing.assert_allclose(xg, xc, atol=X_ATOL_M)
+    np.testing.assert_allclose(vg, vc, atol=V_RTOL * np.abs(vc).max() + 1e-6)
+
+
+def test_state_stays_on_device_across_steps():
+    w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    dt = w.loop.stable_dt(0.0) * 0.5
+    w.substep(dt)
+    TRANSFERS.reset()
+    for _ in range(2):
+        w.substep(dt)
+    moved = {k: n for k, n in TRANSFERS.by_column.items()}
+    assert moved == {}, moved  # no column moved either way; max |v| came back as 4 bytes
+    x, _ = w.fluid_state()  # a user query moves x (and v, id) to the host, counted
+    assert TRANSFERS.by_column[("fluid.x", "cpu")] == 1
+    assert np.isfinite(x).all()
+
+
+def test_device_max_speed_matches_host():
+    w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    rng = np.random.default_rng(1)
+    w.fluid.host("v")[:] = rng.normal(0, 0.3, (len(w.fluid), 3))
+    want = float(np.sqrt((w.fluid.host("v").astype(np.float64) ** 2).sum(1).max()))
+    w.scheduler.cuda_context(w)
+    for key in ("x", "v"):
+        w.fluid[key].on(CUDA)
+        w.fluid[key].written(CUDA)
+    got = w.loop._device_max_speed()
+    assert got == pytest.approx(want, rel=1e-6)
+
+
+def test_device_check_names_system_and_entity():
+    from hetflow.params import SolverParams
+    w = fluid_block(particles=FLUID_PARTICLES, backend="cuda", speed_limit_m_s=1e-3)
+    dt = w.loop.stable_dt(0.0) * 0.5
+    with pytest.raises(NonFiniteStateError) as err:
+        for _ in range(50):
+            w.substep(dt)  # gravity accelerates the fluid past 1 mm/s
+    assert err.value.system == "integrate_fluid"
+    assert err.value.entity == 0 and err.value.index is not None
+    assert "fluid.v" in str(err.value)
+
+
+def test_device_check_names_density_for_nan_input():
+    w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    dt = w.loop.stable_dt(0.0) * 0.5
+    w.substep(dt)
+    mat = w.material.copy()
+    mat[sph.M_MASS] = np.nan  # a corrupted constant: density is the first to go bad
+    w.material = mat
+    with pytest.raises(NonFiniteStateError) as err:
+        w.substep(dt)
+    assert err.value.system == "sph_density"
+
+
+@gpu_only
+def test_graph_replay_matches_plain_launches():
+    from hetflow.cuda_graph import CudaContext
+    out = {}
+    for graphs in (False, True):
+        w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+        w.cuda = CudaContext(use_graphs=graphs)
+        dt = w.loop.stable_dt(0.0) * 0.5
+        for _ in range(8):
+            w.substep(dt)
+        out[graphs] = w.fluid_state()
+        if graphs:
+            assert w.cuda.graph_launches >= 4 and len(w.cuda.graphs) == 2
+    np.testing.assert_array_equal(out[True][0], out[False][0])
+    np.testing.assert_array_equal(out[True][1], out[False][1])
+
+
+@gpu_only
+def test_kernels_compile_to_float32_only():
+    """No accidental float64 in the PTX of any fluid kernel (a bare 1.0 would do it)."""
+    w = fluid_block(particles=1024, backend="cuda")
+    w.step()
+    from hetflow.systems import checks, integrate
+    kernels = {**grid.cuda_kernels(), **sph.cuda_kernels(), **integrate.cuda_kernels(),
+               **checks.cuda_kernels()}
+    found = 0
+    for name, k in kernels.items():
+        for sig, ptx in k.inspect_asm().items():
+            found += 1
+            lines = [ln for ln in ptx.splitlines()
+                     if ".f64" in ln and not ln.strip().startswith("//")]
+            assert not lines, f"{name} {sig} uses float64: {lines[:3]}"
+    assert found >= 8
+
+
+def test_cuda_without_device_is_a_clear_error():
+    if REAL_GPU:
+        pytest.skip("a real device is present")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    env["HETFLOW_BACKEND"] = "cuda"
+    code = ("from hetflow.scenes.fluid import fluid_block\n"
+            "from hetflow.errors import CudaUnavailableError\n"
+            "try:\n    fluid_block(particles=64)\n"
+            "except CudaUnavailableError as e:\n    print('RAISED', e)\n")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert "RAISED" in r.stdout, r.stdout + r.stderr
+    assert "no CUDA device" in r.stdout
+
+
+def test_ptx_has_no_float64_without_a_gpu():
+    """Every fluid kernel compiled to sm_90 PTX (NVVM only, no device, no simulator) is
+    float32 throughout; tools/ptx_check.py lists offending lines."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    r = subprocess.run([sys.executable, "-m", "hetflow.tools.ptx_check"], env=env,
+                       capture_output=True, text=True, timeout=300)
+    if "float64 in:" not in r.stdout:
+        pytest.skip(f"could not compile PTX here: {r.stderr.strip().splitlines()[-1:]}")
+    assert r.returncode == 0 and "float64 in: none" in r.stdout, r.stdout

@@ -1,0 +1,174 @@
+"""`hetflow bench gpu`: the CUDA step at scale, and the paper scenes S1-S4.
+
+For each case: ms per step (one substep of every system, after warm-up, graphs captured),
+particle-steps/s, kernels per step (kernel nodes of the captured graph, or launches of a
+plain step), host time per step and its share of the step (what the Python side costs to
+issue the step: launches, or one graph launch), and a per-kernel split from a profiled
+pass (CUDA events around each plain launch). `--json` prints one JSON object.
+
+    hetflow bench gpu --fluid 65536,262144,1048576 --teapots 0,1000,10000 --paper
+"""
+import datetime
+import json
+import platform
+import time
+
+import numpy as np
+
+
+def add_bench_cli(bench_sub):
+    p = bench_sub.add_parser("gpu", help="CUDA scaling series and paper scenes on the GPU")
+    p.add_argument("--fluid", default="65536,262144,1048576",
+                   help="comma-separated fluid particle counts")
+    p.add_argument("--teapots", default="0", help="comma-separated teapot counts per size")
+    p.add_argument("--paper", action="store_true", help="also the paper scenes S1-S4")
+    p.add_argument("--steps", type=int, default=200, help="timed steps per case")
+    p.add_argument("--graphs", choices=("on", "off", "both"), default="on")
+    p.add_argument("--no-profile", action="store_true", help="skip the per-kernel pass")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _device():
+    from numba import cuda
+    dev = cuda.get_current_device()
+    name = getattr(dev, "name", "CUDA simulator")
+    name = name.decode() if isinstance(name, bytes) else str(name)
+    return {"name": name, "compute_capability": list(getattr(dev, "compute_capability", ()))}
+
+
+def _sync(world):
+    if getattr(world, "cuda", None) is not None:
+        world.cuda.synchronize()
+
+
+def _particles(world):
+    n = len(world.fluid)
+    for name in ("rigid_particle", "rigid"):
+        if name in world.tables:
+            n += len(world.tables[name])
+    return n
+
+
+def measure(world, steps, graphs=True, profile=True):
+    """Time `steps` substeps of `world` (already built with backend cuda)."""
+    from hetflow.cuda_graph import CudaContext
+    world.cuda = CudaContext(use_graphs=graphs)
+    dt = world.loop.stable_dt(world.loop.max_speed()) * 0.5
+    t0 = time.perf_counter()
+    world.substep(dt)
+    compile_s = time.perf_counter() - t0
+    ctx = world.cuda
+    n0 = ctx.launches
+    world.loop._advance(dt)
+    _sync(world)
+    plain_kernels = ctx.launches - n0
+    for _ in range(4):  # capture both double-buffer graphs
+        world.loop._advance(dt)
+    _sync(world)
+    seg = [t for name, t in world.scheduler.timings.items() if name.startswith("cuda:")]
+    world.scheduler.end_frame(world)
+    for t in world.scheduler.timings.values():
+        t.reset()
+        t.host_s = 0.0
+    l0, g0, m0 = ctx.launches, ctx.graph_launches, ctx.memcpys
+    t1 = time.perf_counter()
+    for _ in range(steps):
+        world.loop._advance(dt)
+    host_issue_s = time.perf_counter() - t1
+    _sync(world)
+    wall = time.perf_counter() - t1
+    world.scheduler.end_frame(world)
+    host_seg_s = sum(getattr(t, "host_s", 0.0) for t in seg)
+    gpu_seg_ms = sum(t.mean_ms for t in seg)
+    n = _particles(world)
+    out = {"particles": n, "fluid_particles": len(world.fluid), "steps": steps,
+           "graphs": bool(ctx.use_graphs),
+           "ms_per_step": 1e3 * wall / steps, "steps_per_s": steps / wall,
+           "particle_steps_per_s": n * steps / wall,
+           "gpu_ms_per_step": gpu_seg_ms,
+           "kernels_per_step": ctx.kernels_per_replay() if ctx.use_graphs else plain_kernels,
+           "plain_launches_per_step": plain_kernels,
+           "python_launches_per_step": (ctx.launches - l0) / steps,
+           "graph_launches_per_step": (ctx.graph_launches - g0) / steps,
+           "memcpys_per_step": (ctx.memcpys - m0) / steps,
+           "host_ms_per_step": 1e3 * host_issue_s / steps,
+           "host_launch_ms_per_step": 1e3 * host_seg_s / steps,
+           "host_launch_share": host_seg_s / wall,
+           "compile_s": compile_s,
+           "devices": sorted(set(world.scheduler.device_of.values()))}
+    if profile:
+        ctx.profile_kernels = []
+        saved = ctx.use_graphs
+        ctx.use_graphs = False
+        k = 20
+        for _ in range(k):
+            world.loop._advance(dt)
+        times = ctx.kernel_times_ms()
+        ctx.profile_kernels, ctx.use_graphs = None, saved
+        world.scheduler.end_frame(world)
+        out["kernel_ms"] = {name: float(np.sum(v)) / k for name, v in times.items()}
+        out["kernel_launches"] = {name: len(v) / k for name, v in times.items()}
+    return out
+
+
+def fluid_case(n, teapots, steps, graphs, profile):
+    from hetflow.scenes.fluid import fluid_block
+    if teapots:
+        from hetflow import scenes
+        world = scenes.make("fluid-teapots", particles=n, teapots=teapots, backend="cuda")
+    else:
+        world = fluid_block(particles=n, backend="cuda")
+    r = measure(world, steps, graphs, profile)
+    r.update(case=f"fluid {n}" + (f" + {teapots} teapots" if teapots else ""), teapots=teapots)
+    return r
+
+
+def paper_case(k, steps, graphs, profile):
+    from hetflow import scenes
+    world = scenes.make(f"paper-s{k}", backend="cuda")
+    r = measure(world, steps, graphs, profile)
+    r.update(case=f"S{k}")
+    return r
+
+
+def run(args):
+    from hetflow.errors import ParameterError
+    sizes = [int(s) for s in str(args.fluid).split(",") if s.strip()]
+    pots = [int(s) for s in str(args.teapots).split(",") if s.strip()]
+    if args.steps < 1 or any(s < 8 for s in sizes):
+        raise ParameterError("--fluid needs counts >= 8 and --steps >= 1")
+    modes = {"on": [True], "off": [False], "both": [True, False]}[args.graphs]
+    results, errors = [], []
+    cases = [("fluid", n, t) for n in sizes for t in pots]
+    if args.paper:
+        cases += [("paper", k, 0) for k in (1, 2, 3, 4)]
+    for kind, a, b in cases:
+        for g in modes:
+            try:
+                if kind == "fluid":
+                    r = fluid_case(a, b, args.steps, g, not args.no_profile)
+                else:
+                    r = paper_case(a, args.steps, g, not args.no_profile)
+                results.append(r)
+                if not args.json:
+                    _print_row(r)
+            except Exception as exc:  # report and go on: one missing scene stops nothing
+                errors.append({"case": f"{kind} {a} {b} graphs={g}", "error": repr(exc)})
+                if not args.json:
+                    print(f"{kind} {a} {b}: {exc!r}")
+    out = {"bench": "gpu", "device": _device(), "machine": platform.node(),
+           "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "results": results, "errors": errors}
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+def _print_row(r):
+    split = ", ".join(f"{k} {v:.3f}" for k, v in sorted(r.get("kernel_ms", {}).items(),
+                                                          key=lambda kv: -kv[1])[:6])
+    print(f"{r['case']:<28} graphs={str(r['graphs']):<5} {r['ms_per_step']:8.3f} ms/step "
+          f"{r['steps_per_s']:9.0f} steps/s {r['particle_steps_per_s']:10.3e} p-steps/s "
+          f"{r['kernels_per_step']:3d} kernels  host {100 * r['host_launch_share']:5.1f}%  "
+          f"[{split}]")

@@ -1,0 +1,62 @@
+"""Compile every CUDA kernel of the fluid systems to PTX for sm_90 (no GPU needed: NVVM only)
+and list the lines that use float64. `python -m hetflow.tools.ptx_check` prints them and
+exits 1 if there are any. Run without NUMBA_ENABLE_CUDASIM (the simulator compiles nothing).
+"""
+import sys
+
+F32_2D = "float32[:, ::1]"
+F32 = "float32[::1]"
+I32 = "int32[::1]"
+I32_2D = "int32[:, ::1]"
+
+
+def signatures():
+    from hetflow.systems import checks, grid, integrate, sph
+    g, s, i, c = grid.cuda_kernels(), sph.cuda_kernels(), integrate.cuda_kernels(), \
+        checks.cuda_kernels()
+    return {
+        "count_cells": (g["count"], f"void({F32_2D}, {F32}, {I32}, {I32}, {I32}, {I32})"),
+        "tile_sums": (g["tile_sums"], f"void({I32}, {I32})"),
+        "scan_cells": (g["scan"], f"void({I32}, {I32}, {I32})"),
+        "scatter": (g["scatter"], f"void({I32}, {I32}, {I32}, {I32})"),
+        "gather_fluid": (g["gather_fluid"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
+                                            f"{I32}, {I32}, {F32_2D}, {F32_2D}, {I32}, {I32})"),
+        "density": (s["density"], f"void({F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, {F32})"),
+        "forces": (s["forces"], f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
+                                f"{F32}, {F32_2D})"),
+        "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32})"),
+        "check_rows": (c["check"], f"void({F32_2D}, {I32}, float32, boolean, {I32}, {I32}, "
+                                   "int64)"),
+        "tick": (c["tick"], f"void({I32})"),
+        "max_speed2": (c["max_speed2"], f"void({F32_2D}, {F32_2D}, {F32})"),
+    }
+
+
+class _Sm90:
+    compute_capability = (9, 0)
+
+
+def float64_lines(extra=None):
+    from numba import cuda
+    from numba.cuda import dispatcher
+    if not cuda.is_available():  # device functions ask for the current device's cc
+        dispatcher.get_current_device = lambda: _Sm90()
+    out = {}
+    for name, (kernel, sig) in {**signatures(), **(extra or {})}.items():
+        fastmath = kernel.targetoptions.get("fastmath", False)
+        ptx, _ = cuda.compile_ptx(kernel.py_func, sig, cc=(9, 0), fastmath=fastmath)
+        out[name] = [ln.strip() for ln in ptx.splitlines()
+                     if ".f64" in ln and not ln.strip().startswith("//")]
+    return out
+
+
+def main():
+    bad = {k: v for k, v in float64_lines().items() if v}
+    for name, lines in bad.items():
+        print(f"{name}: {len(lines)} float64 lines, e.g. {lines[:3]}")
+    print("float64 in:", sorted(bad) or "none")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
