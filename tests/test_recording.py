@@ -4,6 +4,7 @@ import subprocess
 import sys
 from collections import defaultdict
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pyarrow as pa
@@ -235,7 +236,12 @@ def fake_body_world(n_bodies=3):
     src = tiny_world()
     world.add_fluid_block(src.fluid_state()[0])
     world.tables["body"] = Table("body", body_schema)
-    world.shapes = [load_asset(ASSET)]
+    asset = load_asset(ASSET)
+    tetra = SimpleNamespace(vertices=np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0],
+                                               [0, 0, 0.02]]) + asset.com_mesh_m,
+                            faces=np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+    world.shapes = [SimpleNamespace(centres_body_m=asset.centres_body_m, radius_m=asset.radius_m,
+                                    count=asset.count, com_mesh_m=asset.com_mesh_m, mesh=tetra)]
     q = np.zeros((n_bodies, 4), F32)
     q[:, 0] = 1.0
     x = np.column_stack([np.linspace(0.1, 0.4, n_bodies), np.full(n_bodies, 0.3),
@@ -273,6 +279,13 @@ def test_body_transforms_move_with_bodies(tmp_path):
         assert len(pts) == 1 and len(pts[0]) == n_particles
     boxes = column(data["/world/broadphase/bodies"]["temporal"], "Boxes3D:half_sizes")
     assert [len(b) for b in boxes] == [3] * (frames + 1)
+    # the shape's mesh: static, in body space (mesh coordinates minus the com), instanced
+    mesh = data["/world/shapes/0/mesh"]
+    verts = column(mesh["static"], "Mesh3D:vertex_positions")[0]
+    np.testing.assert_allclose(verts[1], [0.02, 0, 0], atol=1e-6)
+    poses = column(mesh["temporal"], "InstancePoses3D:translations")
+    assert [len(p) for p in poses] == [3] * (frames + 1)
+    np.testing.assert_allclose(poses[-1], world.tables["body"].host("x"), atol=1e-6)
     colors = column(data["/world/broadphase/bodies"]["temporal"], "Boxes3D:colors")
     assert len(set(colors[-1])) == 3  # three different flags, three colours
 
