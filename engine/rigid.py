@@ -255,7 +255,7 @@ class RigidState:
         self.force_from_fluid = np.zeros((0, 3), np.float32)
         self.fluid_force_from_rigid = np.zeros((0, 3), np.float32)
         self.flag_counts = (0, 0, 0)
-        self.dt_bound_s = math.inf
+        self.dt_bound_s = (math.inf, math.inf)  # (without fluid, with fluid)
         self.reset_counters()
 
     def reset_counters(self):

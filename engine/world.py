@@ -45,7 +45,7 @@ class World:
         self.tables = {"fluid": Table("fluid", schema.FLUID),
                        "fluid_grid": Table("fluid_grid", schema.GRID)}
         self.fluid_grid_spec = GridSpec.covering(c.min_m, c.max_m, h)
-        self.material = pack_material(self.params.fluid)
+        self.material = pack_material(self.params.fluid, self.params.container)
         self.entities = {}
         self.time_s = 0.0
         self.frame = 0
@@ -181,15 +181,15 @@ class World:
         r, f = self.rigid, self.params.fluid
         r.packed = pack_dem(r.dem, r.fluid_radius_m, f.particle_mass_kg,
                             r.rigid_radius_max_m, r.static_radius_max_m)
-        r.dt_bound_s = self._contact_dt_bound()
+        r.dt_bound_s = (self._contact_dt_bound(False), self._contact_dt_bound(True))
         if not self._rigid_on:
             self._rigid_on = True
             if not self._custom_systems:
                 self.scheduler = Scheduler(rigid_pipeline(), placement=self._backend)
-            self.dt_bounds.append(lambda world: world.rigid.dt_bound_s)
+            self.dt_bounds.append(lambda world: world.rigid.dt_bound_s[len(world.fluid) > 0])
             self.stats_providers.append(rigid_stats)
 
-    def _contact_dt_bound(self):
+    def _contact_dt_bound(self, with_fluid):
         """Substep bound that resolves every contact kind in dem.steps_per_contact steps.
         A body's per-particle mass m/N stands for its contact mass (conservative: a face of
         n contacts carries more than m/N each)."""
@@ -203,8 +203,9 @@ class World:
                 bounds.append((d.rigid_rigid, 0.5 * m_p))
             if len(self.tables["static_particle"]):
                 bounds.append((d.rigid_static, m_p))
-            bounds.append((d.fluid_rigid, m_f * m_p / (m_f + m_p)))
-        if len(self.tables["static_particle"]):
+            if with_fluid:
+                bounds.append((d.fluid_rigid, m_f * m_p / (m_f + m_p)))
+        if with_fluid and len(self.tables["static_particle"]):
             bounds.append((d.fluid_static, m_f))
         return min([contact_dt_bound(c.stiffness_n_m, c.damping_n_s_m, m, steps)
                     for c, m in bounds] + [math.inf])

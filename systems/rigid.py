@@ -5,9 +5,10 @@ particle's world position x = x_com + R(q) offset and velocity v = v_com + w x (
 
 integrate_bodies: semi-implicit Euler for every body, flagged or not:
     v += dt (F / m + g);  x += dt v
-    L = I_w w + dt tau,  w = I_w^-1 L  with I_w = R I_body R^T (angular momentum form, so a
-                                        torque-free body keeps L and precesses correctly)
-    q += dt/2 (0, w) q;  q /= |q|
+    L = I_w w + dt tau                 with I_w = R I_body R^T
+    q += dt/2 (0, I_w^-1 L) q;  q /= |q|
+    w = I_w'^-1 L                      with the new orientation: a torque-free body keeps L
+                                       exactly and precesses
 Per-step constants travel as one float32 array [dt, gx, gy, gz].
 """
 import math
@@ -88,14 +89,21 @@ def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, 
             v[b, d] += dt * (force[b, d] * inv_m + s[1 + d])
             x[b, d] += dt * v[b, d]
         q0, q1, q2, q3 = q[b, 0], q[b, 1], q[b, 2], q[b, 3]
-        # L = R I R^T w + dt tau  (body frame: R^T L = I R^T w + dt R^T tau)
+        # angular momentum, body frame of the old orientation: R^T L = I R^T w + dt R^T tau
         ax, ay, az = quat_unrotate(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2])
         lx, ly, lz = mat3_vec(inertia, b, ax, ay, az)
         tx, ty, tz = quat_unrotate(q0, q1, q2, q3, torque[b, 0], torque[b, 1], torque[b, 2])
-        ax, ay, az = mat3_vec(inv_inertia, b, lx + dt * tx, ly + dt * ty, lz + dt * tz)
+        lx, ly, lz = quat_rotate(q0, q1, q2, q3, lx + dt * tx, ly + dt * ty, lz + dt * tz)
+        # w from L at the old orientation drives the quaternion step
+        ax, ay, az = quat_unrotate(q0, q1, q2, q3, lx, ly, lz)
+        ax, ay, az = mat3_vec(inv_inertia, b, ax, ay, az)
         wx, wy, wz = quat_rotate(q0, q1, q2, q3, ax, ay, az)
-        w[b, 0], w[b, 1], w[b, 2] = wx, wy, wz
-        q[b, 0], q[b, 1], q[b, 2], q[b, 3] = quat_step(q0, q1, q2, q3, wx, wy, wz, dt)
+        q0, q1, q2, q3 = quat_step(q0, q1, q2, q3, wx, wy, wz, dt)
+        q[b, 0], q[b, 1], q[b, 2], q[b, 3] = q0, q1, q2, q3
+        # and the stored w is L seen through the new orientation (L kept: precession)
+        ax, ay, az = quat_unrotate(q0, q1, q2, q3, lx, ly, lz)
+        ax, ay, az = mat3_vec(inv_inertia, b, ax, ay, az)
+        w[b, 0], w[b, 1], w[b, 2] = quat_rotate(q0, q1, q2, q3, ax, ay, az)
 
 
 def transform_bodies_cpu(world, dt_s):
