@@ -274,8 +274,9 @@ class Recorder:
             prev = self._prev_cum.get(name, 0.0)
             delta = cum - prev if cum >= prev else cum  # timings were reset in between
             self._prev_cum[name] = cum
-            self._buffer(f"{L.TIMING}/{name}", "scalar", 1e3 * delta / frames)
-            self._buffer(f"{L.DEVICES}/{name}", "scalar", L.DEVICE_CODE.get(t.device, -1.0))
+            part = L.path_part(name)
+            self._buffer(f"{L.TIMING}/{part}", "scalar", 1e3 * delta / frames)
+            self._buffer(f"{L.DEVICES}/{part}", "scalar", L.DEVICE_CODE.get(t.device, -1.0))
 
     def _log_stats(self, report):
         from .stats import world_stats
@@ -284,7 +285,7 @@ class Recorder:
             if key in ("frame", "time_s", "substeps_total") or isinstance(value, bool):
                 continue
             if isinstance(value, (int, float, np.integer, np.floating)):
-                self._buffer(f"{L.STATS}/{key}", "scalar", float(value))
+                self._buffer(f"{L.STATS}/{L.path_part(key)}", "scalar", float(value))
 
     # --- end -----------------------------------------------------------------------------
     def close(self):

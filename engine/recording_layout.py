@@ -4,6 +4,7 @@ Kept apart from engine/recording.py so they are plain numpy and can be tested (a
 benchmark) without rerun-sdk installed.
 """
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,12 @@ _VIRIDIS = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98],
                      [253, 231, 37]], np.float64)
 LUT = np.stack([np.interp(np.linspace(0, 1, 256), np.linspace(0, 1, len(_VIRIDIS)),
                           _VIRIDIS[:, c]) for c in range(3)], -1).round().astype(np.uint8)
+
+
+def path_part(name):
+    """A name as one entity-path part: runs of anything but letters, digits, '_', '.', '-'
+    become '_' (scheduler entries such as "cuda: sort_fluid..integrate_fluid")."""
+    return re.sub(r"[^\w.\-]+", "_", str(name)).strip("_") or "_"
 
 
 def colormap(values, lo, hi):

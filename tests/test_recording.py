@@ -12,7 +12,7 @@ import pytest
 
 from hetflow import scenes
 from hetflow.errors import ParameterError, RecordingError
-from hetflow.recording_layout import LUT, check_writable, colormap, grpc_url
+from hetflow.recording_layout import LUT, check_writable, colormap, grpc_url, path_part
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -197,6 +197,8 @@ def test_colormap_and_urls():
     c = colormap(np.array([-1.0, 0.0, 0.5, 1.0, 2.0]), 0.0, 1.0)
     assert (c[0] == LUT[0]).all() and (c[1] == LUT[0]).all()
     assert (c[3] == LUT[255]).all() and (c[4] == LUT[255]).all()
+    assert path_part("cuda: sort_fluid..integrate_fluid") == "cuda_sort_fluid..integrate_fluid"
+    assert path_part("sph_forces") == "sph_forces"
     assert grpc_url("") == "rerun+http://127.0.0.1:9876/proxy"
     assert grpc_url("10.0.0.2:9000") == "rerun+http://10.0.0.2:9000/proxy"
     assert grpc_url("rerun+http://h:1/proxy") == "rerun+http://h:1/proxy"
