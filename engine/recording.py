@@ -14,7 +14,8 @@ hetflow.recording` and stepping a world never import it (GPU servers may lack it
 Cost: the SDK spends ~40-140 us per log call whatever its size, so small per-entity data
 (each body's Transform3D at `world/bodies/<entity>`, every scalar of `timing/`, `devices/`,
 `stats/`) is buffered and sent as one column batch per entity every `batch` recorded frames
-(and at close); in a live viewer those trail by up to `batch` frames (batch=1: no lag). The
+(and at close); with a live sink (spawn/connect) also every `flush_s` seconds (default 0.5),
+so they trail the 3D points by at most that (batch=1: no lag). The
 big per-frame data (fluid points, AABB boxes, instanced shape meshes, scheduler text) is
 logged at once, one call each.
 """
@@ -31,8 +32,9 @@ class Recorder:
     """Logs `world` to Rerun after every `every`-th frame (and its state at attach time)."""
 
     def __init__(self, world, path=None, *, spawn=False, connect=None, every=1,
-                 color_by="density", batch=16, density_range=None, speed_range_m_s=None,
-                 application_id="hetflow", recording_name=None, blueprint=True):
+                 color_by="density", batch=16, flush_s="auto", density_range=None,
+                 speed_range_m_s=None, application_id="hetflow", recording_name=None,
+                 blueprint=True):
         L.check_options(every, color_by)
         if path is None and not spawn and connect is None:
             raise ParameterError("Recorder needs a sink: path='out.rrd', spawn=True or "
@@ -49,6 +51,11 @@ class Recorder:
         self.rr, self.world = rr, world
         self.path, self.every, self.color_by = path, every, color_by
         self.batch = batch
+        # Live sinks also flush on wall time, so a slow simulation's plots do not lag `batch`
+        # frames; a file alone needs no latency bound.
+        live = spawn or connect is not None
+        self.flush_s = (0.5 if live else None) if flush_s == "auto" else flush_s
+        self._last_flush = time.perf_counter()
         self.frames_recorded = 0
         self.record_s = 0.0  # wall time spent in this recorder (logging), for the benchmark
         p = world.params.fluid
@@ -189,7 +196,8 @@ class Recorder:
         self._log_count = len(log)
         self.frames_recorded += 1
         self._buffered += 1
-        if self._buffered >= self.batch:
+        if self._buffered >= self.batch or (self.flush_s is not None and time.perf_counter()
+                                            - self._last_flush >= self.flush_s):
             self.flush()
 
     def _log_static_particles(self):
@@ -255,6 +263,7 @@ class Recorder:
         """Send the buffered columns: per entity, one batch of all its buffered frames."""
         rr, columns = self.rr, self._columns
         self._columns, self._buffered = {}, 0
+        self._last_flush = time.perf_counter()
         for path, (kind, frames, times, values) in columns.items():
             index = [rr.TimeColumn("frame", sequence=np.asarray(frames, np.int64)),
                      rr.TimeColumn("sim_time", duration=np.asarray(times, np.float64))]

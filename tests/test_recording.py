@@ -139,6 +139,23 @@ def test_record_every_n_and_observer_detached(tmp_path):
     assert len(frames_of(data["/world/fluid"]["temporal"], "sim_time")) == 3
 
 
+def test_batches_flush_by_frames_and_by_time(tmp_path):
+    world = tiny_world()
+    rec = scenes_recorder(world, tmp_path / "a.rrd", batch=3)
+    assert rec.flush_s is None  # a file alone: no wall-time flushes
+    world.step()
+    assert rec._buffered == 2 and rec._columns  # frames 0 and 1 wait for the third
+    world.step()
+    assert rec._buffered == 0 and not rec._columns
+    rec.close()
+    rec = scenes_recorder(world, tmp_path / "b.rrd", batch=100, flush_s=0.0)
+    world.step()
+    assert rec._buffered == 0 and not rec._columns  # flushed on time, every frame
+    rec.close()
+    assert frames_of(read_rrd(tmp_path / "b.rrd")["/stats/kinetic_energy_J"]["temporal"]) == [
+        world.frame - 1, world.frame]
+
+
 def test_unwritable_path_fails_at_start(tmp_path):
     world = tiny_world()
     with pytest.raises(RecordingError, match="does not exist"):
