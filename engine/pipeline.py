@@ -24,7 +24,8 @@ def fluid_pipeline():
 
 def rigid_pipeline():
     from hetflow.systems import broadphase, dem, grid, integrate, reduce, rigid, rigidgrid, sph
-    return [
+    from hetflow.systems.cuda_rigid import with_cuda  # CUDA twins (systems/*_cuda.py)
+    return with_cuda([
         broadphase.BROAD_PHASE,      # 5.2, Fig. 6-7: AABB flags F/R/S, compacted arrays
         rigid.TRANSFORM_BODIES,      # 5.3: flagged bodies' particles to world space
         grid.SORT_FLUID,             # section 4: fluid grid, cell h
@@ -35,4 +36,4 @@ def rigid_pipeline():
         reduce.REDUCE_BODIES,        # 5.5: segmented reduction -> body force, torque
         integrate.INTEGRATE_FLUID,   # 5.5: fluid semi-implicit Euler
         rigid.INTEGRATE_BODIES,      # 5.5: bodies, quaternion update + renormalisation
-    ]
+    ])

@@ -108,13 +108,14 @@ class Column:
 
     # --- device-only state (CUDA reorders without touching the host) -------------------
     def device_out(self, shape=None):
-        """A device array of `shape` (default: the current shape) to be written whole by a
-        kernel; allocated only when the shape changes. Call `written("cuda")` after."""
+        """A device array of `shape` (default: the current shape) that the next kernel on the
+        stream writes whole; allocated only when the shape changes. From now on the device
+        copy is the current one (later readers on the stream see the kernel's result)."""
         from numba import cuda
         shape = tuple(shape) if shape is not None else self.shape
         if self.device is None or tuple(self.device.shape) != shape:
             self.device = cuda.device_array(shape, self.spec.dtype)
-            self.current.discard(CUDA)
+        self.current = {CUDA}
         return self.device
 
     def spare_device(self):

@@ -314,7 +314,8 @@ def cuda_kernels():
             for d in range(src.shape[1]):
                 dst[k, d] = src[perm[k], d]
 
-    _cuda.update(count=count_cells_cuda, tile_sums=tile_sums_cuda, scan=scan_cells_cuda,
+    _cuda.update(stable_row=stable_row, count=count_cells_cuda, tile_sums=tile_sums_cuda,
+                 scan=scan_cells_cuda,
                  scatter=scatter_cuda, gather_stable=gather_stable_cuda,
                  gather_fluid=gather_fluid_cuda, gather_rows=gather_rows_cuda,
                  gather_rows3=gather_rows3_cuda)
@@ -331,17 +332,31 @@ def counting_sort_cuda(ctx, x_dev, spec: GridSpec, cell_start_dev, tag):
     cell_of = ctx.scratch_array(f"{tag}.cell_of", n, np.int32)
     rank = ctx.scratch_array(f"{tag}.rank", n, np.int32)
     order = ctx.scratch_array(f"{tag}.order", n, np.int32)
-    if f"{tag}.count" not in ctx.scratch or ctx.scratch[f"{tag}.count"].shape != (spec.ncells,):
-        ctx.scratch_array(f"{tag}.count", spec.ncells, np.int32).copy_to_device(
-            np.zeros(spec.ncells, np.int32))  # then kept zero by scan_cells
+    zeroed_counts(ctx, spec.ncells, tag)
     count = ctx.scratch[f"{tag}.count"]
-    tiles = (spec.ncells + SCAN_TILE - 1) // SCAN_TILE
-    sums = ctx.scratch_array(f"{tag}.tile_sums", tiles, np.int32)
     ctx.launch(k["count"], n, x_dev, gf, gi, cell_of, rank, count)
+    scan_scatter_cuda(ctx, count, cell_of, rank, cell_start_dev, order, tag)
+    return order, cell_of
+
+
+def zeroed_counts(ctx, ncells, tag):
+    """The per-cell count scratch; zeroed once here, then kept zero by scan_cells."""
+    name = f"{tag}.count"
+    if name not in ctx.scratch or ctx.scratch[name].shape != (ncells,):
+        ctx.scratch_array(name, ncells, np.int32).copy_to_device(np.zeros(ncells, np.int32))
+    return ctx.scratch[name]
+
+
+def scan_scatter_cuda(ctx, count, key, rank, cell_start_dev, order, tag):
+    """Given per-cell counts and each row's (key, rank in its cell): exclusive scan into
+    cell_start (zeroing count) and the unstable scatter order[cell_start[key] + rank] = row."""
+    k = cuda_kernels()
+    ncells = count.shape[0]
+    tiles = (ncells + SCAN_TILE - 1) // SCAN_TILE
+    sums = ctx.scratch_array(f"{tag}.tile_sums", tiles, np.int32)
     ctx.launch_blocks(k["tile_sums"], tiles, SCAN_THREADS, count, sums)
     ctx.launch_blocks(k["scan"], tiles, SCAN_THREADS, count, sums, cell_start_dev)
-    ctx.launch(k["scatter"], n, cell_of, rank, cell_start_dev, order)
-    return order, cell_of
+    ctx.launch(k["scatter"], key.shape[0], key, rank, cell_start_dev, order)
 
 
 def sort_by_cell_cuda(ctx, table, spec: GridSpec, grid_table, position_key="x", tag=None):

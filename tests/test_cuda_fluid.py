@@ -170,20 +170,29 @@ def test_graph_replay_matches_plain_launches():
 
 @gpu_only
 def test_kernels_compile_to_float32_only():
-    """No accidental float64 in the PTX of any fluid kernel (a bare 1.0 would do it)."""
+    """No accidental float64 in the PTX of any kernel the fluid and rigid steps launched (a
+    bare 1.0 or a float32-int comparison would do it)."""
+    import importlib
+    from test_cuda_rigid import tiny_world
     w = fluid_block(particles=1024, backend="cuda")
     w.step()
-    from hetflow.systems import checks, integrate
-    kernels = {**grid.cuda_kernels(), **sph.cuda_kernels(), **integrate.cuda_kernels(),
-               **checks.cuda_kernels()}
+    w = tiny_world("cuda")
+    w.step()
+    kernels = {}
+    for mod in ("grid", "sph", "integrate", "checks", "broadphase_cuda", "rigid_cuda",
+                "rigidgrid_cuda", "dem_cuda", "reduce_cuda"):
+        m = importlib.import_module(f"hetflow.systems.{mod}")
+        kernels.update({f"{mod}.{k}": v for k, v in m.cuda_kernels().items()})
     found = 0
     for name, k in kernels.items():
+        if not hasattr(k, "inspect_asm") or getattr(k, "targetoptions", {}).get("device"):
+            continue
         for sig, ptx in k.inspect_asm().items():
             found += 1
             lines = [ln for ln in ptx.splitlines()
                      if ".f64" in ln and not ln.strip().startswith("//")]
             assert not lines, f"{name} {sig} uses float64: {lines[:3]}"
-    assert found >= 8
+    assert found >= 20, found
 
 
 def test_cuda_without_device_is_a_clear_error():

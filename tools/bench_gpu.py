@@ -82,7 +82,14 @@ def measure(world, steps, graphs=True, profile=True):
     host_seg_s = sum(getattr(t, "host_s", 0.0) for t in seg)
     gpu_seg_ms = sum(t.mean_ms for t in seg)
     n = _particles(world)
-    out = {"particles": n, "fluid_particles": len(world.fluid), "steps": steps,
+    flagged = {}
+    if "body" in world.tables and len(world.tables["body"]):
+        f = world.tables["body"].host("flags")
+        flagged = {"bodies": int(len(f)), "flagged_F": int(np.count_nonzero(f & 1)),
+                   "flagged_R": int(np.count_nonzero(f & 2)),
+                   "flagged_S": int(np.count_nonzero(f & 4)),
+                   "culled": int(np.count_nonzero(f == 0))}
+    out = {"particles": n, "bodies": flagged, "fluid_particles": len(world.fluid), "steps": steps,
            "graphs": bool(ctx.use_graphs),
            "ms_per_step": 1e3 * wall / steps, "steps_per_s": steps / wall,
            "particle_steps_per_s": n * steps / wall,
@@ -112,13 +119,61 @@ def measure(world, steps, graphs=True, profile=True):
     return out
 
 
+def _add_teapots_bulk(world, count, seed=0):
+    """`count` teapots (76 particles each) on a jittered lattice over the container's floor
+    area, the lowest layer touching the fluid's surface (those over the block are flagged F),
+    the rest above it (culled). Appended in
+    bulk (one append per table, not one per body): the rows World.add_body would write."""
+    from hetflow.rigid import quat_matrix, teapot_shape
+    from hetflow.world import Entity
+    rng = np.random.default_rng(seed)
+    shape = teapot_shape(0.006)
+    x = world.fluid.host("x")
+    c = world.params.container
+    top = x.max(0)[1]
+    lo, hi = np.asarray(c.min_m), np.asarray(c.max_m)
+    pitch = 2.2 * shape.bound_m
+    nx = max(1, int((hi[0] - lo[0]) // pitch))
+    nz = max(1, int((hi[2] - lo[2]) // pitch))
+    k = np.arange(count)
+    pos = np.stack([lo[0] + (0.5 + k % nx) * pitch,
+                    top + shape.bound_m * 0.8 + (k // (nx * nz)) * pitch,
+                    lo[2] + (0.5 + (k // nx) % nz) * pitch], 1)
+    pos += rng.uniform(-0.05, 0.05, pos.shape) * pitch
+    world.add_body(shape, pos[0])  # rigid state, shape, pipeline, first row
+    if count > 1:
+        density = 1000.0
+        mass, inertia = shape.mass_properties(density)
+        body, rp = world.tables["body"], world.tables["rigid_particle"]
+        m = count - 1
+        row0, first0, npp = len(body), len(rp), shape.count
+        eid0 = len(world.entities)
+        q = np.tile([1.0, 0.0, 0.0, 0.0], (m, 1))
+        body.append(m, x=pos[1:], q=q, mass_kg=np.full(m, mass),
+                    inertia_body=np.tile(inertia, (m, 1, 1)),
+                    inv_inertia_body=np.tile(np.linalg.inv(inertia), (m, 1, 1)),
+                    shape=np.full(m, body.host("shape")[0]),
+                    first_particle=first0 + npp * np.arange(m),
+                    particle_count=np.full(m, npp), radius_m=np.full(m, shape.radius_m),
+                    bound_m=np.full(m, shape.bound_m), entity=eid0 + np.arange(m))
+        arm = shape.offsets_m.astype(np.float64) @ quat_matrix(q[0]).T
+        rp.append(m * npp, offset=np.tile(shape.offsets_m, (m, 1)),
+                  body=np.repeat(row0 + np.arange(m), npp).astype(np.int32),
+                  x=(pos[1:, None, :] + arm[None]).reshape(-1, 3))
+        for j in range(m):
+            world.entities[eid0 + j] = Entity(eid0 + j, "body", "body", row0 + j, 1)
+        r = world.rigid
+        r.narrow_steps = np.zeros(len(body), np.int64)
+        r.force_from_fluid = np.zeros((len(rp), 3), np.float32)
+        world._rigid_changed()
+    return world
+
+
 def fluid_case(n, teapots, steps, graphs, profile):
     from hetflow.scenes.fluid import fluid_block
+    world = fluid_block(particles=n, backend="cuda")
     if teapots:
-        from hetflow import scenes
-        world = scenes.make("fluid-teapots", particles=n, teapots=teapots, backend="cuda")
-    else:
-        world = fluid_block(particles=n, backend="cuda")
+        _add_teapots_bulk(world, teapots)
     r = measure(world, steps, graphs, profile)
     r.update(case=f"fluid {n}" + (f" + {teapots} teapots" if teapots else ""), teapots=teapots)
     return r

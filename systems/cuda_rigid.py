@@ -1,0 +1,12 @@
+"""Attach the CUDA paths of the rigid-body systems (systems/*_cuda.py) to the System objects
+their CPU files declare, so the scheduler can place every system on either device."""
+
+
+def with_cuda(systems):
+    """The same systems in the same order, each rigid one replaced by its CUDA-capable twin."""
+    from . import broadphase_cuda, dem_cuda, reduce_cuda, rigid_cuda, rigidgrid_cuda
+    transform, integrate_bodies = rigid_cuda.systems()
+    twins = {s.name: s for s in (broadphase_cuda.system(), rigidgrid_cuda.system(),
+                                 dem_cuda.system(), reduce_cuda.system(), transform,
+                                 integrate_bodies)}
+    return [twins.get(s.name, s) if s.cuda is None else s for s in systems]

@@ -1,0 +1,90 @@
+"""Per-body force and torque on CUDA (paper section 5.5): the segmented reduction of
+systems/reduce.py, one warp per body. Lane l sums particles first+l, first+l+32, ... of the
+body's contiguous range in order, then a fixed shared-memory tree adds the 32 partial sums: a
+fixed order, so the result is deterministic (no float atomics). It differs from the CPU's
+sequential sum only by rounding."""
+import dataclasses
+
+import numpy as np
+
+from . import reduce
+
+WARP = 32
+BODIES_PER_BLOCK = 4
+_cuda = {}
+
+
+def cuda_kernels():
+    if _cuda:
+        return _cuda
+    global cuda
+    from numba import cuda
+
+    @cuda.jit(fastmath=True)
+    def reduce_bodies_cuda(flags, first, count, bx, px, pforce, force, torque):
+        sh = cuda.shared.array((BODIES_PER_BLOCK, 6, WARP), np.float32)
+        t = cuda.threadIdx.x
+        lane = t % WARP
+        slot = t // WARP
+        b = cuda.blockIdx.x * BODIES_PER_BLOCK + slot
+        zero = np.float32(0.0)
+        fx = zero
+        fy = zero
+        fz = zero
+        tx = zero
+        ty = zero
+        tz = zero
+        if b < flags.shape[0] and flags[b] != 0:
+            bx0, bx1, bx2 = bx[b, 0], bx[b, 1], bx[b, 2]
+            p = first[b] + lane
+            end = first[b] + count[b]
+            while p < end:  # lane l: particles l, l + 32, ... of the segment, in order
+                gx, gy, gz = pforce[p, 0], pforce[p, 1], pforce[p, 2]
+                rx, ry, rz = px[p, 0] - bx0, px[p, 1] - bx1, px[p, 2] - bx2
+                fx += gx
+                fy += gy
+                fz += gz
+                tx += ry * gz - rz * gy
+                ty += rz * gx - rx * gz
+                tz += rx * gy - ry * gx
+                p += WARP
+        sh[slot, 0, lane] = fx
+        sh[slot, 1, lane] = fy
+        sh[slot, 2, lane] = fz
+        sh[slot, 3, lane] = tx
+        sh[slot, 4, lane] = ty
+        sh[slot, 5, lane] = tz
+        cuda.syncthreads()
+        off = WARP // 2
+        while off > 0:  # fixed tree: deterministic
+            if lane < off:
+                for c in range(6):
+                    sh[slot, c, lane] += sh[slot, c, lane + off]
+            cuda.syncthreads()
+            off //= 2
+        if lane == 0 and b < flags.shape[0]:
+            force[b, 0], force[b, 1], force[b, 2] = sh[slot, 0, 0], sh[slot, 1, 0], sh[slot, 2, 0]
+            torque[b, 0], torque[b, 1] = sh[slot, 3, 0], sh[slot, 4, 0]
+            torque[b, 2] = sh[slot, 5, 0]
+
+    _cuda.update(reduce_bodies=reduce_bodies_cuda)
+    return _cuda
+
+
+def reduce_bodies_system_cuda(world, dt_s):
+    b, rp = world.tables["body"], world.tables["rigid_particle"]
+    n = len(b)
+    if n == 0:
+        return
+    blocks = (n + BODIES_PER_BLOCK - 1) // BODIES_PER_BLOCK
+    world.cuda.launch_blocks(
+        cuda_kernels()["reduce_bodies"], blocks, WARP * BODIES_PER_BLOCK, b["flags"].on("cuda"),
+        b["first_particle"].on("cuda"), b["particle_count"].on("cuda"), b["x"].on("cuda"),
+        rp["x"].on("cuda"), rp["force"].on("cuda"), b["force"].device_out((n, 3)),
+        b["torque"].device_out((n, 3)))
+
+
+def system():
+    s = reduce.REDUCE_BODIES
+    return dataclasses.replace(s, cuda=reduce_bodies_system_cuda, checks=("body.force",),
+                               reads=s.reads + ("body.first_particle", "body.particle_count"))

@@ -1,0 +1,88 @@
+"""Dynamic rigid grid on CUDA (paper section 4), from systems/rigidgrid.py's `build` factory
+(cell_of, hash_cell) and the fluid sort's scan/scatter/stable-row kernels.
+
+Every rigid particle is keyed, so the launch shapes stay fixed: a particle of a flagged body
+gets its hash bucket (bucket_count(all rigid particles) buckets), one of an unflagged body
+the sentinel bucket after the last, which no query visits. Then the same counting sort as
+the fluid (count with atomic ranks, tile sums, scan, scatter, stable gather): rigid_sorted
+holds every particle, flagged ones first by bucket, in row order inside a bucket.
+The static grid is still built on the host when static bodies change (rare) and uploaded.
+"""
+import dataclasses
+
+import numpy as np
+
+from . import grid, rigidgrid
+from .jit import for_target
+
+_cuda = {}
+
+
+def cuda_kernels():
+    if _cuda:
+        return _cuda
+    global cuda
+    from numba import cuda
+    cell_of, hash_cell, _ = for_target(rigidgrid.build, "cuda")
+    stable_row = grid.cuda_kernels()["stable_row"]
+
+    @cuda.jit
+    def hash_count_cuda(x, pbody, flags, hash_f, hash_i, key, rank, count):
+        p = cuda.grid(1)
+        if p >= x.shape[0]:
+            return
+        inv, mask = hash_f[0], hash_i[0]
+        k = mask + 1  # sentinel bucket: particle of an unflagged body
+        if flags[pbody[p]] != 0:
+            k = hash_cell(cell_of(x[p, 0], inv), cell_of(x[p, 1], inv), cell_of(x[p, 2], inv),
+                          mask)
+        key[p] = k
+        rank[p] = cuda.atomic.add(count, k, 1)
+
+    @cuda.jit
+    def gather_sorted_cuda(order, key, cell_start, px, pv, pbody, sx, sv, spart, sbody):
+        k = cuda.grid(1)
+        if k < order.shape[0]:
+            i, r = stable_row(order, key, cell_start, k)
+            for d in range(3):
+                sx[r, d] = px[i, d]
+                sv[r, d] = pv[i, d]
+            spart[r] = i
+            sbody[r] = pbody[i]
+
+    _cuda.update(hash_count=hash_count_cuda, gather_sorted=gather_sorted_cuda)
+    return _cuda
+
+
+def sort_rigid_cuda(world, dt_s):
+    ctx, r = world.cuda, world.rigid
+    if r.static_dirty:
+        rigidgrid.build_static_grid(world)  # host, only when static bodies changed
+    rp, srt, body = world.tables["rigid_particle"], world.tables["rigid_sorted"], \
+        world.tables["body"]
+    n = len(rp)
+    if n == 0:
+        return
+    nb = rigidgrid.bucket_count(n)
+    r.dyn_hash_f, r.dyn_hash_i = rigidgrid.pack_hash(r.dyn_cell_m, nb)
+    hf = ctx.const("dyn_hash_f", r.dyn_hash_f)
+    hi = ctx.const("dyn_hash_i", r.dyn_hash_i)
+    k = cuda_kernels()
+    key = ctx.scratch_array("rigid.key", n, np.int32)
+    rank = ctx.scratch_array("rigid.rank", n, np.int32)
+    order = ctx.scratch_array("rigid.order", n, np.int32)
+    count = grid.zeroed_counts(ctx, nb + 1, "rigid")
+    cell_start = world.tables["rigid_grid"]["cell_start"].device_out((nb + 2,))
+    px, pv, pb = rp["x"].on("cuda"), rp["v"].on("cuda"), rp["body"].on("cuda")
+    ctx.launch(k["hash_count"], n, px, pb, body["flags"].on("cuda"), hf, hi, key, rank, count)
+    grid.scan_scatter_cuda(ctx, count, key, rank, cell_start, order, "rigid")
+    ctx.launch(k["gather_sorted"], n, order, key, cell_start, px, pv, pb,
+               srt["x"].device_out((n, 3)), srt["v"].device_out((n, 3)),
+               srt["particle"].device_out((n,)), srt["body"].device_out((n,)))
+    world.tables["rigid_grid"]["cell_start"].written("cuda")
+
+
+def system():
+    s = rigidgrid.SORT_RIGID
+    return dataclasses.replace(s, cuda=sort_rigid_cuda, checks=(),
+                               reads=s.reads + ("body.flags",))

@@ -1,0 +1,142 @@
+"""The rigid-body systems' CUDA paths (broad phase, transform, dynamic grid sort, DEM,
+segmented reduction, body integration) against their CPU paths, with named tolerances.
+A tiny scene with every contact kind: boxes in the fluid (F), touching each other (R), on a
+static plate (S), and one far away (culled). Simulator in CI; HETFLOW_REAL_GPU=1 on a GPU."""
+import math
+
+import numpy as np
+import pytest
+
+from cuda_util import REAL_GPU, gpu_only
+from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+from hetflow.rigid import ContactParams, DemParams, box_shape
+from hetflow.scenes.fluid import lattice_block
+from hetflow.scenes.rigid import plate
+from hetflow.schema import BODY_F, BODY_R, BODY_S
+from hetflow.table import CUDA
+from hetflow.world import World
+
+FORCE_RTOL = 1e-4     # DEM and body forces, relative to the largest magnitude
+POSE_ATOL_M = 1e-6    # body positions after the substeps
+VEL_RTOL = 1e-3       # body / fluid velocities, relative to the largest (+1e-6 m/s)
+SUBSTEPS = 10 if REAL_GPU else 2
+
+
+def tiny_world(backend):
+    s = 0.01
+    cells = (8, 5, 8) if REAL_GPU else (5, 3, 5)
+    mat = FluidMaterial.water(s, 0.1, viscosity_pa_s=0.1)
+    w = cells[0] * s
+    box = BoxContainer((0, 0, 0), (3 * w, 8 * cells[1] * s, 3 * w), wall_stiffness_1_s2=4e6,
+                       wall_damping_1_s=2e3)
+    r = s
+    m_p = 500.0 * (2 * r) ** 3
+    k = 1e4
+    eta = 2 * 0.5 * math.sqrt(k * m_p)
+    k_rf = 400.0 * mat.particle_mass_kg / 1e-3
+    dem = DemParams(rigid_rigid=ContactParams(k, eta, 0.4, eta),
+                    rigid_static=ContactParams(k, eta, 0.4, eta),
+                    fluid_rigid=ContactParams(k_rf, 2 * 0.5 * math.sqrt(k_rf * mat.particle_mass_kg)),
+                    fluid_static=ContactParams(k_rf, 0.01))
+    world = World(WorldParams(mat, box, SolverParams()), backend=backend, dem=dem)
+    world.add_fluid_block(lattice_block((0, 0, 0), cells, s))
+    shape = box_shape((2, 2, 2), r)
+    top = cells[1] * s
+    world.add_body(shape, (0.5 * w, top + 0.5 * r, 0.5 * w), velocity_m_s=(0, -0.1, 0),
+                   angular_velocity_rad_s=(0.5, 0.2, 0.0), density_kg_m3=500.0)   # F
+    world.add_static(plate((w + 0.05, 0.05), (w + 0.15, 0.15), 2 * r, 0.0), r)
+    world.add_body(shape, (w + 0.1, 2.8 * r, 0.1), density_kg_m3=500.0)              # S, R
+    world.add_body(shape, (w + 0.1 + 3.8 * r, 2.8 * r, 0.1), velocity_m_s=(-0.05, 0, 0),
+                   density_kg_m3=500.0)                                               # S, R
+    world.add_body(shape, (2.5 * w, 3 * top, 2.5 * w), density_kg_m3=500.0)          # culled
+    return world
+
+
+def run(backend, substeps=SUBSTEPS):
+    w = tiny_world(backend)
+    dt = w.loop.stable_dt(0.2) * 0.5
+    for _ in range(substeps):
+        w.substep(dt)
+    return w
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return run("cpu"), run("cuda")
+
+
+def test_every_rigid_system_has_a_cuda_path():
+    w = tiny_world("cpu")
+    missing = [s.name for s in w.scheduler.systems if s.cuda is None]
+    assert missing == []
+
+
+def test_broad_phase_flags_match(pair):
+    cpu, gpu = pair
+    fc, fg = cpu.tables["body"].host("flags"), gpu.tables["body"].host("flags")
+    np.testing.assert_array_equal(fg, fc)
+    assert fc[0] & BODY_F and fc[1] & BODY_R and fc[1] & BODY_S and fc[3] == 0
+
+
+def test_body_forces_and_torques_match(pair):
+    cpu, gpu = pair
+    for key in ("force", "torque"):
+        c, g = cpu.tables["body"].host(key), gpu.tables["body"].host(key)
+        scale = np.abs(c).max()
+        assert scale > 0, key
+        np.testing.assert_allclose(g, c, atol=FORCE_RTOL * scale, err_msg=key)
+
+
+def test_particle_forces_match(pair):
+    cpu, gpu = pair
+    flagged = cpu.tables["body"].host("flags")[cpu.tables["rigid_particle"].host("body")] != 0
+    c = cpu.tables["rigid_particle"].host("force")[flagged]
+    g = gpu.tables["rigid_particle"].host("force")[flagged]
+    np.testing.assert_allclose(g, c, atol=FORCE_RTOL * np.abs(c).max())
+
+
+def test_poses_and_fluid_match(pair):
+    cpu, gpu = pair
+    bc, bg = cpu.tables["body"], gpu.tables["body"]
+    np.testing.assert_allclose(bg.host("x"), bc.host("x"), atol=POSE_ATOL_M)
+    np.testing.assert_allclose(bg.host("q"), bc.host("q"), atol=1e-5)
+    for key in ("v", "w"):
+        c = bc.host(key)
+        np.testing.assert_allclose(bg.host(key), c, atol=VEL_RTOL * np.abs(c).max() + 1e-6)
+    xc, vc = cpu.fluid_state()
+    xg, vg = gpu.fluid_state()
+    np.testing.assert_allclose(xg, xc, atol=POSE_ATOL_M)
+    np.testing.assert_allclose(vg, vc, atol=VEL_RTOL * np.abs(vc).max() + 1e-6)
+
+
+def test_segmented_reduction_on_same_input():
+    """CUDA reduce_bodies against the float64 per-segment sums of the same particle forces."""
+    from hetflow.systems import reduce, reduce_cuda
+    w = tiny_world("cuda")
+    w.scheduler.cuda_context(w)
+    b, rp = w.tables["body"], w.tables["rigid_particle"]
+    rng = np.random.default_rng(5)
+    rp.host("force")[:] = rng.normal(0, 1, (len(rp), 3))
+    rp["force"].written("cpu")
+    b.host("flags")[:] = [1, 2, 6, 0]
+    b["flags"].written("cpu")
+    reduce_cuda.reduce_bodies_system_cuda(w, 0.0)
+    b["force"].written(CUDA)
+    want = reduce.segment_sums(rp.host("force"), b.host("first_particle"),
+                               b.host("particle_count"))
+    want[3] = 0.0  # unflagged body
+    np.testing.assert_allclose(b.host("force"), want, atol=1e-5)
+
+
+@gpu_only
+def test_rigid_graph_replay_matches_plain_launches():
+    from hetflow.cuda_graph import CudaContext
+    out = {}
+    for graphs in (False, True):
+        w = tiny_world("cuda")
+        w.cuda = CudaContext(use_graphs=graphs)
+        dt = w.loop.stable_dt(0.2) * 0.5
+        for _ in range(8):
+            w.substep(dt)
+        out[graphs] = w.tables["body"].host("x").copy()
+    np.testing.assert_allclose(out[True], out[False], atol=1e-7)
