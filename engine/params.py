@@ -93,11 +93,14 @@ def lattice_poly6_sum(spacing_m, h_m):
 @dataclass(frozen=True)
 class BoxContainer:
     """Axis-aligned tank with penalty walls (until static bodies shape containers).
-    The wall force per unit mass is wall_stiffness_1_s2 * depth - wall_damping_1_s * v_normal."""
+    The faces act on the fluid as fluid at rest beyond them (systems/sph.py wall_terms), with
+    wall_viscosity_pa_s (default: the fluid's) in the no-slip term; the penalty force per unit
+    mass wall_stiffness_1_s2 * depth - wall_damping_1_s * v_normal backs them up."""
     min_m: tuple = (0.0, 0.0, 0.0)
     max_m: tuple = (1.0, 1.0, 1.0)
     wall_stiffness_1_s2: float = 2.0e5
     wall_damping_1_s: float = 200.0
+    wall_viscosity_pa_s: float = None
 
     def __post_init__(self):
         lo, hi = _vec3("BoxContainer", "min_m", self.min_m), _vec3("BoxContainer", "max_m", self.max_m)
@@ -107,6 +110,8 @@ class BoxContainer:
             raise ParameterError(f"BoxContainer.max_m {hi} must exceed min_m {lo} on every axis")
         _positive("BoxContainer", wall_stiffness_1_s2=self.wall_stiffness_1_s2)
         _non_negative("BoxContainer", wall_damping_1_s=self.wall_damping_1_s)
+        if self.wall_viscosity_pa_s is not None:
+            _non_negative("BoxContainer", wall_viscosity_pa_s=self.wall_viscosity_pa_s)
 
 
 @dataclass(frozen=True)

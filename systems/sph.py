@@ -6,6 +6,11 @@ Two passes over the sorted fluid: density (eq. 4 with the poly6 kernel) and pres
 F_i = (m_i / rho_i) f_i the pair forces are equal and opposite, so the internal forces
 conserve linear momentum.
 
+The container's faces act as fluid at rest density beyond them (their share of the kernel
+is added to the density, their pressure and no-slip viscosity to the force), so particles at
+a wall are not short of neighbours; the penalty walls of the integrate system only back
+this up.
+
 Material constants travel as one float32 array (`pack_material`), indexed by the M_* names.
 """
 import math
@@ -17,25 +22,66 @@ from . import grid
 from .jit import CPU_KERNEL, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
-MATERIAL_SIZE = 10
+M_WALL_LO, M_WALL_HI, M_WALL_SHIFT, M_WALL_MU = 10, 13, 16, 17  # container faces
+MATERIAL_SIZE = 18
+NO_WALL_M = 1.0e30
+# Eq. 7 as printed, sum_j m (p_i + p_j) / (2 rho_j) grad W, tends to (p_i grad 1 + grad p) / 2
+# = grad p / 2 inside the fluid: it applies half the pressure gradient, and a column at rest
+# then holds itself up at twice the hydrostatic pressure. Scaling eq. 7 by 2 keeps it
+# symmetric (momentum-conserving) and makes the pressure of eq. 9 the mechanical pressure,
+# with sound speed sqrt(k) as the CFL bound assumes (validation.md, hydrostatic column).
+PRESSURE_GRADIENT_SCALE = 2.0
 
 
-def pack_material(material) -> np.ndarray:
-    """float32 kernel constants of a FluidMaterial (Müller 2003 kernel normalisations)."""
+def pack_material(material, container=None) -> np.ndarray:
+    """float32 kernel constants of a FluidMaterial (Müller 2003 kernel normalisations) and
+    the faces of the container box (none: faces at +-1e30 m, never reached)."""
     h = material.smoothing_length_m
+    lo = container.min_m if container is not None else (-NO_WALL_M,) * 3
+    hi = container.max_m if container is not None else (NO_WALL_M,) * 3
     return np.array([
         h, h * h, material.particle_mass_kg, material.rest_density_kg_m3,
         material.stiffness_m2_s2, material.viscosity_pa_s,
         315.0 / (64.0 * math.pi * h ** 9),   # poly6: W = C (h^2 - r^2)^3
         45.0 / (math.pi * h ** 6),           # spiky: |grad W| = C (h - r)^2
         45.0 / (math.pi * h ** 6),           # viscosity: lap W = C (h - r)
-        material.tension_scale,
+        material.tension_scale, *lo, *hi,
+        wall_shift_m(material.particle_spacing_m, h),
+        material.viscosity_pa_s if container is None or container.wall_viscosity_pa_s is None
+        else container.wall_viscosity_pa_s,
     ], np.float32)
 
 
+def _wall_volume(u):
+    """Share of the poly6 kernel beyond a face at distance u*h (the V of wall_face)."""
+    q = lambda t: t - 4 * t ** 3 / 3 + 6 * t ** 5 / 5 - 4 * t ** 7 / 7 + t ** 9 / 9
+    u = min(max(u, -1.0), 1.0)
+    return 315.0 / 256.0 * (q(1.0) - q(u))
+
+
+def wall_shift_m(spacing_m, h_m):
+    """How far outward the faces' virtual fluid must move so that a particle seeded at
+    spacing/2 from a face gets exactly the density share its missing mirror lattice would
+    give (the continuum half-space otherwise adds ~2.6% too much at h = 2 spacing)."""
+    n = int(math.ceil(h_m / spacing_m)) + 1
+    r = np.arange(-n, n + 1) * spacing_m
+    gx, gy, gz = np.meshgrid(r, r, r, indexing="ij")
+    r2 = gx ** 2 + gy ** 2 + gz ** 2
+    w = np.where(r2 < h_m * h_m, (h_m * h_m - r2) ** 3, 0.0)
+    missing = w[gy + 0.5 * spacing_m < 0].sum() / w.sum()
+    lo, hi = -1.0, 1.0  # bisection on u: _wall_volume falls from 1 to 0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _wall_volume(mid) > missing else (lo, mid)
+    return 0.5 * (lo + hi) * h_m - 0.5 * spacing_m
+
+
 def build(jit):
-    zero = np.float32(0.0)
-    half = np.float32(0.5)
+    """Per-particle SPH physics. density_at / accel_at are the whole per-particle passes;
+    the CPU and CUDA kernels only choose i and store the result."""
+    zero, one, half = np.float32(0.0), np.float32(1.0), np.float32(0.5)
+    pg_scale = np.float32(PRESSURE_GRADIENT_SCALE)
+    _, cell_coords, _, row_range = grid.build(jit)
 
     @jit
     def poly6_sum_term(r2, h2):
@@ -60,63 +106,126 @@ def build(jit):
         r = math.sqrt(r2)
         q = mat[M_H] - r
         m_over_rho = mat[M_MASS] / rho_j
-        # eq. 7: -m (p_i + p_j) / (2 rho_j) grad W_spiky, grad W = -C (h - r)^2 r_vec / r
-        fp = m_over_rho * half * (p_i + p_j) * mat[M_SPIKY] * q * q / r
+        # eq. 7: -m (p_i + p_j) / (2 rho_j) grad W_spiky, grad W = -C (h - r)^2 r_vec / r,
+        # times PRESSURE_GRADIENT_SCALE (see the module doc)
+        fp = m_over_rho * half * (p_i + p_j) * (mat[M_SPIKY] * pg_scale) * q * q / r
         # eq. 8: mu m (v_j - v_i) / rho_j lap W_visc, lap W = C (h - r)
         fv = mat[M_MU] * m_over_rho * mat[M_VISC] * q
         return fp * dx + fv * dvx, fp * dy + fv * dvy, fp * dz + fv * dvz
 
-    return poly6_sum_term, pressure, pair_force_density
+    @jit
+    def wall_face(d, h):
+        """A container face at distance d (> 0 inside) seen as a half-space of fluid at rest
+        density (the continuum limit of mirrored particles; see docs/physics.md):
+        (V, G, L) = (fraction of the poly6 kernel beyond the face, flux of the spiky kernel
+        through it in 1/m, integral of the viscosity Laplacian beyond it in 1/m^2)."""
+        if d >= h:
+            return zero, zero, zero
+        u = d / h
+        if u < -one:
+            u = -one
+        u2 = u * u
+        # V = (315/256) (Q(1) - Q(u)), Q(u) = u - 4u^3/3 + 6u^5/5 - 4u^7/7 + u^9/9
+        q_u = u * (one + u2 * (np.float32(-4.0 / 3.0) + u2 * (np.float32(6.0 / 5.0) + u2 * (
+            np.float32(-4.0 / 7.0) + u2 * np.float32(1.0 / 9.0)))))
+        vol = np.float32(315.0 / 256.0) * (np.float32(0.40634921) - q_u)
+        w = one - abs(u)  # G(d) = G(|d|): the flux through a plane is even in d
+        flux = np.float32(30.0) / h * w * w * w * w * (np.float32(0.25) - np.float32(0.2) * w)
+        ul = u if u > zero else zero
+        w = one - ul
+        lap = np.float32(7.5) / (h * h) * w * w * w * (one + ul)
+        return vol, flux, lap
 
+    @jit
+    def wall_terms(px, py, pz, mat):
+        """Sum of wall_face over the six container faces: (V, G_x, G_y, G_z, L), with G as a
+        vector pointing into the fluid."""
+        h = mat[M_H]
+        vol = gx = gy = gz = lap = zero
+        for axis in range(3):
+            c = px if axis == 0 else (py if axis == 1 else pz)
+            for side in range(2):
+                d = c - mat[M_WALL_LO + axis] if side == 0 else mat[M_WALL_HI + axis] - c
+                fv, fg, fl = wall_face(d + mat[M_WALL_SHIFT], h)
+                vol += fv
+                lap += fl
+                if side == 1:
+                    fg = -fg
+                if axis == 0:
+                    gx += fg
+                elif axis == 1:
+                    gy += fg
+                else:
+                    gz += fg
+        return vol, gx, gy, gz, lap
 
-poly6_sum_term, pressure, pair_force_density = for_target(build, "cpu")
-cell_coords, row_range = grid.cell_coords, grid.row_range
-
-
-@CPU_KERNEL
-def density_cpu(x, cell_start, grid_f, grid_i, mat, rho, p):
-    h2 = mat[M_H2]
-    for i in prange(x.shape[0]):
+    @jit
+    def density_at(i, x, cell_start, grid_f, grid_i, mat):
+        """eq. 4 over the 27 neighbouring cells, plus the container faces; eq. 9."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
-        s = np.float32(0.0)
+        h2 = mat[M_H2]
+        s = zero
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 j0, j1 = row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
                 for j in range(j0, j1):
                     rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
                     s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
-        rho_i = mat[M_MASS] * mat[M_POLY6] * s  # eq. 4
-        rho[i] = rho_i
-        p[i] = pressure(rho_i, mat)
+        vol = wall_terms(xi, yi, zi, mat)[0]
+        rho = mat[M_MASS] * mat[M_POLY6] * s + mat[M_RHO0] * vol
+        return rho, pressure(rho, mat)
 
-
-@CPU_KERNEL
-def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, a):
-    h2 = mat[M_H2]
-    for i in prange(x.shape[0]):
+    @jit
+    def accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat):
+        """eq. 7 + eq. 8 over the neighbours and the container faces, then eq. 10."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         vxi, vyi, vzi = v[i, 0], v[i, 1], v[i, 2]
         p_i = p[i]
         ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
-        fx = fy = fz = np.float32(0.0)
+        h2 = mat[M_H2]
+        fx = fy = fz = zero
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 j0, j1 = row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
                 for j in range(j0, j1):
                     rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
                     r2 = rx * rx + ry * ry + rz * rz
-                    if r2 < h2 and j != i and r2 > np.float32(0.0):
+                    if r2 < h2 and j != i and r2 > zero:
                         gx, gy, gz = pair_force_density(
                             rx, ry, rz, r2, v[j, 0] - vxi, v[j, 1] - vyi, v[j, 2] - vzi,
                             p_i, p[j], rho[j], mat)
                         fx += gx
                         fy += gy
                         fz += gz
-        inv_rho = np.float32(1.0) / rho[i]  # eq. 10
-        a[i, 0] = fx * inv_rho
-        a[i, 1] = fy * inv_rho
-        a[i, 2] = fz * inv_rho
+        # container faces: fluid at rest beyond them, at the particle's own pressure (eq. 7)
+        # and velocity zero (eq. 8 with the wall's viscosity: no slip)
+        _, gx, gy, gz, lap = wall_terms(xi, yi, zi, mat)
+        visc = -mat[M_WALL_MU] * lap
+        pw = p_i * pg_scale  # eq. 7 with p_j = p_i: -m (2 p_i) / (2 rho0) grad W, integrated
+        fx += pw * gx + visc * vxi
+        fy += pw * gy + visc * vyi
+        fz += pw * gz + visc * vzi
+        inv_rho = one / rho[i]  # eq. 10
+        return fx * inv_rho, fy * inv_rho, fz * inv_rho
+
+    return poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at
+
+
+(poly6_sum_term, pressure, pair_force_density, wall_face, density_at,
+ accel_at) = for_target(build, "cpu")
+
+
+@CPU_KERNEL
+def density_cpu(x, cell_start, grid_f, grid_i, mat, rho, p):
+    for i in prange(x.shape[0]):
+        rho[i], p[i] = density_at(i, x, cell_start, grid_f, grid_i, mat)
+
+
+@CPU_KERNEL
+def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, a):
+    for i in prange(x.shape[0]):
+        a[i, 0], a[i, 1], a[i, 2] = accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat)
 
 
 def _grid_args(world):
@@ -149,57 +258,20 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    poly6_d, pressure_d, pair_d = for_target(build, "cuda")
-    _, cell_coords_d, _, row_range_d = for_target(grid.build, "cuda")
+    density_at_d, accel_at_d = for_target(build, "cuda")[4:]
 
     @cuda.jit(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p):
         i = cuda.grid(1)
-        if i >= x.shape[0]:
-            return
-        h2 = mat[M_H2]
-        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        ix, iy, iz = cell_coords_d(xi, yi, zi, grid_f, grid_i)
-        s = np.float32(0.0)
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                j0, j1 = row_range_d(cell_start, grid_i, ix, iy + dy, iz + dz)
-                for j in range(j0, j1):
-                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-                    s += poly6_d(rx * rx + ry * ry + rz * rz, h2)
-        rho_i = mat[M_MASS] * mat[M_POLY6] * s  # eq. 4
-        rho[i] = rho_i
-        p[i] = pressure_d(rho_i, mat)  # eq. 9
+        if i < x.shape[0]:
+            rho[i], p[i] = density_at_d(i, x, cell_start, grid_f, grid_i, mat)
 
     @cuda.jit(fastmath=True)
     def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, a):
         i = cuda.grid(1)
-        if i >= x.shape[0]:
-            return
-        h2 = mat[M_H2]
-        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        vxi, vyi, vzi = v[i, 0], v[i, 1], v[i, 2]
-        p_i = p[i]
-        ix, iy, iz = cell_coords_d(xi, yi, zi, grid_f, grid_i)
-        fx = np.float32(0.0)
-        fy = np.float32(0.0)
-        fz = np.float32(0.0)
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                j0, j1 = row_range_d(cell_start, grid_i, ix, iy + dy, iz + dz)
-                for j in range(j0, j1):
-                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-                    r2 = rx * rx + ry * ry + rz * rz
-                    if r2 < h2 and j != i and r2 > np.float32(0.0):
-                        gx, gy, gz = pair_d(rx, ry, rz, r2, v[j, 0] - vxi, v[j, 1] - vyi,
-                                            v[j, 2] - vzi, p_i, p[j], rho[j], mat)  # eq. 7, 8
-                        fx += gx
-                        fy += gy
-                        fz += gz
-        inv_rho = np.float32(1.0) / rho[i]  # eq. 10
-        a[i, 0] = fx * inv_rho
-        a[i, 1] = fy * inv_rho
-        a[i, 2] = fz * inv_rho
+        if i < x.shape[0]:
+            a[i, 0], a[i, 1], a[i, 2] = accel_at_d(i, x, v, rho, p, cell_start, grid_f,
+                                                   grid_i, mat)
 
     _cuda.update(density=density_cuda, forces=forces_cuda)
     return _cuda

@@ -15,7 +15,7 @@ DERIV_TOL = 1e-5
 
 def radial_integral(fn, h):
     """∫_ball f(|r|) dV = ∫_0^h 4 π r² f(r) dr by Gauss-Legendre quadrature."""
-    nodes, weights = np.polynomial.legendre.leggauss(200)
+    nodes, weights = np.polynomial.legendre.leggauss(64)
     r = 0.5 * h * (nodes + 1.0)
     return float(np.sum(0.5 * h * weights * 4.0 * math.pi * r * r * fn(r)))
 
@@ -61,3 +61,48 @@ def test_viscosity_laplacian_belongs_to_a_unit_kernel(mat):
     eps = 1e-3 * h
     lap = (w(r + eps) - 2 * w(r) + w(r - eps)) / eps ** 2 + 2.0 / r * (w(r + eps) - w(r - eps)) / (2 * eps)
     np.testing.assert_allclose(lap, float(mat[sph.M_VISC]) * (h - r), rtol=1e-4)
+
+
+def plane_integral(fn, z, h):
+    """∫ over the plane at distance z of f(|r|) dA = 2π ∫_z^h f(r) r dr (r^2 = rho^2 + z^2)."""
+    nodes, weights = np.polynomial.legendre.leggauss(64)
+    r = z + 0.5 * (h - z) * (nodes + 1.0)
+    return float(np.sum(0.5 * (h - z) * weights * 2.0 * math.pi * r * fn(r)))
+
+
+def half_space_integral(fn, d, h):
+    """∫ over the half-space beyond a plane at distance d (0 <= d < h) of f(|r|) dV."""
+    nodes, weights = np.polynomial.legendre.leggauss(64)
+    z = d + 0.5 * (h - d) * (nodes + 1.0)
+    return float(np.sum(0.5 * (h - d) * weights * [plane_integral(fn, zz, h) for zz in z]))
+
+
+@pytest.mark.parametrize("u", [0.0, 0.15, 0.5, 0.9])
+def test_wall_face_integrals(mat, u):
+    """The container-face terms are the kernels integrated over the half-space beyond the
+    face: poly6 share V, spiky flux G through the face, viscosity-Laplacian integral L."""
+    h = H_M
+    d = u * h
+    vol, flux, lap = sph.wall_face(np.float32(d), np.float32(h))
+    poly6 = lambda r: float(mat[sph.M_POLY6]) * np.maximum(h * h - r * r, 0.0) ** 3
+    spiky = lambda r: float(mat[sph.M_SPIKY]) / 3.0 * np.maximum(h - r, 0.0) ** 3
+    visc_lap = lambda r: float(mat[sph.M_VISC]) * np.maximum(h - r, 0.0)
+    assert vol == pytest.approx(half_space_integral(poly6, d, h), rel=1e-4, abs=1e-7)
+    assert flux == pytest.approx(plane_integral(spiky, d, h), rel=1e-4, abs=1e-3)
+    assert lap == pytest.approx(half_space_integral(visc_lap, d, h), rel=1e-4, abs=1e-2)
+
+
+def test_wall_face_limits():
+    h = np.float32(H_M)
+    assert sph.wall_face(np.float32(0.0), h)[0] == pytest.approx(0.5, abs=1e-6)
+    assert sph.wall_face(-h, h)[0] == pytest.approx(1.0, abs=1e-6)
+    assert sph.wall_face(h, h) == (0.0, 0.0, 0.0)
+
+
+def test_wall_shift_matches_the_mirror_lattice():
+    """A particle seeded spacing/2 from a face gets the density share of its missing mirror
+    lattice (so a seeded block starts at rest density next to the walls)."""
+    s, h = 0.01, 0.02
+    shift = sph.wall_shift_m(s, h)
+    assert 0 < shift < 0.5 * s
+    assert sph._wall_volume((0.5 * s + shift) / h) == pytest.approx(0.190909, rel=1e-4)

@@ -26,14 +26,17 @@ def _wall_params(spacing_m, sound_speed_m_s):
 
 @scene("dam-break")
 def dam_break(L_m=KO_L_M, resolution=16, depth_cells=8, backend=None, viscosity_pa_s=0.05,
-              **solver):
-    """Water column L wide and 2L high against the left wall of a 4L x 3L tank."""
+              wall_viscosity_pa_s=3.0, **solver):
+    """Water column L wide and 2L high against the left wall of a 4L x 3L tank.
+    wall_viscosity_pa_s is the no-slip friction of the tank walls (see docs/physics.md: with
+    free-slip walls the surge front runs 10-28% ahead of Koshizuka & Oka at T = 1..2.5)."""
     if resolution < 4 or depth_cells < 2:
         raise SceneError("dam-break needs resolution >= 4 and depth_cells >= 2")
     s = L_m / resolution
     mat = FluidMaterial.water(s, 2 * L_m, viscosity_pa_s=viscosity_pa_s)
     depth = depth_cells * s
     box = BoxContainer((0.0, 0.0, 0.0), (4 * L_m, 3 * L_m, depth),
+                       wall_viscosity_pa_s=wall_viscosity_pa_s,
                        **_wall_params(s, mat.sound_speed_m_s))
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend)
     world.add_fluid_block(lattice_block((0.0, 0.0, 0.0), (resolution, 2 * resolution,
