@@ -242,7 +242,7 @@ class Recorder:
             self._buffer(f"{L.BODIES}/{e}", "pose", (x[i], q[i]))
         if "aabb_min" in cols and "aabb_max" in cols:
             lo, hi = b.host("aabb_min")[order], b.host("aabb_max")[order]
-            flags = (b.host("flags")[order] if "flags" in cols else np.zeros(n, np.int32)) & 3
+            flags = (b.host("flags")[order] if "flags" in cols else np.zeros(n, np.int32)) & 7
             rec.log(L.BODY_AABB, rr.Boxes3D(mins=lo, sizes=hi - lo,
                                             colors=L.FLAG_COLORS[flags]))
         for k in sorted(self._shapes_meshed):

@@ -29,11 +29,16 @@ SCHEDULER_LOG = "scheduler/log"       # TextLog: scheduler decisions and switche
 DEVICE_CODE = {"cpu": 0.0, "cuda": 1.0}
 COLOR_BY = ("density", "speed", "none")
 
-# Broad-phase flags (paper Fig. 7): 1 = touches fluid (F), 2 = touches a body (R).
+# Broad-phase flags (paper Fig. 7; engine/schema.py): 1 = touches fluid (F), 2 = touches a
+# body (R), 4 = touches a static body (S). Indexed by flags & 7.
 FLAG_COLORS = np.array([[150, 150, 150],   # 0: culled, only integrates
                         [40, 120, 255],    # F
                         [255, 150, 30],    # R
-                        [230, 40, 40]],    # F and R
+                        [230, 40, 40],     # F + R
+                        [60, 190, 80],     # S
+                        [30, 200, 200],    # F + S
+                        [200, 190, 40],    # R + S
+                        [200, 40, 200]],   # F + R + S
                        np.uint8)
 
 # A perceptually ordered colormap (viridis control points), expanded once to 256 entries.
