@@ -23,7 +23,8 @@ from .jit import CPU_KERNEL, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
 M_WALL_LO, M_WALL_HI, M_WALL_SHIFT, M_WALL_MU = 10, 13, 16, 17  # container faces
-MATERIAL_SIZE = 18
+M_PGRAD = 18  # PRESSURE_GRADIENT_SCALE / lattice gradient normalisation
+MATERIAL_SIZE = 19
 NO_WALL_M = 1.0e30
 # Eq. 7 as printed, sum_j m (p_i + p_j) / (2 rho_j) grad W, tends to (p_i grad 1 + grad p) / 2
 # = grad p / 2 inside the fluid: it applies half the pressure gradient, and a column at rest
@@ -49,7 +50,27 @@ def pack_material(material, container=None) -> np.ndarray:
         wall_shift_m(material.particle_spacing_m, h),
         material.viscosity_pa_s if container is None or container.wall_viscosity_pa_s is None
         else container.wall_viscosity_pa_s,
+        PRESSURE_GRADIENT_SCALE / lattice_gradient_sum(material.particle_spacing_m, h),
     ], np.float32)
+
+
+def _lattice(spacing_m, h_m):
+    n = int(math.ceil(h_m / spacing_m)) + 1
+    r = np.arange(-n, n + 1) * spacing_m
+    return np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+
+
+def lattice_gradient_sum(spacing_m, h_m):
+    """S = sum_j V_j (y_j - y_i) d/dy_i W_spiky(x_i - x_j) on the seeded cubic lattice, with
+    V_j = m / rho0: the SPH gradient of a linear field is S times the true one (S ~ 0.947 at
+    h = 2 spacing). Dividing the pressure force by S makes it exact there."""
+    x = _lattice(spacing_m, h_m)
+    r = np.sqrt((x * x).sum(1))
+    volume = 1.0 / np.where(r < h_m, 315 / (64 * math.pi * h_m ** 9) * (h_m ** 2 - r * r) ** 3,
+                            0).sum()
+    inside = (r > 0) & (r < h_m)
+    dw = 45 / (math.pi * h_m ** 6) * (h_m - r[inside]) ** 2  # |dW/dr|, pointing to j
+    return float((volume * x[inside, 1] * dw * x[inside, 1] / r[inside]).sum())
 
 
 def _wall_volume(u):
@@ -63,12 +84,10 @@ def wall_shift_m(spacing_m, h_m):
     """How far outward the faces' virtual fluid must move so that a particle seeded at
     spacing/2 from a face gets exactly the density share its missing mirror lattice would
     give (the continuum half-space otherwise adds ~2.6% too much at h = 2 spacing)."""
-    n = int(math.ceil(h_m / spacing_m)) + 1
-    r = np.arange(-n, n + 1) * spacing_m
-    gx, gy, gz = np.meshgrid(r, r, r, indexing="ij")
-    r2 = gx ** 2 + gy ** 2 + gz ** 2
+    x = _lattice(spacing_m, h_m)
+    r2 = (x * x).sum(1)
     w = np.where(r2 < h_m * h_m, (h_m * h_m - r2) ** 3, 0.0)
-    missing = w[gy + 0.5 * spacing_m < 0].sum() / w.sum()
+    missing = w[x[:, 1] + 0.5 * spacing_m < 0].sum() / w.sum()
     lo, hi = -1.0, 1.0  # bisection on u: _wall_volume falls from 1 to 0
     for _ in range(60):
         mid = 0.5 * (lo + hi)
@@ -80,7 +99,6 @@ def build(jit):
     """Per-particle SPH physics. density_at / accel_at are the whole per-particle passes;
     the CPU and CUDA kernels only choose i and store the result."""
     zero, one, half = np.float32(0.0), np.float32(1.0), np.float32(0.5)
-    pg_scale = np.float32(PRESSURE_GRADIENT_SCALE)
     _, cell_coords, _, row_range = grid.build(jit)
 
     @jit
@@ -107,8 +125,8 @@ def build(jit):
         q = mat[M_H] - r
         m_over_rho = mat[M_MASS] / rho_j
         # eq. 7: -m (p_i + p_j) / (2 rho_j) grad W_spiky, grad W = -C (h - r)^2 r_vec / r,
-        # times PRESSURE_GRADIENT_SCALE (see the module doc)
-        fp = m_over_rho * half * (p_i + p_j) * (mat[M_SPIKY] * pg_scale) * q * q / r
+        # times M_PGRAD (PRESSURE_GRADIENT_SCALE / lattice_gradient_sum)
+        fp = m_over_rho * half * (p_i + p_j) * (mat[M_SPIKY] * mat[M_PGRAD]) * q * q / r
         # eq. 8: mu m (v_j - v_i) / rho_j lap W_visc, lap W = C (h - r)
         fv = mat[M_MU] * m_over_rho * mat[M_VISC] * q
         return fp * dx + fv * dvx, fp * dy + fv * dvy, fp * dz + fv * dvz
@@ -202,7 +220,7 @@ def build(jit):
         # and velocity zero (eq. 8 with the wall's viscosity: no slip)
         _, gx, gy, gz, lap = wall_terms(xi, yi, zi, mat)
         visc = -mat[M_WALL_MU] * lap
-        pw = p_i * pg_scale  # eq. 7 with p_j = p_i: -m (2 p_i) / (2 rho0) grad W, integrated
+        pw = p_i * mat[M_PGRAD]  # eq. 7 with p_j = p_i, integrated over the half-space
         fx += pw * gx + visc * vxi
         fy += pw * gy + visc * vyi
         fz += pw * gz + visc * vzi

@@ -26,7 +26,7 @@ def _wall_params(spacing_m, sound_speed_m_s):
 
 @scene("dam-break")
 def dam_break(L_m=KO_L_M, resolution=16, depth_cells=8, backend=None, viscosity_pa_s=0.05,
-              wall_viscosity_pa_s=3.0, **solver):
+              wall_viscosity_pa_s=5.0, **solver):
     """Water column L wide and 2L high against the left wall of a 4L x 3L tank.
     wall_viscosity_pa_s is the no-slip friction of the tank walls (see docs/physics.md: with
     free-slip walls the surge front runs 10-28% ahead of Koshizuka & Oka at T = 1..2.5)."""
