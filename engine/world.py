@@ -171,7 +171,6 @@ class World:
         r.static_lo = np.vstack([r.static_lo, (x.min(0) - radius)[None]]).astype(np.float32)
         r.static_hi = np.vstack([r.static_hi, (x.max(0) + radius)[None]]).astype(np.float32)
         r.static_radius_max_m = max(r.static_radius_max_m, radius)
-        r.static_cell_m = 2.0 * r.static_radius_max_m
         r.static_dirty = True
         self._rigid_changed()
         return eid
@@ -179,6 +178,11 @@ class World:
     def _rigid_changed(self):
         from hetflow.systems.dem import pack_dem
         r, f = self.rigid, self.params.fluid
+        # static grid cell: twice the largest query distance into it, so that a query
+        # visits at most 2 x 2 x 2 cells (static particles never move: one sort, ever)
+        reach = r.static_radius_max_m + max(r.fluid_radius_m, r.rigid_radius_max_m)
+        if 2.0 * reach != r.static_cell_m:
+            r.static_cell_m, r.static_dirty = 2.0 * reach, True
         r.packed = pack_dem(r.dem, r.fluid_radius_m, f.particle_mass_kg,
                             r.rigid_radius_max_m, r.static_radius_max_m)
         r.dt_bound_s = (self._contact_dt_bound(False), self._contact_dt_bound(True))

@@ -12,7 +12,8 @@ get zero force and torque.
 import numpy as np
 from numba import prange
 
-from .jit import CPU_KERNEL
+from .jit import CPU_KERNEL, CPU_SERIAL
+from .rigid import SERIAL_BELOW
 
 
 @CPU_KERNEL
@@ -41,9 +42,14 @@ def segment_sums(values, first, count):
     return np.stack([values[f:f + c].astype(np.float64).sum(0) for f, c in zip(first, count)])
 
 
+reduce_bodies_serial = CPU_SERIAL(reduce_bodies_cpu.py_func)
+
+
 def reduce_bodies_system_cpu(world, dt_s):
     b, rp = world.tables["body"], world.tables["rigid_particle"]
-    reduce_bodies_cpu(b["flags"].host, b["first_particle"].host, b["particle_count"].host,
+    kernel = reduce_bodies_cpu if len(world.rigid.active_particles) >= SERIAL_BELOW \
+        else reduce_bodies_serial
+    kernel(b["flags"].host, b["first_particle"].host, b["particle_count"].host,
                       b["x"].host, rp["x"].host, rp["force"].host, b["force"].host,
                       b["torque"].host)
 

@@ -16,7 +16,11 @@ import math
 import numpy as np
 from numba import prange
 
-from .jit import CPU_KERNEL, for_target
+from .jit import CPU_KERNEL, CPU_SERIAL, for_target
+
+# Below this much work a prange launch (thread wake-up) costs more than the loop itself,
+# above all on a small or busy machine: the same kernel source runs compiled serially.
+SERIAL_BELOW = 4096
 
 
 def build(jit):
@@ -106,9 +110,15 @@ def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, 
         w[b, 0], w[b, 1], w[b, 2] = quat_rotate(q0, q1, q2, q3, ax, ay, az)
 
 
+transform_serial = CPU_SERIAL(transform_cpu.py_func)
+integrate_bodies_serial = CPU_SERIAL(integrate_bodies_cpu.py_func)
+
+
 def transform_bodies_cpu(world, dt_s):
     b, rp = world.tables["body"], world.tables["rigid_particle"]
-    transform_cpu(world.tables["active_body"]["body"].host, b["x"].host, b["q"].host,
+    kernel = transform_cpu if len(world.rigid.active_particles) >= SERIAL_BELOW \
+        else transform_serial
+    kernel(world.tables["active_body"]["body"].host, b["x"].host, b["q"].host,
                   b["v"].host, b["w"].host, b["first_particle"].host, b["particle_count"].host,
                   rp["offset"].host, rp["x"].host, rp["v"].host)
 
@@ -116,7 +126,8 @@ def transform_bodies_cpu(world, dt_s):
 def integrate_bodies_system_cpu(world, dt_s):
     b = world.tables["body"]
     s = np.array([dt_s, *world.gravity_m_s2()], np.float32)
-    integrate_bodies_cpu(b["x"].host, b["q"].host, b["v"].host, b["w"].host, b["mass_kg"].host,
+    kernel = integrate_bodies_cpu if 16 * len(b) >= SERIAL_BELOW else integrate_bodies_serial
+    kernel(b["x"].host, b["q"].host, b["v"].host, b["w"].host, b["mass_kg"].host,
                          b["inertia_body"].host, b["inv_inertia_body"].host, b["force"].host,
                          b["torque"].host, s)
 

@@ -16,7 +16,7 @@ import numpy as np
 from numba import prange
 
 from .grid import counting_sort_cpu, gather_rows_cpu
-from .jit import CPU_KERNEL, for_target
+from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 
 HASH_MIN_BUCKETS = 64
 
@@ -69,6 +69,11 @@ def gather_sorted_cpu(order, rows, px, pv, pbody, sx, sv, spart, sbody):
         sbody[k] = pbody[p]
 
 
+SERIAL_BELOW = 4096  # below this many particles the serial twins beat a prange launch
+hash_keys_serial = CPU_SERIAL(hash_keys_cpu.py_func)
+gather_sorted_serial = CPU_SERIAL(gather_sorted_cpu.py_func)
+
+
 def sort_into_hash(x, rows, cell_m, grid_table):
     """Counting-sort particles x[rows] by hash bucket; fills grid_table.cell_start and
     returns (order, hash_f, hash_i): sorted slot k holds rows[order[k]]."""
@@ -76,7 +81,7 @@ def sort_into_hash(x, rows, cell_m, grid_table):
     nb = bucket_count(n)
     hash_f, hash_i = pack_hash(cell_m, nb)
     key = np.empty(n, np.int32)
-    hash_keys_cpu(x, rows, hash_f, hash_i, key)
+    (hash_keys_cpu if n >= SERIAL_BELOW else hash_keys_serial)(x, rows, hash_f, hash_i, key)
     grid_table.resize(nb + 1)
     order = np.empty(n, np.int32)
     counting_sort_cpu(key, grid_table["cell_start"].host, order)
@@ -108,7 +113,7 @@ def sort_rigid_cpu(world, dt_s):
     order, r.dyn_hash_f, r.dyn_hash_i = sort_into_hash(rp["x"].host, rows, r.dyn_cell_m,
                                                        world.tables["rigid_grid"])
     srt.resize(len(rows))
-    gather_sorted_cpu(order, rows, rp["x"].host, rp["v"].host, rp["body"].host,
+    (gather_sorted_cpu if len(rows) >= SERIAL_BELOW else gather_sorted_serial)(order, rows, rp["x"].host, rp["v"].host, rp["body"].host,
                       srt["x"].host, srt["v"].host, srt["particle"].host, srt["body"].host)
 
 

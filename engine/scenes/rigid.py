@@ -82,27 +82,34 @@ def box_stack(backend=None, zeta=0.5, gap_m=0.002, **solver):
 
 @scene("floating-box")
 def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cells=10,
-                 backend=None, settle_s=0.3, **solver):
+                 box_cells=8, viscosity_pa_s=0.5, backend=None, **solver):
     """A 64-particle box of density_kg_m3 placed on water in a penalty-walled tank; it floats
     at the Archimedes draft if lighter than water and sinks otherwise."""
     s = spacing_m
     depth = depth_cells * s
-    mat = FluidMaterial.water(s, 2 * depth, viscosity_pa_s=0.1)
+    mat = FluidMaterial.water(s, 2 * depth, viscosity_pa_s=viscosity_pa_s)
     w = width_cells * s
     box = BoxContainer((0, 0, 0), (w, 4 * depth, w), **_wall_params(s, mat.sound_speed_m_s))
-    r = s  # body particle radius = fluid spacing: box pitch 2 s
+    r = 0.5 * s  # body particles at the fluid's spacing: no gap a fluid particle fits through
     m_p = density_kg_m3 * (2 * r) ** 3
     k_rf = 400.0 * mat.particle_mass_kg / 1e-3  # ~400 N/m for 1 g fluid particles
     dem = DemParams(fluid_rigid=ContactParams(k_rf, 2 * 0.5 * math.sqrt(k_rf * mat.particle_mass_kg)),
                     rigid_static=ContactParams(1e4, 2 * 0.5 * math.sqrt(1e4 * m_p)))
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend, dem=dem)
-    world.add_fluid_block(lattice_block((0, 0, 0), (width_cells, depth_cells, width_cells), s))
-    shape = box_shape(BOX_COUNTS, r)
-    half = BOX_COUNTS[1] * r
-    # start with the bottom at the expected draft, so it settles quickly
+    shape = box_shape((box_cells,) * 3, r)
+    half = box_cells * r
+    # start with the bottom at the expected draft (so it settles quickly), the fluid it
+    # displaces removed and the same volume added on top, so the level stays `depth`
     draft = min(density_kg_m3 / mat.rest_density_kg_m3, 1.0) * 2 * half
-    world.add_body(shape, (0.5 * w, depth - draft + half + r, 0.5 * w),
-                   density_kg_m3=density_kg_m3)
+    centre = np.array([0.5 * w, depth - draft + half, 0.5 * w])
+    fluid = lattice_block((0, 0, 0), (width_cells, depth_cells + 4, width_cells), s)
+    inside = np.all(np.abs(fluid - centre) < half + 0.5 * s, axis=1)
+    below = fluid[:, 1] < depth
+    keep = ~inside & below
+    extra = int(np.count_nonzero(inside & below))
+    top = fluid[~below & ~inside][:extra]  # refill above the old surface, layer by layer
+    world.add_fluid_block(np.vstack([fluid[keep], top]))
+    world.add_body(shape, centre, density_kg_m3=density_kg_m3)
     world.scene_info = {"name": "floating-box", "spacing_m": s, "fluid_depth_m": depth,
                         "box_height_m": 2 * half, "density_ratio":
                         density_kg_m3 / mat.rest_density_kg_m3}
@@ -116,8 +123,10 @@ TEAPOT_RADIUS_M = 0.006
 def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, into_fluid=0.1,
                 **solver):
     """Fluid (a block of fluid_particles at spacing_m) in a tank of static particles that
-    holds a small part of the world, and `bodies` 76-particle teapots spread on a jittered
-    lattice around it at 0.1-0.7 m, a fraction `into_fluid` of them above the tank."""
+    holds a small part of the world (0.24 m of a 2.4 m floor), and `bodies` 76-particle
+    teapots on random sites of a jittered lattice (pitch 0.16 m) around it, the lowest layer resting
+    on the floor, the others in the air; a fraction `into_fluid` of them in a column above
+    the fluid, the lowest four touching it at the start."""
     if fluid_particles < 8 or bodies < 1:
         raise SceneError("paper scene needs >= 8 fluid particles and >= 1 body")
     rng = np.random.default_rng(seed)
@@ -158,7 +167,9 @@ def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, i
     pitch = 0.16
     sites = []
     g = np.arange(0.1, world_w - 0.05, pitch)
-    for y in np.arange(0.12, 0.9, pitch):
+    floor_top = -rs - 0.02 + TEAPOT_RADIUS_M
+    y0 = floor_top + shape.bound_m  # the lowest layer rests on the floor (touches static)
+    for y in np.arange(y0, y0 + 0.8, pitch):
         for x in g:
             for z in g:
                 if not (lo[0] - 0.1 < x < hi[0] + 0.1 and lo[2] - 0.1 < z < hi[2] + 0.1):
@@ -166,9 +177,10 @@ def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, i
     sites = np.array(sites)
     if len(sites) < bodies - n_in:
         raise SceneError(f"paper scene has room for {len(sites)} bodies around the tank")
-    order = np.lexsort((sites[:, 2], sites[:, 0], sites[:, 1]))  # lowest layers first
-    out = sites[order[:bodies - n_in]] + rng.uniform(-0.02, 0.02, (bodies - n_in, 3))
-    top = hi[1] + 0.1
+    order = rng.permutation(len(sites))  # spread over all layers (seeded: deterministic)
+    out = sites[order[:bodies - n_in]] + rng.uniform(-0.02, 0.02, (bodies - n_in, 3)) * [1, 0, 1]
+    # the first layer above the tank touches the fluid's top at the start, the rest fall in
+    top = rs + counts[1] * s + 0.8 * shape.bound_m
     quad = 0.5 * max(0.09, 0.5 * tank_w - 2 * shape.bound_m)  # four per layer, apart
     above = [(c + quad * (1 if i % 2 else -1), top + 0.09 * (i // 4),
               c + quad * (1 if (i // 2) % 2 else -1)) for i in range(n_in)]

@@ -1,0 +1,97 @@
+"""`hetflow bench paper`: the paper's scenes S1-S4 (Tables 1-2: 4096/8192 fluid particles,
+200/400 teapots of 76 particles) with broad-phase culling on and off.
+
+Culling off flags every body every step, so every rigid particle is transformed, sorted into
+the dynamic grid and narrow-phased against fluid, bodies and static particles: the paper's
+GPU-bound baseline that "processes all elements in the scene at each frame". One step is
+one pass of every system (one substep of the stable size). The first (compiling) step and
+`--warmup` steps are not timed."""
+import json
+import platform
+import time
+
+from hetflow.errors import ParameterError
+
+SCENES = ("S1", "S2", "S3", "S4")
+
+
+def add_bench_cli(bench_sub):
+    p = bench_sub.add_parser("paper", help="paper scenes S1-S4, culling on/off (Table 1/2)")
+    p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated, e.g. S1,S4")
+    p.add_argument("--steps", type=int, default=200, help="timed steps per run")
+    p.add_argument("--warmup", type=int, default=20, help="untimed steps after compiling")
+    p.add_argument("--backend", default=None, help="cpu (cuda kernels not written yet)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def bench_scene(tag, culling, steps, warmup, backend=None):
+    from hetflow.scenes.rigid import PAPER_SCENES, paper_scene
+    from hetflow.rigid import rigid_stats
+    cf, rb = PAPER_SCENES[tag]
+    world = paper_scene(cf, rb, backend=backend)
+    world.rigid.culling = culling
+    dt = world.loop.stable_dt(0.0)
+    t0 = time.perf_counter()
+    world.loop._advance(dt)
+    compile_s = time.perf_counter() - t0
+    for _ in range(warmup):
+        world.loop._advance(dt)
+    for t in world.scheduler.timings.values():
+        t.reset()
+    world.rigid.reset_counters()
+    t1 = time.perf_counter()
+    for _ in range(steps):
+        world.loop._advance(dt)
+    wall = time.perf_counter() - t1
+    stats = rigid_stats(world)
+    crp = stats["rigid_particles"]
+    narrow_b = stats["narrow_phase_bodies_mean"]
+    narrow_p = stats["narrow_phase_particles_mean"]
+    return {"scene": tag, "culling": culling, "CF": len(world.fluid), "RB": stats["bodies"],
+            "CRP": crp, "TPS": len(world.fluid) + crp, "static_particles":
+            stats["static_particles"], "steps": steps, "dt_s": dt,
+            "steps_per_s": steps / wall, "ms_per_step": 1e3 * wall / steps,
+            "narrow_bodies_mean": narrow_b, "narrow_particles_mean": narrow_p,
+            "culled_bodies_mean": stats["bodies"] - narrow_b,
+            "culled_particles_mean": crp - narrow_p,
+            "broad_phase_pairs_last": stats["broad_phase_pairs"],
+            "teapot_shape": world.shapes[0].name, "compile_s": compile_s,
+            "systems_ms": {k: t.mean_ms for k, t in world.scheduler.timings.items()}}
+
+
+def run(args):
+    tags = [s.strip().upper() for s in str(args.scenes).split(",") if s.strip()]
+    bad = [t for t in tags if t not in SCENES]
+    if not tags or bad or args.steps < 1 or args.warmup < 0:
+        raise ParameterError(f"--scenes must list some of {SCENES} (got {bad or tags}); "
+                             "--steps >= 1, --warmup >= 0")
+    rows = []
+    for tag in tags:
+        on = bench_scene(tag, True, args.steps, args.warmup, args.backend)
+        off = bench_scene(tag, False, args.steps, args.warmup, args.backend)
+        rows.append({"scene": tag, "culling_on": on, "culling_off": off,
+                     "speedup": on["steps_per_s"] / off["steps_per_s"]})
+    out = {"bench": "paper", "machine": platform.node(), "processor": platform.processor(),
+           "steps": args.steps, "warmup": args.warmup, "results": rows}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"paper scenes, {args.steps} timed steps after {args.warmup} warm-up "
+          f"(teapot: {rows[0]['culling_on']['teapot_shape']})")
+    head = (f"{'':<4}{'CF':>6}{'RB':>5}{'CRP':>7}{'TPS':>7} | {'culling on':^27} | "
+            f"{'culling off':^18} | {'culled (mean/step)':^18} | {'speed-up':>8}")
+    print(head)
+    print(f"{'':<4}{'':>6}{'':>5}{'':>7}{'':>7} | {'steps/s':>8}{'ms/step':>9}{'narrow p':>10} | "
+          f"{'steps/s':>8}{'ms/step':>9}  | {'bodies':>8}{'particles':>10} |")
+    for r in rows:
+        on, off = r["culling_on"], r["culling_off"]
+        print(f"{r['scene']:<4}{on['CF']:>6}{on['RB']:>5}{on['CRP']:>7}{on['TPS']:>7} | "
+              f"{on['steps_per_s']:>8.1f}{on['ms_per_step']:>9.2f}"
+              f"{on['narrow_particles_mean']:>10.0f} | {off['steps_per_s']:>8.1f}"
+              f"{off['ms_per_step']:>9.2f}  | {on['culled_bodies_mean']:>8.1f}"
+              f"{on['culled_particles_mean']:>10.0f} | {r['speedup']:>7.2f}x")
+    print("split with culling (ms/step): " + "; ".join(
+        f"{r['scene']}: " + ", ".join(f"{k} {v:.2f}" for k, v in r["culling_on"]
+                                      ["systems_ms"].items()) for r in rows))
+    return 0
