@@ -86,11 +86,24 @@ def show_info(args):
     from .backend import ENV_VAR, cuda_available
     found = {"cpu_cores": os.cpu_count(), "cuda": cuda_available(),
              "backend_env": os.environ.get(ENV_VAR), "scenes": scenes.names()}
+    found["cuda_graphs_env"] = os.environ.get("HETFLOW_CUDA_GRAPHS")
     if found["cuda"]:
         from numba import cuda
+        from .cuda_graph import simulator_enabled
+        found["cuda_simulator"] = simulator_enabled()
         dev = cuda.get_current_device()
-        found["cuda_device"] = dev.name.decode() if isinstance(dev.name, bytes) else dev.name
-        found["compute_capability"] = list(dev.compute_capability)
+        name = getattr(dev, "name", "numba CUDA simulator")
+        found["cuda_device"] = name.decode() if isinstance(name, bytes) else name
+        found["compute_capability"] = list(getattr(dev, "compute_capability", ()))
+        if not found["cuda_simulator"]:
+            free, total = cuda.current_context().get_memory_info()
+            found["cuda_memory_gib"] = round(total / 2 ** 30, 1)
+            found["cuda_driver"] = ".".join(map(str, cuda.cudadrv.driver.driver.get_version()))
+    try:
+        from importlib.metadata import version
+        found["numba_cuda"] = version("numba-cuda")
+    except Exception:
+        found["numba_cuda"] = None
     try:
         import numba
         found["numba"] = numba.__version__

@@ -47,6 +47,10 @@ def _check(result, what):
     return result[1] if isinstance(result, tuple) and len(result) > 1 else None
 
 
+def _same_state(a, b):
+    return a[0] is b[0] and a[1] is b[1] and a[2] == b[2]
+
+
 def _kernel_name(kernel):
     fn = getattr(kernel, "py_func", None)
     return getattr(fn, "__name__", None) or getattr(kernel, "__name__", repr(kernel))
@@ -81,6 +85,7 @@ class CudaContext:
             use_graphs = os.environ.get(GRAPHS_ENV, "1").strip() not in ("0", "false", "off")
         self.use_graphs = bool(use_graphs) and not self.simulator
         self.stream = cuda.stream()
+        self._handle = None
         self.launches = 0          # kernel launches issued from Python (plain or while capturing)
         self.graph_launches = 0
         self.memcpys = 0           # small host->device copies of step constants
@@ -232,9 +237,9 @@ class CudaContext:
             entry = self._capture(key, launch_all, columns)
             if entry is None:
                 return "plain"
-        entry.launch(self.stream_handle())
+        entry.launch(self._handle or self.stream_handle())
         self.graph_launches += 1
-        for col, state in zip(columns, entry.end_state):
+        for col, state in entry.end_state:
             col.restore_device_state(state)
         return "graph"
 
@@ -243,6 +248,7 @@ class CudaContext:
         handle = self.stream_handle()
         mode = driver.CUstreamCaptureMode.CU_STREAM_CAPTURE_MODE_GLOBAL
         n0 = self.launches
+        start = [c.device_state() for c in columns]
         _check(driver.cuStreamBeginCapture(handle, mode), "cuStreamBeginCapture")
         self.capturing = True
         try:
@@ -258,7 +264,10 @@ class CudaContext:
         exec_ = _check(driver.cuGraphInstantiate(graph, 0), "cuGraphInstantiate")
         kernels = self.launches - n0
         self.launches = n0  # launches made while capturing ran nothing; count replays instead
-        entry = CapturedStep(graph, exec_, [c.device_state() for c in columns], kernels)
+        changed = [(c, c.device_state()) for c, st in zip(columns, start)
+                   if not _same_state(st, c.device_state())]  # replays restore only these
+        entry = CapturedStep(graph, exec_, changed, kernels)
+        self._handle = handle
         self.graphs[key] = entry
         self.log.append(f"captured a CUDA graph of {kernels} kernels ({len(self.graphs)} held)")
         return entry

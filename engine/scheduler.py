@@ -174,9 +174,11 @@ class Scheduler:
             from hetflow.systems.integrate import step_constants
             ctx.begin_substep(step_constants(world, dt_s))
             self._step_consts[id(ctx)] = consts
-        cols = self._columns_of.get(seg_name)
-        if cols is None or any(c is not world.column(c.name) for c in cols[:1]):
-            cols = self._columns_of[seg_name] = self._segment_columns(world, group)
+        cached = self._columns_of.get(seg_name)
+        if cached is None or cached[0] and cached[0][0] is not world.column(cached[0][0].name):
+            writes = [world.column(n) for sys_ in group for n in sys_.writes]
+            cached = self._columns_of[seg_name] = (self._segment_columns(world, group), writes)
+        cols, written = cached
         for col in cols:
             if CUDA not in col.current:
                 col.on(CUDA)
@@ -196,8 +198,7 @@ class Scheduler:
                 if self.check_finite:
                     check_columns_cuda(ctx, world, system.checked, limit, system.name)
 
-        key = tuple([id(c.device) for c in cols] + [id(c.spare) for c in cols]
-                    + [len(c) for c in cols])
+        key = tuple([(id(c.device), id(c.spare), len(c)) for c in cols])
         timed = self._substep_count % self.cuda_timing_every == 0
         self._substep_count += 1
         if timed:
@@ -209,9 +210,8 @@ class Scheduler:
             host_s = time.perf_counter() - t0
             ev1.record(ctx.stream)
             self._pending_events.append((seg_name, ev0, ev1, host_s))
-        for system in group:
-            for name in system.writes:
-                world.column(name).written(CUDA)
+        for col in written:
+            col.written(CUDA)
         if len(self._pending_events) >= 64:
             self._drain_events(world)
 
