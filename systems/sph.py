@@ -178,8 +178,38 @@ def build(jit):
         return vol, gx, gy, gz, lap
 
     @jit
+    def density_from_sum(poly6_sum, xi, yi, zi, mat):
+        """eq. 4 from sum_j (h^2 - r^2)^3, plus the container faces' share; eq. 9."""
+        vol = wall_terms(xi, yi, zi, mat)[0]
+        rho = mat[M_MASS] * mat[M_POLY6] * poly6_sum + mat[M_RHO0] * vol
+        return rho, pressure(rho, mat)
+
+    @jit
+    def accel_from_sum(fx, fy, fz, xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, mat):
+        """Add the container faces to the pair force density sum, then eq. 10. The faces are
+        fluid at rest beyond them, at the particle's own pressure (eq. 7 with p_j = p_i,
+        integrated over the half-space) and velocity zero (eq. 8 with the wall's viscosity:
+        no slip)."""
+        _, gx, gy, gz, lap = wall_terms(xi, yi, zi, mat)
+        visc = -mat[M_WALL_MU] * lap
+        pw = p_i * mat[M_PGRAD]
+        inv_rho = one / rho_i
+        return ((fx + pw * gx + visc * vxi) * inv_rho, (fy + pw * gy + visc * vyi) * inv_rho,
+                (fz + pw * gz + visc * vzi) * inv_rho)
+
+    @jit
+    def pair_at(i, j, x, v, p, rho, mat):
+        """pair_force_density of neighbour j on i from the columns (zero for j = i)."""
+        rx, ry, rz = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1], x[i, 2] - x[j, 2]
+        r2 = rx * rx + ry * ry + rz * rz
+        if r2 < mat[M_H2] and r2 > zero:
+            return pair_force_density(rx, ry, rz, r2, v[j, 0] - v[i, 0], v[j, 1] - v[i, 1],
+                                      v[j, 2] - v[i, 2], p[i], p[j], rho[j], mat)
+        return zero, zero, zero
+
+    @jit
     def density_at(i, x, cell_start, grid_f, grid_i, mat):
-        """eq. 4 over the 27 neighbouring cells, plus the container faces; eq. 9."""
+        """Density and pressure of particle i from the 27 neighbouring cells."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
         h2 = mat[M_H2]
@@ -190,48 +220,31 @@ def build(jit):
                 for j in range(j0, j1):
                     rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
                     s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
-        vol = wall_terms(xi, yi, zi, mat)[0]
-        rho = mat[M_MASS] * mat[M_POLY6] * s + mat[M_RHO0] * vol
-        return rho, pressure(rho, mat)
+        return density_from_sum(s, xi, yi, zi, mat)
 
     @jit
     def accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat):
-        """eq. 7 + eq. 8 over the neighbours and the container faces, then eq. 10."""
-        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        vxi, vyi, vzi = v[i, 0], v[i, 1], v[i, 2]
-        p_i = p[i]
-        ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
-        h2 = mat[M_H2]
+        """Acceleration of particle i (eq. 7, 8, 10) from the 27 neighbouring cells."""
+        ix, iy, iz = cell_coords(x[i, 0], x[i, 1], x[i, 2], grid_f, grid_i)
         fx = fy = fz = zero
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 j0, j1 = row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
                 for j in range(j0, j1):
-                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-                    r2 = rx * rx + ry * ry + rz * rz
-                    if r2 < h2 and j != i and r2 > zero:
-                        gx, gy, gz = pair_force_density(
-                            rx, ry, rz, r2, v[j, 0] - vxi, v[j, 1] - vyi, v[j, 2] - vzi,
-                            p_i, p[j], rho[j], mat)
-                        fx += gx
-                        fy += gy
-                        fz += gz
-        # container faces: fluid at rest beyond them, at the particle's own pressure (eq. 7)
-        # and velocity zero (eq. 8 with the wall's viscosity: no slip)
-        _, gx, gy, gz, lap = wall_terms(xi, yi, zi, mat)
-        visc = -mat[M_WALL_MU] * lap
-        pw = p_i * mat[M_PGRAD]  # eq. 7 with p_j = p_i, integrated over the half-space
-        fx += pw * gx + visc * vxi
-        fy += pw * gy + visc * vyi
-        fz += pw * gz + visc * vzi
-        inv_rho = one / rho[i]  # eq. 10
-        return fx * inv_rho, fy * inv_rho, fz * inv_rho
+                    gx, gy, gz = pair_at(i, j, x, v, p, rho, mat)
+                    fx += gx
+                    fy += gy
+                    fz += gz
+        return accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2],
+                              p[i], rho[i], mat)
 
-    return poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at
+    return (poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
+            density_from_sum, accel_from_sum, pair_at)
 
 
-(poly6_sum_term, pressure, pair_force_density, wall_face, density_at,
- accel_at) = for_target(build, "cpu")
+(poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
+ density_from_sum, accel_from_sum, pair_at) = for_target(build, "cpu")
+cell_coords, row_range = grid.cell_coords, grid.row_range
 
 
 @CPU_KERNEL
@@ -246,23 +259,97 @@ def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, a):
         a[i, 0], a[i, 1], a[i, 2] = accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat)
 
 
+# On the CPU the density pass also records each particle's neighbours (r < h), so the force
+# pass visits ~30 neighbours instead of the ~200 candidates of 27 cells (3-4x faster there;
+# the GPU scans the cells instead). A particle with more than the list's width gets a count
+# above it: the launcher then widens the list and runs the pass again, nothing is dropped.
+@CPU_KERNEL
+def density_list_cpu(x, cell_start, grid_f, grid_i, mat, rho, p, nbr, nbr_count):
+    h2 = mat[M_H2]
+    width = nbr.shape[1]
+    for i in prange(x.shape[0]):
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
+        s = np.float32(0.0)
+        c = 0
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                j0, j1 = row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
+                for j in range(j0, j1):
+                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+                    term = poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
+                    if term > np.float32(0.0):
+                        s += term
+                        if j != i:
+                            if c < width:
+                                nbr[i, c] = j
+                            c += 1
+        nbr_count[i] = c
+        rho[i], p[i] = density_from_sum(s, xi, yi, zi, mat)
+
+
+@CPU_KERNEL
+def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, a):
+    for i in prange(x.shape[0]):
+        fx = fy = fz = np.float32(0.0)
+        for k in range(nbr_count[i]):
+            gx, gy, gz = pair_at(i, nbr[i, k], x, v, p, rho, mat)
+            fx += gx
+            fy += gy
+            fz += gz
+        a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2],
+                                                   v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat)
+
+
+class NeighbourList:
+    """CPU scratch shared by sph_density and sph_forces within one substep."""
+    def __init__(self):
+        self.nbr = np.zeros((0, 48), np.int32)
+        self.count = np.zeros(0, np.int32)
+        self.stamp = None
+
+    def ensure(self, n, width=None):
+        width = width or self.nbr.shape[1]
+        if self.nbr.shape != (n, width):
+            self.nbr = np.empty((n, width), np.int32)
+            self.count = np.empty(n, np.int32)
+
+
 def _grid_args(world):
     grid_f, grid_i = world.fluid_grid_spec.packed()
     return world.tables["fluid_grid"]["cell_start"].host, grid_f, grid_i
 
 
+def _neighbours(world):
+    if not hasattr(world, "_sph_neighbours"):
+        world._sph_neighbours = NeighbourList()
+    return world._sph_neighbours
+
+
 def density_system_cpu(world, dt_s):
     f = world.fluid
     cell_start, grid_f, grid_i = _grid_args(world)
-    density_cpu(f["x"].host, cell_start, grid_f, grid_i, world.material,
-                f["rho"].host, f["p"].host)
+    x, rho, p = f["x"].host, f["rho"].host, f["p"].host
+    nl = _neighbours(world)
+    nl.ensure(len(x))
+    density_list_cpu(x, cell_start, grid_f, grid_i, world.material, rho, p, nl.nbr, nl.count)
+    widest = int(nl.count.max()) if len(x) else 0
+    if widest > nl.nbr.shape[1]:  # some particle has more neighbours than the list holds
+        nl.ensure(len(x), width=1 << (widest - 1).bit_length())
+        density_list_cpu(x, cell_start, grid_f, grid_i, world.material, rho, p, nl.nbr,
+                         nl.count)
+    nl.stamp = (world.substeps, len(x))
 
 
 def forces_system_cpu(world, dt_s):
     f = world.fluid
-    cell_start, grid_f, grid_i = _grid_args(world)
-    forces_cpu(f["x"].host, f["v"].host, f["rho"].host, f["p"].host, cell_start, grid_f, grid_i,
-               world.material, f["a"].host)
+    x, v, rho, p, a = f["x"].host, f["v"].host, f["rho"].host, f["p"].host, f["a"].host
+    nl = _neighbours(world)
+    if nl.stamp == (world.substeps, len(x)):  # the density pass of this substep ran here
+        forces_list_cpu(x, v, rho, p, nl.nbr, nl.count, world.material, a)
+    else:
+        cell_start, grid_f, grid_i = _grid_args(world)
+        forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, world.material, a)
 
 
 # --- CUDA ------------------------------------------------------------------------------
@@ -276,7 +363,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    density_at_d, accel_at_d = for_target(build, "cuda")[4:]
+    density_at_d, accel_at_d = for_target(build, "cuda")[4:6]
 
     @cuda.jit(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p):

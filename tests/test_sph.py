@@ -1,0 +1,47 @@
+"""The CPU neighbour-list passes equal the cell-scan passes (the CUDA path's), including when
+a particle has more neighbours than the list holds (the list widens, nothing is dropped)."""
+import numpy as np
+
+from hetflow import scenes
+from hetflow.systems import sph
+
+LIST_VS_SCAN_REL_TOL = 1e-5  # float32, different summation order
+# p = k (rho - rho0) turns density round-off of 1e-7 into pressure differences ~1e-4
+ACCEL_TOL_OF_MAX = 2e-4
+
+
+def scan_reference(world, density=True):
+    f = world.fluid
+    cell_start, grid_f, grid_i = sph._grid_args(world)
+    rho, p, a = f.host("rho").copy(), f.host("p").copy(), np.empty_like(f.host("a"))
+    if density:
+        sph.density_cpu(f.host("x"), cell_start, grid_f, grid_i, world.material, rho, p)
+    sph.forces_cpu(f.host("x"), f.host("v"), rho, p, cell_start, grid_f, grid_i,
+                   world.material, a)
+    return rho, a
+
+
+def test_neighbour_list_matches_cell_scan_and_widens():
+    world = scenes.make("dam-break", resolution=8, depth_cells=4)
+    for _ in range(3):
+        world.step()
+    world._sph_neighbours = sph.NeighbourList()
+    world._sph_neighbours.ensure(len(world.fluid), width=4)  # far too narrow: must widen
+    world.scheduler.systems[0].impl("cpu")(world, 0.0)       # sort
+    sph.density_system_cpu(world, 0.0)
+    sph.forces_system_cpu(world, 0.0)
+    nl = world._sph_neighbours
+    assert nl.nbr.shape[1] >= nl.count.max() > 4
+    rho, a = scan_reference(world)
+    np.testing.assert_allclose(world.fluid.host("rho"), rho, rtol=LIST_VS_SCAN_REL_TOL)
+    scale = np.abs(a).max()
+    np.testing.assert_allclose(world.fluid.host("a"), a, rtol=0, atol=ACCEL_TOL_OF_MAX * scale)
+
+
+def test_forces_without_a_fresh_list_scan_the_cells():
+    world = scenes.make("dam-break", resolution=6, depth_cells=3)
+    world.step()
+    world._sph_neighbours.stamp = None  # e.g. density ran on the GPU this substep
+    sph.forces_system_cpu(world, 0.0)
+    _, a = scan_reference(world, density=False)
+    np.testing.assert_array_equal(world.fluid.host("a"), a)
