@@ -1,0 +1,86 @@
+"""Two-way fluid-rigid coupling (validation.md, buoyancy and conservation): a box lighter than
+the fluid floats at the Archimedes draft, a heavier one sinks to the floor; the DEM forces
+between fluid and rigid particles are equal and opposite in every step."""
+import numpy as np
+import pytest
+
+from hetflow.scenes import make
+
+DRAFT_TOL_SPACINGS = 1.0   # validation.md: submerged fraction within one particle spacing
+DRIFT_M_S = 0.03           # mean vertical velocity over the last frames: no net rise/sink
+# The body is averaged over the last frames: it jitters with the fluid's own noise
+# (SPH particles near a free surface move at a few cm/s to dm/s), so it is not still.
+LIFT_RTOL = 0.25           # mean fluid force on a floating body vs m g (SPH noise, float32)
+EXCHANGE_RTOL = 1e-4       # sum of fluid-rigid forces vs the sum of their magnitudes
+FRAMES, TAIL = 80, 50
+
+
+def surface_level(world, info, bottom_m):
+    """The free surface from the fluid's volume (its mass at rest density: N s^3) in the
+    tank around the box: level = (N s^3 - A_box bottom) / (A_tank - A_box) (robust to the
+    splashes and the heaped surface a particle percentile would read)."""
+    lo, hi = world.params.container.min_m, world.params.container.max_m
+    a_tank = (hi[0] - lo[0]) * (hi[2] - lo[2])
+    a_box = info["box_height_m"] ** 2
+    v_fluid = len(world.fluid) * info["spacing_m"] ** 3
+    return (v_fluid - a_box * max(bottom_m, 0.0)) / (a_tank - a_box)
+
+
+def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL):
+    world = make("floating-box", density_kg_m3=density_kg_m3, gravity_ramp_s=0.1)
+    info = world.scene_info
+    eid = int(world.tables["body"].host("entity")[0])
+    speeds, lifts, drafts = [], [], []
+    half = 0.5 * info["box_height_m"]
+    for f in range(frames):
+        world.step()
+        x, q, v, w = world.body_state(eid)
+        if f >= frames - tail:
+            drafts.append(min(surface_level(world, info, x[1] - half), x[1] + half)
+                          - (x[1] - half))
+            speeds.append(v[1])
+            lifts.append(world.rigid.force_from_fluid[:, 1].astype(float).sum())
+    mg = float(world.tables["body"].host("mass_kg")[0]) * 9.81
+    return world, info, np.mean(drafts), np.mean(speeds), np.mean(lifts), mg, x
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("density_kg_m3", [
+    500.0,
+    pytest.param(650.0, marks=pytest.mark.xfail(
+        reason="DEM-only coupling (the paper's): rigid particles are not in the SPH density, "
+               "so the fluid under-pushes and a body of 0.65 rho_f floats ~2 spacings too deep "
+               "(docs/rigid.md, known limits)", strict=False)),
+])
+def test_lighter_box_floats_at_archimedes_draft(density_kg_m3):
+    world, info, draft, speed, lift, mg, x = run_floating(density_kg_m3)
+    expected = info["density_ratio"] * info["box_height_m"]
+    assert abs(draft - expected) <= DRAFT_TOL_SPACINGS * info["spacing_m"]
+    assert abs(speed) < DRIFT_M_S
+    assert lift == pytest.approx(mg, rel=LIFT_RTOL)
+
+
+@pytest.mark.slow
+def test_heavier_box_sinks_to_the_floor():
+    world, info, draft, speed, lift, mg, x = run_floating(2500.0, frames=40, tail=5)
+    bottom = x[1] - 0.5 * info["box_height_m"]
+    # on the tank floor (the penalty wall holds the fluid, the fluid's last layer the box)
+    assert bottom < 1.5 * info["spacing_m"]
+    assert draft >= info["box_height_m"] - 1e-9  # fully under water
+
+
+def test_fluid_rigid_forces_are_equal_and_opposite_every_step():
+    world = make("floating-box", density_kg_m3=800.0, width_cells=10, depth_cells=6,
+                 box_cells=4, gravity_ramp_s=0.0)
+    r = world.rigid
+    dt = world.loop.stable_dt(0.0)
+    touching = 0
+    for step in range(40):
+        world.substep(dt)
+        on_rigid = r.force_from_fluid[r.active_particles].astype(np.float64)
+        on_fluid = r.fluid_force_from_rigid.astype(np.float64)
+        scale = np.abs(on_fluid).sum()
+        touching += scale > 0
+        np.testing.assert_allclose(on_rigid.sum(0), -on_fluid.sum(0), rtol=0,
+                                   atol=EXCHANGE_RTOL * scale)
+    assert touching >= 20, "the box should touch the fluid in most steps"
