@@ -49,7 +49,7 @@ def run_collision(world, a, b):
     return (vb - va) / (2 * V0)
 
 
-@pytest.mark.parametrize("zeta", [0.05, 0.2, 0.4])
+@pytest.mark.parametrize("zeta", [0.05, 0.2, 0.4, 0.7])
 def test_head_on_restitution_matches_spring_dashpot(zeta):
     world, a, b, m_eff, eta = two_spheres(zeta)
     e = run_collision(world, a, b)
@@ -86,8 +86,8 @@ def test_pair_force_is_exactly_antisymmetric():
     for _ in range(200):
         d = rng.normal(size=3).astype(np.float32) * np.float32(0.008)
         dv = rng.normal(size=3).astype(np.float32)
-        f_ab = contact_force(*d, *dv, np.float32(0.02), dem, K_RR)
-        f_ba = contact_force(*(-d), *(-dv), np.float32(0.02), dem, K_RR)
+        f_ab = contact_force(*d, *dv, np.float32(0.02), dem, K_RR, np.float32(0.01))
+        f_ba = contact_force(*(-d), *(-dv), np.float32(0.02), dem, K_RR, np.float32(0.01))
         assert f_ab == tuple(-c for c in f_ba)
 
 
@@ -96,11 +96,11 @@ def test_pair_force_spring_and_damper_values():
     # overlap 0.002 along +x, b approaching a at 0.5 m/s: f = k*0.002 + eta*0.5 along +x
     fx, fy, fz = contact_force(np.float32(0.018), np.float32(0), np.float32(0),
                                np.float32(0.5), np.float32(0), np.float32(0),
-                               np.float32(0.02), dem, K_RR)
+                               np.float32(0.02), dem, K_RR, np.float32(0.0))
     assert fx == pytest.approx(100.0 * 0.002 + 2.0 * 0.5, rel=1e-5)
     assert fy == 0 and fz == 0
     assert contact_force(np.float32(0.021), np.float32(0), np.float32(0), np.float32(1),
-                         np.float32(0), np.float32(0), np.float32(0.02), dem, K_RR) == (0, 0, 0)
+                         np.float32(0), np.float32(0), np.float32(0.02), dem, K_RR, np.float32(0.0)) == (0, 0, 0)
 
 
 @pytest.mark.parametrize("bad", [dict(stiffness_n_m=0.0), dict(stiffness_n_m=-1.0),
@@ -125,3 +125,9 @@ def test_for_restitution_inverts_the_formula():
     c = ContactParams.for_restitution(1e4, 0.5, 4e-3)
     zeta = c.damping_n_s_m / (2 * math.sqrt(1e4 * 4e-3))
     assert expected_e(zeta) == pytest.approx(0.5, rel=1e-12)
+
+
+@pytest.mark.parametrize("zeta", [0.05, 0.2, 0.4])
+def test_restitution_at_ten_steps_per_contact(zeta):
+    world, a, b, m_eff, eta = two_spheres(zeta, steps_per_contact=10)
+    assert run_collision(world, a, b) == pytest.approx(expected_e(zeta), rel=RESTITUTION_RTOL)
