@@ -110,6 +110,8 @@ class CudaContext:
 
     def launch_blocks(self, kernel, blocks, block, *args):
         if self.profile_kernels is not None and not self.capturing:
+            if not self.simulator:  # keep the GPU busy while the host issues the launch,
+                self._spin()[1, 1, self.stream](60)  # so the events time the kernel only
             ev0, ev1 = self.event(), self.event()
             ev0.record(self.stream)
             kernel[max(1, int(blocks)), block, self.stream](*args)
@@ -118,6 +120,17 @@ class CudaContext:
         else:
             kernel[max(1, int(blocks)), block, self.stream](*args)
         self.launches += 1
+
+    def _spin(self):
+        if getattr(self, "_spin_kernel", None) is None:
+            from numba import cuda
+
+            @cuda.jit
+            def spin_cuda(micro_s):
+                for _ in range(micro_s):
+                    cuda.nanosleep(1000)
+            self._spin_kernel = spin_cuda
+        return self._spin_kernel
 
     def event(self):
         """A timing event (the simulator's events take no arguments and time nothing)."""

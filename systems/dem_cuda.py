@@ -14,7 +14,7 @@ import numpy as np
 from hetflow.schema import BODY_F, BODY_R, BODY_S
 
 from . import dem, grid, rigidgrid
-from .dem import C_INV_MF, C_RF, C_RMAX, C_SMAX, K_FR, K_FS, K_RR, K_RS
+from .dem import C_INV_MF, C_HALF_DT, C_RF, C_RMAX, C_SMAX, K_FR, K_FS, K_RR, K_RS
 from .jit import for_target
 
 BOX_THREADS = 256
@@ -65,13 +65,15 @@ def cuda_kernels():
 
     @cuda.jit
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
-                            stx, strad, st_start, st_f, st_i,
-                            fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+                            bmass, stx, strad, st_start, st_f, st_i,
+                            fx, fv, f_start, fgrid_f, fgrid_i, dem_c, step,
                             # outputs
                             pforce, pforce_fluid):
         k = cuda.grid(1)
         if k >= sx.shape[0]:
             return
+        half_dt = np.float32(0.5) * step[0]  # the CPU path's dem[C_HALF_DT]
+        inv_mf = dem_c[C_INV_MF]
         b = sbody[k]
         p = spart[k]
         flags = bflags[b]
@@ -84,6 +86,7 @@ def cuda_kernels():
         xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
         vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
         ri = bradius[b]
+        inv_mb = np.float32(1.0) / bmass[b]
         ax = zero
         ay = zero
         az = zero
@@ -100,17 +103,18 @@ def cuda_kernels():
                                                         cx, cy, cz):
                                 continue
                             t_rad = ri + bradius[bj]
+                            hm = half_dt * (inv_mb + np.float32(1.0) / bmass[bj])
                             if p < spart[j]:
                                 gx, gy, gz = contact_force(
                                     xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
                                     sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
-                                    t_rad, dem_c, K_RR)
+                                    t_rad, dem_c, K_RR, hm)
                                 ax, ay, az = ax + gx, ay + gy, az + gz
                             else:
                                 gx, gy, gz = contact_force(
                                     sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
                                     vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                                    t_rad, dem_c, K_RR)
+                                    t_rad, dem_c, K_RR, hm)
                                 ax, ay, az = ax - gx, ay - gy, az - gz
         if flags & BODY_S:
             inv, mask = st_f[0], st_i[0]
@@ -124,7 +128,8 @@ def cuda_kernels():
                                 continue
                             gx, gy, gz = contact_force(
                                 xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                                -vxi, -vyi, -vzi, ri + strad[j], dem_c, K_RS)
+                                -vxi, -vyi, -vzi, ri + strad[j], dem_c, K_RS,
+                                half_dt * inv_mb)
                             ax, ay, az = ax + gx, ay + gy, az + gz
         ux = zero
         uy = zero
@@ -142,19 +147,20 @@ def cuda_kernels():
                         gx, gy, gz = contact_force(
                             xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
                             fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi,
-                            t_rad, dem_c, K_FR)
+                            t_rad, dem_c, K_FR, half_dt * (inv_mb + inv_mf))
                         ux, uy, uz = ux + gx, uy + gy, uz + gz
         pforce[p, 0], pforce[p, 1], pforce[p, 2] = ax + ux, ay + uy, az + uz
         pforce_fluid[p, 0], pforce_fluid[p, 1], pforce_fluid[p, 2] = ux, uy, uz
 
     @cuda.jit
-    def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, dyn_start, dyn_f,
-                            dyn_i, stx, strad, st_start, st_f, st_i, dem_c,
+    def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
+                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, dem_c, step,
                             # outputs
                             a, f_rigid):
         i = cuda.grid(1)
         if i >= fx.shape[0]:
             return
+        half_dt = np.float32(0.5) * step[0]
         zero = np.float32(0.0)
         rf = dem_c[C_RF]
         inv_m = dem_c[C_INV_MF]
@@ -179,7 +185,8 @@ def cuda_kernels():
                             gx, gy, gz = contact_force(
                                 sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
                                 vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                                bradius[bj] + rf, dem_c, K_FR)
+                                bradius[bj] + rf, dem_c, K_FR,
+                                half_dt * (np.float32(1.0) / bmass[bj] + inv_m))
                             ux, uy, uz = ux - gx, uy - gy, uz - gz
         tx = zero
         ty = zero
@@ -196,7 +203,8 @@ def cuda_kernels():
                                 continue
                             gx, gy, gz = contact_force(
                                 xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                                -vxi, -vyi, -vzi, rf + strad[j], dem_c, K_FS)
+                                -vxi, -vyi, -vzi, rf + strad[j], dem_c, K_FS,
+                                half_dt * inv_m)
                             tx, ty, tz = tx + gx, ty + gy, tz + gz
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
         a[i, 0] += (ux + tx) * inv_m
@@ -218,19 +226,22 @@ def dem_contacts_cuda(world, dt_s):
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     fgf, fgi = ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)
     f_start = world.tables["fluid_grid"]["cell_start"].on("cuda")
-    dem_c = ctx.const("dem", r.packed)
+    packed = r.packed.copy()
+    packed[C_HALF_DT] = 0.0  # per substep: the kernels take dt from ctx.step (no re-upload)
+    dem_c = ctx.const("dem", packed)
     dyn_f, dyn_i = ctx.const("dyn_hash_f", r.dyn_hash_f), ctx.const("dyn_hash_i", r.dyn_hash_i)
     st_f = ctx.const("static_hash_f", r.static_hash_f)
     st_i = ctx.const("static_hash_i", r.static_hash_i)
     flags, brad = body["flags"].on("cuda"), body["radius_m"].on("cuda")
+    bmass = body["mass_kg"].on("cuda")
     stx, strad = st["x"].on("cuda"), st["radius_m"].on("cuda")
     sx, sv, sbody = srt["x"].on("cuda"), srt["v"].on("cuda"), srt["body"].on("cuda")
     fxd, fvd = f["x"].on("cuda"), f["v"].on("cuda")
     nrp, nf = len(rp), len(f)
     if nrp:
         ctx.launch(k["rigid_contacts"], len(srt), sx, sv, sbody, srt["particle"].on("cuda"),
-                   dyn_start, dyn_f, dyn_i, flags, brad, stx, strad, st_start, st_f, st_i,
-                   fxd, fvd, f_start, fgf, fgi, dem_c, rp["force"].on("cuda"),
+                   dyn_start, dyn_f, dyn_i, flags, brad, bmass, stx, strad, st_start, st_f,
+                   st_i, fxd, fvd, f_start, fgf, fgi, dem_c, ctx.step, rp["force"].on("cuda"),
                    ctx.scratch_array("force_from_fluid", (nrp, 3), np.float32), block=128)
     if nf == 0:
         return
@@ -240,8 +251,9 @@ def dem_contacts_cuda(world, dt_s):
                           body["aabb_max"].on("cuda"), np.float32(r.fluid_radius_m), box)
     else:
         box = ctx.const("empty_box", np.array([1, 1, 1, -1, -1, -1], np.float32))
-    ctx.launch(k["fluid_contacts"], nf, fxd, fvd, box, sx, sv, sbody, flags, brad, dyn_start,
-               dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, dem_c, f["a"].on("cuda"),
+    ctx.launch(k["fluid_contacts"], nf, fxd, fvd, box, sx, sv, sbody, flags, brad, bmass,
+               dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, dem_c, ctx.step,
+               f["a"].on("cuda"),
                ctx.scratch_array("fluid_force_from_rigid", (nf, 3), np.float32), block=128)
 
 
@@ -249,5 +261,5 @@ def system():
     s = dem.DEM_CONTACTS
     return dataclasses.replace(
         s, cuda=dem_contacts_cuda, checks=("fluid.a",),
-        reads=s.reads + ("body.radius_m", "body.aabb_min", "body.aabb_max",
+        reads=s.reads + ("body.radius_m", "body.mass_kg", "body.aabb_min", "body.aabb_max",
                          "static_particle.radius_m"))

@@ -5,7 +5,8 @@ Every rigid particle is keyed, so the launch shapes stay fixed: a particle of a 
 gets its hash bucket (bucket_count(all rigid particles) buckets), one of an unflagged body
 the sentinel bucket after the last, which no query visits. Then the same counting sort as
 the fluid (count with atomic ranks, tile sums, scan, scatter, stable gather): rigid_sorted
-holds every particle, flagged ones first by bucket, in row order inside a bucket.
+holds every particle, flagged ones first by bucket, in row order inside a bucket (the
+physics never depends on the culled ones' order, so they keep the scatter's).
 The static grid is still built on the host when static bodies change (rare) and uploaded.
 """
 import dataclasses
@@ -40,10 +41,15 @@ def cuda_kernels():
         rank[p] = cuda.atomic.add(count, k, 1)
 
     @cuda.jit
-    def gather_sorted_cuda(order, key, cell_start, px, pv, pbody, sx, sv, spart, sbody):
+    def gather_sorted_cuda(order, key, cell_start, sentinel, px, pv, pbody,
+                           sx, sv, spart, sbody):
         k = cuda.grid(1)
         if k < order.shape[0]:
-            i, r = stable_row(order, key, cell_start, k)
+            i = order[k]
+            if key[i] == sentinel:  # culled: never queried, order inside it is irrelevant
+                r = k              # (a stable rank here would cost O(culled^2))
+            else:
+                i, r = stable_row(order, key, cell_start, k)
             for d in range(3):
                 sx[r, d] = px[i, d]
                 sv[r, d] = pv[i, d]
@@ -76,7 +82,7 @@ def sort_rigid_cuda(world, dt_s):
     px, pv, pb = rp["x"].on("cuda"), rp["v"].on("cuda"), rp["body"].on("cuda")
     ctx.launch(k["hash_count"], n, px, pb, body["flags"].on("cuda"), hf, hi, key, rank, count)
     grid.scan_scatter_cuda(ctx, count, key, rank, cell_start, order, "rigid")
-    ctx.launch(k["gather_sorted"], n, order, key, cell_start, px, pv, pb,
+    ctx.launch(k["gather_sorted"], n, order, key, cell_start, np.int32(nb), px, pv, pb,
                srt["x"].device_out((n, 3)), srt["v"].device_out((n, 3)),
                srt["particle"].device_out((n,)), srt["body"].device_out((n,)))
     world.tables["rigid_grid"]["cell_start"].written("cuda")

@@ -26,6 +26,8 @@ def add_bench_cli(bench_sub):
     p.add_argument("--graphs", choices=("on", "off", "both"), default="on")
     p.add_argument("--no-profile", action="store_true", help="skip the per-kernel pass")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="also write the JSON object here after "
+                   "every case (partial results survive a timeout)")
     p.set_defaults(func=run)
 
 
@@ -188,7 +190,10 @@ def paper_case(k, steps, graphs, profile):
 
 
 def run(args):
+    import warnings
     from hetflow.errors import ParameterError
+    from numba.core.errors import NumbaPerformanceWarning
+    warnings.simplefilter("ignore", NumbaPerformanceWarning)
     sizes = [int(s) for s in str(args.fluid).split(",") if s.strip()]
     pots = [int(s) for s in str(args.teapots).split(",") if s.strip()]
     if args.steps < 1 or any(s < 8 for s in sizes):
@@ -212,12 +217,20 @@ def run(args):
                 errors.append({"case": f"{kind} {a} {b} graphs={g}", "error": repr(exc)})
                 if not args.json:
                     print(f"{kind} {a} {b}: {exc!r}")
-    out = {"bench": "gpu", "device": _device(), "machine": platform.node(),
-           "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-           "results": results, "errors": errors}
+            out = _summary(results, errors)
+            if args.out:
+                with open(args.out, "w") as fh:
+                    json.dump(out, fh)
+    out = _summary(results, errors)
     if args.json:
         print(json.dumps(out))
     return 0
+
+
+def _summary(results, errors):
+    return {"bench": "gpu", "device": _device(), "machine": platform.node(),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "results": results, "errors": errors}
 
 
 def _print_row(r):
@@ -227,3 +240,31 @@ def _print_row(r):
           f"{r['steps_per_s']:9.0f} steps/s {r['particle_steps_per_s']:10.3e} p-steps/s "
           f"{r['kernels_per_step']:3d} kernels  host {100 * r['host_launch_share']:5.1f}%  "
           f"[{split}]")
+
+
+def to_markdown(outs):
+    """A results table (docs/results.md) from `--json` outputs."""
+    lines = ["| case | device | graphs | ms/step | steps/s | particle-steps/s | kernels/step "
+             "| host ms/step | host share | bodies F/R/S/culled | top kernels (ms, profiled "
+             "plain launches) |", "|" + "---|" * 11]
+    for out in outs:
+        dev = out["device"]["name"]
+        for r in out["results"]:
+            b = r.get("bodies") or {}
+            bodies = (f"{b['flagged_F']}/{b['flagged_R']}/{b['flagged_S']}/{b['culled']}"
+                      if b else "-")
+            top = ", ".join(f"{k.replace('_cuda', '')} {v:.3f}" for k, v in sorted(
+                r.get("kernel_ms", {}).items(), key=lambda kv: -kv[1])[:4])
+            lines.append(f"| {r['case']} | {dev} | {'on' if r['graphs'] else 'off'} | "
+                         f"{r['ms_per_step']:.3f} | {r['steps_per_s']:.0f} | "
+                         f"{r['particle_steps_per_s']:.3g} | {r['kernels_per_step']} | "
+                         f"{r['host_ms_per_step']:.3f} | {100 * r['host_launch_share']:.0f}% | "
+                         f"{bodies} | {top} |")
+        for e in out.get("errors", ()):
+            lines.append(f"| {e['case']} | {dev} | error: {e['error'][:80]} |" + " |" * 8)
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+    print(to_markdown([json.load(open(p)) for p in sys.argv[1:]]))
