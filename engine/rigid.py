@@ -254,6 +254,7 @@ class RigidState:
         self.narrow_steps = np.zeros(0, np.int64)
         self.force_from_fluid = np.zeros((0, 3), np.float32)
         self.fluid_force_from_rigid = np.zeros((0, 3), np.float32)
+        self.near_static = np.zeros(1, np.uint8)  # fluid-grid cells within reach of static
         self.flag_counts = (0, 0, 0)
         self.dt_bound_s = (math.inf, math.inf)  # (without fluid, with fluid)
         self.reset_counters()

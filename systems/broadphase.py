@@ -2,10 +2,12 @@
 
 Each body's world AABB is its centre of mass +- its bounding-sphere radius (rotation
 invariant, so no particle is transformed to find it). In parallel over bodies (prange), each
-body is tested against the fluid's AABB (F), against every other body's AABB (R) and against
-the static bodies' AABBs (S), and the flag array gets F=1 | R=2 | S=4. A second pass writes
-the overlapping body pairs (i < j) at offsets from a scan of the per-body counts, so the pair
-list is in a fixed order. Then a serial compaction writes the paper's compacted arrays
+body is tested against the fluid's AABB (F) and the static bodies' AABBs (S), and against
+the other bodies (R) by sweep and prune: bodies sorted by aabb_min.x (stable), each scans
+forward only while the next interval starts before its own ends. A scan of the per-body
+pair counts gives each body's offset, a second prange pass writes the pairs (i < j), sorted,
+and a serial pass sets R on both bodies of each pair: flag array F=1 | R=2 | S=4.
+(flag_bodies_cpu/write_pairs_cpu are the O(N^2) all-pairs version, kept as a reference.) Then a serial compaction writes the paper's compacted arrays
 (Fig. 7) of only the flagged bodies: body row, offset of its first particle in the compacted
 particle arrays, particle count, and the list of their particles. Only those particles are
 transformed, sorted into the dynamic grid and narrow-phased; the rest integrate their
@@ -48,7 +50,8 @@ def body_aabb_cpu(x, bound, lo, hi):
 def flag_bodies_cpu(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling,
                     # outputs
                     flags, pair_count):
-    """flags[b] (F|R|S) and pair_count[b] = number of bodies j > b whose AABB overlaps b's."""
+    """flags[b] (F|R|S) and pair_count[b] = number of bodies j > b whose AABB overlaps b's.
+    Brute force over all bodies (reference for the sweep below; O(N^2))."""
     n = lo.shape[0]
     for b in prange(n):
         f = 0
@@ -80,6 +83,75 @@ def write_pairs_cpu(lo, hi, pair_start, pairs):
                 pairs[k, 0] = b
                 pairs[k, 1] = j
                 k += 1
+
+
+@CPU_KERNEL
+def sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi,
+                    # outputs
+                    flags, pair_count):
+    """Sweep and prune along x (bodies in `order` of aabb_min.x): slot a counts the bodies
+    after it in that order whose x-interval starts before its own ends and that overlap on
+    all axes. Also the F and S flags of every body."""
+    n = lo.shape[0]
+    for a in prange(n):
+        b = order[a]
+        f = 0
+        if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
+            f |= BODY_F
+        for s in range(static_lo.shape[0]):
+            if overlaps(lo, hi, b, static_lo, static_hi, s):
+                f |= BODY_S
+                break
+        flags[b] = f
+        c = 0
+        k = a + 1
+        while k < n and lo[order[k], 0] <= hi[b, 0]:
+            if overlaps(lo, hi, b, lo, hi, order[k]):
+                c += 1
+            k += 1
+        pair_count[a] = c
+
+
+@CPU_KERNEL
+def sweep_pairs_cpu(lo, hi, order, pair_start, pairs):
+    n = lo.shape[0]
+    for a in prange(n):
+        b = order[a]
+        m = pair_start[a]
+        k = a + 1
+        while k < n and lo[order[k], 0] <= hi[b, 0]:
+            j = order[k]
+            if overlaps(lo, hi, b, lo, hi, j):
+                pairs[m, 0] = min(b, j)
+                pairs[m, 1] = max(b, j)
+                m += 1
+            k += 1
+
+
+@CPU_SERIAL
+def flag_pairs_cpu(pairs, culling, flags):
+    for k in range(pairs.shape[0]):
+        flags[pairs[k, 0]] |= BODY_R
+        flags[pairs[k, 1]] |= BODY_R
+    if not culling:
+        for b in range(flags.shape[0]):
+            flags[b] = BODY_F | BODY_R | BODY_S
+
+
+def sweep_and_prune(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags):
+    """Flags (F|R|S) and the overlapping body pairs (i < j, sorted) of all bodies."""
+    n = lo.shape[0]
+    order = np.argsort(lo[:, 0], kind="stable").astype(np.int32)
+    pair_count = np.empty(n, np.int32)
+    sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi, flags, pair_count)
+    pair_start = np.zeros(n + 1, np.int64)
+    np.cumsum(pair_count, out=pair_start[1:])
+    pairs = np.empty((int(pair_start[-1]), 2), np.int32)
+    sweep_pairs_cpu(lo, hi, order, pair_start, pairs)
+    if len(pairs) > 1:
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    flag_pairs_cpu(pairs, culling, flags)
+    return pairs
 
 
 @CPU_SERIAL
@@ -117,12 +189,7 @@ def broad_phase_cpu(world, dt_s):
     body_aabb_cpu(body["x"].host, body["bound_m"].host, lo, hi)
     flo, fhi = fluid_aabb(world, r.fluid_radius_m)
     flags = body["flags"].host
-    pair_count = np.empty(n, np.int32)
-    flag_bodies_cpu(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags, pair_count)
-    pair_start = np.zeros(n + 1, np.int64)
-    np.cumsum(pair_count, out=pair_start[1:])
-    r.pairs = np.empty((int(pair_start[-1]), 2), np.int32)
-    write_pairs_cpu(lo, hi, pair_start, r.pairs)
+    r.pairs = sweep_and_prune(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags)
     act = world.tables["active_body"]
     act.resize(n)
     particles = np.empty(len(world.tables["rigid_particle"]), np.int32)

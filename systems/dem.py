@@ -13,7 +13,8 @@ its own sum in parallel.
 
 Kernels: rigid_contacts (one thread per sorted dynamic particle: dynamic grid R, static grid
 S, fluid grid F, each queried only if the body's broad-phase flag has it) and
-fluid_contacts (one thread per fluid particle: dynamic and static grids), which adds f / m
+fluid_contacts (one thread per fluid particle: dynamic grid inside the F bodies' box, static
+grid where the fluid cell is marked near a static particle), which adds f / m
 to fluid.a, so this system runs after sph_forces and before integrate_fluid.
 
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
@@ -176,7 +177,7 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, br
 
 @DEM_KERNEL
 def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f, dyn_i,
-                       stx, strad, st_start, st_f, st_i, dem,
+                       stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem,
                        # outputs
                        a, f_rigid):
     """DEM acceleration of each fluid particle from rigid (F-flagged bodies inside `box`,
@@ -208,7 +209,8 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
                                 half_dt * (np.float32(1.0) / bmass[bj] + inv_m))
                             ux, uy, uz = ux - gx, uy - gy, uz - gz
         sx_ = sy_ = sz_ = np.float32(0.0)
-        if stx.shape[0] > 0:
+        cx_, cy_, cz_ = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
+        if near_static[cx_ + fgrid_i[0] * (cy_ + fgrid_i[1] * cz_)]:
             inv, mask = st_f[0], st_i[0]
             d = rf + dem[C_SMAX]
             for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
@@ -263,8 +265,8 @@ def dem_contacts_cpu(world, dt_s):
                        srt["body"].host, body["flags"].host, body["radius_m"].host,
                        body["mass_kg"].host, dyn_start,
                        r.dyn_hash_f, r.dyn_hash_i, st["x"].host, st["radius_m"].host, st_start,
-                       r.static_hash_f, r.static_hash_i, dem, f["a"].host,
-                       r.fluid_force_from_rigid)
+                       r.static_hash_f, r.static_hash_i, r.near_static, fgrid_f, fgrid_i, dem,
+                       f["a"].host, r.fluid_force_from_rigid)
 
 
 def _system():

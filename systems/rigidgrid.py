@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import prange
 
-from .grid import counting_sort_cpu, gather_rows_cpu
+from .grid import cell_coords, counting_sort_cpu, gather_rows_cpu
 from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 
 HASH_MIN_BUCKETS = 64
@@ -89,6 +89,19 @@ def sort_into_hash(x, rows, cell_m, grid_table):
     return order, hash_f, hash_i
 
 
+@CPU_SERIAL
+def mark_near_static_cpu(sx, reach, grid_f, grid_i, near):
+    """near[c] = 1 for every fluid-grid cell c that holds a point within `reach` of a static
+    particle (clamped cells: a particle outside the box is in a border cell, as in grid.py)."""
+    n = int(math.ceil(reach * grid_f[3]))
+    for s in range(sx.shape[0]):
+        ix, iy, iz = cell_coords(sx[s, 0], sx[s, 1], sx[s, 2], grid_f, grid_i)
+        for cz in range(max(iz - n, 0), min(iz + n, grid_i[2] - 1) + 1):
+            for cy in range(max(iy - n, 0), min(iy + n, grid_i[1] - 1) + 1):
+                for cx in range(max(ix - n, 0), min(ix + n, grid_i[0] - 1) + 1):
+                    near[cx + grid_i[0] * (cy + grid_i[1] * cz)] = 1
+
+
 def build_static_grid(world):
     """Sort the static particle rows by hash bucket (only when static bodies changed)."""
     r = world.rigid
@@ -101,6 +114,11 @@ def build_static_grid(world):
         dst = np.empty_like(src)
         gather_rows_cpu(order, src, dst)
         col.replace(dst)
+    spec = world.fluid_grid_spec
+    grid_f, grid_i = spec.packed()
+    r.near_static = np.zeros(spec.ncells, np.uint8)
+    mark_near_static_cpu(st.host("x"), r.fluid_radius_m + r.static_radius_max_m, grid_f,
+                         grid_i, r.near_static)
     r.static_dirty = False
 
 

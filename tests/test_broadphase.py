@@ -56,6 +56,11 @@ def test_flags_and_pairs_equal_brute_force(data, with_fluid):
     flags, pairs = run_kernels(lo, hi, flo, fhi, slo, shi)
     np.testing.assert_array_equal(pairs, broadphase.brute_force_pairs(lo, hi))
     np.testing.assert_array_equal(flags, brute_flags(lo, hi, flo, fhi, slo, shi))
+    sweep_flags = np.empty(len(lo), np.int32)
+    sweep_pairs = broadphase.sweep_and_prune(lo, hi, flo, fhi, slo, shi, True, sweep_flags)
+    np.testing.assert_array_equal(sweep_pairs.reshape(-1, 2),
+                                  broadphase.brute_force_pairs(lo, hi))
+    np.testing.assert_array_equal(sweep_flags, flags)
 
 
 def test_touching_boxes_overlap_and_culling_off_flags_all():
@@ -67,6 +72,9 @@ def test_touching_boxes_overlap_and_culling_off_flags_all():
     assert flags.tolist() == [BODY_R, BODY_R, 0]
     flags, _ = run_kernels(lo, hi, empty, empty, empty, empty, culling=False)
     assert flags.tolist() == [BODY_F | BODY_R | BODY_S] * 3
+    sweep_flags = np.empty(3, np.int32)
+    pairs = broadphase.sweep_and_prune(lo, hi, empty, empty, empty, empty, True, sweep_flags)
+    assert pairs.tolist() == [[0, 1]] and sweep_flags.tolist() == [BODY_R, BODY_R, 0]
 
 
 def scattered_world():
