@@ -20,6 +20,7 @@ from . import broadphase
 from .jit import for_target
 
 BLOCK = 256
+TILE = 128  # bodies per shared-memory tile of the R test (= the flags kernel's block)
 _cuda = {}
 
 
@@ -68,36 +69,53 @@ def cuda_kernels():
                          # outputs
                          lo, hi, flags):
         """AABB of body b, then F (vs the padded fluid AABB), S (static AABBs), R (others).
-        Each thread computes every other body's AABB itself: no ordering between threads."""
+        R tests every other body in tiles of TILE bodies staged in shared memory (every
+        thread of the block takes part in each tile, so no thread returns early)."""
+        tx = cuda.shared.array((4, TILE), np.float32)
         b = cuda.grid(1)
+        t = cuda.threadIdx.x
         n = x.shape[0]
-        if b >= n:
-            return
-        for d in range(3):
-            lo[b, d] = x[b, d] - bound[b]
-            hi[b, d] = x[b, d] + bound[b]
+        live = b < n
         f = 0
-        if (box[0, 0] - pad <= x[b, 0] + bound[b] and x[b, 0] - bound[b] <= box[1, 0] + pad
-                and box[0, 1] - pad <= x[b, 1] + bound[b]
-                and x[b, 1] - bound[b] <= box[1, 1] + pad
-                and box[0, 2] - pad <= x[b, 2] + bound[b]
-                and x[b, 2] - bound[b] <= box[1, 2] + pad):
-            f |= BODY_F
-        for s in range(static_lo.shape[0]):
-            if overlaps_d(lo, hi, b, static_lo, static_hi, s):
-                f |= BODY_S
-                break
-        for j in range(n):
-            if j != b:
-                rb, rj = bound[b], bound[j]
-                if (x[b, 0] - rb <= x[j, 0] + rj and x[j, 0] - rj <= x[b, 0] + rb
-                        and x[b, 1] - rb <= x[j, 1] + rj and x[j, 1] - rj <= x[b, 1] + rb
-                        and x[b, 2] - rb <= x[j, 2] + rj and x[j, 2] - rj <= x[b, 2] + rb):
-                    f |= BODY_R
+        x0 = np.float32(0.0)
+        x1 = np.float32(0.0)
+        x2 = np.float32(0.0)
+        rb = np.float32(0.0)
+        if live:
+            x0, x1, x2, rb = x[b, 0], x[b, 1], x[b, 2], bound[b]
+            for d in range(3):
+                lo[b, d] = x[b, d] - rb
+                hi[b, d] = x[b, d] + rb
+            if (box[0, 0] - pad <= x0 + rb and x0 - rb <= box[1, 0] + pad
+                    and box[0, 1] - pad <= x1 + rb and x1 - rb <= box[1, 1] + pad
+                    and box[0, 2] - pad <= x2 + rb and x2 - rb <= box[1, 2] + pad):
+                f |= BODY_F
+            for s in range(static_lo.shape[0]):
+                if overlaps_d(lo, hi, b, static_lo, static_hi, s):
+                    f |= BODY_S
                     break
+        found = False
+        for base in range(0, n, TILE):
+            j = base + t
+            if j < n:
+                tx[0, t], tx[1, t], tx[2, t], tx[3, t] = x[j, 0], x[j, 1], x[j, 2], bound[j]
+            cuda.syncthreads()
+            if live and not found:
+                for k in range(min(TILE, n - base)):
+                    if base + k != b:
+                        rj = tx[3, k]
+                        if (x0 - rb <= tx[0, k] + rj and tx[0, k] - rj <= x0 + rb
+                                and x1 - rb <= tx[1, k] + rj and tx[1, k] - rj <= x1 + rb
+                                and x2 - rb <= tx[2, k] + rj and tx[2, k] - rj <= x2 + rb):
+                            found = True
+                            break
+            cuda.syncthreads()
+        if found:
+            f |= BODY_R
         if not culling:
             f = BODY_F | BODY_R | BODY_S
-        flags[b] = f
+        if live:
+            flags[b] = f
 
     _cuda.update(reset_box=reset_box_cuda, fluid_aabb=fluid_aabb_cuda, flags=flag_bodies_cuda)
     return _cuda
@@ -119,7 +137,7 @@ def broad_phase_cuda(world, dt_s):
                np.float32(r.fluid_radius_m), ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
                ctx.const("static_hi", r.static_hi.reshape(-1, 3)), bool(r.culling),
                body["aabb_min"].device_out((n, 3)), body["aabb_max"].device_out((n, 3)),
-               body["flags"].device_out((n,)), block=128)
+               body["flags"].device_out((n,)), block=TILE)
 
 
 def system():

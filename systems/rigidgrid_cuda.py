@@ -29,16 +29,33 @@ def cuda_kernels():
 
     @cuda.jit
     def hash_count_cuda(x, pbody, flags, hash_f, hash_i, key, rank, count):
+        """Bucket and atomic rank of each particle. Culled particles all share the sentinel
+        bucket: they are counted in shared memory first and reserve their block's range
+        with one global atomic (one counter hit by every culled particle would serialise)."""
+        block_culled = cuda.shared.array(2, np.int32)
         p = cuda.grid(1)
-        if p >= x.shape[0]:
-            return
+        t = cuda.threadIdx.x
+        if t == 0:
+            block_culled[0] = 0
+        cuda.syncthreads()
         inv, mask = hash_f[0], hash_i[0]
-        k = mask + 1  # sentinel bucket: particle of an unflagged body
-        if flags[pbody[p]] != 0:
-            k = hash_cell(cell_of(x[p, 0], inv), cell_of(x[p, 1], inv), cell_of(x[p, 2], inv),
-                          mask)
-        key[p] = k
-        rank[p] = cuda.atomic.add(count, k, 1)
+        sentinel = mask + 1
+        local = -1
+        if p < x.shape[0]:
+            if flags[pbody[p]] != 0:
+                k = hash_cell(cell_of(x[p, 0], inv), cell_of(x[p, 1], inv),
+                              cell_of(x[p, 2], inv), mask)
+                key[p] = k
+                rank[p] = cuda.atomic.add(count, k, 1)
+            else:
+                key[p] = sentinel
+                local = cuda.atomic.add(block_culled, 0, 1)
+        cuda.syncthreads()
+        if t == 0 and block_culled[0] > 0:
+            block_culled[1] = cuda.atomic.add(count, sentinel, block_culled[0])
+        cuda.syncthreads()
+        if local >= 0:
+            rank[p] = block_culled[1] + local
 
     @cuda.jit
     def gather_sorted_cuda(order, key, cell_start, sentinel, px, pv, pbody,

@@ -140,3 +140,29 @@ def test_rigid_graph_replay_matches_plain_launches():
             w.substep(dt)
         out[graphs] = w.tables["body"].host("x").copy()
     np.testing.assert_allclose(out[True], out[False], atol=1e-7)
+
+
+def test_broad_phase_kernel_matches_brute_force_across_tiles():
+    """The tiled R test over more bodies than one shared-memory tile, against numpy."""
+    from numba import cuda
+    from hetflow.cuda_graph import CudaContext
+    from hetflow.systems import broadphase, broadphase_cuda
+    rng = np.random.default_rng(2)
+    n = broadphase_cuda.TILE + 45
+    x = rng.uniform(0, 1, (n, 3)).astype(np.float32)
+    bound = rng.uniform(0.01, 0.06, n).astype(np.float32)
+    ctx = CudaContext()
+    k = broadphase_cuda.cuda_kernels()
+    box = cuda.to_device(np.array([[0.4, 0.4, 0.4], [0.6, 0.6, 0.6]], np.float32))
+    empty = cuda.to_device(np.zeros((0, 3), np.float32))
+    lo, hi = cuda.device_array((n, 3), np.float32), cuda.device_array((n, 3), np.float32)
+    flags = cuda.device_array(n, np.int32)
+    ctx.launch(k["flags"], n, cuda.to_device(x), cuda.to_device(bound), box, np.float32(0.01),
+               empty, empty, True, lo, hi, flags, block=broadphase_cuda.TILE)
+    got = flags.copy_to_host()
+    pairs = broadphase.brute_force_pairs(x - bound[:, None], x + bound[:, None])
+    want_r = np.zeros(n, bool)
+    want_r[pairs.ravel()] = True
+    np.testing.assert_array_equal((got & BODY_R) != 0, want_r)
+    want_f = np.all((x - bound[:, None] <= 0.61) & (x + bound[:, None] >= 0.39), axis=1)
+    np.testing.assert_array_equal((got & BODY_F) != 0, want_f)
