@@ -15,7 +15,9 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hetflow", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="hetflow", description="SPH fluid with two-way coupled rigid bodies, scheduled on "
+        "CUDA and CPU cores: run scenes, benchmark, voxelize meshes into particle assets.")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
         try:
