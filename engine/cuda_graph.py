@@ -175,6 +175,16 @@ class CudaContext:
             self.consts[name] = entry
         return entry[1]
 
+    def const_ref(self, name, host):
+        """Like `const` for a large array that is replaced, never edited, when it changes:
+        re-uploaded only when `host` is another object (no byte comparison per call)."""
+        entry = self.consts.get(name)
+        if entry is None or entry[0] is not host:
+            self._changing(f"const {name}")
+            entry = (host, self.cuda.to_device(np.ascontiguousarray(host)))
+            self.consts[name] = entry
+        return entry[1]
+
     def _changing(self, what):
         if self.capturing:
             raise GraphError(f"{what} changed while capturing a CUDA graph; a launcher must "

@@ -154,7 +154,8 @@ def cuda_kernels():
 
     @cuda.jit
     def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, dem_c, step,
+                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
+                            fgrid_f, fgrid_i, dem_c, step,
                             # outputs
                             a, f_rigid):
         i = cuda.grid(1)
@@ -191,7 +192,10 @@ def cuda_kernels():
         tx = zero
         ty = zero
         tz = zero
-        if stx.shape[0] > 0:
+        # static particles only from fluid cells marked near one (the CPU path's mask)
+        ci, cj, ck = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
+        c = ci + fgrid_i[0] * (cj + fgrid_i[1] * ck)
+        if stx.shape[0] > 0 and c < near_static.shape[0] and near_static[c] != 0:
             inv, mask = st_f[0], st_i[0]
             d = rf + dem_c[C_SMAX]
             for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
@@ -252,7 +256,8 @@ def dem_contacts_cuda(world, dt_s):
     else:
         box = ctx.const("empty_box", np.array([1, 1, 1, -1, -1, -1], np.float32))
     ctx.launch(k["fluid_contacts"], nf, fxd, fvd, box, sx, sv, sbody, flags, brad, bmass,
-               dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, dem_c, ctx.step,
+               dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
+               ctx.const_ref("near_static", r.near_static), fgf, fgi, dem_c, ctx.step,
                f["a"].on("cuda"),
                ctx.scratch_array("fluid_force_from_rigid", (nf, 3), np.float32), block=128)
 
