@@ -211,7 +211,7 @@ def test_cuda_without_device_is_a_clear_error():
 
 
 def test_ptx_has_no_float64_without_a_gpu():
-    """Every fluid kernel compiled to sm_90 PTX (NVVM only, no device, no simulator) is
+    """Every fluid and rigid kernel compiled to sm_90 PTX (NVVM only, no device, no simulator) is
     float32 throughout; tools/ptx_check.py lists offending lines."""
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
     r = subprocess.run([sys.executable, "-m", "hetflow.tools.ptx_check"], env=env,

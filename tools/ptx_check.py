@@ -1,4 +1,4 @@
-"""Compile every CUDA kernel of the fluid systems to PTX for sm_90 (no GPU needed: NVVM only)
+"""Compile every CUDA kernel of the fluid and rigid systems to PTX for sm_90 (no GPU needed: NVVM only)
 and list the lines that use float64. `python -m hetflow.tools.ptx_check` prints them and
 exits 1 if there are any. Run without NUMBA_ENABLE_CUDASIM (the simulator compiles nothing).
 """
@@ -29,6 +29,46 @@ def signatures():
                                    "int64)"),
         "tick": (c["tick"], f"void({I32})"),
         "max_speed2": (c["max_speed2"], f"void({F32_2D}, {F32_2D}, {F32})"),
+        **rigid_signatures(),
+    }
+
+
+def rigid_signatures():
+    from hetflow.systems import (broadphase_cuda, dem_cuda, reduce_cuda, rigid_cuda,
+                                 rigidgrid_cuda)
+    b, d, r, t, g = (broadphase_cuda.cuda_kernels(), dem_cuda.cuda_kernels(),
+                     reduce_cuda.cuda_kernels(), rigid_cuda.cuda_kernels(),
+                     rigidgrid_cuda.cuda_kernels())
+    I64 = "int64[::1]"
+    F32_3D = "float32[:, :, ::1]"
+    U8 = "uint8[::1]"
+    return {
+        "fluid_aabb": (b["fluid_aabb"], f"void({F32_2D}, {F32_2D})"),
+        "flag_bodies": (b["flags"], f"void({F32_2D}, {F32}, {F32_2D}, float32, {F32_2D}, "
+                                    f"{F32_2D}, boolean, {F32_2D}, {F32_2D}, {I32})"),
+        "hash_count": (g["hash_count"], f"void({F32_2D}, {I32}, {I32}, {F32}, {I64}, {I32}, "
+                                        f"{I32}, {I32})"),
+        "gather_sorted": (g["gather_sorted"], f"void({I32}, {I32}, {I32}, int32, {F32_2D}, "
+                                              f"{F32_2D}, {I32}, {F32_2D}, {F32_2D}, {I32}, "
+                                              f"{I32})"),
+        "fluid_box": (d["fluid_box"], f"void({I32}, {F32_2D}, {F32_2D}, float32, {F32})"),
+        "rigid_contacts": (d["rigid_contacts"],
+                           f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, {I64}, "
+                           f"{I32}, {F32}, {F32}, {F32_2D}, {F32}, {I32}, {F32}, {I64}, "
+                           f"{F32_2D}, {F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, "
+                           f"{F32_2D}, {F32_2D})"),
+        "fluid_contacts": (d["fluid_contacts"],
+                           f"void({F32_2D}, {F32_2D}, {F32}, {F32_2D}, {F32_2D}, {I32}, "
+                           f"{I32}, {F32}, {F32}, {I32}, {F32}, {I64}, {F32_2D}, {F32}, "
+                           f"{I32}, {F32}, {I64}, {U8}, {F32}, {I32}, {F32}, {F32}, "
+                           f"{F32_2D}, {F32_2D})"),
+        "reduce_bodies": (r["reduce_bodies"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
+                                              f"{F32_2D}, {F32_2D}, {F32_2D})"),
+        "transform": (t["transform"], f"void({I32}, {I32}, {F32_2D}, {F32_2D}, {F32_2D}, "
+                                      f"{F32_2D}, {F32_2D}, {F32_2D}, {F32_2D})"),
+        "integrate_bodies": (t["integrate_bodies"],
+                             f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32_2D}, {F32}, {F32_3D}, "
+                             f"{F32_3D}, {F32_2D}, {F32_2D}, {F32})"),
     }
 
 
