@@ -6,9 +6,11 @@ With rigid bodies (paper Fig. 5, section 5): the broad phase (CPU cores, 5.2) ru
 decides which bodies enter the narrow phase; while the GPU would sort the fluid, the flagged
 bodies are transformed (5.3) and sorted into the dynamic rigid grid (section 4; the static
 grid is rebuilt only when static bodies change). SPH density and forces (3.1) run on the
-fluid alone; the DEM contacts (5.4, eq. 12-13) then add the fluid-rigid and fluid-static
-forces into fluid.a and store each rigid particle's force; the segmented reduction (5.5)
-sums them per body, and both integrators (5.5) advance.
+fluid, and the rigid and static particles add their share to the fluid density (boundary
+particles after Akinci et al. 2012, systems/boundary.py); the DEM contacts (5.4, eq. 12-13)
+then add the fluid-rigid and fluid-static forces into fluid.a and store each rigid
+particle's force, and the boundary pressure adds its pair forces to both sides; the
+segmented reduction (5.5) sums them per body, and both integrators (5.5) advance.
 """
 
 
@@ -23,7 +25,8 @@ def fluid_pipeline():
 
 
 def rigid_pipeline():
-    from hetflow.systems import broadphase, dem, grid, integrate, reduce, rigid, rigidgrid, sph
+    from hetflow.systems import (boundary, broadphase, dem, grid, integrate, reduce, rigid,
+                                 rigidgrid, sph)
     from hetflow.systems.cuda_rigid import with_cuda  # CUDA twins (systems/*_cuda.py)
     return with_cuda([
         broadphase.BROAD_PHASE,      # 5.2, Fig. 6-7: AABB flags F/R/S, compacted arrays
@@ -31,8 +34,10 @@ def rigid_pipeline():
         grid.SORT_FLUID,             # section 4: fluid grid, cell h
         rigidgrid.SORT_RIGID,        # section 4: dynamic rigid grid (+ static grid if changed)
         sph.DENSITY,                 # eq. 4, 9
+        boundary.BOUNDARY_DENSITY,   # Akinci 2012: += rigid/static share of rho; eq. 9 again
         sph.FORCES,                  # eq. 7, 8, 10 -> fluid.a
         dem.DEM_CONTACTS,            # 5.4, eq. 12-13: += fluid.a, rigid_particle.force
+        boundary.BOUNDARY_PRESSURE,  # Akinci 2012: boundary pressure, += fluid.a, particle force
         reduce.REDUCE_BODIES,        # 5.5: segmented reduction -> body force, torque
         integrate.INTEGRATE_FLUID,   # 5.5: fluid semi-implicit Euler
         rigid.INTEGRATE_BODIES,      # 5.5: bodies, quaternion update + renormalisation

@@ -119,6 +119,10 @@ def build_static_grid(world):
     r.near_static = np.zeros(spec.ncells, np.uint8)
     mark_near_static_cpu(st.host("x"), r.fluid_radius_m + r.static_radius_max_m, grid_f,
                          grid_i, r.near_static)
+    # cells within h of a static particle: the boundary density/pressure (systems/boundary.py)
+    r.near_static_h = np.zeros(spec.ncells, np.uint8)
+    mark_near_static_cpu(st.host("x"), world.params.fluid.smoothing_length_m, grid_f, grid_i,
+                         r.near_static_h)
     r.static_dirty = False
 
 

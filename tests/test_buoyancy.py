@@ -1,6 +1,8 @@
 """Two-way fluid-rigid coupling (validation.md, buoyancy and conservation): a box lighter than
-the fluid floats at the Archimedes draft, a heavier one sinks to the floor; the DEM forces
-between fluid and rigid particles are equal and opposite in every step."""
+the fluid floats at the Archimedes draft (0.5, 0.65, 0.8 rho_f: the body's particles are SPH
+boundary particles, systems/boundary.py), a heavier one sinks to the floor; the DEM and
+boundary-pressure forces between fluid and rigid particles are equal and opposite in every
+step."""
 import numpy as np
 import pytest
 
@@ -26,8 +28,8 @@ def surface_level(world, info, bottom_m):
     return (v_fluid - a_box * max(bottom_m, 0.0)) / (a_tank - a_box)
 
 
-def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL):
-    world = make("floating-box", density_kg_m3=density_kg_m3, gravity_ramp_s=0.1)
+def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL, **scene):
+    world = make("floating-box", density_kg_m3=density_kg_m3, gravity_ramp_s=0.1, **scene)
     info = world.scene_info
     eid = int(world.tables["body"].host("entity")[0])
     speeds, lifts, drafts = [], [], []
@@ -45,13 +47,7 @@ def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("density_kg_m3", [
-    500.0,
-    pytest.param(650.0, marks=pytest.mark.xfail(
-        reason="DEM-only coupling (the paper's): rigid particles are not in the SPH density, "
-               "so the fluid under-pushes and a body of 0.65 rho_f floats ~2 spacings too deep "
-               "(docs/rigid.md, known limits)", strict=False)),
-])
+@pytest.mark.parametrize("density_kg_m3", [500.0, 650.0, 800.0])
 def test_lighter_box_floats_at_archimedes_draft(density_kg_m3):
     world, info, draft, speed, lift, mg, x = run_floating(density_kg_m3)
     expected = info["density_ratio"] * info["box_height_m"]
@@ -84,3 +80,53 @@ def test_fluid_rigid_forces_are_equal_and_opposite_every_step():
         np.testing.assert_allclose(on_rigid.sum(0), -on_fluid.sum(0), rtol=0,
                                    atol=EXCHANGE_RTOL * scale)
     assert touching >= 20, "the box should touch the fluid in most steps"
+
+
+def _small_box_world(**kw):
+    return make("floating-box", density_kg_m3=650.0, width_cells=10, depth_cells=6,
+                box_cells=4, gravity_ramp_s=0.0, **kw)
+
+
+def test_boundary_density_leaves_fluid_beyond_h_bit_for_bit():
+    """boundary_density changes rho and p only within h of a rigid particle, and there adds
+    the share of the body (rho up); everywhere else the SPH density is left bit for bit."""
+    world = _small_box_world()
+    dt = world.loop.stable_dt(0.0)
+    for _ in range(3):
+        world.substep(dt)
+    before = None
+    for s in world.scheduler.systems:
+        s.cpu(world, dt)
+        if s.name == "sph_density":
+            before = world.fluid.host("rho").copy(), world.fluid.host("p").copy()
+        if s.name == "boundary_density":
+            break
+    rho, p = world.fluid.host("rho"), world.fluid.host("p")
+    x = world.fluid.host("x").astype(np.float64)
+    rp = world.tables["rigid_particle"].host("x").astype(np.float64)
+    d = np.sqrt(((x[:, None] - rp[None]) ** 2).sum(2)).min(1)
+    h = world.params.fluid.smoothing_length_m
+    far, near = d > h * (1 + 1e-4), d < h * (1 - 1e-2)
+    assert far.sum() > 100 and near.sum() > 20
+    np.testing.assert_array_equal(rho[far], before[0][far])
+    np.testing.assert_array_equal(p[far], before[1][far])
+    assert np.all(rho[near] > before[0][near])
+
+
+def test_fluid_is_bit_for_bit_the_fluid_only_world_when_no_body_is_near():
+    """A body far from the fluid (culled) leaves the fluid exactly as the fluid pipeline."""
+    from hetflow.world import World
+    from hetflow.rigid import box_shape
+    ref = _small_box_world()
+    fluid_only = World(ref.params)
+    fluid_only.add_fluid_block(ref.fluid_state()[0])
+    with_body = World(ref.params, dem=ref.rigid.dem)
+    with_body.add_fluid_block(ref.fluid_state()[0])
+    with_body.add_body(box_shape((4, 4, 4), 0.005), (0.05, 1.0, 0.05), density_kg_m3=650.0)
+    assert len(with_body.scheduler.systems) > len(fluid_only.scheduler.systems)
+    dt = ref.loop.stable_dt(0.0)
+    for _ in range(5):
+        fluid_only.substep(dt)
+        with_body.substep(dt)
+    for a, b in zip(fluid_only.fluid_state(), with_body.fluid_state()):
+        np.testing.assert_array_equal(a, b)

@@ -166,3 +166,17 @@ def test_broad_phase_kernel_matches_brute_force_across_tiles():
     np.testing.assert_array_equal((got & BODY_R) != 0, want_r)
     want_f = np.all((x - bound[:, None] <= 0.61) & (x + bound[:, None] >= 0.39), axis=1)
     np.testing.assert_array_equal((got & BODY_F) != 0, want_f)
+
+
+def test_boundary_density_and_pressure_match(pair):
+    """systems/boundary_cuda.py against systems/boundary.py: the fluid's density (with the
+    body's boundary share), pressure and acceleration, and the fluid's force on the body."""
+    cpu, gpu = pair
+    oc, og = np.argsort(cpu.fluid.host("id")), np.argsort(gpu.fluid.host("id"))
+    for key, rtol in (("rho", 1e-5), ("p", 1e-3), ("a", FORCE_RTOL)):
+        c, g = cpu.fluid.host(key)[oc], gpu.fluid.host(key)[og]
+        np.testing.assert_allclose(g, c, atol=rtol * np.abs(c).max(), err_msg=key)
+    c = cpu.rigid.force_from_fluid
+    assert np.abs(c).max() > 0  # the body is in the fluid
+    g = gpu.scheduler.cuda_context(gpu).scratch["force_from_fluid"].copy_to_host()
+    np.testing.assert_allclose(g, c, atol=FORCE_RTOL * np.abs(c).max())

@@ -82,14 +82,20 @@ def box_stack(backend=None, zeta=0.5, gap_m=0.002, **solver):
 
 @scene("floating-box")
 def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cells=10,
-                 box_cells=8, viscosity_pa_s=0.5, backend=None, **solver):
+                 box_cells=8, viscosity_pa_s=0.5, wall_viscosity_pa_s=5.0, backend=None,
+                 **solver):
     """A 64-particle box of density_kg_m3 placed on water in a penalty-walled tank; it floats
-    at the Archimedes draft if lighter than water and sinks otherwise."""
+    at the Archimedes draft if lighter than water and sinks otherwise. wall_viscosity_pa_s is
+    the no-slip friction of the tank faces and of the body's boundary particles
+    (systems/boundary.py): with the fluid's own 0.5 Pa s the box's heave, kicked by the seeded
+    lattice's start-up pressure wave, rings for seconds (+-2 spacings); 5 Pa s, as the
+    dam-break tank walls, settles it within the test's 80 frames."""
     s = spacing_m
     depth = depth_cells * s
     mat = FluidMaterial.water(s, 2 * depth, viscosity_pa_s=viscosity_pa_s)
     w = width_cells * s
-    box = BoxContainer((0, 0, 0), (w, 4 * depth, w), **_wall_params(s, mat.sound_speed_m_s))
+    box = BoxContainer((0, 0, 0), (w, 4 * depth, w), wall_viscosity_pa_s=wall_viscosity_pa_s,
+                       **_wall_params(s, mat.sound_speed_m_s))
     r = 0.5 * s  # body particles at the fluid's spacing: no gap a fluid particle fits through
     m_p = density_kg_m3 * (2 * r) ** 3
     k_rf = 400.0 * mat.particle_mass_kg / 1e-3  # ~400 N/m for 1 g fluid particles
@@ -98,17 +104,18 @@ def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cell
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend, dem=dem)
     shape = box_shape((box_cells,) * 3, r)
     half = box_cells * r
-    # start with the bottom at the expected draft (so it settles quickly), the fluid it
-    # displaces removed and the same volume added on top, so the level stays `depth`
+    # start with the bottom near the expected draft (so it settles quickly), on the fluid's
+    # lattice (bottom at a whole number of spacings: the fluid layer under it sits one spacing
+    # from its particles, as fluid neighbours do), and the fluid it displaces removed, so the
+    # level around it stays `depth`. (Refilling the displaced volume on top raised the level
+    # by draft A_box / A_free, and fluid closer than a spacing under the box is compressed:
+    # either start launches the box into a heave oscillation that the fluid damps slowly.)
     draft = min(density_kg_m3 / mat.rest_density_kg_m3, 1.0) * 2 * half
-    centre = np.array([0.5 * w, depth - draft + half, 0.5 * w])
-    fluid = lattice_block((0, 0, 0), (width_cells, depth_cells + 4, width_cells), s)
-    inside = np.all(np.abs(fluid - centre) < half + 0.5 * s, axis=1)
-    below = fluid[:, 1] < depth
-    keep = ~inside & below
-    extra = int(np.count_nonzero(inside & below))
-    top = fluid[~below & ~inside][:extra]  # refill above the old surface, layer by layer
-    world.add_fluid_block(np.vstack([fluid[keep], top]))
+    bottom = max(round((depth - draft) / s), 0) * s
+    centre = np.array([0.5 * w, bottom + half, 0.5 * w])
+    fluid = lattice_block((0, 0, 0), (width_cells, depth_cells, width_cells), s)
+    inside = np.all(np.abs(fluid - centre) < half + 0.25 * s, axis=1)
+    world.add_fluid_block(fluid[~inside])
     world.add_body(shape, centre, density_kg_m3=density_kg_m3)
     world.scene_info = {"name": "floating-box", "spacing_m": s, "fluid_depth_m": depth,
                         "box_height_m": 2 * half, "density_ratio":

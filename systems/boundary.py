@@ -1,0 +1,342 @@
+"""Rigid particles as SPH boundary particles (after Akinci et al. 2012, "Versatile rigid-fluid
+coupling for incompressible SPH"), on top of the DEM coupling of dem.py.
+
+The particles of the F-flagged dynamic bodies and the static particles enter the fluid's
+density sum and push on the fluid with the fluid particle's own pressure (pressure mirroring,
+the same as the container faces of sph.py do):
+
+    rho_i += sum_k Psi_k W_poly6(x_i - x_k)                                      (density)
+    F_i<-k = -m_i Psi_k (p_i / rho_i^2) M_PGRAD grad W_spiky(x_i - x_k)          (pressure)
+    F_k<-i = -F_i<-k                                                            (two-way)
+
+Psi_k = rho0 V_k is the boundary particle's "mass". V_k is the voxelizer's cube (2 r_k)^3 in
+the fluid's lattice measure: Psi_k = m_f (2 r_k / s)^3 (m_f = rho0 / sum_lattice W is the
+fluid particle mass, s the fluid spacing), so a body voxel at the fluid's pitch counts exactly
+as one fluid particle of the seeded lattice (the plain cube (2r)^3 rho0 is 1% heavier at
+h = 2 s). Akinci's estimate V_k = 1 / sum_l W(x_k - x_l) over the body's own particles is
+meant for one-layer surface samplings: it inflates the volume of a solid voxel body's face
+particles by ~1.6-2x while the layers behind them also count, so it is not used.
+
+With p_k = p_i the pressure pair equals eq. 7 (x2, / S: sph.M_PGRAD) between two fluid
+particles at the same pressure, so a fluid particle next to a body sees the same force as
+next to fluid at its own pressure, and the body gets the hydrostatic push.
+
+Two systems: `boundary_density` (after sph_density: += rho, p recomputed with sph's eq. 9,
+only where a boundary particle is within h, so fluid away from bodies is unchanged bit for
+bit) and `boundary_pressure` (after dem_contacts, before reduce_bodies: += fluid.a and
+rigid_particle.force, and the coupling bookkeeping force_from_fluid / fluid_force_from_rigid).
+Each pressure pair is one pure function (`boundary_force`) of (x_i - x_k, p_i, rho_i, Psi_k)
+evaluated by the fluid gather and the rigid gather on the same inputs (no fastmath in these
+kernels), so the two sides get exactly opposite forces without atomics, as in dem.py.
+
+Constants: sph's material array (h, poly6, spiky, M_PGRAD, mass, eq. 9) and B_PSI = m_f / s^3
+(`pack_boundary`): Psi_k = B_PSI (2 r_k)^3.
+"""
+import math
+
+import numpy as np
+import numba
+from numba import prange
+
+from hetflow.schema import BODY_F
+
+from . import grid, rigidgrid, sph
+from .jit import CPU_DEVICE, for_target
+from .sph import M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_VISC, M_WALL_MU
+
+B_PSI = 0
+BOUNDARY_SIZE = 1
+
+# No fastmath: both gathers of a pressure pair must round identically (see dem.py).
+BOUNDARY_KERNEL = numba.njit(parallel=True)
+
+
+def pack_boundary(material) -> np.ndarray:
+    s = material.particle_spacing_m
+    return np.array([material.particle_mass_kg / s ** 3], np.float32)
+
+
+def build(jit):
+    zero, eight = np.float32(0.0), np.float32(8.0)
+    poly6_sum_term, pressure = for_target(sph.build, "cpu" if jit is CPU_DEVICE
+                                          else "cuda")[:2]
+
+    @jit
+    def boundary_psi(radius, bnd):
+        """Psi_k = rho0 V_k, V_k the voxel cube (2 r)^3 in the fluid's lattice measure."""
+        return bnd[B_PSI] * (eight * radius * radius * radius)
+
+    @jit
+    def boundary_density_term(dx, dy, dz, psi, mat):
+        """Psi_k (h^2 - r^2)^3 (times M_POLY6: the density share of boundary particle k)."""
+        return psi * poly6_sum_term(dx * dx + dy * dy + dz * dz, mat[M_H2])
+
+    @jit
+    def boundary_force(dx, dy, dz, dvx, dvy, dvz, p_i, rho_i, psi, mat):
+        """Force on fluid particle i from boundary particle k, d = x_i - x_k, dv = v_k - v_i:
+        pressure -m_i Psi_k (p_i / rho_i^2) M_PGRAD grad W_spiky(d), grad W = -C (h - r)^2 d/r,
+        and no-slip viscosity (m_i / rho_i) mu_wall (Psi_k / rho0) dv lap W_visc(d) (eq. 8
+        with the boundary particle's velocity and the container walls' viscosity)."""
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 >= mat[M_H2] or r2 <= zero:
+            return zero, zero, zero
+        r = math.sqrt(r2)
+        q = mat[M_H] - r
+        m_over_rho = mat[M_MASS] / rho_i
+        sp = m_over_rho * psi * (p_i / rho_i) * (mat[M_SPIKY] * mat[M_PGRAD]) * q * q / r
+        sv = m_over_rho * mat[M_WALL_MU] * (psi / mat[M_RHO0]) * mat[M_VISC] * q
+        return sp * dx + sv * dvx, sp * dy + sv * dvy, sp * dz + sv * dvz
+
+    @jit
+    def finish_density(rho_i, bsum, mat):
+        """rho_i plus the boundary share, and eq. 9 again."""
+        rho = rho_i + mat[M_POLY6] * bsum
+        return rho, pressure(rho, mat)
+
+    return boundary_psi, boundary_density_term, boundary_force, finish_density
+
+
+boundary_psi, boundary_density_term, boundary_force, finish_density = for_target(build, "cpu")
+cell_of, hash_cell, same_cell = rigidgrid.cell_of, rigidgrid.hash_cell, rigidgrid.same_cell
+cell_coords = grid.cell_coords
+
+
+@BOUNDARY_KERNEL
+def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
+                         stx, strad, st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat, bnd,
+                         # in/out
+                         rho, p):
+    """rho += the boundary share for fluid particles within h of a boundary particle (F
+    bodies' particles where the fluid cell is marked near_dyn, static particles where it is
+    marked near_h); p again."""
+    h = mat[M_H]
+    for i in prange(fx.shape[0]):
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        s = np.float32(0.0)
+        c0, c1, c2 = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
+        cell = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
+        if near_dyn[cell]:
+            inv, mask = dyn_f[0], dyn_i[0]
+            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                        hh = hash_cell(cx, cy, cz, mask)
+                        for j in range(dyn_start[hh], dyn_start[hh + 1]):
+                            bj = sbody[j]
+                            if not (bflags[bj] & BODY_F) or not same_cell(
+                                    sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                                continue
+                            s += boundary_density_term(xi - sx[j, 0], yi - sx[j, 1],
+                                                       zi - sx[j, 2],
+                                                       boundary_psi(bradius[bj], bnd), mat)
+        if near_h[cell]:
+            inv, mask = st_f[0], st_i[0]
+            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                        hh = hash_cell(cx, cy, cz, mask)
+                        for j in range(st_start[hh], st_start[hh + 1]):
+                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                                continue
+                            s += boundary_density_term(xi - stx[j, 0], yi - stx[j, 1],
+                                                       zi - stx[j, 2],
+                                                       boundary_psi(strad[j], bnd), mat)
+        if s > np.float32(0.0):  # untouched otherwise: fluid away from bodies is unchanged
+            rho[i], p[i] = finish_density(rho[i], s, mat)
+
+
+@BOUNDARY_KERNEL
+def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags, bradius,
+                                dyn_start, dyn_f,
+                                dyn_i, stx, strad, st_start, st_f, st_i, near_h, fgrid_f,
+                                fgrid_i, mat, bnd,
+                                # in/out
+                                a, f_rigid):
+    """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
+    bodies' part (the fluid side of the fluid-rigid exchange)."""
+    h = mat[M_H]
+    inv_m = np.float32(1.0) / mat[M_MASS]
+    for i in prange(fx.shape[0]):
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
+        p_i, rho_i = p[i], rho[i]
+        ux = uy = uz = np.float32(0.0)
+        c0, c1, c2 = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
+        cell = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
+        if near_dyn[cell]:
+            inv, mask = dyn_f[0], dyn_i[0]
+            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                        hh = hash_cell(cx, cy, cz, mask)
+                        for j in range(dyn_start[hh], dyn_start[hh + 1]):
+                            bj = sbody[j]
+                            if not (bflags[bj] & BODY_F) or not same_cell(
+                                    sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                                continue
+                            gx, gy, gz = boundary_force(xi - sx[j, 0], yi - sx[j, 1],
+                                                        zi - sx[j, 2], sv[j, 0] - vxi,
+                                                        sv[j, 1] - vyi, sv[j, 2] - vzi,
+                                                        p_i, rho_i,
+                                                        boundary_psi(bradius[bj], bnd), mat)
+                            ux, uy, uz = ux + gx, uy + gy, uz + gz
+        tx = ty = tz = np.float32(0.0)
+        if near_h[cell]:
+            inv, mask = st_f[0], st_i[0]
+            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                        hh = hash_cell(cx, cy, cz, mask)
+                        for j in range(st_start[hh], st_start[hh + 1]):
+                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                                continue
+                            gx, gy, gz = boundary_force(xi - stx[j, 0], yi - stx[j, 1],
+                                                        zi - stx[j, 2], -vxi, -vyi, -vzi,
+                                                        p_i, rho_i,
+                                                        boundary_psi(strad[j], bnd), mat)
+                            tx, ty, tz = tx + gx, ty + gy, tz + gz
+        if ux != 0 or uy != 0 or uz != 0 or tx != 0 or ty != 0 or tz != 0:
+            f_rigid[i, 0] += ux
+            f_rigid[i, 1] += uy
+            f_rigid[i, 2] += uz
+            a[i, 0] += (ux + tx) * inv_m
+            a[i, 1] += (uy + ty) * inv_m
+            a[i, 2] += (uz + tz) * inv_m
+
+
+@BOUNDARY_KERNEL
+def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
+                                fgrid_f, fgrid_i, mat, bnd,
+                                # in/out
+                                pforce, pforce_fluid):
+    """The opposite of boundary_force on each F-flagged body's particles, gathered from the
+    fluid grid (cell h): += rigid_particle.force and force_from_fluid."""
+    h = mat[M_H]
+    for k in prange(sx.shape[0]):
+        b = sbody[k]
+        if not (bflags[b] & BODY_F):
+            continue
+        xk, yk, zk = sx[k, 0], sx[k, 1], sx[k, 2]
+        vxk, vyk, vzk = sv[k, 0], sv[k, 1], sv[k, 2]
+        psi = boundary_psi(bradius[b], bnd)
+        n = int(math.ceil(h * fgrid_f[3]))
+        ix, iy, iz = cell_coords(xk, yk, zk, fgrid_f, fgrid_i)
+        x0 = max(ix - n, 0)
+        x1 = min(ix + n, fgrid_i[0] - 1)
+        ux = uy = uz = np.float32(0.0)
+        for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
+            for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
+                base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
+                for j in range(f_start[base + x0], f_start[base + x1 + 1]):
+                    gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
+                                                vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2],
+                                                p[j], rho[j], psi, mat)
+                    ux, uy, uz = ux - gx, uy - gy, uz - gz
+        q = spart[k]
+        pforce[q, 0] += ux
+        pforce[q, 1] += uy
+        pforce[q, 2] += uz
+        pforce_fluid[q, 0] += ux
+        pforce_fluid[q, 1] += uy
+        pforce_fluid[q, 2] += uz
+
+
+# --- host side ------------------------------------------------------------------------
+
+
+def near_dynamic(world):
+    """Fluid-grid cells within h of a particle of an F-flagged body (rebuilt every step; the
+    CUDA path tests the bodies' union AABB + h instead)."""
+    r = world.rigid
+    spec = world.fluid_grid_spec
+    near = getattr(r, "near_dynamic", None)
+    if near is None or len(near) != spec.ncells:
+        near = r.near_dynamic = np.zeros(spec.ncells, np.uint8)
+    else:
+        near[:] = 0
+    srt, body = world.tables["rigid_sorted"], world.tables["body"]
+    if len(srt):
+        f_bodies = (body["flags"].host & BODY_F) != 0
+        pts = srt["x"].host[f_bodies[srt["body"].host]]
+        if len(pts):
+            grid_f, grid_i = spec.packed()
+            rigidgrid.mark_near_static_cpu(pts, world.params.fluid.smoothing_length_m,
+                                           grid_f, grid_i, near)
+    return near
+
+
+def packed(world):
+    r = world.rigid
+    if getattr(r, "boundary_packed", None) is None:
+        r.boundary_packed = pack_boundary(world.params.fluid)
+    return r.boundary_packed
+
+
+def near_static_h(world):
+    """Fluid-grid cells within h of a static particle (built with the static grid)."""
+    r = world.rigid
+    spec = world.fluid_grid_spec
+    near = getattr(r, "near_static_h", None)
+    if near is None or len(near) != spec.ncells:  # no static grid built yet: nothing is near
+        r.near_static_h = near = np.zeros(spec.ncells, np.uint8)
+    return near
+
+
+def _common(world):
+    r = world.rigid
+    srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
+    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
+    return (near_dynamic(world), srt["x"].host, srt["body"].host, body["flags"].host,
+            body["radius_m"].host, world.tables["rigid_grid"]["cell_start"].host,
+            r.dyn_hash_f, r.dyn_hash_i, st["x"].host, st["radius_m"].host,
+            world.tables["static_grid"]["cell_start"].host, r.static_hash_f, r.static_hash_i,
+            near_static_h(world), fgrid_f, fgrid_i, world.material, packed(world))
+
+
+def boundary_density_system_cpu(world, dt_s):
+    f = world.fluid
+    if len(f) == 0:
+        return
+    boundary_density_cpu(f["x"].host, *_common(world), f["rho"].host, f["p"].host)
+
+
+def boundary_pressure_system_cpu(world, dt_s):
+    r, f = world.rigid, world.fluid
+    if len(f) == 0:
+        return
+    srt, body = world.tables["rigid_sorted"], world.tables["body"]
+    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
+    fx, fv, p, rho = f["x"].host, f["v"].host, f["p"].host, f["rho"].host
+    if len(srt):
+        boundary_pressure_rigid_cpu(srt["x"].host, srt["v"].host, srt["body"].host,
+                                    srt["particle"].host, body["flags"].host,
+                                    body["radius_m"].host, fx, fv, p, rho,
+                                    world.tables["fluid_grid"]["cell_start"].host, fgrid_f,
+                                    fgrid_i, world.material, packed(world),
+                                    world.tables["rigid_particle"]["force"].host,
+                                    r.force_from_fluid)
+    if len(r.fluid_force_from_rigid) != len(f):  # dem_contacts sized it already
+        r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
+    c = _common(world)
+    boundary_pressure_fluid_cpu(fx, fv, p, rho, c[0], c[1], srt["v"].host, *c[2:], f["a"].host,
+                                r.fluid_force_from_rigid)
+
+
+def _systems():
+    from hetflow.scheduler import System
+    rigid_reads = ("rigid_sorted.x", "rigid_sorted.body", "rigid_grid.cell_start", "body.flags",
+                   "body.radius_m", "body.aabb_min", "body.aabb_max", "static_particle.x",
+                   "static_particle.radius_m", "static_grid.cell_start")
+    return (System("boundary_density", reads=("fluid.x", "fluid.rho", "fluid.p") + rigid_reads,
+                   writes=("fluid.rho", "fluid.p"), cpu=boundary_density_system_cpu,
+                   checks=("fluid.rho",),
+                   doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
+            System("boundary_pressure",
+                   reads=("fluid.x", "fluid.v", "fluid.p", "fluid.rho", "fluid.a",
+                          "fluid_grid.cell_start", "rigid_sorted.v", "rigid_sorted.particle", "rigid_particle.force") + rigid_reads,
+                   writes=("fluid.a", "rigid_particle.force"), cpu=boundary_pressure_system_cpu,
+                   checks=("fluid.a",),
+                   doc="boundary pressure force, fluid <-> rigid particles (Akinci 2012)"))
+
+
+BOUNDARY_DENSITY, BOUNDARY_PRESSURE = _systems()
