@@ -11,11 +11,14 @@ a fluid-static pair) by the same arithmetic on the same inputs, so the two sides
 opposite forces (Newton's third law) without any scatter or atomics: each particle gathers
 its own sum in parallel.
 
-Kernels: rigid_contacts (one thread per sorted dynamic particle: dynamic grid R, static grid
-S, fluid grid F, each queried only if the body's broad-phase flag has it) and
-fluid_contacts (one thread per fluid particle: dynamic grid inside the F bodies' box, static
-grid where the fluid cell is marked near a static particle), which adds f / m
-to fluid.a, so this system runs after sph_forces and before integrate_fluid.
+Per-particle physics (`build`, shared with systems/dem_cuda.py): rigid_contacts_at (one
+sorted dynamic particle: dynamic grid R, static grid S, fluid grid F, each queried only if
+the body's broad-phase flag has it) and fluid_contacts_at (one fluid particle: dynamic grid
+inside the F bodies' box, static grid where the fluid cell is marked near a static
+particle). The kernels rigid_contacts / fluid_contacts only pick the particle and store;
+fluid_contacts adds f / m to fluid.a, so this system runs after sph_forces and before
+integrate_fluid. Compiled without fastmath on both targets (`for_target(build,
+"cpu_exact")`), so the two sides of a pair round alike.
 
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
 four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle radius), C_INV_MF
@@ -37,8 +40,8 @@ K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
 C_RF, C_INV_MF, C_RMAX, C_SMAX, C_HALF_DT = 16, 17, 18, 19, 20
 DEM_SIZE = 21
 
-# No fastmath here: the two sides of a pair must round identically (no FMA contraction that
-# could differ between the rigid and the fluid kernel).
+# No fastmath here (nor in the "cpu_exact" helpers): the two sides of a pair must round
+# identically (no FMA contraction that could differ between the rigid and the fluid kernel).
 DEM_KERNEL = numba.njit(parallel=True)
 
 
@@ -56,6 +59,8 @@ def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,
 def build(jit):
     zero = np.float32(0.0)
     one = np.float32(1.0)
+    cell_of, hash_cell, same_cell = rigidgrid.build(jit)
+    _, cell_coords, _, _ = grid.build(jit)
 
     @jit
     def contact_force(dx, dy, dz, dvx, dvy, dvz, t_rad, dem, kind, h_over_m):
@@ -88,12 +93,178 @@ def build(jit):
                 fx, fy, fz = fx + s * tx, fy + s * ty, fz + s * tz
         return fx, fy, fz
 
-    return (contact_force,)
+    @jit
+    def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bradius, bmass, dem,
+                       half_dt, ax, ay, az):
+        """(ax, ay, az) plus the force on sorted rigid particle k from other bodies'
+        particles in the dynamic grid, each pair in canonical order (lower row is a)."""
+        xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
+        vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
+        b = sbody[k]
+        p = spart[k]
+        ri = bradius[b]
+        inv_mb = one / bmass[b]
+        inv, mask = dyn_f[0], dyn_i[0]
+        d = ri + dem[C_RMAX]
+        for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
+            for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
+                for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
+                    h = hash_cell(cx, cy, cz, mask)
+                    for j in range(dyn_start[h], dyn_start[h + 1]):
+                        bj = sbody[j]
+                        if bj == b or not same_cell(sx[j, 0], sx[j, 1], sx[j, 2], inv,
+                                                    cx, cy, cz):
+                            continue
+                        t_rad = ri + bradius[bj]
+                        hm = half_dt * (inv_mb + one / bmass[bj])
+                        if p < spart[j]:
+                            gx, gy, gz = contact_force(
+                                xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
+                                t_rad, dem, K_RR, hm)
+                            ax, ay, az = ax + gx, ay + gy, az + gz
+                        else:
+                            gx, gy, gz = contact_force(
+                                sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                                vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                                t_rad, dem, K_RR, hm)
+                            ax, ay, az = ax - gx, ay - gy, az - gz
+        return ax, ay, az
+
+    @jit
+    def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, st_f, st_i, dem, kind,
+                  h_over_m, ax, ay, az):
+        """(ax, ay, az) plus the force on a particle at x (velocity v, radius ri) from the
+        static particles in the static grid (pair kind K_RS or K_FS; static is b)."""
+        inv, mask = st_f[0], st_i[0]
+        d = ri + dem[C_SMAX]
+        for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
+            for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
+                for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
+                    h = hash_cell(cx, cy, cz, mask)
+                    for j in range(st_start[h], st_start[h + 1]):
+                        if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                            continue
+                        gx, gy, gz = contact_force(
+                            xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
+                            -vxi, -vyi, -vzi, ri + strad[j], dem, kind, h_over_m)
+                        ax, ay, az = ax + gx, ay + gy, az + gz
+        return ax, ay, az
+
+    @jit
+    def rigid_fluid_at(k, sx, sv, sbody, bradius, bmass, fx, fv, f_start, fgrid_f, fgrid_i,
+                       dem, half_dt):
+        """Force on sorted rigid particle k from the fluid particles (fluid grid)."""
+        ux = zero
+        uy = zero
+        uz = zero
+        if fx.shape[0] == 0:
+            return ux, uy, uz
+        xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
+        vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
+        b = sbody[k]
+        inv_mb = one / bmass[b]
+        t_rad = bradius[b] + dem[C_RF]
+        n = int(math.ceil(t_rad * fgrid_f[3]))
+        ix, iy, iz = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
+        x0 = max(ix - n, 0)
+        x1 = min(ix + n, fgrid_i[0] - 1)
+        for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
+            for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
+                base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
+                for j in range(f_start[base + x0], f_start[base + x1 + 1]):
+                    gx, gy, gz = contact_force(
+                        xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
+                        fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi,
+                        t_rad, dem, K_FR, half_dt * (inv_mb + dem[C_INV_MF]))
+                    ux, uy, uz = ux + gx, uy + gy, uz + gz
+        return ux, uy, uz
+
+    @jit
+    def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
+                          bmass, stx, strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f,
+                          fgrid_i, dem, half_dt):
+        """Total DEM force on sorted rigid particle k and the fluid's part of it (6 values),
+        each kind of neighbour only where the body's broad-phase flag has it."""
+        b = sbody[k]
+        flags = bflags[b]
+        ax = zero
+        ay = zero
+        az = zero
+        if flags == 0:
+            return ax, ay, az, ax, ay, az
+        if flags & BODY_R:
+            ax, ay, az = rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i,
+                                        bradius, bmass, dem, half_dt, ax, ay, az)
+        if flags & BODY_S:
+            ax, ay, az = static_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1], sv[k, 2],
+                                   bradius[b], stx, strad, st_start, st_f, st_i, dem, K_RS,
+                                   half_dt * (one / bmass[b]), ax, ay, az)
+        ux = zero
+        uy = zero
+        uz = zero
+        if flags & BODY_F:
+            ux, uy, uz = rigid_fluid_at(k, sx, sv, sbody, bradius, bmass, fx, fv, f_start,
+                                        fgrid_f, fgrid_i, dem, half_dt)
+        return ax + ux, ay + uy, az + uz, ux, uy, uz
+
+    @jit
+    def fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
+                       dyn_f, dyn_i, dem, half_dt):
+        """Force on fluid particle i from the F-flagged bodies' particles (dynamic grid),
+        zero outside `box` (their union AABB); the rigid particle is a of each pair."""
+        ux = zero
+        uy = zero
+        uz = zero
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        if not (box[0] <= xi and xi <= box[3] and box[1] <= yi and yi <= box[4]
+                and box[2] <= zi and zi <= box[5]):
+            return ux, uy, uz
+        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
+        rf = dem[C_RF]
+        inv, mask = dyn_f[0], dyn_i[0]
+        d = rf + dem[C_RMAX]
+        for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
+            for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
+                for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
+                    h = hash_cell(cx, cy, cz, mask)
+                    for j in range(dyn_start[h], dyn_start[h + 1]):
+                        bj = sbody[j]
+                        if not (bflags[bj] & BODY_F) or not same_cell(
+                                sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                            continue
+                        gx, gy, gz = contact_force(
+                            sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                            vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                            bradius[bj] + rf, dem, K_FR,
+                            half_dt * (one / bmass[bj] + dem[C_INV_MF]))
+                        ux, uy, uz = ux - gx, uy - gy, uz - gz
+        return ux, uy, uz
+
+    @jit
+    def fluid_contacts_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
+                          dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
+                          fgrid_f, fgrid_i, dem, half_dt):
+        """DEM force on fluid particle i from rigid and from static particles (6 values);
+        static ones only from fluid cells marked near one."""
+        ux, uy, uz = fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass,
+                                    dyn_start, dyn_f, dyn_i, dem, half_dt)
+        tx = zero
+        ty = zero
+        tz = zero
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        ci, cj, ck = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
+        c = ci + fgrid_i[0] * (cj + fgrid_i[1] * ck)
+        if stx.shape[0] > 0 and c < near_static.shape[0] and near_static[c] != 0:
+            tx, ty, tz = static_at(xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], dem[C_RF], stx,
+                                   strad, st_start, st_f, st_i, dem, K_FS,
+                                   half_dt * dem[C_INV_MF], tx, ty, tz)
+        return ux, uy, uz, tx, ty, tz
+
+    return contact_force, rigid_contacts_at, fluid_contacts_at
 
 
-(contact_force,) = for_target(build, "cpu")
-cell_of, hash_cell, same_cell = rigidgrid.cell_of, rigidgrid.hash_cell, rigidgrid.same_cell
-cell_coords = grid.cell_coords
+contact_force, rigid_contacts_at, fluid_contacts_at = for_target(build, "cpu_exact")
 
 
 @DEM_KERNEL
@@ -102,77 +273,15 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, br
                        fx, fv, f_start, fgrid_f, fgrid_i, dem,
                        # outputs
                        pforce, pforce_fluid):
-    """Total DEM force on each flagged rigid particle (sorted slot k -> rigid_particle row),
-    and separately the fluid's part of it."""
-    half_dt = dem[C_HALF_DT]
-    inv_mf = dem[C_INV_MF]
+    """Total DEM force on each rigid particle (sorted slot k -> rigid_particle row), and
+    separately the fluid's part of it."""
     for k in prange(sx.shape[0]):
-        xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
-        vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
-        b = sbody[k]
         p = spart[k]
-        ri = bradius[b]
-        flags = bflags[b]
-        inv_mb = np.float32(1.0) / bmass[b]
-        ax = ay = az = np.float32(0.0)
-        if flags & BODY_R:  # other bodies' particles in the dynamic grid
-            inv, mask = dyn_f[0], dyn_i[0]
-            d = ri + dem[C_RMAX]
-            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
-                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
-                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
-                        h = hash_cell(cx, cy, cz, mask)
-                        for j in range(dyn_start[h], dyn_start[h + 1]):
-                            bj = sbody[j]
-                            if bj == b or not same_cell(sx[j, 0], sx[j, 1], sx[j, 2], inv,
-                                                        cx, cy, cz):
-                                continue
-                            t_rad = ri + bradius[bj]
-                            hm = half_dt * (inv_mb + np.float32(1.0) / bmass[bj])
-                            if p < spart[j]:  # canonical order: lower row is a
-                                gx, gy, gz = contact_force(
-                                    xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                    sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
-                                    t_rad, dem, K_RR, hm)
-                                ax, ay, az = ax + gx, ay + gy, az + gz
-                            else:
-                                gx, gy, gz = contact_force(
-                                    sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
-                                    vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                                    t_rad, dem, K_RR, hm)
-                                ax, ay, az = ax - gx, ay - gy, az - gz
-        if flags & BODY_S:  # static particles
-            inv, mask = st_f[0], st_i[0]
-            d = ri + dem[C_SMAX]
-            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
-                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
-                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
-                        h = hash_cell(cx, cy, cz, mask)
-                        for j in range(st_start[h], st_start[h + 1]):
-                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                                continue
-                            gx, gy, gz = contact_force(
-                                xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                                -vxi, -vyi, -vzi, ri + strad[j], dem, K_RS, half_dt * inv_mb)
-                            ax, ay, az = ax + gx, ay + gy, az + gz
-        ux = uy = uz = np.float32(0.0)
-        if flags & BODY_F:  # fluid particles in the fluid grid (cell h)
-            t_rad = ri + dem[C_RF]
-            n = int(math.ceil(t_rad * fgrid_f[3]))
-            ix, iy, iz = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
-            x0 = max(ix - n, 0)
-            x1 = min(ix + n, fgrid_i[0] - 1)
-            for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
-                for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
-                    base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
-                    for j in range(f_start[base + x0], f_start[base + x1 + 1]):
-                        gx, gy, gz = contact_force(
-                            xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
-                            fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi,
-                            t_rad, dem, K_FR, half_dt * (inv_mb + inv_mf))
-                        ux, uy, uz = ux + gx, uy + gy, uz + gz
-        pforce[p, 0], pforce[p, 1], pforce[p, 2] = ax + ux, ay + uy, az + uz
-        pforce_fluid[p, 0], pforce_fluid[p, 1], pforce_fluid[p, 2] = ux, uy, uz
+        (pforce[p, 0], pforce[p, 1], pforce[p, 2], pforce_fluid[p, 0], pforce_fluid[p, 1],
+         pforce_fluid[p, 2]) = rigid_contacts_at(
+            k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass, stx,
+            strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f, fgrid_i, dem,
+            dem[C_HALF_DT])
 
 
 @DEM_KERNEL
@@ -182,52 +291,16 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
                        a, f_rigid):
     """DEM acceleration of each fluid particle from rigid (F-flagged bodies inside `box`,
     their union AABB) and static particles, added to `a`; f_rigid gets the rigid part."""
-    rf = dem[C_RF]
     inv_m = dem[C_INV_MF]
-    half_dt = dem[C_HALF_DT]
     for i in prange(fx.shape[0]):
-        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
-        ux = uy = uz = np.float32(0.0)
-        if (box[0] <= xi <= box[3] and box[1] <= yi <= box[4] and box[2] <= zi <= box[5]):
-            inv, mask = dyn_f[0], dyn_i[0]
-            d = rf + dem[C_RMAX]
-            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
-                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
-                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
-                        h = hash_cell(cx, cy, cz, mask)
-                        for j in range(dyn_start[h], dyn_start[h + 1]):
-                            bj = sbody[j]
-                            if not (bflags[bj] & BODY_F) or not same_cell(
-                                    sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                                continue
-                            # canonical order: the rigid particle is a
-                            gx, gy, gz = contact_force(
-                                sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
-                                vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                                bradius[bj] + rf, dem, K_FR,
-                                half_dt * (np.float32(1.0) / bmass[bj] + inv_m))
-                            ux, uy, uz = ux - gx, uy - gy, uz - gz
-        sx_ = sy_ = sz_ = np.float32(0.0)
-        cx_, cy_, cz_ = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
-        if near_static[cx_ + fgrid_i[0] * (cy_ + fgrid_i[1] * cz_)]:
-            inv, mask = st_f[0], st_i[0]
-            d = rf + dem[C_SMAX]
-            for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
-                for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
-                    for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
-                        h = hash_cell(cx, cy, cz, mask)
-                        for j in range(st_start[h], st_start[h + 1]):
-                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                                continue
-                            gx, gy, gz = contact_force(
-                                xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                                -vxi, -vyi, -vzi, rf + strad[j], dem, K_FS, half_dt * inv_m)
-                            sx_, sy_, sz_ = sx_ + gx, sy_ + gy, sz_ + gz
+        ux, uy, uz, tx, ty, tz = fluid_contacts_at(
+            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f, dyn_i,
+            stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem,
+            dem[C_HALF_DT])
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
-        a[i, 0] += (ux + sx_) * inv_m
-        a[i, 1] += (uy + sy_) * inv_m
-        a[i, 2] += (uz + sz_) * inv_m
+        a[i, 0] += (ux + tx) * inv_m
+        a[i, 1] += (uy + ty) * inv_m
+        a[i, 2] += (uz + tz) * inv_m
 
 
 def fluid_box(world):

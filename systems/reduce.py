@@ -12,29 +12,49 @@ get zero force and torque.
 import numpy as np
 from numba import prange
 
-from .jit import CPU_KERNEL, CPU_SERIAL
+from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 from .rigid import SERIAL_BELOW
 
 
-@CPU_KERNEL
-def reduce_bodies_cpu(flags, first, count, bx, px, pforce,
-                      # outputs
-                      force, torque):
-    for b in prange(flags.shape[0]):
-        fx = fy = fz = np.float32(0.0)
-        tx = ty = tz = np.float32(0.0)
+def build(jit):
+    zero = np.float32(0.0)
+
+    @jit
+    def body_sums_at(b, lane, stride, flags, first, count, bx, px, pforce):
+        """Force and torque (6 values) of particles first + lane, first + lane + stride, ...
+        of body b's segment, summed in order; zero for an unflagged body."""
+        fx = zero
+        fy = zero
+        fz = zero
+        tx = zero
+        ty = zero
+        tz = zero
         if flags[b] != 0:
-            for p in range(first[b], first[b] + count[b]):  # one segment, in order
+            bx0, bx1, bx2 = bx[b, 0], bx[b, 1], bx[b, 2]
+            for p in range(first[b] + lane, first[b] + count[b], stride):
                 gx, gy, gz = pforce[p, 0], pforce[p, 1], pforce[p, 2]
-                rx, ry, rz = px[p, 0] - bx[b, 0], px[p, 1] - bx[b, 1], px[p, 2] - bx[b, 2]
+                rx, ry, rz = px[p, 0] - bx0, px[p, 1] - bx1, px[p, 2] - bx2
                 fx += gx
                 fy += gy
                 fz += gz
                 tx += ry * gz - rz * gy
                 ty += rz * gx - rx * gz
                 tz += rx * gy - ry * gx
-        force[b, 0], force[b, 1], force[b, 2] = fx, fy, fz
-        torque[b, 0], torque[b, 1], torque[b, 2] = tx, ty, tz
+        return fx, fy, fz, tx, ty, tz
+
+    return (body_sums_at,)
+
+
+(body_sums_at,) = for_target(build, "cpu")
+
+
+@CPU_KERNEL
+def reduce_bodies_cpu(flags, first, count, bx, px, pforce,
+                      # outputs
+                      force, torque):
+    for b in prange(flags.shape[0]):  # one segment per body, in order
+        force[b, 0], force[b, 1], force[b, 2], torque[b, 0], torque[b, 1], torque[b, 2] = \
+            body_sums_at(b, 0, 1, flags, first, count, bx, px, pforce)
 
 
 def segment_sums(values, first, count):

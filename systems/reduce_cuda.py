@@ -1,5 +1,5 @@
 """Per-body force and torque on CUDA (paper section 5.5): the segmented reduction of
-systems/reduce.py, one warp per body. Lane l sums particles first+l, first+l+32, ... of the
+systems/reduce.py (its `body_sums_at`), one warp per body. Lane l sums particles first+l, first+l+32, ... of the
 body's contiguous range in order, then a fixed shared-memory tree adds the 32 partial sums: a
 fixed order, so the result is deterministic (no float atomics). It differs from the CPU's
 sequential sum only by rounding."""
@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 
 from . import reduce
+from .jit import for_target
 
 WARP = 32
 BODIES_PER_BLOCK = 4
@@ -19,6 +20,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
+    (body_sums_at,) = for_target(reduce.build, "cuda")
 
     @cuda.jit(fastmath=True)
     def reduce_bodies_cuda(flags, first, count, bx, px, pforce, force, torque):
@@ -27,27 +29,11 @@ def cuda_kernels():
         lane = t % WARP
         slot = t // WARP
         b = cuda.blockIdx.x * BODIES_PER_BLOCK + slot
-        zero = np.float32(0.0)
-        fx = zero
-        fy = zero
-        fz = zero
-        tx = zero
-        ty = zero
-        tz = zero
-        if b < flags.shape[0] and flags[b] != 0:
-            bx0, bx1, bx2 = bx[b, 0], bx[b, 1], bx[b, 2]
-            p = first[b] + lane
-            end = first[b] + count[b]
-            while p < end:  # lane l: particles l, l + 32, ... of the segment, in order
-                gx, gy, gz = pforce[p, 0], pforce[p, 1], pforce[p, 2]
-                rx, ry, rz = px[p, 0] - bx0, px[p, 1] - bx1, px[p, 2] - bx2
-                fx += gx
-                fy += gy
-                fz += gz
-                tx += ry * gz - rz * gy
-                ty += rz * gx - rx * gz
-                tz += rx * gy - ry * gx
-                p += WARP
+        if b < flags.shape[0]:  # lane l: particles l, l + 32, ... of the segment, in order
+            fx, fy, fz, tx, ty, tz = body_sums_at(b, lane, WARP, flags, first, count, bx, px,
+                                                  pforce)
+        else:
+            fx = fy = fz = tx = ty = tz = np.float32(0.0)
         sh[slot, 0, lane] = fx
         sh[slot, 1, lane] = fy
         sh[slot, 2, lane] = fz

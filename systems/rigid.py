@@ -60,38 +60,25 @@ def build(jit):
         inv = one / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
         return n0 * inv, n1 * inv, n2 * inv, n3 * inv
 
-    return quat_rotate, quat_unrotate, mat3_vec, quat_step
-
-
-quat_rotate, quat_unrotate, mat3_vec, quat_step = for_target(build, "cpu")
-
-
-@CPU_KERNEL
-def transform_cpu(active_body, bx, bq, bv, bw, first, count, offset,
-                  # outputs
-                  px, pv):
-    for k in prange(active_body.shape[0]):
-        b = active_body[k]
+    @jit
+    def transform_at(p, b, bx, bq, bv, bw, offset):
+        """World position and velocity of particle p of body b (6 values)."""
         q0, q1, q2, q3 = bq[b, 0], bq[b, 1], bq[b, 2], bq[b, 3]
         wx, wy, wz = bw[b, 0], bw[b, 1], bw[b, 2]
-        for p in range(first[b], first[b] + count[b]):
-            rx, ry, rz = quat_rotate(q0, q1, q2, q3, offset[p, 0], offset[p, 1], offset[p, 2])
-            px[p, 0] = bx[b, 0] + rx
-            px[p, 1] = bx[b, 1] + ry
-            px[p, 2] = bx[b, 2] + rz
-            pv[p, 0] = bv[b, 0] + (wy * rz - wz * ry)
-            pv[p, 1] = bv[b, 1] + (wz * rx - wx * rz)
-            pv[p, 2] = bv[b, 2] + (wx * ry - wy * rx)
+        rx, ry, rz = quat_rotate(q0, q1, q2, q3, offset[p, 0], offset[p, 1], offset[p, 2])
+        return (bx[b, 0] + rx, bx[b, 1] + ry, bx[b, 2] + rz,
+                bv[b, 0] + (wy * rz - wz * ry), bv[b, 1] + (wz * rx - wx * rz),
+                bv[b, 2] + (wx * ry - wy * rx))
 
-
-@CPU_KERNEL
-def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
-    dt = s[0]
-    for b in prange(x.shape[0]):
-        inv_m = np.float32(1.0) / mass[b]
-        for d in range(3):
-            v[b, d] += dt * (force[b, d] * inv_m + s[1 + d])
-            x[b, d] += dt * v[b, d]
+    @jit
+    def integrate_body_at(b, x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
+        """Body b one step on: new x (3), q (4), v (3), w (3) as 13 values."""
+        dt = s[0]
+        inv_m = one / mass[b]
+        v0 = v[b, 0] + dt * (force[b, 0] * inv_m + s[1])
+        v1 = v[b, 1] + dt * (force[b, 1] * inv_m + s[2])
+        v2 = v[b, 2] + dt * (force[b, 2] * inv_m + s[3])
+        x0, x1, x2 = x[b, 0] + dt * v0, x[b, 1] + dt * v1, x[b, 2] + dt * v2
         q0, q1, q2, q3 = q[b, 0], q[b, 1], q[b, 2], q[b, 3]
         # angular momentum, body frame of the old orientation: R^T L = I R^T w + dt R^T tau
         ax, ay, az = quat_unrotate(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2])
@@ -103,11 +90,36 @@ def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, 
         ax, ay, az = mat3_vec(inv_inertia, b, ax, ay, az)
         wx, wy, wz = quat_rotate(q0, q1, q2, q3, ax, ay, az)
         q0, q1, q2, q3 = quat_step(q0, q1, q2, q3, wx, wy, wz, dt)
-        q[b, 0], q[b, 1], q[b, 2], q[b, 3] = q0, q1, q2, q3
         # and the stored w is L seen through the new orientation (L kept: precession)
         ax, ay, az = quat_unrotate(q0, q1, q2, q3, lx, ly, lz)
         ax, ay, az = mat3_vec(inv_inertia, b, ax, ay, az)
-        w[b, 0], w[b, 1], w[b, 2] = quat_rotate(q0, q1, q2, q3, ax, ay, az)
+        wx, wy, wz = quat_rotate(q0, q1, q2, q3, ax, ay, az)
+        return x0, x1, x2, q0, q1, q2, q3, v0, v1, v2, wx, wy, wz
+
+    return quat_rotate, quat_unrotate, mat3_vec, quat_step, transform_at, integrate_body_at
+
+
+(quat_rotate, quat_unrotate, mat3_vec, quat_step, transform_at,
+ integrate_body_at) = for_target(build, "cpu")
+
+
+@CPU_KERNEL
+def transform_cpu(active_body, bx, bq, bv, bw, first, count, offset,
+                  # outputs
+                  px, pv):
+    for k in prange(active_body.shape[0]):
+        b = active_body[k]
+        for p in range(first[b], first[b] + count[b]):
+            px[p, 0], px[p, 1], px[p, 2], pv[p, 0], pv[p, 1], pv[p, 2] = transform_at(
+                p, b, bx, bq, bv, bw, offset)
+
+
+@CPU_KERNEL
+def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
+    for b in prange(x.shape[0]):
+        (x[b, 0], x[b, 1], x[b, 2], q[b, 0], q[b, 1], q[b, 2], q[b, 3], v[b, 0], v[b, 1],
+         v[b, 2], w[b, 0], w[b, 1], w[b, 2]) = integrate_body_at(
+            b, x, q, v, w, mass, inertia, inv_inertia, force, torque, s)
 
 
 transform_serial = CPU_SERIAL(transform_cpu.py_func)

@@ -1,5 +1,5 @@
-"""Rigid-body systems on CUDA (paper sections 5.3, 5.5), from systems/rigid.py's `build`
-factory (quat_rotate, quat_unrotate, mat3_vec, quat_step).
+"""Rigid-body systems on CUDA (paper sections 5.3, 5.5): thin kernels over systems/rigid.py's
+`build` factory (transform_at, integrate_body_at), the same physics as the CPU path.
 
 transform: one thread per rigid particle; particles of unflagged bodies are skipped (their
 x, v are only current for flagged bodies, as on the CPU). integrate_bodies: one thread per
@@ -21,46 +21,26 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    quat_rotate, quat_unrotate, mat3_vec, quat_step = for_target(rigid.build, "cuda")
+    transform_at, integrate_body_at = for_target(rigid.build, "cuda")[4:6]
 
     @cuda.jit(fastmath=True)
     def transform_cuda(pbody, flags, bx, bq, bv, bw, offset,
                        # outputs
                        px, pv):
         p = cuda.grid(1)
-        if p >= pbody.shape[0]:
+        if p >= pbody.shape[0] or flags[pbody[p]] == 0:
             return
-        b = pbody[p]
-        if flags[b] == 0:
-            return
-        q0, q1, q2, q3 = bq[b, 0], bq[b, 1], bq[b, 2], bq[b, 3]
-        wx, wy, wz = bw[b, 0], bw[b, 1], bw[b, 2]
-        rx, ry, rz = quat_rotate(q0, q1, q2, q3, offset[p, 0], offset[p, 1], offset[p, 2])
-        px[p, 0] = bx[b, 0] + rx
-        px[p, 1] = bx[b, 1] + ry
-        px[p, 2] = bx[b, 2] + rz
-        pv[p, 0] = bv[b, 0] + (wy * rz - wz * ry)
-        pv[p, 1] = bv[b, 1] + (wz * rx - wx * rz)
-        pv[p, 2] = bv[b, 2] + (wx * ry - wy * rx)
+        px[p, 0], px[p, 1], px[p, 2], pv[p, 0], pv[p, 1], pv[p, 2] = transform_at(
+            p, pbody[p], bx, bq, bv, bw, offset)
 
     @cuda.jit(fastmath=True)
     def integrate_bodies_cuda(x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
         b = cuda.grid(1)
         if b >= x.shape[0]:
             return
-        dt = s[0]
-        inv_m = np.float32(1.0) / mass[b]
-        for d in range(3):
-            v[b, d] += dt * (force[b, d] * inv_m + s[1 + d])
-            x[b, d] += dt * v[b, d]
-        q0, q1, q2, q3 = q[b, 0], q[b, 1], q[b, 2], q[b, 3]
-        ax, ay, az = quat_unrotate(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2])
-        lx, ly, lz = mat3_vec(inertia, b, ax, ay, az)
-        tx, ty, tz = quat_unrotate(q0, q1, q2, q3, torque[b, 0], torque[b, 1], torque[b, 2])
-        ax, ay, az = mat3_vec(inv_inertia, b, lx + dt * tx, ly + dt * ty, lz + dt * tz)
-        wx, wy, wz = quat_rotate(q0, q1, q2, q3, ax, ay, az)
-        w[b, 0], w[b, 1], w[b, 2] = wx, wy, wz
-        q[b, 0], q[b, 1], q[b, 2], q[b, 3] = quat_step(q0, q1, q2, q3, wx, wy, wz, dt)
+        (x[b, 0], x[b, 1], x[b, 2], q[b, 0], q[b, 1], q[b, 2], q[b, 3], v[b, 0], v[b, 1],
+         v[b, 2], w[b, 0], w[b, 1], w[b, 2]) = integrate_body_at(
+            b, x, q, v, w, mass, inertia, inv_inertia, force, torque, s)
 
     _cuda.update(transform=transform_cuda, integrate_bodies=integrate_bodies_cuda)
     return _cuda
