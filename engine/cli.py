@@ -20,13 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
         "CUDA and CPU cores: run scenes, benchmark, voxelize meshes into particle assets.")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:  # a real import error inside the module
-                raise
-            continue  # command module not written yet
-        module.add_cli(sub)
+        importlib.import_module(name).add_cli(sub)
     return parser
 
 

@@ -17,10 +17,4 @@ def add_cli(sub):
     bench = sub.add_parser("bench", help="benchmarks (fluid, paper, voxelize, ...)")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     for name in BENCH_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:  # a real import error inside the module
-                raise
-            continue  # benchmark module not written yet
-        module.add_bench_cli(bench_sub)
+        importlib.import_module(name).add_bench_cli(bench_sub)
