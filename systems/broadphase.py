@@ -32,10 +32,22 @@ def build(jit):
                 and alo[i, 1] <= bhi[j, 1] and blo[j, 1] <= ahi[i, 1]
                 and alo[i, 2] <= bhi[j, 2] and blo[j, 2] <= ahi[i, 2])
 
-    return (overlaps,)
+    @jit
+    def fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi):
+        """F if body b's AABB overlaps the fluid's, S if it overlaps any static body's."""
+        f = 0
+        if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
+            f |= BODY_F
+        for s in range(static_lo.shape[0]):
+            if overlaps(lo, hi, b, static_lo, static_hi, s):
+                f |= BODY_S
+                break
+        return f
+
+    return overlaps, fluid_static_flags
 
 
-(overlaps,) = for_target(build, "cpu")
+overlaps, fluid_static_flags = for_target(build, "cpu")
 
 
 @CPU_KERNEL
@@ -54,13 +66,7 @@ def flag_bodies_cpu(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling,
     Brute force over all bodies (reference for the sweep below; O(N^2))."""
     n = lo.shape[0]
     for b in prange(n):
-        f = 0
-        if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
-            f |= BODY_F
-        for s in range(static_lo.shape[0]):
-            if overlaps(lo, hi, b, static_lo, static_hi, s):
-                f |= BODY_S
-                break
+        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi)
         c = 0
         for j in range(n):
             if j != b and overlaps(lo, hi, b, lo, hi, j):
@@ -95,13 +101,7 @@ def sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi,
     n = lo.shape[0]
     for a in prange(n):
         b = order[a]
-        f = 0
-        if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
-            f |= BODY_F
-        for s in range(static_lo.shape[0]):
-            if overlaps(lo, hi, b, static_lo, static_hi, s):
-                f |= BODY_S
-                break
+        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi)
         flags[b] = f
         c = 0
         k = a + 1

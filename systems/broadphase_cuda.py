@@ -29,7 +29,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    (overlaps_d,) = for_target(broadphase.build, "cuda")
+    overlaps_d = for_target(broadphase.build, "cuda")[0]
 
     @cuda.jit
     def reset_box_cuda(box):
