@@ -28,6 +28,7 @@ from .errors import BackendError
 GRAPHS_ENV = "HETFLOW_CUDA_GRAPHS"
 BLOCK = 256
 NO_BAD_ROW = np.int32(2 ** 31 - 1)
+PROFILE_SPIN = 1000  # nanosleep(1000) calls before each profiled launch (hides host time)
 
 
 def simulator_enabled():
@@ -110,8 +111,8 @@ class CudaContext:
 
     def launch_blocks(self, kernel, blocks, block, *args):
         if self.profile_kernels is not None and not self.capturing:
-            if not self.simulator:  # keep the GPU busy while the host issues the launch,
-                self._spin()[1, 1, self.stream](60)  # so the events time the kernel only
+            if not self.simulator:  # keep the GPU busy (~0.5-1 ms) while the host issues the
+                self._spin()[1, 1, self.stream](PROFILE_SPIN)  # launch: events time the kernel
             ev0, ev1 = self.event(), self.event()
             ev0.record(self.stream)
             kernel[max(1, int(blocks)), block, self.stream](*args)
@@ -131,6 +132,20 @@ class CudaContext:
                     cuda.nanosleep(1000)
             self._spin_kernel = spin_cuda
         return self._spin_kernel
+
+    def profile_floor_ms(self, repeats=20):
+        """What the profiler reports for an empty one-block kernel (the events' own floor)."""
+        from numba import cuda
+
+        @cuda.jit
+        def empty_cuda():
+            pass
+        saved, self.profile_kernels = self.profile_kernels, []
+        for _ in range(repeats):
+            self.launch_blocks(empty_cuda, 1, 32)
+        times = self.kernel_times_ms().get("empty_cuda", [0.0])
+        self.profile_kernels = saved
+        return float(np.median(times))
 
     def event(self):
         """A timing event (the simulator's events take no arguments and time nothing)."""

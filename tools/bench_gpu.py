@@ -25,6 +25,8 @@ def add_bench_cli(bench_sub):
     p.add_argument("--steps", type=int, default=200, help="timed steps per case")
     p.add_argument("--graphs", choices=("on", "off", "both"), default="on")
     p.add_argument("--no-profile", action="store_true", help="skip the per-kernel pass")
+    p.add_argument("--checks", choices=("on", "off", "both"), default="on",
+                   help="device NaN/speed checks in the step (off: to see what they cost)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None, help="also write the JSON object here after "
                    "every case (partial results survive a timeout)")
@@ -52,10 +54,11 @@ def _particles(world):
     return n
 
 
-def measure(world, steps, graphs=True, profile=True):
+def measure(world, steps, graphs=True, profile=True, checks=True):
     """Time `steps` substeps of `world` (already built with backend cuda)."""
     from hetflow.cuda_graph import CudaContext
     world.cuda = CudaContext(use_graphs=graphs)
+    world.scheduler.check_finite = checks
     dt = world.loop.stable_dt(world.loop.max_speed()) * 0.5
     t0 = time.perf_counter()
     world.substep(dt)
@@ -91,7 +94,7 @@ def measure(world, steps, graphs=True, profile=True):
                    "flagged_R": int(np.count_nonzero(f & 2)),
                    "flagged_S": int(np.count_nonzero(f & 4)),
                    "culled": int(np.count_nonzero(f == 0))}
-    out = {"particles": n, "bodies": flagged, "fluid_particles": len(world.fluid), "steps": steps,
+    out = {"particles": n, "bodies": flagged, "checks": bool(checks), "fluid_particles": len(world.fluid), "steps": steps,
            "graphs": bool(ctx.use_graphs),
            "ms_per_step": 1e3 * wall / steps, "steps_per_s": steps / wall,
            "particle_steps_per_s": n * steps / wall,
@@ -118,6 +121,7 @@ def measure(world, steps, graphs=True, profile=True):
         world.scheduler.end_frame(world)
         out["kernel_ms"] = {name: float(np.sum(v)) / k for name, v in times.items()}
         out["kernel_launches"] = {name: len(v) / k for name, v in times.items()}
+        out["profile_floor_ms"] = ctx.profile_floor_ms()
     return out
 
 
@@ -171,20 +175,20 @@ def _add_teapots_bulk(world, count, seed=0):
     return world
 
 
-def fluid_case(n, teapots, steps, graphs, profile):
+def fluid_case(n, teapots, steps, graphs, profile, checks=True):
     from hetflow.scenes.fluid import fluid_block
     world = fluid_block(particles=n, backend="cuda")
     if teapots:
         _add_teapots_bulk(world, teapots)
-    r = measure(world, steps, graphs, profile)
+    r = measure(world, steps, graphs, profile, checks)
     r.update(case=f"fluid {n}" + (f" + {teapots} teapots" if teapots else ""), teapots=teapots)
     return r
 
 
-def paper_case(k, steps, graphs, profile):
+def paper_case(k, steps, graphs, profile, checks=True):
     from hetflow import scenes
     world = scenes.make(f"paper-s{k}", backend="cuda")
-    r = measure(world, steps, graphs, profile)
+    r = measure(world, steps, graphs, profile, checks)
     r.update(case=f"S{k}")
     return r
 
@@ -198,23 +202,25 @@ def run(args):
     pots = [int(s) for s in str(args.teapots).split(",") if s.strip()]
     if args.steps < 1 or any(s < 8 for s in sizes):
         raise ParameterError("--fluid needs counts >= 8 and --steps >= 1")
-    modes = {"on": [True], "off": [False], "both": [True, False]}[args.graphs]
+    both = {"on": [True], "off": [False], "both": [True, False]}
+    modes = [(g, c) for g in both[args.graphs] for c in both[args.checks]]
     results, errors = [], []
     cases = [("fluid", n, t) for n in sizes for t in pots]
     if args.paper:
         cases += [("paper", k, 0) for k in (1, 2, 3, 4)]
     for kind, a, b in cases:
-        for g in modes:
+        for g, c in modes:
             try:
                 if kind == "fluid":
-                    r = fluid_case(a, b, args.steps, g, not args.no_profile)
+                    r = fluid_case(a, b, args.steps, g, not args.no_profile, c)
                 else:
-                    r = paper_case(a, args.steps, g, not args.no_profile)
+                    r = paper_case(a, args.steps, g, not args.no_profile, c)
                 results.append(r)
                 if not args.json:
                     _print_row(r)
             except Exception as exc:  # report and go on: one missing scene stops nothing
-                errors.append({"case": f"{kind} {a} {b} graphs={g}", "error": repr(exc)})
+                errors.append({"case": f"{kind} {a} {b} graphs={g} checks={c}",
+                               "error": repr(exc)})
                 if not args.json:
                     print(f"{kind} {a} {b}: {exc!r}")
             out = _summary(results, errors)
@@ -236,7 +242,8 @@ def _summary(results, errors):
 def _print_row(r):
     split = ", ".join(f"{k} {v:.3f}" for k, v in sorted(r.get("kernel_ms", {}).items(),
                                                           key=lambda kv: -kv[1])[:6])
-    print(f"{r['case']:<28} graphs={str(r['graphs']):<5} {r['ms_per_step']:8.3f} ms/step "
+    print(f"{r['case']:<28} graphs={str(r['graphs']):<5} checks={str(r['checks']):<5} "
+          f"{r['ms_per_step']:8.3f} ms/step "
           f"{r['steps_per_s']:9.0f} steps/s {r['particle_steps_per_s']:10.3e} p-steps/s "
           f"{r['kernels_per_step']:3d} kernels  host {100 * r['host_launch_share']:5.1f}%  "
           f"[{split}]")
