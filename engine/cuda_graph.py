@@ -27,7 +27,7 @@ from .errors import BackendError
 
 GRAPHS_ENV = "HETFLOW_CUDA_GRAPHS"
 BLOCK = 256
-NO_BAD_ROW = np.int32(2 ** 31 - 1)
+NO_FLAG = np.int32(2 ** 31 - 1)  # the flag record's slot while nothing is flagged
 PROFILE_SPIN = 1000  # nanosleep(1000) calls before each profiled launch (hides host time)
 
 
@@ -98,7 +98,6 @@ class CudaContext:
         self.capturing = False
         self.log = []
         self.step = None
-        self.seq = None  # int32[1] device substep counter (systems/checks.py)
         self._step_bytes = None
         self.check_slots = []  # device-side checks, see check_slot
         self.profile_kernels = None  # a list: record (kernel, start, end) events per launch
@@ -230,33 +229,30 @@ class CudaContext:
 
     # --- device-side checks -------------------------------------------------------------
     def check_slot(self, system_name, column):
-        """Index of (system, column) in the flags array (allocated on first use). A slot is
-        [substep of first bad value (atomic min), its row, its entity]."""
+        """Index of (system, column) among the checked slots; the device flag record is
+        [first flagged slot, its row, its entity] (systems/checks.py)."""
         key = (system_name, column)
         if key not in self.check_slots:
             self.check_slots.append(key)
-            self.flags = None
         if self.flags is None:
             self._changing("check flags")
-            n = len(self.check_slots)
-            self._host_flags = np.empty(3 * n, np.int32)
-            self._flags_init = np.full(3 * n, NO_BAD_ROW, np.int32)
+            self._host_flags = np.empty(3, np.int32)
+            self._flags_init = np.full(3, NO_FLAG, np.int32)
             self.flags = self.cuda.to_device(self._flags_init)
         return self.check_slots.index(key)
 
     def read_flags(self):
-        """Copy the flags back (a few bytes, synchronising) and reset them if any is set.
-        Returns [(system, column, substep, row, entity)] of every slot that saw a bad value."""
+        """Copy the flag record back (12 bytes, synchronising) and reset it if set.
+        Returns None, or (system, column, row, entity) of the first value flagged."""
         if self.flags is None:
-            return []
+            return None
         self.flags.copy_to_host(self._host_flags, stream=self.stream)
         self.stream.synchronize()
-        f = self._host_flags
-        bad = [(sysname, col, int(f[3 * k]), int(f[3 * k + 1]), int(f[3 * k + 2]))
-               for k, (sysname, col) in enumerate(self.check_slots) if f[3 * k] != NO_BAD_ROW]
-        if bad:
-            self.flags.copy_to_device(self._flags_init, stream=self.stream)
-        return bad
+        slot, row, entity = (int(v) for v in self._host_flags)
+        if slot == NO_FLAG:
+            return None
+        self.flags.copy_to_device(self._flags_init, stream=self.stream)
+        return (*self.check_slots[slot], row, entity)
 
     # --- graphs -------------------------------------------------------------------------
     def run(self, key, launch_all, columns):

@@ -167,7 +167,7 @@ class Scheduler:
         return [c for t in tables for c in world.tables[t].columns.values()]
 
     def _run_cuda(self, world, dt_s, group, seg_name):
-        from hetflow.systems.checks import check_columns_cuda, tick_cuda
+        from hetflow.systems.checks import check_columns_cuda
         ctx = self.cuda_context(world)
         consts = (dt_s, world.gravity_m_s2())
         if consts != self._step_consts.get(id(ctx)):  # dt changes per frame at most
@@ -184,7 +184,6 @@ class Scheduler:
                 col.on(CUDA)
         limit = world.params.solver.speed_limit_m_s
         if self.profile_cuda:
-            tick_cuda(ctx)
             for system in group:
                 self._run_one(world, dt_s, system, CUDA)
                 if self.check_finite:
@@ -192,7 +191,6 @@ class Scheduler:
             return
 
         def launch_all():
-            tick_cuda(ctx)
             for system in group:
                 system.impl(CUDA)(world, dt_s)
                 if self.check_finite:
@@ -233,21 +231,20 @@ class Scheduler:
 
     def end_frame(self, world):
         """Once per frame: collect CUDA segment times and read the device-side check flags
-        (a few bytes); a flagged value raises NonFiniteStateError naming the system that
-        wrote it first (earliest substep, then pipeline order), the row and the entity."""
+        (12 bytes); a flagged value raises NonFiniteStateError naming the system that
+        wrote it first (systems/checks.py), the row and the entity."""
         if getattr(world, "cuda", None) is None:
             return
         self._drain_events(world)
         if not self.check_finite:
             return
         bad = world.cuda.read_flags()
-        if not bad:
+        if bad is None:
             return
-        order = {s.name: k for k, s in enumerate(self.systems)}
-        system, column, seq, row, entity = min(bad, key=lambda b: (b[2], order.get(b[0], 0)))
+        system, column, row, entity = bad
         raise NonFiniteStateError(
             f"non-finite or over-limit value in {column} written by system {system!r} on CUDA "
-            f"at row {row} (entity {entity}) in frame {world.frame} (CUDA substep {seq})",
+            f"at row {row} (entity {entity}) in frame {world.frame}",
             system=system, entity=entity, index=row, frame=world.frame)
 
     def timing_table(self):

@@ -75,3 +75,12 @@ RIGID_SORTED = {
     "particle": ColumnSpec(I32, (), "", "row in rigid_particle"),
     "body": ColumnSpec(I32, (), "", "body row"),
 }
+
+# One row: the box of fluid positions that can touch a broad-phase F body, [lo xyz, hi xyz]
+# = the F bodies' union AABB padded by the narrow phase's reach to the fluid (max of h and
+# the DEM fluid radius); empty (lo > hi) when no body is F. Written by the broad phase; the
+# fluid-side narrow-phase passes skip the particles outside it.
+NARROW = {
+    "box": ColumnSpec(F32, (6,), "m", "union AABB of the F bodies + reach", derived=True),
+}
+EMPTY_BOX = (3.0e38, 3.0e38, 3.0e38, -3.0e38, -3.0e38, -3.0e38)  # finite (fastmath-safe), lo > hi

@@ -61,8 +61,10 @@ class World:
                            ("static_particle", schema.STATIC_PARTICLE),
                            ("active_body", schema.ACTIVE_BODY),
                            ("rigid_sorted", schema.RIGID_SORTED),
-                           ("rigid_grid", schema.GRID), ("static_grid", schema.GRID)):
+                           ("rigid_grid", schema.GRID), ("static_grid", schema.GRID),
+                           ("narrow", schema.NARROW)):
             self.tables[name] = Table(name, spec)
+        self.tables["narrow"].append(1, box=[schema.EMPTY_BOX])
         if dem is not None and not isinstance(dem, DemParams):
             raise ParameterError(f"dem must be a DemParams, got {type(dem).__name__}")
         self.shapes = []           # Shape registry; body.shape indexes it

@@ -326,7 +326,7 @@ def _systems():
     from hetflow.scheduler import System
     rigid_reads = ("rigid_sorted.x", "rigid_sorted.body", "rigid_grid.cell_start", "body.flags",
                    "body.radius_m", "body.aabb_min", "body.aabb_max", "static_particle.x",
-                   "static_particle.radius_m", "static_grid.cell_start")
+                   "static_particle.radius_m", "static_grid.cell_start", "narrow.box")
     return (System("boundary_density", reads=("fluid.x", "fluid.rho", "fluid.p") + rigid_reads,
                    writes=("fluid.rho", "fluid.p"), cpu=boundary_density_system_cpu,
                    checks=("fluid.rho",),

@@ -169,16 +169,8 @@ def cuda_kernels():
 
 
 def _box(world):
-    """Union AABB of the F-flagged bodies padded by h, formed on the device."""
-    ctx, body = world.cuda, world.tables["body"]
-    box = ctx.scratch_array("boundary_fluid_box", 6, np.float32)
-    if len(body):
-        ctx.launch_blocks(dem_cuda.cuda_kernels()["fluid_box"], 1, dem_cuda.BOX_THREADS,
-                          body["flags"].on("cuda"), body["aabb_min"].on("cuda"),
-                          body["aabb_max"].on("cuda"),
-                          np.float32(world.params.fluid.smoothing_length_m), box)
-        return box
-    return ctx.const("empty_box", np.array([1, 1, 1, -1, -1, -1], np.float32))
+    """narrow.box: the broad phase's union AABB of the F bodies, padded by the narrow reach."""
+    return world.tables["narrow"]["box"].on("cuda")[0]
 
 
 def _rigid_args(world):

@@ -19,7 +19,7 @@ particle goes through every stage each step (the paper's GPU-bound baseline).
 import numpy as np
 from numba import prange
 
-from hetflow.schema import BODY_F, BODY_R, BODY_S
+from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
 from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 
@@ -181,6 +181,24 @@ def fluid_aabb(world, pad_m):
             (x.max(axis=0) + pad_m)[None].astype(np.float32))
 
 
+def narrow_reach_m(world):
+    """How far from a body's AABB a fluid particle can interact with it: the boundary
+    particles' kernel support h or the DEM contact radius, whichever is larger."""
+    return max(world.rigid.fluid_radius_m, world.params.fluid.smoothing_length_m)
+
+
+def narrow_box_cpu(world, flags, lo, hi):
+    """narrow.box: union AABB of the F bodies padded by the narrow reach (schema.NARROW)."""
+    box = world.tables["narrow"]["box"].host
+    mask = (flags & BODY_F) != 0
+    if mask.any():
+        pad = narrow_reach_m(world)
+        box[0, :3] = lo[mask].min(0) - pad
+        box[0, 3:] = hi[mask].max(0) + pad
+    else:
+        box[0] = EMPTY_BOX
+
+
 def broad_phase_cpu(world, dt_s):
     r = world.rigid
     body = world.tables["body"]
@@ -190,6 +208,7 @@ def broad_phase_cpu(world, dt_s):
     flo, fhi = fluid_aabb(world, r.fluid_radius_m)
     flags = body["flags"].host
     r.pairs = sweep_and_prune(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags)
+    narrow_box_cpu(world, flags, lo, hi)
     act = world.tables["active_body"]
     act.resize(n)
     particles = np.empty(len(world.tables["rigid_particle"]), np.int32)
@@ -220,7 +239,8 @@ def brute_force_pairs(lo, hi):
 def _system():
     from hetflow.scheduler import System
     return System("broad_phase", reads=("body.x", "body.bound_m", "fluid.x"),
-                  writes=("body.flags", "body.aabb_min", "body.aabb_max", "active_body.body",
+                  writes=("body.flags", "body.aabb_min", "body.aabb_max", "narrow.box",
+                          "active_body.body",
                           "active_body.offset", "active_body.count"),
                   cpu=broad_phase_cpu,
                   doc="AABB culling on all CPU cores; flags F/R/S and compacted arrays "

@@ -1,9 +1,12 @@
 """Broad phase on CUDA (paper section 5.2): the same AABB tests as systems/broadphase.py
 (its `build` factory's `overlaps`), one thread per body, fixed launch shapes.
 
-Three launches: reset the fluid AABB, reduce the fluid AABB (block min/max, one atomic per
-block and axis: min/max are exact, so the order does not matter), then per body its AABB
-and flags F|R|S. The compacted arrays of the CPU path (active_body, Fig. 7) are implicit on
+Three launches: reset the fluid AABB and the narrow-phase box, reduce the fluid AABB (block
+min/max, one atomic per block and axis: min/max are exact, so the order does not matter),
+then per body its AABB and flags F|R|S, and the union AABB of the F bodies padded by the
+narrow phase's reach to the fluid (max of h and the DEM fluid radius; block min/max, one
+atomic per block and axis) into narrow.box (schema.NARROW), the box of fluid particles that
+look for rigid neighbours in dem_cuda and boundary_cuda. The compacted arrays of the CPU path (active_body, Fig. 7) are implicit on
 the GPU: every narrow-phase kernel runs over all rigid particles and skips those of
 unflagged bodies, so launch shapes never depend on how many bodies were flagged (the
 capturable form of the same culling). The pair list and per-stage counters are CPU-path
@@ -14,9 +17,10 @@ import math
 
 import numpy as np
 
-from hetflow.schema import BODY_F, BODY_R, BODY_S
+from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
 from . import broadphase
+from .broadphase import narrow_reach_m
 from .jit import for_target
 
 BLOCK = 256
@@ -32,11 +36,13 @@ def cuda_kernels():
     overlaps_d = for_target(broadphase.build, "cuda")[0]
 
     @cuda.jit
-    def reset_box_cuda(box):
+    def reset_box_cuda(box, fbox):
         t = cuda.threadIdx.x
         if t < 3:
             box[0, t] = np.float32(math.inf)
             box[1, t] = np.float32(-math.inf)
+            fbox[0, t] = np.float32(EMPTY_BOX[0])
+            fbox[0, 3 + t] = np.float32(EMPTY_BOX[3])
 
     @cuda.jit
     def fluid_aabb_cuda(x, box):
@@ -65,13 +71,15 @@ def cuda_kernels():
             cuda.atomic.max(box, (1, t), hi[t, 0])
 
     @cuda.jit
-    def flag_bodies_cuda(x, bound, box, pad, static_lo, static_hi, culling,
+    def flag_bodies_cuda(x, bound, box, pad, static_lo, static_hi, culling, reach,
                          # outputs
-                         lo, hi, flags):
+                         lo, hi, flags, fbox):
         """AABB of body b, then F (vs the padded fluid AABB), S (static AABBs), R (others).
         R tests every other body in tiles of TILE bodies staged in shared memory (every
-        thread of the block takes part in each tile, so no thread returns early)."""
+        thread of the block takes part in each tile, so no thread returns early). Last,
+        fbox = union of the F bodies' AABBs padded by `reach`."""
         tx = cuda.shared.array((4, TILE), np.float32)
+        ub = cuda.shared.array((6, TILE), np.float32)
         b = cuda.grid(1)
         t = cuda.threadIdx.x
         n = x.shape[0]
@@ -116,6 +124,24 @@ def cuda_kernels():
             f = BODY_F | BODY_R | BODY_S
         if live:
             flags[b] = f
+        for d in range(3):
+            ub[d, t] = np.float32(math.inf)
+            ub[3 + d, t] = np.float32(-math.inf)
+        if live and (f & BODY_F):
+            ub[0, t], ub[1, t], ub[2, t] = x0 - rb - reach, x1 - rb - reach, x2 - rb - reach
+            ub[3, t], ub[4, t], ub[5, t] = x0 + rb + reach, x1 + rb + reach, x2 + rb + reach
+        cuda.syncthreads()
+        step = TILE // 2
+        while step > 0:
+            if t < step:
+                for d in range(3):
+                    ub[d, t] = min(ub[d, t], ub[d, t + step])
+                    ub[3 + d, t] = max(ub[3 + d, t], ub[3 + d, t + step])
+            cuda.syncthreads()
+            step //= 2
+        if t < 3 and ub[t, 0] <= ub[3 + t, 0]:
+            cuda.atomic.min(fbox, (0, t), ub[t, 0])
+            cuda.atomic.max(fbox, (0, 3 + t), ub[3 + t, 0])
 
     _cuda.update(reset_box=reset_box_cuda, fluid_aabb=fluid_aabb_cuda, flags=flag_bodies_cuda)
     return _cuda
@@ -127,7 +153,8 @@ def broad_phase_cuda(world, dt_s):
     body = world.tables["body"]
     n = len(body)
     box = ctx.scratch_array("fluid_aabb", (2, 3), np.float32)
-    ctx.launch(k["reset_box"], 1, box, block=32)
+    fbox = world.tables["narrow"]["box"].device_out((1, 6))
+    ctx.launch(k["reset_box"], 1, box, fbox, block=32)
     if len(world.fluid):
         ctx.launch(k["fluid_aabb"], len(world.fluid), world.fluid["x"].on("cuda"), box,
                    block=BLOCK)
@@ -136,8 +163,9 @@ def broad_phase_cuda(world, dt_s):
     ctx.launch(k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"), box,
                np.float32(r.fluid_radius_m), ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
                ctx.const("static_hi", r.static_hi.reshape(-1, 3)), bool(r.culling),
+               np.float32(narrow_reach_m(world)),
                body["aabb_min"].device_out((n, 3)), body["aabb_max"].device_out((n, 3)),
-               body["flags"].device_out((n,)), block=TILE)
+               body["flags"].device_out((n,)), fbox, block=TILE)
 
 
 def system():

@@ -1,11 +1,12 @@
 """Device-side state checks for CUDA steps (no column leaves the GPU).
 
-`check_columns_cuda` runs once per substep at the end of the CUDA part of the step (inside the
-captured graph): for every float column the step wrote it records, per column, the first row
-holding NaN/inf (atomic min) and that row's entity, and for velocity columns a speed above
-the limit. The scheduler reads the few flag bytes back once per frame and names the first
-system (in pipeline order) whose written column was flagged: a bad value propagates only
-downstream within a step, so that system produced it.
+After each CUDA system, `check_columns_cuda` launches one row check per float column the
+system declares in `System.checks` (inside the captured graph): a row holding NaN/inf, or a
+velocity row above the speed limit, claims the one flag record [slot, row, entity] with an
+atomic compare-and-swap, first come first served. The stream runs the checks in pipeline
+order, substep after substep, so the record names the first (system, column) to go bad,
+which produced it: a bad value propagates only downstream. The scheduler reads the three
+ints back once per frame (`Scheduler.end_frame`).
 
 `max_speed_cuda` is the frame loop's |v|max: a block reduction and one atomic max per block,
 4 bytes back. A non-finite speed or position comes back as +inf (the loop then looks on the
@@ -15,6 +16,8 @@ let the compiler assume no NaN/inf and drop the tests.
 import math
 
 import numpy as np
+
+from hetflow.cuda_graph import NO_FLAG
 
 _cuda = {}
 BLOCK = 256
@@ -27,7 +30,7 @@ def cuda_kernels():
     from numba import cuda
 
     @cuda.jit
-    def check_rows_cuda(arr, ent, limit2, is_velocity, seq_dev, flags, slot):
+    def check_rows_cuda(arr, ent, limit2, is_velocity, flags, slot):
         i = cuda.grid(1)
         if i >= arr.shape[0]:
             return
@@ -40,12 +43,9 @@ def cuda_kernels():
             s2 += q * q
         if is_velocity and not (s2 <= limit2):
             bad = True
-        if bad:
-            seq = seq_dev[0]
-            old = cuda.atomic.min(flags, 3 * slot, seq)
-            if seq < old:  # the first thread to flag this substep records row and entity
-                flags[3 * slot + 1] = i
-                flags[3 * slot + 2] = ent[i]
+        if bad and cuda.atomic.cas(flags, 0, NO_FLAG, slot) == NO_FLAG:
+            flags[1] = i  # the one thread that claimed the record names the row
+            flags[2] = ent[i]
 
     @cuda.jit
     def max_speed2_cuda(v, x, out):
@@ -71,21 +71,8 @@ def cuda_kernels():
         if t == 0:
             cuda.atomic.max(out, 0, sh[0])
 
-    @cuda.jit
-    def tick_cuda_kernel(seq_dev):
-        """Advance the device substep counter read by the checks (no host copy per step)."""
-        if cuda.grid(1) == 0:
-            seq_dev[0] += 1
-
-    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, tick=tick_cuda_kernel)
+    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda)
     return _cuda
-
-
-def tick_cuda(ctx):
-    if ctx.seq is None:
-        ctx.seq = ctx.scratch_array("substep_counter", 1, np.int32)
-        ctx.seq.copy_to_device(np.zeros(1, np.int32))
-    ctx.launch(cuda_kernels()["tick"], 1, ctx.seq, block=32)
 
 
 def check_columns_cuda(ctx, world, column_names, speed_limit_m_s, system_name):
@@ -105,7 +92,7 @@ def check_columns_cuda(ctx, world, column_names, speed_limit_m_s, system_name):
         n = arr.shape[0]
         arr2 = arr.reshape(n, int(np.prod(arr.shape[1:], dtype=np.int64)))
         ctx.launch(k, n, arr2, table["entity"].on("cuda"), limit2, name.endswith(".v"),
-                   ctx.seq, ctx.flags, slot, block=BLOCK)
+                   ctx.flags, np.int32(slot), block=BLOCK)
 
 
 def max_speed_cuda(world, v_dev, x_dev):

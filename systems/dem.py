@@ -303,18 +303,6 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
         a[i, 2] += (uz + tz) * inv_m
 
 
-def fluid_box(world):
-    """Union AABB of the F-flagged bodies [lo, hi] (6 float32), empty (lo > hi) if none."""
-    body = world.tables["body"]
-    flags = body["flags"].host
-    mask = (flags & BODY_F) != 0
-    if not mask.any():
-        return np.array([1, 1, 1, -1, -1, -1], np.float32)
-    pad = world.rigid.fluid_radius_m
-    return np.concatenate([body["aabb_min"].host[mask].min(0) - pad,
-                           body["aabb_max"].host[mask].max(0) + pad]).astype(np.float32)
-
-
 def dem_contacts_cpu(world, dt_s):
     r = world.rigid
     f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
@@ -334,7 +322,8 @@ def dem_contacts_cpu(world, dt_s):
         return
     if len(r.fluid_force_from_rigid) != len(f):
         r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
-    fluid_contacts_cpu(f["x"].host, f["v"].host, fluid_box(world), srt["x"].host, srt["v"].host,
+    fluid_contacts_cpu(f["x"].host, f["v"].host, world.tables["narrow"]["box"].host[0],
+                       srt["x"].host, srt["v"].host,
                        srt["body"].host, body["flags"].host, body["radius_m"].host,
                        body["mass_kg"].host, dyn_start,
                        r.dyn_hash_f, r.dyn_hash_i, st["x"].host, st["radius_m"].host, st_start,
@@ -347,6 +336,7 @@ def _system():
     return System("dem_contacts",
                   reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",
                          "rigid_sorted.particle", "rigid_grid.cell_start", "body.flags",
+                         "narrow.box",
                          "static_particle.x", "static_grid.cell_start", "fluid.x", "fluid.v",
                          "fluid.a", "fluid_grid.cell_start"),
                   writes=("rigid_particle.force", "fluid.a"), cpu=dem_contacts_cpu,

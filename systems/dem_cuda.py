@@ -2,22 +2,19 @@
 `build` factory (rigid_contacts_at, fluid_contacts_at), the same two gathers as the CPU
 path, one thread per sorted rigid particle (rigid_contacts) and one per fluid particle
 (fluid_contacts, adding f / m to fluid.a), each pair evaluated in the canonical order so the
-two sides get opposite forces without atomics. A third small launch first forms the union
-AABB of the F-flagged bodies on the device (the CPU path does it on the host). Compiled
-without fastmath, like the CPU kernels (both sides of a pair must round alike).
+two sides get opposite forces without atomics; fluid particles outside narrow.box (the
+broad phase's padded union of the F bodies) skip the rigid search. Compiled without
+fastmath, like the CPU kernels (both sides of a pair must round alike).
 """
 import dataclasses
-import math
 
 import numpy as np
 
-from hetflow.schema import BODY_F
 
 from . import dem
 from .dem import C_HALF_DT, C_INV_MF
 from .jit import for_target
 
-BOX_THREADS = 256
 _cuda = {}
 
 
@@ -27,39 +24,6 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
-
-    @cuda.jit
-    def fluid_box_cuda(flags, lo, hi, pad, box):
-        """box = [lo - pad, hi + pad] of the F-flagged bodies (one block), empty if none."""
-        slo = cuda.shared.array((3, BOX_THREADS), np.float32)
-        shi = cuda.shared.array((3, BOX_THREADS), np.float32)
-        t = cuda.threadIdx.x
-        for d in range(3):
-            slo[d, t] = np.float32(math.inf)
-            shi[d, t] = np.float32(-math.inf)
-        b = t
-        while b < flags.shape[0]:
-            if flags[b] & BODY_F:
-                for d in range(3):
-                    slo[d, t] = min(slo[d, t], lo[b, d])
-                    shi[d, t] = max(shi[d, t], hi[b, d])
-            b += BOX_THREADS
-        cuda.syncthreads()
-        step = BOX_THREADS // 2
-        while step > 0:
-            if t < step:
-                for d in range(3):
-                    slo[d, t] = min(slo[d, t], slo[d, t + step])
-                    shi[d, t] = max(shi[d, t], shi[d, t + step])
-            cuda.syncthreads()
-            step //= 2
-        if t < 3:
-            if slo[t, 0] <= shi[t, 0]:
-                box[t] = slo[t, 0] - pad
-                box[3 + t] = shi[t, 0] + pad
-            else:
-                box[t] = np.float32(1.0)
-                box[3 + t] = np.float32(-1.0)
 
     @cuda.jit
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
@@ -96,7 +60,7 @@ def cuda_kernels():
         a[i, 1] += (uy + ty) * inv_m
         a[i, 2] += (uz + tz) * inv_m
 
-    _cuda.update(fluid_box=fluid_box_cuda, rigid_contacts=rigid_contacts_cuda,
+    _cuda.update(rigid_contacts=rigid_contacts_cuda,
                  fluid_contacts=fluid_contacts_cuda)
     return _cuda
 
@@ -130,12 +94,7 @@ def dem_contacts_cuda(world, dt_s):
                    ctx.scratch_array("force_from_fluid", (nrp, 3), np.float32), block=128)
     if nf == 0:
         return
-    box = ctx.scratch_array("dem_fluid_box", 6, np.float32)
-    if len(body):
-        ctx.launch_blocks(k["fluid_box"], 1, BOX_THREADS, flags, body["aabb_min"].on("cuda"),
-                          body["aabb_max"].on("cuda"), np.float32(r.fluid_radius_m), box)
-    else:
-        box = ctx.const("empty_box", np.array([1, 1, 1, -1, -1, -1], np.float32))
+    box = world.tables["narrow"]["box"].on("cuda")[0]
     ctx.launch(k["fluid_contacts"], nf, fxd, fvd, box, sx, sv, sbody, flags, brad, bmass,
                dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
                ctx.const_ref("near_static", r.near_static), fgf, fgi, dem_c, ctx.step,
@@ -147,5 +106,4 @@ def system():
     s = dem.DEM_CONTACTS
     return dataclasses.replace(
         s, cuda=dem_contacts_cuda, checks=("fluid.a",),
-        reads=s.reads + ("body.radius_m", "body.mass_kg", "body.aabb_min", "body.aabb_max",
-                         "static_particle.radius_m"))
+        reads=s.reads + ("body.radius_m", "body.mass_kg", "static_particle.radius_m"))

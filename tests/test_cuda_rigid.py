@@ -12,7 +12,7 @@ from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParam
 from hetflow.rigid import ContactParams, DemParams, box_shape
 from hetflow.scenes.fluid import lattice_block
 from hetflow.scenes.rigid import plate
-from hetflow.schema import BODY_F, BODY_R, BODY_S
+from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 from hetflow.table import CUDA
 from hetflow.world import World
 
@@ -143,7 +143,8 @@ def test_rigid_graph_replay_matches_plain_launches():
 
 
 def test_broad_phase_kernel_matches_brute_force_across_tiles():
-    """The tiled R test over more bodies than one shared-memory tile, against numpy."""
+    """The tiled R test over more bodies than one shared-memory tile, and the narrow box
+    (padded union of the F bodies, reduced per block), against numpy."""
     from numba import cuda
     from hetflow.cuda_graph import CudaContext
     from hetflow.systems import broadphase, broadphase_cuda
@@ -157,8 +158,10 @@ def test_broad_phase_kernel_matches_brute_force_across_tiles():
     empty = cuda.to_device(np.zeros((0, 3), np.float32))
     lo, hi = cuda.device_array((n, 3), np.float32), cuda.device_array((n, 3), np.float32)
     flags = cuda.device_array(n, np.int32)
+    fbox = cuda.to_device(np.array([EMPTY_BOX], np.float32))
+    reach = np.float32(0.02)
     ctx.launch(k["flags"], n, cuda.to_device(x), cuda.to_device(bound), box, np.float32(0.01),
-               empty, empty, True, lo, hi, flags, block=broadphase_cuda.TILE)
+               empty, empty, True, reach, lo, hi, flags, fbox, block=broadphase_cuda.TILE)
     got = flags.copy_to_host()
     pairs = broadphase.brute_force_pairs(x - bound[:, None], x + bound[:, None])
     want_r = np.zeros(n, bool)
@@ -166,6 +169,10 @@ def test_broad_phase_kernel_matches_brute_force_across_tiles():
     np.testing.assert_array_equal((got & BODY_R) != 0, want_r)
     want_f = np.all((x - bound[:, None] <= 0.61) & (x + bound[:, None] >= 0.39), axis=1)
     np.testing.assert_array_equal((got & BODY_F) != 0, want_f)
+    assert want_f.sum() >= 2
+    want_box = np.concatenate([(x - bound[:, None])[want_f].min(0) - reach,
+                               (x + bound[:, None])[want_f].max(0) + reach])
+    np.testing.assert_allclose(fbox.copy_to_host()[0], want_box, rtol=0, atol=1e-6)
 
 
 def test_boundary_density_and_pressure_match(pair):
