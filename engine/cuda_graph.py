@@ -26,6 +26,7 @@ import numpy as np
 from .errors import BackendError
 
 GRAPHS_ENV = "HETFLOW_CUDA_GRAPHS"
+LANES_ENV = "HETFLOW_CUDA_LANES"
 BLOCK = 256
 NO_FLAG = np.int32(2 ** 31 - 1)  # the flag record's slot while nothing is flagged
 PROFILE_SPIN = 1000  # nanosleep(1000) calls before each profiled launch (hides host time)
@@ -78,7 +79,7 @@ class CapturedStep:
 class CudaContext:
     """Per-world CUDA state (see module doc)."""
 
-    def __init__(self, use_graphs=None):
+    def __init__(self, use_graphs=None, use_lanes=None):
         from numba import cuda
         self.cuda = cuda
         self.simulator = simulator_enabled()
@@ -86,6 +87,13 @@ class CudaContext:
             use_graphs = os.environ.get(GRAPHS_ENV, "1").strip() not in ("0", "false", "off")
         self.use_graphs = bool(use_graphs) and not self.simulator
         self.stream = cuda.stream()
+        if use_lanes is None:
+            use_lanes = os.environ.get(LANES_ENV, "1").strip() not in ("0", "false", "off")
+        self.use_lanes = bool(use_lanes)
+        self.lane = self.stream    # the stream launches go to (see enter_lane)
+        self._lanes = [self.stream]
+        self._lanes_used = set()
+        self._events_by_key = {}
         self._handle = None
         self.launches = 0          # kernel launches issued from Python (plain or while capturing)
         self.graph_launches = 0
@@ -111,15 +119,59 @@ class CudaContext:
     def launch_blocks(self, kernel, blocks, block, *args):
         if self.profile_kernels is not None and not self.capturing:
             if not self.simulator:  # keep the GPU busy (~0.5-1 ms) while the host issues the
-                self._spin()[1, 1, self.stream](PROFILE_SPIN)  # launch: events time the kernel
+                self._spin()[1, 1, self.lane](PROFILE_SPIN)  # launch: events time the kernel
             ev0, ev1 = self.event(), self.event()
-            ev0.record(self.stream)
-            kernel[max(1, int(blocks)), block, self.stream](*args)
-            ev1.record(self.stream)
+            ev0.record(self.lane)
+            kernel[max(1, int(blocks)), block, self.lane](*args)
+            ev1.record(self.lane)
             self.profile_kernels.append((_kernel_name(kernel), ev0, ev1))
         else:
-            kernel[max(1, int(blocks)), block, self.stream](*args)
+            kernel[max(1, int(blocks)), block, self.lane](*args)
         self.launches += 1
+
+    # --- lanes: systems without hazards between them on separate streams -----------------
+    def fork(self):
+        """Start of a step segment: lanes opened from here on begin after what the main
+        stream holds so far."""
+        self.lane = self.stream
+        self._lanes_used = {0}
+        self._start = self._dep_event(("fork",))
+        self._start.record(self.stream)
+
+    def enter_lane(self, lane, wait_for=()):
+        """Issue the next launches on lane `lane` after the events `mark_done` recorded
+        under the keys `wait_for`. Profiled runs and use_lanes=False stay on the main stream."""
+        if not self.use_lanes or self.profile_kernels is not None:
+            lane, wait_for = 0, ()
+        while len(self._lanes) <= lane:
+            self._lanes.append(self.cuda.stream())
+        stream = self._lanes[lane]
+        if lane not in self._lanes_used:
+            self._start.wait(stream)
+            self._lanes_used.add(lane)
+        for key in wait_for:
+            self._events_by_key[key].wait(stream)
+        self.lane = stream
+
+    def mark_done(self, key):
+        """Record, on the current lane, the event later lanes wait for under `key`."""
+        self._dep_event(key).record(self.lane)
+
+    def join(self):
+        """End of a segment: the main stream waits for every lane opened since fork."""
+        for lane in sorted(self._lanes_used - {0}):
+            ev = self._dep_event(("join", lane))
+            ev.record(self._lanes[lane])
+            ev.wait(self.stream)
+        self._lanes_used = {0}
+        self.lane = self.stream
+
+    def _dep_event(self, key):
+        ev = self._events_by_key.get(key)
+        if ev is None:
+            ev = self.cuda.event() if self.simulator else self.cuda.event(timing=False)
+            self._events_by_key[key] = ev
+        return ev
 
     def _spin(self):
         if getattr(self, "_spin_kernel", None) is None:

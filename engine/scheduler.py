@@ -36,6 +36,15 @@ class System:
     cuda: Optional[Callable] = None
     doc: str = ""
     checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
+    renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
+
+    def must_follow(self, earlier):
+        """True if this system may start only after `earlier` (before it in the step) has
+        finished: it reads what `earlier` writes, writes what `earlier` writes, or writes
+        in place what `earlier` reads."""
+        mine = set(self.writes)
+        return bool(set(self.reads) & set(earlier.writes) or mine & set(earlier.writes)
+                    or (mine - set(self.renames)) & set(earlier.reads))
 
     @property
     def checked(self):
@@ -116,6 +125,8 @@ class Scheduler:
         self._step_consts = {}
         self._columns_of = {}
         self._substep_count = 0
+        self._plans = {}
+        self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
         self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
 
     def _resolve(self, placement):
@@ -190,11 +201,17 @@ class Scheduler:
                     check_columns_cuda(ctx, world, system.checked, limit, system.name)
             return
 
+        plan = self._lane_plan(group)
+
         def launch_all():
-            for system in group:
+            ctx.fork()
+            for k, (system, (lane, waits)) in enumerate(zip(group, plan)):
+                ctx.enter_lane(lane, [(seg_name, j) for j in waits])
                 system.impl(CUDA)(world, dt_s)
                 if self.check_finite:
                     check_columns_cuda(ctx, world, system.checked, limit, system.name)
+                ctx.mark_done((seg_name, k))
+            ctx.join()
 
         key = tuple([(id(c.device), id(c.spare), len(c)) for c in cols])
         timed = self._substep_count % self.cuda_timing_every == 0
@@ -212,6 +229,18 @@ class Scheduler:
             col.written(CUDA)
         if len(self._pending_events) >= 64:
             self._drain_events(world)
+
+    def _lane_plan(self, group):
+        """Streams for a CUDA segment (cached): [(lane, earlier systems to wait for)] per
+        system, so that systems with no hazard between them (`System.must_follow`) run on
+        separate lanes and overlap in the captured graph (fork/join by events)."""
+        key = tuple(s.name for s in group)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = lane_plan(group, self.max_lanes)
+            self.log.append("CUDA lanes: " + ", ".join(
+                f"{s.name}@{lane}" for s, (lane, _) in zip(group, plan)))
+        return plan
 
     def _events(self, ctx):
         if self._event_pool:
@@ -256,6 +285,42 @@ class Scheduler:
             lines.append(f"{name:<22}{device:<8}{calls:>8}{ms:>10.3f}{share:>7.1f}%")
         lines.append(f"{'step total':<22}{'':<8}{'':>8}{total:>10.3f}")
         return "\n".join(lines)
+
+
+def lane_plan(group, max_lanes=4):
+    """Greedy lane assignment: a system joins the lane whose last system is its latest
+    predecessor (or any lane ending in a predecessor), else opens a lane (at most
+    `max_lanes`; then it queues on the lane that went idle first). It waits for the
+    predecessors on other lanes that are not already implied: each lane keeps a vector
+    clock (per lane, the last system known finished), so an order already enforced through
+    an earlier wait adds no edge."""
+    tails, lane_of, clocks, plan = [], [], [], []
+    for k, system in enumerate(group):
+        deps = [j for j in range(k) if system.must_follow(group[j])]
+        ends = [L for L, t in enumerate(tails) if t in deps]
+        if deps and tails[lane_of[max(deps)]] == max(deps):
+            lane = lane_of[max(deps)]
+        elif ends:
+            lane = ends[0]
+        elif len(tails) < max_lanes:
+            lane = len(tails)
+            tails.append(-1)
+        else:
+            lane = min(range(len(tails)), key=lambda L: tails[L])
+        clock = dict(clocks[tails[lane]]) if tails[lane] >= 0 else {}
+        waits = []
+        for j in sorted(deps, reverse=True):
+            if clock.get(lane_of[j], -1) >= j:
+                continue  # finished before something this lane already waited for
+            waits.append(j)
+            for L, t in clocks[j].items():
+                clock[L] = max(clock.get(L, -1), t)
+        clock[lane] = k
+        tails[lane] = k
+        lane_of.append(lane)
+        clocks.append(clock)
+        plan.append((lane, sorted(waits)))
+    return plan
 
 
 def check_finite(world, system):

@@ -177,7 +177,7 @@ def _rigid_args(world):
     ctx, r = world.cuda, world.rigid
     srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
     return dict(
-        sx=srt["x"].on("cuda"), sv=srt["v"].on("cuda"), sbody=srt["body"].on("cuda"),
+        sx=srt["x"].on("cuda"), sbody=srt["body"].on("cuda"),
         flags=body["flags"].on("cuda"), brad=body["radius_m"].on("cuda"),
         dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
              ctx.const("dyn_hash_f", r.dyn_hash_f), ctx.const("dyn_hash_i", r.dyn_hash_i)),
@@ -209,15 +209,16 @@ def boundary_pressure_cuda(world, dt_s):
     g = _rigid_args(world)
     k = cuda_kernels()
     fx, fv, p, rho = f["x"].on("cuda"), f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda")
+    sv = srt["v"].on("cuda")
     if len(srt) and len(rp):
         fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-        ctx.launch(k["pressure_rigid"], len(srt), g["sx"], g["sv"], g["sbody"],
+        ctx.launch(k["pressure_rigid"], len(srt), g["sx"], sv, g["sbody"],
                    srt["particle"].on("cuda"), g["flags"], g["brad"], fx, fv, p, rho,
                    world.tables["fluid_grid"]["cell_start"].on("cuda"),
                    ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
                    g["mat"], g["bnd"], rp["force"].on("cuda"),
                    ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32), block=128)
-    ctx.launch(k["pressure_fluid"], n, fx, fv, p, rho, _box(world), g["sx"], g["sv"],
+    ctx.launch(k["pressure_fluid"], n, fx, fv, p, rho, _box(world), g["sx"], sv,
                g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["mat"], g["bnd"],
                f["a"].on("cuda"),
                ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32), block=128)

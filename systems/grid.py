@@ -159,6 +159,9 @@ def _system():
                           "fluid_grid.cell_start"),
                   cpu=sort_fluid_cpu, cuda=sort_fluid_cuda,
                   checks=(),  # it only permutes rows: nothing new to check
+                  # the CUDA sort gathers into the spare buffers and swaps them in, so the
+                  # broad phase may still read the unsorted x while it runs
+                  renames=("fluid.x", "fluid.v", "fluid.id", "fluid.entity"),
                   doc="counting sort of fluid particles by cell (section 4)")
 
 

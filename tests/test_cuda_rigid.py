@@ -142,6 +142,59 @@ def test_rigid_graph_replay_matches_plain_launches():
     np.testing.assert_allclose(out[True], out[False], atol=1e-7)
 
 
+@gpu_only
+def test_lanes_match_one_stream_bit_for_bit():
+    """Systems on concurrent lanes (engine/cuda_graph.py) give what one in-order stream gives:
+    a missing hazard between two overlapping systems would show as a race here."""
+    from hetflow.cuda_graph import CudaContext
+    out = {}
+    for lanes in (False, True):
+        w = tiny_world("cuda")
+        w.cuda = CudaContext(use_graphs=True, use_lanes=lanes)
+        dt = w.loop.stable_dt(0.2) * 0.5
+        for _ in range(12):
+            w.substep(dt)
+        out[lanes] = (w.tables["body"].host("x").copy(), w.fluid.host("x").copy())
+    np.testing.assert_array_equal(out[True][0], out[False][0])
+    np.testing.assert_array_equal(out[True][1], out[False][1])
+
+
+def test_cuda_systems_touch_only_declared_columns():
+    """Every column a CUDA launcher takes (on, device_out, spare_device, replace_device) is one
+    its System declares; outputs (device_out, replace_device) are among its writes. The lane
+    plan's hazards come from these declarations."""
+    from hetflow import table as table_mod
+    w = tiny_world("cuda")
+    dt = w.loop.stable_dt(0.2) * 0.5
+    w.substep(dt)
+    seen, current = {}, [None]
+    originals = {m: getattr(table_mod.Column, m) for m in
+                 ("on", "device_out", "spare_device", "replace_device")}
+
+    def spy(method):
+        def wrapped(col, *a, **k):
+            if current[0] is not None:
+                seen.setdefault(current[0], set()).add((method, col.name))
+            return originals[method](col, *a, **k)
+        return wrapped
+    try:
+        for m in originals:
+            setattr(table_mod.Column, m, spy(m))
+        for system in w.scheduler.systems:
+            current[0] = system
+            system.impl(CUDA)(w, dt)
+    finally:
+        for m, fn in originals.items():
+            setattr(table_mod.Column, m, fn)
+    assert len(seen) >= 10
+    for system, uses in seen.items():
+        declared = set(system.reads) | set(system.writes)
+        names = {c for _, c in uses}
+        assert names <= declared, f"{system.name} uses undeclared {sorted(names - declared)}"
+        outs = {c for m, c in uses if m in ("device_out", "replace_device")}
+        assert outs <= set(system.writes), f"{system.name} writes undeclared {outs}"
+
+
 def test_broad_phase_kernel_matches_brute_force_across_tiles():
     """The tiled R test over more bodies than one shared-memory tile, and the narrow box
     (padded union of the F bodies, reduced per block), against numpy."""
