@@ -166,17 +166,19 @@ def _system():
 
 
 # --- CUDA ------------------------------------------------------------------------------
-# Counting sort in five launches, all with fixed shapes (capturable in a CUDA graph):
+# Counting sort in four or five launches, all with fixed shapes (capturable in a CUDA graph):
 #   count_cells   cell of each particle; rank = atomic slot in its cell's count
-#   tile_sums     sum of each SCAN_TILE cells of the count
-#   scan_cells    per tile: offset = sum of earlier tiles, scan the tile -> cell_start;
+#   tile_sums     sum of each SCAN_TILE cells of the count (only above DIRECT_SCAN_TILES
+#                 tiles; below, scan_cells sums the earlier cells itself)
+#   scan_cells    per tile: offset = sum of earlier tiles, scan the tile -> cell_start
+#   scatter       order[cell_start[c] + rank] = i          (unstable inside a cell);
 #                 zeroes the count for the next step
-#   scatter       order[cell_start[c] + rank] = i          (unstable inside a cell)
 #   gather_stable stable rank inside the cell (count members with a smaller old row), then
 #                 write every reordered column at that row: the same order as the CPU sort
 SCAN_THREADS = 256
 SCAN_ITEMS = 8
 SCAN_TILE = SCAN_THREADS * SCAN_ITEMS
+DIRECT_SCAN_TILES = 32  # up to this many tiles (65,536 cells) the scan is one launch
 _cuda = {}
 
 
@@ -196,6 +198,21 @@ def cuda_kernels():
             cell_of[i] = c
             rank[i] = cuda.atomic.add(count, c, 1)
 
+    @cuda.jit(device=True)
+    def block_sum(sh, t, value):
+        """Sum of `value` over the block's SCAN_THREADS threads (all must call it)."""
+        sh[t] = value
+        cuda.syncthreads()
+        step = SCAN_THREADS // 2
+        while step > 0:
+            if t < step:
+                sh[t] += sh[t + step]
+            cuda.syncthreads()
+            step //= 2
+        total = sh[0]
+        cuda.syncthreads()
+        return total
+
     @cuda.jit
     def tile_sums_cuda(count, sums):
         sh = cuda.shared.array(SCAN_THREADS, np.int32)
@@ -206,39 +223,30 @@ def cuda_kernels():
             c = base + k * SCAN_THREADS + t
             if c < count.shape[0]:
                 s += count[c]
-        sh[t] = s
-        cuda.syncthreads()
-        step = SCAN_THREADS // 2
-        while step > 0:
-            if t < step:
-                sh[t] += sh[t + step]
-            cuda.syncthreads()
-            step //= 2
+        total = block_sum(sh, t, s)
         if t == 0:
-            sums[cuda.blockIdx.x] = sh[0]
+            sums[cuda.blockIdx.x] = total
 
     @cuda.jit
-    def scan_cells_cuda(count, sums, cell_start):
-        """cell_start[c + 1] = sum of count[0..c]; cell_start[0] = 0; count := 0."""
+    def scan_cells_cuda(count, sums, direct, cell_start):
+        """cell_start[c + 1] = sum of count[0..c]; cell_start[0] = 0. The tile's
+        offset is the sum of the earlier tiles' `sums`, or with `direct` (few tiles: no
+        tile_sums launch) of the earlier cells' counts."""
         sh = cuda.shared.array(SCAN_THREADS, np.int32)
         t = cuda.threadIdx.x
         b = cuda.blockIdx.x
-        # offset of this tile: sum of the earlier tiles' sums
         s = 0
-        k = t
-        while k < b:
-            s += sums[k]
-            k += SCAN_THREADS
-        sh[t] = s
-        cuda.syncthreads()
-        step = SCAN_THREADS // 2
-        while step > 0:
-            if t < step:
-                sh[t] += sh[t + step]
-            cuda.syncthreads()
-            step //= 2
-        offset = sh[0]
-        cuda.syncthreads()
+        if direct:
+            k = t
+            while k < b * SCAN_TILE:
+                s += count[k]
+                k += SCAN_THREADS
+        else:
+            k = t
+            while k < b:
+                s += sums[k]
+                k += SCAN_THREADS
+        offset = block_sum(sh, t, s)
         # this thread's SCAN_ITEMS contiguous cells
         first = b * SCAN_TILE + t * SCAN_ITEMS
         local = 0
@@ -263,15 +271,18 @@ def cuda_kernels():
             if c < count.shape[0]:
                 run += count[c]
                 cell_start[c + 1] = run
-                count[c] = 0
         if b == 0 and t == 0:
             cell_start[0] = 0
 
     @cuda.jit
-    def scatter_cuda(cell_of, rank, cell_start, order):
+    def scatter_cuda(cell_of, rank, cell_start, order, count):
+        """order[cell_start[c] + rank] = i; count := 0 for the next sort (every member of a
+        cell writes its zero; empty cells are zero already)."""
         i = cuda.grid(1)
         if i < cell_of.shape[0]:
-            order[cell_start[cell_of[i]] + rank[i]] = i
+            c = cell_of[i]
+            order[cell_start[c] + rank[i]] = i
+            count[c] = 0
 
     @cuda.jit(device=True)
     def stable_row(order, cell_of, cell_start, k):
@@ -317,7 +328,8 @@ def cuda_kernels():
             for d in range(src.shape[1]):
                 dst[k, d] = src[perm[k], d]
 
-    _cuda.update(stable_row=stable_row, count=count_cells_cuda, tile_sums=tile_sums_cuda,
+    _cuda.update(stable_row=stable_row, block_sum=block_sum, count=count_cells_cuda,
+                 tile_sums=tile_sums_cuda,
                  scan=scan_cells_cuda,
                  scatter=scatter_cuda, gather_stable=gather_stable_cuda,
                  gather_fluid=gather_fluid_cuda, gather_rows=gather_rows_cuda,
@@ -343,7 +355,7 @@ def counting_sort_cuda(ctx, x_dev, spec: GridSpec, cell_start_dev, tag):
 
 
 def zeroed_counts(ctx, ncells, tag):
-    """The per-cell count scratch; zeroed once here, then kept zero by scan_cells."""
+    """The per-cell count scratch; zeroed once here, then kept zero by scatter."""
     name = f"{tag}.count"
     if name not in ctx.scratch or ctx.scratch[name].shape != (ncells,):
         ctx.scratch_array(name, ncells, np.int32).copy_to_device(np.zeros(ncells, np.int32))
@@ -356,10 +368,13 @@ def scan_scatter_cuda(ctx, count, key, rank, cell_start_dev, order, tag):
     k = cuda_kernels()
     ncells = count.shape[0]
     tiles = (ncells + SCAN_TILE - 1) // SCAN_TILE
-    sums = ctx.scratch_array(f"{tag}.tile_sums", tiles, np.int32)
-    ctx.launch_blocks(k["tile_sums"], tiles, SCAN_THREADS, count, sums)
-    ctx.launch_blocks(k["scan"], tiles, SCAN_THREADS, count, sums, cell_start_dev)
-    ctx.launch(k["scatter"], key.shape[0], key, rank, cell_start_dev, order)
+    if tiles <= DIRECT_SCAN_TILES:  # each block sums the earlier counts itself: one launch
+        ctx.launch_blocks(k["scan"], tiles, SCAN_THREADS, count, count, True, cell_start_dev)
+    else:
+        sums = ctx.scratch_array(f"{tag}.tile_sums", tiles, np.int32)
+        ctx.launch_blocks(k["tile_sums"], tiles, SCAN_THREADS, count, sums)
+        ctx.launch_blocks(k["scan"], tiles, SCAN_THREADS, count, sums, False, cell_start_dev)
+    ctx.launch(k["scatter"], key.shape[0], key, rank, cell_start_dev, order, count)
 
 
 def sort_by_cell_cuda(ctx, table, spec: GridSpec, grid_table, position_key="x", tag=None):

@@ -65,6 +65,35 @@ def test_sort_matches_cpu_exactly():
     np.testing.assert_array_equal(w.fluid.host("x"), want_x[order])
 
 
+@pytest.mark.parametrize("direct_tiles", [0, grid.DIRECT_SCAN_TILES])
+def test_scan_and_scatter_match_numpy(monkeypatch, direct_tiles):
+    """Both scans (one launch up to DIRECT_SCAN_TILES tiles, tile sums + scan above) give
+    cell_start = exclusive cumsum of the counts, a scatter that is a permutation grouping rows
+    by cell, and counts zeroed for the next sort."""
+    from numba import cuda
+    from hetflow.cuda_graph import CudaContext
+    monkeypatch.setattr(grid, "DIRECT_SCAN_TILES", direct_tiles)
+    rng = np.random.default_rng(5)
+    ncells = 2 * grid.SCAN_TILE + 77  # three tiles
+    key = rng.integers(0, ncells, 600).astype(np.int32)
+    count = np.bincount(key, minlength=ncells).astype(np.int32)
+    rank = np.zeros_like(key)
+    seen = {}
+    for i, c in enumerate(key):
+        rank[i] = seen.get(c, 0)
+        seen[c] = rank[i] + 1
+    ctx = CudaContext(use_graphs=False)
+    count_d, start_d = cuda.to_device(count), cuda.device_array(ncells + 1, np.int32)
+    order_d = cuda.device_array(len(key), np.int32)
+    grid.scan_scatter_cuda(ctx, count_d, cuda.to_device(key), cuda.to_device(rank), start_d,
+                           order_d, "test")
+    start, order = start_d.copy_to_host(), order_d.copy_to_host()
+    np.testing.assert_array_equal(start, np.concatenate([[0], np.cumsum(count)]))
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(key)))
+    np.testing.assert_array_equal(key[order], np.sort(key))
+    assert not count_d.copy_to_host().any()
+
+
 def test_density_and_forces_match_cpu_on_same_input(pair):
     cpu, gpu = pair
     np.testing.assert_array_equal(cpu.fluid.host("id"), gpu.fluid.host("id"))

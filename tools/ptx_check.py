@@ -17,17 +17,15 @@ def signatures():
     return {
         "count_cells": (g["count"], f"void({F32_2D}, {F32}, {I32}, {I32}, {I32}, {I32})"),
         "tile_sums": (g["tile_sums"], f"void({I32}, {I32})"),
-        "scan_cells": (g["scan"], f"void({I32}, {I32}, {I32})"),
-        "scatter": (g["scatter"], f"void({I32}, {I32}, {I32}, {I32})"),
+        "scan_cells": (g["scan"], f"void({I32}, {I32}, boolean, {I32})"),
+        "scatter": (g["scatter"], f"void({I32}, {I32}, {I32}, {I32}, {I32})"),
         "gather_fluid": (g["gather_fluid"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
                                             f"{I32}, {I32}, {F32_2D}, {F32_2D}, {I32}, {I32})"),
         "density": (s["density"], f"void({F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, {F32})"),
         "forces": (s["forces"], f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
                                 f"{F32}, {F32_2D})"),
         "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32})"),
-        "check_rows": (c["check"], f"void({F32_2D}, {I32}, float32, boolean, {I32}, {I32}, "
-                                   "int64)"),
-        "tick": (c["tick"], f"void({I32})"),
+        "check_rows": (c["check"], f"void({F32_2D}, {I32}, float32, boolean, {I32}, int32)"),
         "max_speed2": (c["max_speed2"], f"void({F32_2D}, {F32_2D}, {F32})"),
         **rigid_signatures(),
     }
@@ -44,14 +42,15 @@ def rigid_signatures():
     U8 = "uint8[::1]"
     return {
         "fluid_aabb": (b["fluid_aabb"], f"void({F32_2D}, {F32_2D})"),
+        "reset_box": (b["reset_box"], f"void({F32_2D}, {F32_2D})"),
         "flag_bodies": (b["flags"], f"void({F32_2D}, {F32}, {F32_2D}, float32, {F32_2D}, "
-                                    f"{F32_2D}, boolean, {F32_2D}, {F32_2D}, {I32})"),
+                                    f"{F32_2D}, boolean, float32, {F32_2D}, {F32_2D}, {I32}, "
+                                    f"{F32_2D})"),
         "hash_count": (g["hash_count"], f"void({F32_2D}, {I32}, {I32}, {F32}, {I64}, {I32}, "
                                         f"{I32}, {I32})"),
         "gather_sorted": (g["gather_sorted"], f"void({I32}, {I32}, {I32}, int32, {F32_2D}, "
                                               f"{F32_2D}, {I32}, {F32_2D}, {F32_2D}, {I32}, "
                                               f"{I32})"),
-        "fluid_box": (d["fluid_box"], f"void({I32}, {F32_2D}, {F32_2D}, float32, {F32})"),
         "rigid_contacts": (d["rigid_contacts"],
                            f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, {I64}, "
                            f"{I32}, {F32}, {F32}, {F32_2D}, {F32}, {I32}, {F32}, {I64}, "
