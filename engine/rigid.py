@@ -272,8 +272,14 @@ class RigidState:
 
 
 def rigid_stats(world) -> dict:
-    """Per-stage body and particle counts (last step and mean per step) for world_stats."""
+    """Per-stage body and particle counts (last step and mean per step) for world_stats.
+    With the broad phase on CUDA the counters are not kept per step (that would cost a copy
+    per step): the last step's flags are read back here (one column, on request) and the
+    means and the R pair count are NaN."""
     r = world.rigid
+    sched = getattr(world, "scheduler", None)
+    if sched is not None and sched.device_of.get("broad_phase") == "cuda":
+        return _rigid_stats_from_flags(world)
     out = {"bodies": len(world.tables["body"]),
            "rigid_particles": len(world.tables["rigid_particle"]),
            "static_particles": len(world.tables["static_particle"]),
@@ -285,6 +291,29 @@ def rigid_stats(world) -> dict:
         out[f"{stage}_particles"] = npart
         out[f"{stage}_bodies_mean"] = tb / calls if calls else 0.0
         out[f"{stage}_particles_mean"] = tp / calls if calls else 0.0
+    out["culled_bodies"] = out["bodies"] - out["narrow_phase_bodies"]
+    out["culled_particles"] = out["rigid_particles"] - out["narrow_phase_particles"]
+    return out
+
+
+def _rigid_stats_from_flags(world):
+    from hetflow.schema import BODY_F, BODY_R, BODY_S
+    body, nan = world.tables["body"], float("nan")
+    flags = body.host("flags") if len(body) else np.zeros(0, np.int32)
+    counts = body.host("particle_count") if len(body) else np.zeros(0, np.int32)
+    active = flags != 0
+    out = {"bodies": len(body), "rigid_particles": len(world.tables["rigid_particle"]),
+           "static_particles": len(world.tables["static_particle"]),
+           "culling": world.rigid.culling, "broad_phase_pairs": nan,
+           "flagged_fluid": int(np.count_nonzero(flags & BODY_F)),
+           "flagged_body": int(np.count_nonzero(flags & BODY_R)),
+           "flagged_static": int(np.count_nonzero(flags & BODY_S))}
+    last = {"broad_phase": (len(body), out["rigid_particles"]),
+            "narrow_phase": (int(active.sum()), int(counts[active].sum()))}
+    for stage in world.rigid.STAGES:
+        nb, npart = last.get(stage, (nan, nan))
+        out[f"{stage}_bodies"], out[f"{stage}_particles"] = nb, npart
+        out[f"{stage}_bodies_mean"] = out[f"{stage}_particles_mean"] = nan
     out["culled_bodies"] = out["bodies"] - out["narrow_phase_bodies"]
     out["culled_particles"] = out["rigid_particles"] - out["narrow_phase_particles"]
     return out

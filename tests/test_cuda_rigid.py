@@ -78,6 +78,17 @@ def test_broad_phase_flags_match(pair):
     assert fc[0] & BODY_F and fc[1] & BODY_R and fc[1] & BODY_S and fc[3] == 0
 
 
+def test_rigid_stats_on_cuda_match_cpu_last_step(pair):
+    """With the broad phase on CUDA, world stats read the last step's flags back: the same
+    flag and narrow-phase counts as the CPU path's counters; per-step means are NaN."""
+    from hetflow.rigid import rigid_stats
+    cpu, gpu = (rigid_stats(w) for w in pair)
+    for key in ("flagged_fluid", "flagged_body", "flagged_static", "narrow_phase_bodies",
+                "narrow_phase_particles", "culled_bodies", "broad_phase_particles"):
+        assert gpu[key] == cpu[key], key
+    assert gpu["culled_bodies"] >= 1 and math.isnan(gpu["narrow_phase_bodies_mean"])
+
+
 def test_body_forces_and_torques_match(pair):
     cpu, gpu = pair
     for key in ("force", "torque"):
