@@ -13,7 +13,7 @@ import numpy as np
 
 from hetflow.schema import BODY_F
 
-from . import boundary, dem_cuda, grid, rigidgrid
+from . import boundary, checks, grid, rigidgrid
 from .jit import for_target
 from .sph import M_H, M_MASS
 
@@ -29,10 +29,11 @@ def cuda_kernels():
         boundary.build, "cuda")
     cell_of, hash_cell, same_cell = for_target(rigidgrid.build, "cuda")
     _, cell_coords, _, _ = for_target(grid.build, "cuda")
+    flag_row, check_row3 = checks.cuda_kernels()["flag_row"], checks.cuda_kernels()["check_row3"]
 
     @cuda.jit
     def density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
-                     st_start, st_f, st_i, mat, bnd, rho, p):
+                     st_start, st_f, st_i, mat, bnd, ent, flags, slot, rho, p):
         i = cuda.grid(1)
         if i >= fx.shape[0]:
             return
@@ -67,12 +68,15 @@ def cuda_kernels():
                                                        zi - stx[j, 2],
                                                        boundary_psi(strad[j], bnd), mat)
         if s > np.float32(0.0):
-            rho[i], p[i] = finish_density(rho[i], s, mat)
+            rho_i, p_i = finish_density(rho[i], s, mat)
+            rho[i], p[i] = rho_i, p_i
+            if slot >= 0 and not math.isfinite(rho_i):
+                flag_row(flags, slot, i, ent[i])
 
     @cuda.jit
     def pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius, dyn_start,
-                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, mat, bnd, a,
-                            f_rigid):
+                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, mat, bnd, ent,
+                            flags, slot, a, f_rigid):
         i = cuda.grid(1)
         if i >= fx.shape[0]:
             return
@@ -126,6 +130,7 @@ def cuda_kernels():
         a[i, 0] += (ux + tx) * inv_m
         a[i, 1] += (uy + ty) * inv_m
         a[i, 2] += (uz + tz) * inv_m
+        check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
     @cuda.jit
     def pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
@@ -197,7 +202,9 @@ def boundary_density_cuda(world, dt_s):
     g = _rigid_args(world)
     world.cuda.launch(cuda_kernels()["density"], n, f["x"].on("cuda"), _box(world), g["sx"],
                       g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["mat"],
-                      g["bnd"], f["rho"].on("cuda"), f["p"].on("cuda"), block=128)
+                      g["bnd"],
+                      *checks.inline_check_args(world, "boundary_density", "fluid.rho"),
+                      f["rho"].on("cuda"), f["p"].on("cuda"), block=128)
 
 
 def boundary_pressure_cuda(world, dt_s):
@@ -220,10 +227,16 @@ def boundary_pressure_cuda(world, dt_s):
                    ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32), block=128)
     ctx.launch(k["pressure_fluid"], n, fx, fv, p, rho, _box(world), g["sx"], sv,
                g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["mat"], g["bnd"],
+               *checks.inline_check_args(world, "boundary_pressure", "fluid.a"),
                f["a"].on("cuda"),
                ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32), block=128)
 
 
 def systems():
-    return (dataclasses.replace(boundary.BOUNDARY_DENSITY, cuda=boundary_density_cuda),
-            dataclasses.replace(boundary.BOUNDARY_PRESSURE, cuda=boundary_pressure_cuda))
+    """The boundary systems with these CUDA paths; their kernels check the rows they write
+    (checks.check_row3), so no separate check launch."""
+    d, p = boundary.BOUNDARY_DENSITY, boundary.BOUNDARY_PRESSURE
+    return (dataclasses.replace(d, cuda=boundary_density_cuda, checks=(),
+                                reads=d.reads + ("fluid.entity",)),
+            dataclasses.replace(p, cuda=boundary_pressure_cuda, checks=(),
+                                reads=p.reads + ("fluid.entity",)))

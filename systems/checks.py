@@ -3,7 +3,9 @@
 After each CUDA system, `check_columns_cuda` launches one row check per float column the
 system declares in `System.checks` (inside the captured graph): a row holding NaN/inf, or a
 velocity row above the speed limit, claims the one flag record [slot, row, entity] with an
-atomic compare-and-swap, first come first served. The stream runs the checks in pipeline
+atomic compare-and-swap, first come first served. Kernels compiled without fastmath check
+the rows they write themselves (`check_row3`, `inline_check_args`; their systems declare
+no `checks`), which saves the launch. The stream runs the checks in pipeline
 order, substep after substep, so the record names the first (system, column) to go bad,
 which produced it: a bad value propagates only downstream. The scheduler reads the three
 ints back once per frame (`Scheduler.end_frame`).
@@ -29,6 +31,20 @@ def cuda_kernels():
     global cuda
     from numba import cuda
 
+    @cuda.jit(device=True)
+    def flag_row(flags, slot, row, entity):
+        """Claim the flag record for (slot, row, entity) unless something claimed it first."""
+        if cuda.atomic.cas(flags, 0, NO_FLAG, slot) == NO_FLAG:
+            flags[1] = row  # only the thread that claimed the record writes the rest
+            flags[2] = entity
+
+    @cuda.jit(device=True)
+    def check_row3(flags, slot, row, entity, a, b, c):
+        """In-kernel check of one written 3-vector (kernels compiled without fastmath);
+        slot < 0: checks off."""
+        if slot >= 0 and not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+            flag_row(flags, slot, row, entity)
+
     @cuda.jit
     def check_rows_cuda(arr, ent, limit2, is_velocity, flags, slot):
         i = cuda.grid(1)
@@ -43,9 +59,8 @@ def cuda_kernels():
             s2 += q * q
         if is_velocity and not (s2 <= limit2):
             bad = True
-        if bad and cuda.atomic.cas(flags, 0, NO_FLAG, slot) == NO_FLAG:
-            flags[1] = i  # the one thread that claimed the record names the row
-            flags[2] = ent[i]
+        if bad:
+            flag_row(flags, slot, i, ent[i])
 
     @cuda.jit
     def max_speed2_cuda(v, x, out):
@@ -71,7 +86,8 @@ def cuda_kernels():
         if t == 0:
             cuda.atomic.max(out, 0, sh[0])
 
-    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda)
+    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row,
+                 check_row3=check_row3)
     return _cuda
 
 
@@ -93,6 +109,18 @@ def check_columns_cuda(ctx, world, column_names, speed_limit_m_s, system_name):
         arr2 = arr.reshape(n, int(np.prod(arr.shape[1:], dtype=np.int64)))
         ctx.launch(k, n, arr2, table["entity"].on("cuda"), limit2, name.endswith(".v"),
                    ctx.flags, np.int32(slot), block=BLOCK)
+
+
+def inline_check_args(world, system_name, column):
+    """(entity, flags, slot) for a kernel that checks the rows it writes itself (one compiled
+    without fastmath, where math.isfinite holds): a separate check launch saved. slot is -1
+    when the scheduler's checks are off."""
+    ctx = world.cuda
+    table = world.tables[column.split(".")[0]]
+    on = getattr(getattr(world, "scheduler", None), "check_finite", True)
+    slot = ctx.check_slot(system_name, column) if on else -1
+    flags = ctx.flags if ctx.flags is not None else ctx.const("no_flags", np.zeros(3, np.int32))
+    return table["entity"].on("cuda"), flags, np.int32(slot)
 
 
 def max_speed_cuda(world, v_dev, x_dev):

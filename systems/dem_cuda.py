@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 
 
-from . import dem
+from . import checks, dem
 from .dem import C_HALF_DT, C_INV_MF
 from .jit import for_target
 
@@ -24,6 +24,7 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
+    check_row3 = checks.cuda_kernels()["check_row3"]
 
     @cuda.jit
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
@@ -44,7 +45,7 @@ def cuda_kernels():
     @cuda.jit
     def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
                             dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
-                            fgrid_f, fgrid_i, dem_c, step,
+                            fgrid_f, fgrid_i, dem_c, step, ent, flags, slot,
                             # outputs
                             a, f_rigid):
         i = cuda.grid(1)
@@ -59,6 +60,7 @@ def cuda_kernels():
         a[i, 0] += (ux + tx) * inv_m
         a[i, 1] += (uy + ty) * inv_m
         a[i, 2] += (uz + tz) * inv_m
+        check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
     _cuda.update(rigid_contacts=rigid_contacts_cuda,
                  fluid_contacts=fluid_contacts_cuda)
@@ -98,12 +100,13 @@ def dem_contacts_cuda(world, dt_s):
     ctx.launch(k["fluid_contacts"], nf, fxd, fvd, box, sx, sv, sbody, flags, brad, bmass,
                dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
                ctx.const_ref("near_static", r.near_static), fgf, fgi, dem_c, ctx.step,
-               f["a"].on("cuda"),
+               *checks.inline_check_args(world, "dem_contacts", "fluid.a"), f["a"].on("cuda"),
                ctx.scratch_array("fluid_force_from_rigid", (nf, 3), np.float32), block=128)
 
 
 def system():
     s = dem.DEM_CONTACTS
     return dataclasses.replace(
-        s, cuda=dem_contacts_cuda, checks=("fluid.a",),
-        reads=s.reads + ("body.radius_m", "body.mass_kg", "static_particle.radius_m"))
+        s, cuda=dem_contacts_cuda, checks=(),  # fluid.a is checked inside fluid_contacts
+        reads=s.reads + ("body.radius_m", "body.mass_kg", "static_particle.radius_m",
+                         "fluid.entity"))

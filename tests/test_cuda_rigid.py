@@ -89,6 +89,29 @@ def test_rigid_stats_on_cuda_match_cpu_last_step(pair):
     assert gpu["culled_bodies"] >= 1 and math.isnan(gpu["narrow_phase_bodies_mean"])
 
 
+@pytest.mark.parametrize("system", ["dem_contacts", "boundary_pressure"])
+def test_in_kernel_check_names_the_system_and_fluid_particle(system):
+    """A NaN velocity on a fluid particle beside the F body: the kernel that adds the
+    particle's contact force flags its own fluid.a row (no separate check launch)."""
+    w = tiny_world("cuda")
+    dt = w.loop.stable_dt(0.2) * 0.5
+    w.substep(dt)
+    body_x = w.tables["body"].host("x")[0]
+    x = w.fluid.host("x")
+    row = int(np.argmin(np.linalg.norm(x - body_x, axis=1)))
+    v = w.fluid.host("v")
+    v[row] = np.nan
+    w.fluid["v"].written("cpu")
+    ctx = w.cuda
+    assert ctx.read_flags() is None
+    for s in w.scheduler.systems:
+        if s.name == system:
+            s.impl(CUDA)(w, dt)
+    got = ctx.read_flags()
+    assert got is not None and got[:3] == (system, "fluid.a", row)
+    assert got[3] == w.entity_of_row("fluid", row)
+
+
 def test_body_forces_and_torques_match(pair):
     cpu, gpu = pair
     for key in ("force", "torque"):

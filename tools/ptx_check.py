@@ -60,7 +60,7 @@ def rigid_signatures():
                            f"void({F32_2D}, {F32_2D}, {F32}, {F32_2D}, {F32_2D}, {I32}, "
                            f"{I32}, {F32}, {F32}, {I32}, {F32}, {I64}, {F32_2D}, {F32}, "
                            f"{I32}, {F32}, {I64}, {U8}, {F32}, {I32}, {F32}, {F32}, "
-                           f"{F32_2D}, {F32_2D})"),
+                           f"{I32}, {I32}, int32, {F32_2D}, {F32_2D})"),
         "reduce_bodies": (r["reduce_bodies"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
                                               f"{F32_2D}, {F32_2D}, {F32_2D})"),
         "transform": (t["transform"], f"void({I32}, {I32}, {F32_2D}, {F32_2D}, {F32_2D}, "
