@@ -41,7 +41,7 @@ from numba import prange
 from hetflow.schema import BODY_F
 
 from . import grid, rigidgrid, sph
-from .jit import CPU_DEVICE, for_target
+from .jit import for_target
 from .sph import M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_VISC, M_WALL_MU
 
 B_PSI = 0
@@ -58,8 +58,10 @@ def pack_boundary(material) -> np.ndarray:
 
 def build(jit):
     zero, eight = np.float32(0.0), np.float32(8.0)
-    poly6_sum_term, pressure = for_target(sph.build, "cpu" if jit is CPU_DEVICE
-                                          else "cuda")[:2]
+    sph_fns = sph.build(jit)
+    poly6_sum_term, pressure = sph_fns[0], sph_fns[1]
+    cell_of, hash_cell, same_cell = rigidgrid.build(jit)
+    _, cell_coords, _, _ = grid.build(jit)
 
     @jit
     def boundary_psi(radius, bnd):
@@ -93,11 +95,135 @@ def build(jit):
         rho = rho_i + mat[M_POLY6] * bsum
         return rho, pressure(rho, mat)
 
-    return boundary_psi, boundary_density_term, boundary_force, finish_density
+    @jit
+    def dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
+                            bnd, mat):
+        """Sum of boundary_density_term over the F bodies' particles within h (hash grid)."""
+        h = mat[M_H]
+        s = zero
+        inv, mask = dyn_f[0], dyn_i[0]
+        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                    hh = hash_cell(cx, cy, cz, mask)
+                    for j in range(dyn_start[hh], dyn_start[hh + 1]):
+                        bj = sbody[j]
+                        if not (bflags[bj] & BODY_F) or not same_cell(
+                                sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                            continue
+                        s += boundary_density_term(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                                   boundary_psi(bradius[bj], bnd), mat)
+        return s
+
+    @jit
+    def static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat):
+        """Sum of boundary_density_term over the static particles within h (static grid)."""
+        h = mat[M_H]
+        s = zero
+        inv, mask = st_f[0], st_i[0]
+        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                    hh = hash_cell(cx, cy, cz, mask)
+                    for j in range(st_start[hh], st_start[hh + 1]):
+                        if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                            continue
+                        s += boundary_density_term(xi - stx[j, 0], yi - stx[j, 1],
+                                                   zi - stx[j, 2],
+                                                   boundary_psi(strad[j], bnd), mat)
+        return s
+
+    @jit
+    def dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, sx, sv, sbody, bflags,
+                             bradius, dyn_start, dyn_f, dyn_i, bnd, mat):
+        """Boundary force on fluid particle i from the F bodies' particles within h."""
+        h = mat[M_H]
+        ux = uy = uz = zero
+        inv, mask = dyn_f[0], dyn_i[0]
+        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                    hh = hash_cell(cx, cy, cz, mask)
+                    for j in range(dyn_start[hh], dyn_start[hh + 1]):
+                        bj = sbody[j]
+                        if not (bflags[bj] & BODY_F) or not same_cell(
+                                sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                            continue
+                        gx, gy, gz = boundary_force(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                                    sv[j, 0] - vxi, sv[j, 1] - vyi,
+                                                    sv[j, 2] - vzi, p_i, rho_i,
+                                                    boundary_psi(bradius[bj], bnd), mat)
+                        ux, uy, uz = ux + gx, uy + gy, uz + gz
+        return ux, uy, uz
+
+    @jit
+    def static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, stx, strad, st_start,
+                            st_f, st_i, bnd, mat):
+        """Boundary force on fluid particle i from the static particles within h."""
+        h = mat[M_H]
+        tx = ty = tz = zero
+        inv, mask = st_f[0], st_i[0]
+        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
+            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
+                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
+                    hh = hash_cell(cx, cy, cz, mask)
+                    for j in range(st_start[hh], st_start[hh + 1]):
+                        if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                            continue
+                        gx, gy, gz = boundary_force(xi - stx[j, 0], yi - stx[j, 1],
+                                                    zi - stx[j, 2], -vxi, -vyi, -vzi, p_i,
+                                                    rho_i, boundary_psi(strad[j], bnd), mat)
+                        tx, ty, tz = tx + gx, ty + gy, tz + gz
+        return tx, ty, tz
+
+    @jit
+    def rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i,
+                          mat, bnd):
+        """Force on sorted rigid particle k (of F body b) from the fluid within h: the
+        opposite of each pair's boundary_force, gathered from the fluid grid (cell h)."""
+        h = mat[M_H]
+        xk, yk, zk = sx[k, 0], sx[k, 1], sx[k, 2]
+        vxk, vyk, vzk = sv[k, 0], sv[k, 1], sv[k, 2]
+        psi = boundary_psi(bradius[b], bnd)
+        n = int(math.ceil(h * fgrid_f[3]))
+        ix, iy, iz = cell_coords(xk, yk, zk, fgrid_f, fgrid_i)
+        x0 = max(ix - n, 0)
+        x1 = min(ix + n, fgrid_i[0] - 1)
+        ux = uy = uz = zero
+        for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
+            for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
+                base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
+                for j in range(f_start[base + x0], f_start[base + x1 + 1]):
+                    gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
+                                                vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2],
+                                                p[j], rho[j], psi, mat)
+                    ux, uy, uz = ux - gx, uy - gy, uz - gz
+        return ux, uy, uz
+
+    @jit
+    def rigid_pressure_into(k, sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
+                            fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid):
+        """rigid_particle.force and force_from_fluid += rigid_pressure_at (F bodies only)."""
+        b = sbody[k]
+        if bflags[b] & BODY_F:
+            ux, uy, uz = rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start,
+                                           fgrid_f, fgrid_i, mat, bnd)
+            q = spart[k]
+            pforce[q, 0] += ux
+            pforce[q, 1] += uy
+            pforce[q, 2] += uz
+            pforce_fluid[q, 0] += ux
+            pforce_fluid[q, 1] += uy
+            pforce_fluid[q, 2] += uz
+
+    return (boundary_psi, boundary_density_term, boundary_force, finish_density,
+            dynamic_density_sum, static_density_sum, dynamic_pressure_sum, static_pressure_sum,
+            rigid_pressure_at, rigid_pressure_into)
 
 
-boundary_psi, boundary_density_term, boundary_force, finish_density = for_target(build, "cpu")
-cell_of, hash_cell, same_cell = rigidgrid.cell_of, rigidgrid.hash_cell, rigidgrid.same_cell
+(boundary_psi, boundary_density_term, boundary_force, finish_density, dynamic_density_sum,
+ static_density_sum, dynamic_pressure_sum, static_pressure_sum, rigid_pressure_at,
+ rigid_pressure_into) = for_target(build, "cpu_exact")
 cell_coords = grid.cell_coords
 
 
@@ -109,99 +235,50 @@ def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, dy
     """rho += the boundary share for fluid particles within h of a boundary particle (F
     bodies' particles where the fluid cell is marked near_dyn, static particles where it is
     marked near_h); p again."""
-    h = mat[M_H]
     for i in prange(fx.shape[0]):
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        s = np.float32(0.0)
         c0, c1, c2 = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
         cell = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
+        s = np.float32(0.0)
         if near_dyn[cell]:
-            inv, mask = dyn_f[0], dyn_i[0]
-            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                        hh = hash_cell(cx, cy, cz, mask)
-                        for j in range(dyn_start[hh], dyn_start[hh + 1]):
-                            bj = sbody[j]
-                            if not (bflags[bj] & BODY_F) or not same_cell(
-                                    sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                                continue
-                            s += boundary_density_term(xi - sx[j, 0], yi - sx[j, 1],
-                                                       zi - sx[j, 2],
-                                                       boundary_psi(bradius[bj], bnd), mat)
+            s += dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f,
+                                     dyn_i, bnd, mat)
         if near_h[cell]:
-            inv, mask = st_f[0], st_i[0]
-            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                        hh = hash_cell(cx, cy, cz, mask)
-                        for j in range(st_start[hh], st_start[hh + 1]):
-                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                                continue
-                            s += boundary_density_term(xi - stx[j, 0], yi - stx[j, 1],
-                                                       zi - stx[j, 2],
-                                                       boundary_psi(strad[j], bnd), mat)
+            s += static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat)
         if s > np.float32(0.0):  # untouched otherwise: fluid away from bodies is unchanged
             rho[i], p[i] = finish_density(rho[i], s, mat)
 
 
 @BOUNDARY_KERNEL
 def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags, bradius,
-                                dyn_start, dyn_f,
-                                dyn_i, stx, strad, st_start, st_f, st_i, near_h, fgrid_f,
-                                fgrid_i, mat, bnd,
+                                dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
+                                near_h, fgrid_f, fgrid_i, mat, bnd,
                                 # in/out
                                 a, f_rigid):
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
     bodies' part (the fluid side of the fluid-rigid exchange)."""
-    h = mat[M_H]
     inv_m = np.float32(1.0) / mat[M_MASS]
     for i in prange(fx.shape[0]):
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
-        p_i, rho_i = p[i], rho[i]
-        ux = uy = uz = np.float32(0.0)
         c0, c1, c2 = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
         cell = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
+        if not (near_dyn[cell] or near_h[cell]):
+            continue
+        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
+        ux = uy = uz = tx = ty = tz = np.float32(0.0)
         if near_dyn[cell]:
-            inv, mask = dyn_f[0], dyn_i[0]
-            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                        hh = hash_cell(cx, cy, cz, mask)
-                        for j in range(dyn_start[hh], dyn_start[hh + 1]):
-                            bj = sbody[j]
-                            if not (bflags[bj] & BODY_F) or not same_cell(
-                                    sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                                continue
-                            gx, gy, gz = boundary_force(xi - sx[j, 0], yi - sx[j, 1],
-                                                        zi - sx[j, 2], sv[j, 0] - vxi,
-                                                        sv[j, 1] - vyi, sv[j, 2] - vzi,
-                                                        p_i, rho_i,
-                                                        boundary_psi(bradius[bj], bnd), mat)
-                            ux, uy, uz = ux + gx, uy + gy, uz + gz
-        tx = ty = tz = np.float32(0.0)
+            ux, uy, uz = dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], sx, sv,
+                                              sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
+                                              bnd, mat)
         if near_h[cell]:
-            inv, mask = st_f[0], st_i[0]
-            for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-                for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                    for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                        hh = hash_cell(cx, cy, cz, mask)
-                        for j in range(st_start[hh], st_start[hh + 1]):
-                            if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                                continue
-                            gx, gy, gz = boundary_force(xi - stx[j, 0], yi - stx[j, 1],
-                                                        zi - stx[j, 2], -vxi, -vyi, -vzi,
-                                                        p_i, rho_i,
-                                                        boundary_psi(strad[j], bnd), mat)
-                            tx, ty, tz = tx + gx, ty + gy, tz + gz
-        if ux != 0 or uy != 0 or uz != 0 or tx != 0 or ty != 0 or tz != 0:
-            f_rigid[i, 0] += ux
-            f_rigid[i, 1] += uy
-            f_rigid[i, 2] += uz
-            a[i, 0] += (ux + tx) * inv_m
-            a[i, 1] += (uy + ty) * inv_m
-            a[i, 2] += (uz + tz) * inv_m
+            tx, ty, tz = static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], stx,
+                                             strad, st_start, st_f, st_i, bnd, mat)
+        f_rigid[i, 0] += ux
+        f_rigid[i, 1] += uy
+        f_rigid[i, 2] += uz
+        a[i, 0] += (ux + tx) * inv_m
+        a[i, 1] += (uy + ty) * inv_m
+        a[i, 2] += (uz + tz) * inv_m
 
 
 @BOUNDARY_KERNEL
@@ -211,34 +288,9 @@ def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p
                                 pforce, pforce_fluid):
     """The opposite of boundary_force on each F-flagged body's particles, gathered from the
     fluid grid (cell h): += rigid_particle.force and force_from_fluid."""
-    h = mat[M_H]
     for k in prange(sx.shape[0]):
-        b = sbody[k]
-        if not (bflags[b] & BODY_F):
-            continue
-        xk, yk, zk = sx[k, 0], sx[k, 1], sx[k, 2]
-        vxk, vyk, vzk = sv[k, 0], sv[k, 1], sv[k, 2]
-        psi = boundary_psi(bradius[b], bnd)
-        n = int(math.ceil(h * fgrid_f[3]))
-        ix, iy, iz = cell_coords(xk, yk, zk, fgrid_f, fgrid_i)
-        x0 = max(ix - n, 0)
-        x1 = min(ix + n, fgrid_i[0] - 1)
-        ux = uy = uz = np.float32(0.0)
-        for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
-            for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
-                base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
-                for j in range(f_start[base + x0], f_start[base + x1 + 1]):
-                    gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
-                                                vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2],
-                                                p[j], rho[j], psi, mat)
-                    ux, uy, uz = ux - gx, uy - gy, uz - gz
-        q = spart[k]
-        pforce[q, 0] += ux
-        pforce[q, 1] += uy
-        pforce[q, 2] += uz
-        pforce_fluid[q, 0] += ux
-        pforce_fluid[q, 1] += uy
-        pforce_fluid[q, 2] += uz
+        rigid_pressure_into(k, sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
+                            fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid)
 
 
 # --- host side ------------------------------------------------------------------------
