@@ -20,7 +20,9 @@ def add_bench_cli(bench_sub):
     p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated, e.g. S1,S4")
     p.add_argument("--steps", type=int, default=200, help="timed steps per run")
     p.add_argument("--warmup", type=int, default=20, help="untimed steps after compiling")
-    p.add_argument("--backend", default=None, help="cpu (cuda kernels not written yet)")
+    p.add_argument("--backend", default=None,
+                   help="cpu (default) or cuda; on CUDA the narrow-phase means are not "
+                        "counted: `hetflow bench gpu --paper` is the GPU benchmark")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -43,6 +45,8 @@ def bench_scene(tag, culling, steps, warmup, backend=None):
     t1 = time.perf_counter()
     for _ in range(steps):
         world.loop._advance(dt)
+    if getattr(world, "cuda", None) is not None:
+        world.cuda.synchronize()
     wall = time.perf_counter() - t1
     stats = rigid_stats(world)
     crp = stats["rigid_particles"]
