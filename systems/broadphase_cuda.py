@@ -1,13 +1,13 @@
 """Broad phase on CUDA (paper section 5.2): the same AABB tests as systems/broadphase.py
 (its `build` factory's `overlaps`), one thread per body, fixed launch shapes.
 
-Three launches: reset the fluid AABB and the narrow-phase box, reduce the fluid AABB (block
-min/max, one atomic per block and axis: min/max are exact, so the order does not matter),
-then per body its AABB and flags F|R|S, and the union AABB of the F bodies padded by the
-narrow phase's reach to the fluid (max of h and the DEM fluid radius; block min/max, one
-atomic per block and axis) into narrow.box (schema.NARROW), the box of fluid particles that
-look for rigid neighbours in dem_cuda and boundary_cuda. The compacted arrays of the CPU path (active_body, Fig. 7) are implicit on
-the GPU: every narrow-phase kernel runs over all rigid particles and skips those of
+Two launches: the fluid AABB per block (min/max partials, no atomics; block 0 also empties
+narrow.box), then per body the fluid AABB reduced from the partials, its AABB and flags
+F|R|S, and the union AABB of the F bodies padded by the narrow phase's reach to the fluid
+(max of h and the DEM fluid radius; block min/max, one atomic per block and axis) into
+narrow.box (schema.NARROW), the box of fluid particles that look for rigid neighbours in
+dem_cuda and boundary_cuda. The compacted arrays of the CPU path (active_body, Fig. 7) are
+implicit on the GPU: every narrow-phase kernel runs over all rigid particles and skips those of
 unflagged bodies, so launch shapes never depend on how many bodies were flagged (the
 capturable form of the same culling). The pair list and per-stage counters are CPU-path
 statistics and are not produced here.
@@ -35,21 +35,28 @@ def cuda_kernels():
     from numba import cuda
     overlaps_d = for_target(broadphase.build, "cuda")[0]
 
-    @cuda.jit
-    def reset_box_cuda(box, fbox):
-        t = cuda.threadIdx.x
+    @cuda.jit(device=True)
+    def reset_narrow_box(fbox, t):
         if t < 3:
-            box[0, t] = np.float32(math.inf)
-            box[1, t] = np.float32(-math.inf)
             fbox[0, t] = np.float32(EMPTY_BOX[0])
             fbox[0, 3 + t] = np.float32(EMPTY_BOX[3])
 
     @cuda.jit
-    def fluid_aabb_cuda(x, box):
+    def reset_box_cuda(fbox):
+        """narrow.box := empty (when there is no fluid, so no fluid_aabb launch)."""
+        reset_narrow_box(fbox, cuda.threadIdx.x)
+
+    @cuda.jit
+    def fluid_aabb_cuda(x, part, fbox):
+        """part[block] = [lo xyz, hi xyz] of the block's fluid particles (no atomics, nothing
+        to reset: flag_bodies reduces the partials); block 0 empties narrow.box for the
+        flags kernel's atomics."""
         lo = cuda.shared.array((3, BLOCK), np.float32)
         hi = cuda.shared.array((3, BLOCK), np.float32)
         i = cuda.grid(1)
         t = cuda.threadIdx.x
+        if cuda.blockIdx.x == 0:
+            reset_narrow_box(fbox, t)
         for d in range(3):
             if i < x.shape[0]:
                 lo[d, t] = x[i, d]
@@ -67,21 +74,41 @@ def cuda_kernels():
             cuda.syncthreads()
             step //= 2
         if t < 3:
-            cuda.atomic.min(box, (0, t), lo[t, 0])
-            cuda.atomic.max(box, (1, t), hi[t, 0])
+            part[cuda.blockIdx.x, t] = lo[t, 0]
+            part[cuda.blockIdx.x, 3 + t] = hi[t, 0]
 
     @cuda.jit
-    def flag_bodies_cuda(x, bound, box, pad, static_lo, static_hi, culling, reach,
+    def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, culling, reach,
                          # outputs
                          lo, hi, flags, fbox):
         """AABB of body b, then F (vs the padded fluid AABB), S (static AABBs), R (others).
         R tests every other body in tiles of TILE bodies staged in shared memory (every
-        thread of the block takes part in each tile, so no thread returns early). Last,
-        fbox = union of the F bodies' AABBs padded by `reach`."""
+        thread of the block takes part in each tile, so no thread returns early). The fluid
+        AABB is first reduced from fluid_aabb's per-block partials `part`. Last, fbox =
+        union of the F bodies' AABBs padded by `reach`."""
         tx = cuda.shared.array((4, TILE), np.float32)
         ub = cuda.shared.array((6, TILE), np.float32)
         b = cuda.grid(1)
         t = cuda.threadIdx.x
+        for d in range(3):
+            ub[d, t] = np.float32(math.inf)
+            ub[3 + d, t] = np.float32(-math.inf)
+        for k in range(t, part.shape[0], TILE):
+            for d in range(3):
+                ub[d, t] = min(ub[d, t], part[k, d])
+                ub[3 + d, t] = max(ub[3 + d, t], part[k, 3 + d])
+        cuda.syncthreads()
+        step = TILE // 2
+        while step > 0:
+            if t < step:
+                for d in range(3):
+                    ub[d, t] = min(ub[d, t], ub[d, t + step])
+                    ub[3 + d, t] = max(ub[3 + d, t], ub[3 + d, t + step])
+            cuda.syncthreads()
+            step //= 2
+        flo0, flo1, flo2 = ub[0, 0] - pad, ub[1, 0] - pad, ub[2, 0] - pad
+        fhi0, fhi1, fhi2 = ub[3, 0] + pad, ub[4, 0] + pad, ub[5, 0] + pad
+        cuda.syncthreads()
         n = x.shape[0]
         live = b < n
         f = 0
@@ -94,9 +121,8 @@ def cuda_kernels():
             for d in range(3):
                 lo[b, d] = x[b, d] - rb
                 hi[b, d] = x[b, d] + rb
-            if (box[0, 0] - pad <= x0 + rb and x0 - rb <= box[1, 0] + pad
-                    and box[0, 1] - pad <= x1 + rb and x1 - rb <= box[1, 1] + pad
-                    and box[0, 2] - pad <= x2 + rb and x2 - rb <= box[1, 2] + pad):
+            if (flo0 <= x0 + rb and x0 - rb <= fhi0 and flo1 <= x1 + rb and x1 - rb <= fhi1
+                    and flo2 <= x2 + rb and x2 - rb <= fhi2):
                 f |= BODY_F
             for s in range(static_lo.shape[0]):
                 if overlaps_d(lo, hi, b, static_lo, static_hi, s):
@@ -152,15 +178,16 @@ def broad_phase_cuda(world, dt_s):
     k = cuda_kernels()
     body = world.tables["body"]
     n = len(body)
-    box = ctx.scratch_array("fluid_aabb", (2, 3), np.float32)
     fbox = world.tables["narrow"]["box"].device_out((1, 6))
-    ctx.launch(k["reset_box"], 1, box, fbox, block=32)
-    if len(world.fluid):
-        ctx.launch(k["fluid_aabb"], len(world.fluid), world.fluid["x"].on("cuda"), box,
-                   block=BLOCK)
+    nf = len(world.fluid)
+    part = ctx.scratch_array("fluid_aabb_part", ((nf + BLOCK - 1) // BLOCK, 6), np.float32)
+    if nf:
+        ctx.launch(k["fluid_aabb"], nf, world.fluid["x"].on("cuda"), part, fbox, block=BLOCK)
+    else:
+        ctx.launch(k["reset_box"], 1, fbox, block=32)
     if n == 0:
         return
-    ctx.launch(k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"), box,
+    ctx.launch(k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"), part,
                np.float32(r.fluid_radius_m), ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
                ctx.const("static_hi", r.static_hi.reshape(-1, 3)), bool(r.culling),
                np.float32(narrow_reach_m(world)),

@@ -241,7 +241,9 @@ def test_broad_phase_kernel_matches_brute_force_across_tiles():
     bound = rng.uniform(0.01, 0.06, n).astype(np.float32)
     ctx = CudaContext()
     k = broadphase_cuda.cuda_kernels()
-    box = cuda.to_device(np.array([[0.4, 0.4, 0.4], [0.6, 0.6, 0.6]], np.float32))
+    # two per-block partials of the fluid AABB, whose union is [0.4, 0.6]^3
+    box = cuda.to_device(np.array([[0.4, 0.45, 0.4, 0.5, 0.6, 0.55],
+                                   [0.45, 0.4, 0.42, 0.6, 0.5, 0.6]], np.float32))
     empty = cuda.to_device(np.zeros((0, 3), np.float32))
     lo, hi = cuda.device_array((n, 3), np.float32), cuda.device_array((n, 3), np.float32)
     flags = cuda.device_array(n, np.int32)

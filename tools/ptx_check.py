@@ -41,8 +41,8 @@ def rigid_signatures():
     F32_3D = "float32[:, :, ::1]"
     U8 = "uint8[::1]"
     return {
-        "fluid_aabb": (b["fluid_aabb"], f"void({F32_2D}, {F32_2D})"),
-        "reset_box": (b["reset_box"], f"void({F32_2D}, {F32_2D})"),
+        "fluid_aabb": (b["fluid_aabb"], f"void({F32_2D}, {F32_2D}, {F32_2D})"),
+        "reset_box": (b["reset_box"], f"void({F32_2D})"),
         "flag_bodies": (b["flags"], f"void({F32_2D}, {F32}, {F32_2D}, float32, {F32_2D}, "
                                     f"{F32_2D}, boolean, float32, {F32_2D}, {F32_2D}, {I32}, "
                                     f"{F32_2D})"),
