@@ -28,6 +28,11 @@ class BackendError(HetflowError, RuntimeError):
     """A backend was asked for that this machine cannot run (e.g. CUDA without a device)."""
 
 
+class PlacementError(BackendError, ValueError):
+    """Systems were placed on devices so that one would read state the other side's
+    implementation does not produce (e.g. a CPU system after a CUDA one that skips it)."""
+
+
 class CudaUnavailableError(BackendError):
     """CUDA was requested but no usable CUDA device/driver was found."""
 

@@ -23,7 +23,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .backend import resolve_backend
-from .errors import BackendError, NonFiniteStateError, ParameterError
+from .errors import BackendError, NonFiniteStateError, ParameterError, PlacementError
 from .table import CPU, CUDA
 
 
@@ -37,6 +37,7 @@ class System:
     doc: str = ""
     checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
     renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
+    cuda_omits: tuple = ()  # columns the CPU implementation writes and the CUDA one does not
 
     def must_follow(self, earlier):
         """True if this system may start only after `earlier` (before it in the step) has
@@ -102,6 +103,7 @@ class Scheduler:
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate system names in {names}")
         self.device_of = self._resolve(self.placement)
+        self._check_placement()
         for s in self.systems:
             s.impl(self.device_of[s.name])  # fails now, not mid-frame, if a kernel is missing
             self.timings[s.name] = SystemTiming(self.device_of[s.name])
@@ -128,6 +130,19 @@ class Scheduler:
         self._plans = {}
         self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
         self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
+
+    def _check_placement(self):
+        """A system on CPU must not read a column that a system placed on CUDA leaves out
+        (System.cuda_omits): it would read stale rows."""
+        for w in self.systems:
+            if self.device_of[w.name] != CUDA or not w.cuda_omits:
+                continue
+            for s in self.systems:
+                stale = sorted(set(s.reads) & set(w.cuda_omits))
+                if self.device_of[s.name] == CPU and stale:
+                    raise PlacementError(
+                        f"{s.name!r} on cpu reads {stale}, which {w.name!r} on cuda does not "
+                        f"produce; place {s.name!r} on cuda too, or {w.name!r} on cpu")
 
     def _resolve(self, placement):
         pins = placement if isinstance(placement, dict) else {}

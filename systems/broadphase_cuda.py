@@ -198,6 +198,7 @@ def broad_phase_cuda(world, dt_s):
 def system():
     """broadphase.BROAD_PHASE with this CUDA path (active_body is a CPU-path product)."""
     s = broadphase.BROAD_PHASE
+    omitted = tuple(w for w in s.writes if w.startswith("active_body."))
     return dataclasses.replace(
-        s, cuda=broad_phase_cuda, checks=(),
-        writes=tuple(w for w in s.writes if not w.startswith("active_body.")))
+        s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted,
+        writes=tuple(w for w in s.writes if w not in omitted))

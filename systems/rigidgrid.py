@@ -131,7 +131,7 @@ def sort_rigid_cpu(world, dt_s):
     if r.static_dirty:
         build_static_grid(world)
     rp, srt = world.tables["rigid_particle"], world.tables["rigid_sorted"]
-    rows = r.active_particles
+    rows = r.active_particles  # the broad phase's compacted slots (active_body.offset/count)
     order, r.dyn_hash_f, r.dyn_hash_i = sort_into_hash(rp["x"].host, rows, r.dyn_cell_m,
                                                        world.tables["rigid_grid"])
     srt.resize(len(rows))
@@ -142,7 +142,7 @@ def sort_rigid_cpu(world, dt_s):
 def _system():
     from hetflow.scheduler import System
     return System("sort_rigid", reads=("rigid_particle.x", "rigid_particle.v",
-                                       "rigid_particle.body"),
+                                       "rigid_particle.body", "active_body.offset"),
                   writes=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.particle",
                           "rigid_sorted.body", "rigid_grid.cell_start"),
                   cpu=sort_rigid_cpu,

@@ -112,6 +112,20 @@ def test_in_kernel_check_names_the_system_and_fluid_particle(system):
     assert got[3] == w.entity_of_row("fluid", row)
 
 
+def test_cuda_broad_phase_with_cpu_narrow_phase_is_a_placement_error():
+    """The CUDA broad phase does not build the compacted arrays the CPU transform and rigid
+    sort read: that mix is refused when the scheduler is built, naming both systems."""
+    from hetflow.errors import PlacementError
+    from hetflow.pipeline import rigid_pipeline
+    from hetflow.scheduler import Scheduler
+    with pytest.raises(PlacementError, match="transform_bodies.*broad_phase"):
+        Scheduler(rigid_pipeline(), placement={"broad_phase": "cuda"})
+    mixed = Scheduler(rigid_pipeline(), placement={"broad_phase": "cpu", "sph_density": "cpu",
+                                                   "transform_bodies": "cuda",
+                                                   "sort_rigid": "cuda"})
+    assert mixed.device_of["broad_phase"] == "cpu"
+
+
 def test_body_forces_and_torques_match(pair):
     cpu, gpu = pair
     for key in ("force", "torque"):
