@@ -4,8 +4,9 @@ After each CUDA system, `check_columns_cuda` launches one row check per float co
 system declares in `System.checks` (inside the captured graph): a row holding NaN/inf, or a
 velocity row above the speed limit, claims the one flag record [slot, row, entity] with an
 atomic compare-and-swap, first come first served. Kernels compiled without fastmath check
-the rows they write themselves (`check_row3`, `inline_check_args`; their systems declare
-no `checks`), which saves the launch. The stream runs the checks in pipeline
+the rows they write themselves (`check_row3`, `check_speed3`, `inline_check_args`; their
+systems declare no `checks`), which saves the launch: DEM fluid contacts, boundary density
+and pressure, fluid and body integration, the body reduction. The stream runs the checks in pipeline
 order, substep after substep, so the record names the first (system, column) to go bad,
 which produced it: a bad value propagates only downstream. The scheduler reads the three
 ints back once per frame (`Scheduler.end_frame`).
@@ -43,6 +44,12 @@ def cuda_kernels():
         """In-kernel check of one written 3-vector (kernels compiled without fastmath);
         slot < 0: checks off."""
         if slot >= 0 and not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+            flag_row(flags, slot, row, entity)
+
+    @cuda.jit(device=True)
+    def check_speed3(flags, slot, row, entity, vx, vy, vz, limit2):
+        """In-kernel check of one written velocity: finite and |v|^2 <= limit2."""
+        if slot >= 0 and not (vx * vx + vy * vy + vz * vz <= limit2):
             flag_row(flags, slot, row, entity)
 
     @cuda.jit
@@ -87,7 +94,7 @@ def cuda_kernels():
             cuda.atomic.max(out, 0, sh[0])
 
     _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row,
-                 check_row3=check_row3)
+                 check_row3=check_row3, check_speed3=check_speed3)
     return _cuda
 
 
@@ -121,6 +128,11 @@ def inline_check_args(world, system_name, column):
     slot = ctx.check_slot(system_name, column) if on else -1
     flags = ctx.flags if ctx.flags is not None else ctx.const("no_flags", np.zeros(3, np.int32))
     return table["entity"].on("cuda"), flags, np.int32(slot)
+
+
+def speed_limit2(world):
+    """The solver's speed limit squared, float32, for check_speed3."""
+    return np.float32(np.float32(world.params.solver.speed_limit_m_s) ** 2)
 
 
 def max_speed_cuda(world, v_dev, x_dev):

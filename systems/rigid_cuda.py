@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 
-from . import rigid
+from . import checks, rigid
 from .jit import for_target
 
 _cuda = {}
@@ -22,6 +22,7 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     transform_at, integrate_body_at = for_target(rigid.build, "cuda")[4:6]
+    check_speed3 = checks.cuda_kernels()["check_speed3"]
 
     @cuda.jit(fastmath=True)
     def transform_cuda(pbody, flags, bx, bq, bv, bw, offset,
@@ -33,14 +34,16 @@ def cuda_kernels():
         px[p, 0], px[p, 1], px[p, 2], pv[p, 0], pv[p, 1], pv[p, 2] = transform_at(
             p, pbody[p], bx, bq, bv, bw, offset)
 
-    @cuda.jit(fastmath=True)
-    def integrate_bodies_cuda(x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
+    @cuda.jit  # no fastmath: it checks the velocities it writes
+    def integrate_bodies_cuda(x, q, v, w, mass, inertia, inv_inertia, force, torque, s,
+                              limit2, ent, flags, slot):
         b = cuda.grid(1)
         if b >= x.shape[0]:
             return
         (x[b, 0], x[b, 1], x[b, 2], q[b, 0], q[b, 1], q[b, 2], q[b, 3], v[b, 0], v[b, 1],
          v[b, 2], w[b, 0], w[b, 1], w[b, 2]) = integrate_body_at(
             b, x, q, v, w, mass, inertia, inv_inertia, force, torque, s)
+        check_speed3(flags, slot, b, ent[b], v[b, 0], v[b, 1], v[b, 2], limit2)
 
     _cuda.update(transform=transform_cuda, integrate_bodies=integrate_bodies_cuda)
     return _cuda
@@ -64,13 +67,14 @@ def integrate_bodies_system_cuda(world, dt_s):
                       b["q"].on("cuda"), b["v"].on("cuda"), b["w"].on("cuda"),
                       b["mass_kg"].on("cuda"), b["inertia_body"].on("cuda"),
                       b["inv_inertia_body"].on("cuda"), b["force"].on("cuda"),
-                      b["torque"].on("cuda"), world.cuda.step, block=128)
+                      b["torque"].on("cuda"), world.cuda.step, checks.speed_limit2(world),
+                      *checks.inline_check_args(world, "integrate_bodies", "body.v"), block=128)
 
 
 def systems():
     t, i = rigid.TRANSFORM_BODIES, rigid.INTEGRATE_BODIES
     return (dataclasses.replace(t, cuda=transform_bodies_cuda, checks=(),
                                 reads=t.reads + ("body.flags", "rigid_particle.body")),
-            dataclasses.replace(i, cuda=integrate_bodies_system_cuda, checks=("body.v",),
-                                reads=i.reads + ("body.inertia_body",
-                                                 "body.inv_inertia_body")))
+            dataclasses.replace(i, cuda=integrate_bodies_system_cuda, checks=(),  # in-kernel
+                                reads=i.reads + ("body.inertia_body", "body.inv_inertia_body",
+                                                 "body.entity")))

@@ -126,6 +126,27 @@ def test_cuda_broad_phase_with_cpu_narrow_phase_is_a_placement_error():
     assert mixed.device_of["broad_phase"] == "cpu"
 
 
+def test_in_kernel_checks_of_body_reduction_and_integration():
+    """reduce_bodies flags a NaN particle force in its body's force; integrate_bodies flags
+    a body faster than the speed limit; each names the body."""
+    w = tiny_world("cuda")
+    dt = w.loop.stable_dt(0.2) * 0.5
+    w.substep(dt)
+    ctx, body, rp = w.cuda, w.tables["body"], w.tables["rigid_particle"]
+    systems = {s.name: s for s in w.scheduler.systems}
+    first = int(body.host("first_particle")[0])
+    rp.host("force")[first] = np.nan
+    rp["force"].written("cpu")
+    systems["reduce_bodies"].impl(CUDA)(w, dt)
+    assert ctx.read_flags() == ("reduce_bodies", "body.force", 0, w.entity_of_row("body", 0))
+    body.host("force")[:] = 0.0
+    body.host("v")[2] = (2.0 * w.params.solver.speed_limit_m_s, 0.0, 0.0)
+    body["force"].written("cpu")
+    body["v"].written("cpu")
+    systems["integrate_bodies"].impl(CUDA)(w, dt)
+    assert ctx.read_flags() == ("integrate_bodies", "body.v", 2, w.entity_of_row("body", 2))
+
+
 def test_body_forces_and_torques_match(pair):
     cpu, gpu = pair
     for key in ("force", "torque"):

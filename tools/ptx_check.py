@@ -24,7 +24,8 @@ def signatures():
         "density": (s["density"], f"void({F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, {F32})"),
         "forces": (s["forces"], f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
                                 f"{F32}, {F32_2D})"),
-        "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32})"),
+        "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32}, float32, "
+                                      f"{I32}, {I32}, int32)"),
         "check_rows": (c["check"], f"void({F32_2D}, {I32}, float32, boolean, {I32}, int32)"),
         "max_speed2": (c["max_speed2"], f"void({F32_2D}, {F32_2D}, {F32})"),
         **rigid_signatures(),
@@ -62,12 +63,14 @@ def rigid_signatures():
                            f"{I32}, {F32}, {I64}, {U8}, {F32}, {I32}, {F32}, {F32}, "
                            f"{I32}, {I32}, int32, {F32_2D}, {F32_2D})"),
         "reduce_bodies": (r["reduce_bodies"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
-                                              f"{F32_2D}, {F32_2D}, {F32_2D})"),
+                                              f"{F32_2D}, {I32}, {I32}, int32, {F32_2D}, "
+                                              f"{F32_2D})"),
         "transform": (t["transform"], f"void({I32}, {I32}, {F32_2D}, {F32_2D}, {F32_2D}, "
                                       f"{F32_2D}, {F32_2D}, {F32_2D}, {F32_2D})"),
         "integrate_bodies": (t["integrate_bodies"],
                              f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32_2D}, {F32}, {F32_3D}, "
-                             f"{F32_3D}, {F32_2D}, {F32_2D}, {F32})"),
+                             f"{F32_3D}, {F32_2D}, {F32_2D}, {F32}, float32, {I32}, {I32}, "
+                             "int32)"),
     }
 
 
