@@ -9,8 +9,10 @@ grid is rebuilt only when static bodies change). SPH density and forces (3.1) ru
 fluid, and the rigid and static particles add their share to the fluid density (boundary
 particles after Akinci et al. 2012, systems/boundary.py); the DEM contacts (5.4, eq. 12-13)
 then add the fluid-rigid and fluid-static forces into fluid.a and store each rigid
-particle's force, and the boundary pressure adds its pair forces to both sides; the
-segmented reduction (5.5) sums them per body, and both integrators (5.5) advance.
+particle's force, and the boundary pressure adds its pair forces to both sides (the fluid
+side and the rigid side are separate systems with no hazard between them, so on CUDA they
+run on separate lanes); the segmented reduction (5.5) sums them per body, and both
+integrators (5.5) advance.
 """
 
 
@@ -36,8 +38,10 @@ def rigid_pipeline():
         sph.DENSITY,                 # eq. 4, 9
         boundary.BOUNDARY_DENSITY,   # Akinci 2012: += rigid/static share of rho; eq. 9 again
         sph.FORCES,                  # eq. 7, 8, 10 -> fluid.a
-        dem.DEM_CONTACTS,            # 5.4, eq. 12-13: += fluid.a, rigid_particle.force
-        boundary.BOUNDARY_PRESSURE,  # Akinci 2012: boundary pressure, += fluid.a, particle force
+        dem.DEM_FLUID,               # 5.4, eq. 12-13: += fluid.a (rigid and static contacts)
+        boundary.BOUNDARY_PRESSURE_FLUID,  # Akinci 2012: boundary pressure += fluid.a
+        dem.DEM_RIGID,               # 5.4, eq. 12-13: rigid_particle.force
+        boundary.BOUNDARY_PRESSURE_RIGID,  # Akinci 2012: its opposite += rigid_particle.force
         reduce.REDUCE_BODIES,        # 5.5: segmented reduction -> body force, torque
         integrate.INTEGRATE_FLUID,   # 5.5: fluid semi-implicit Euler
         rigid.INTEGRATE_BODIES,      # 5.5: bodies, quaternion update + renormalisation

@@ -21,10 +21,11 @@ With p_k = p_i the pressure pair equals eq. 7 (x2, / S: sph.M_PGRAD) between two
 particles at the same pressure, so a fluid particle next to a body sees the same force as
 next to fluid at its own pressure, and the body gets the hydrostatic push.
 
-Two systems: `boundary_density` (after sph_density: += rho, p recomputed with sph's eq. 9,
+Three systems: `boundary_density` (after sph_density: += rho, p recomputed with sph's eq. 9,
 only where a boundary particle is within h, so fluid away from bodies is unchanged bit for
-bit) and `boundary_pressure` (after dem_contacts, before reduce_bodies: += fluid.a and
-rigid_particle.force, and the coupling bookkeeping force_from_fluid / fluid_force_from_rigid).
+bit), `boundary_pressure_fluid` (after dem_fluid: += fluid.a, fluid_force_from_rigid) and
+`boundary_pressure_rigid` (after dem_rigid, before reduce_bodies: += rigid_particle.force,
+force_from_fluid); the two pressure sides have no hazard between them.
 Each pressure pair is one pure function (`boundary_force`) of (x_i - x_k, p_i, rho_i, Psi_k)
 evaluated by the fluid gather and the rigid gather on the same inputs (no fastmath in these
 kernels), so the two sides get exactly opposite forces without atomics, as in dem.py.
@@ -302,6 +303,10 @@ def near_dynamic(world):
     r = world.rigid
     spec = world.fluid_grid_spec
     near = getattr(r, "near_dynamic", None)
+    stamp = (world.substeps, spec.ncells)
+    if near is not None and getattr(r, "near_dynamic_stamp", None) == stamp:
+        return near  # boundary_density marked it this substep; the bodies have not moved
+    r.near_dynamic_stamp = stamp
     if near is None or len(near) != spec.ncells:
         near = r.near_dynamic = np.zeros(spec.ncells, np.uint8)
     else:
@@ -352,26 +357,30 @@ def boundary_density_system_cpu(world, dt_s):
     boundary_density_cpu(f["x"].host, *_common(world), f["rho"].host, f["p"].host)
 
 
-def boundary_pressure_system_cpu(world, dt_s):
+def boundary_pressure_rigid_system_cpu(world, dt_s):
+    r, f = world.rigid, world.fluid
+    srt, body = world.tables["rigid_sorted"], world.tables["body"]
+    if len(f) == 0 or len(srt) == 0:
+        return
+    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
+    boundary_pressure_rigid_cpu(srt["x"].host, srt["v"].host, srt["body"].host,
+                                srt["particle"].host, body["flags"].host, body["radius_m"].host,
+                                f["x"].host, f["v"].host, f["p"].host, f["rho"].host,
+                                world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
+                                world.material, packed(world),
+                                world.tables["rigid_particle"]["force"].host, r.force_from_fluid)
+
+
+def boundary_pressure_fluid_system_cpu(world, dt_s):
     r, f = world.rigid, world.fluid
     if len(f) == 0:
         return
-    srt, body = world.tables["rigid_sorted"], world.tables["body"]
-    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    fx, fv, p, rho = f["x"].host, f["v"].host, f["p"].host, f["rho"].host
-    if len(srt):
-        boundary_pressure_rigid_cpu(srt["x"].host, srt["v"].host, srt["body"].host,
-                                    srt["particle"].host, body["flags"].host,
-                                    body["radius_m"].host, fx, fv, p, rho,
-                                    world.tables["fluid_grid"]["cell_start"].host, fgrid_f,
-                                    fgrid_i, world.material, packed(world),
-                                    world.tables["rigid_particle"]["force"].host,
-                                    r.force_from_fluid)
-    if len(r.fluid_force_from_rigid) != len(f):  # dem_contacts sized it already
+    if len(r.fluid_force_from_rigid) != len(f):  # dem_fluid sized it already
         r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
     c = _common(world)
-    boundary_pressure_fluid_cpu(fx, fv, p, rho, c[0], c[1], srt["v"].host, *c[2:], f["a"].host,
-                                r.fluid_force_from_rigid)
+    boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, c[0],
+                                c[1], world.tables["rigid_sorted"]["v"].host, *c[2:],
+                                f["a"].host, r.fluid_force_from_rigid)
 
 
 def _systems():
@@ -379,16 +388,24 @@ def _systems():
     rigid_reads = ("rigid_sorted.x", "rigid_sorted.body", "rigid_grid.cell_start", "body.flags",
                    "body.radius_m", "body.aabb_min", "body.aabb_max", "static_particle.x",
                    "static_particle.radius_m", "static_grid.cell_start", "narrow.box")
+    fluid_side = ("fluid.x", "fluid.v", "fluid.p", "fluid.rho")
     return (System("boundary_density", reads=("fluid.x", "fluid.rho", "fluid.p") + rigid_reads,
                    writes=("fluid.rho", "fluid.p"), cpu=boundary_density_system_cpu,
                    checks=("fluid.rho",),
                    doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
-            System("boundary_pressure",
-                   reads=("fluid.x", "fluid.v", "fluid.p", "fluid.rho", "fluid.a",
-                          "fluid_grid.cell_start", "rigid_sorted.v", "rigid_sorted.particle", "rigid_particle.force") + rigid_reads,
-                   writes=("fluid.a", "rigid_particle.force"), cpu=boundary_pressure_system_cpu,
+            System("boundary_pressure_fluid",
+                   reads=fluid_side + ("fluid.a", "rigid_sorted.v") + rigid_reads,
+                   writes=("fluid.a",), cpu=boundary_pressure_fluid_system_cpu,
                    checks=("fluid.a",),
-                   doc="boundary pressure force, fluid <-> rigid particles (Akinci 2012)"))
+                   doc="boundary pressure force on the fluid from rigid and static particles "
+                       "(Akinci 2012)"),
+            System("boundary_pressure_rigid",
+                   reads=fluid_side + ("fluid_grid.cell_start", "rigid_sorted.x",
+                                       "rigid_sorted.v", "rigid_sorted.body",
+                                       "rigid_sorted.particle", "body.flags", "body.radius_m",
+                                       "rigid_particle.force"),
+                   writes=("rigid_particle.force",), cpu=boundary_pressure_rigid_system_cpu,
+                   doc="its opposite on the F bodies' particles (Akinci 2012)"))
 
 
-BOUNDARY_DENSITY, BOUNDARY_PRESSURE = _systems()
+BOUNDARY_DENSITY, BOUNDARY_PRESSURE_FLUID, BOUNDARY_PRESSURE_RIGID = _systems()

@@ -124,36 +124,46 @@ def boundary_density_cuda(world, dt_s):
                       f["rho"].on("cuda"), f["p"].on("cuda"), block=128)
 
 
-def boundary_pressure_cuda(world, dt_s):
+def boundary_pressure_rigid_cuda(world, dt_s):
     ctx = world.cuda
     f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
+    if len(f) == 0 or len(srt) == 0 or len(rp) == 0:
+        return
+    body = world.tables["body"]
+    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
+    ctx.launch(cuda_kernels()["pressure_rigid"], len(srt), srt["x"].on("cuda"),
+               srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
+               body["flags"].on("cuda"), body["radius_m"].on("cuda"),
+               f["x"].on("cuda"), f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"),
+               world.tables["fluid_grid"]["cell_start"].on("cuda"),
+               ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
+               ctx.const("fluid.material", world.material),
+               ctx.const("boundary", boundary.packed(world)), rp["force"].on("cuda"),
+               ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32), block=128)
+
+
+def boundary_pressure_fluid_cuda(world, dt_s):
+    ctx, f = world.cuda, world.fluid
     n = len(f)
     if n == 0:
         return
     g = _rigid_args(world)
-    k = cuda_kernels()
-    fx, fv, p, rho = f["x"].on("cuda"), f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda")
-    sv = srt["v"].on("cuda")
-    if len(srt) and len(rp):
-        fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-        ctx.launch(k["pressure_rigid"], len(srt), g["sx"], sv, g["sbody"],
-                   srt["particle"].on("cuda"), g["flags"], g["brad"], fx, fv, p, rho,
-                   world.tables["fluid_grid"]["cell_start"].on("cuda"),
-                   ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
-                   g["mat"], g["bnd"], rp["force"].on("cuda"),
-                   ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32), block=128)
-    ctx.launch(k["pressure_fluid"], n, fx, fv, p, rho, _box(world), g["sx"], sv,
-               g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["mat"], g["bnd"],
-               *checks.inline_check_args(world, "boundary_pressure", "fluid.a"),
+    ctx.launch(cuda_kernels()["pressure_fluid"], n, f["x"].on("cuda"), f["v"].on("cuda"),
+               f["p"].on("cuda"), f["rho"].on("cuda"), _box(world), g["sx"],
+               world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"], g["flags"],
+               g["brad"], *g["dyn"], *g["st"], g["mat"], g["bnd"],
+               *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),
                f["a"].on("cuda"),
                ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32), block=128)
 
 
 def systems():
-    """The boundary systems with these CUDA paths; their kernels check the rows they write
-    (checks.check_row3), so no separate check launch."""
-    d, p = boundary.BOUNDARY_DENSITY, boundary.BOUNDARY_PRESSURE
+    """The boundary systems with these CUDA paths; the fluid-side kernels check the rows they
+    write (checks.check_row3), so no separate check launch."""
+    d = boundary.BOUNDARY_DENSITY
+    pf, pr = boundary.BOUNDARY_PRESSURE_FLUID, boundary.BOUNDARY_PRESSURE_RIGID
     return (dataclasses.replace(d, cuda=boundary_density_cuda, checks=(),
                                 reads=d.reads + ("fluid.entity",)),
-            dataclasses.replace(p, cuda=boundary_pressure_cuda, checks=(),
-                                reads=p.reads + ("fluid.entity",)))
+            dataclasses.replace(pf, cuda=boundary_pressure_fluid_cuda, checks=(),
+                                reads=pf.reads + ("fluid.entity",)),
+            dataclasses.replace(pr, cuda=boundary_pressure_rigid_cuda))

@@ -8,6 +8,6 @@ def with_cuda(systems):
                    rigidgrid_cuda)
     transform, integrate_bodies = rigid_cuda.systems()
     twins = {s.name: s for s in (broadphase_cuda.system(), rigidgrid_cuda.system(),
-                                 dem_cuda.system(), reduce_cuda.system(), transform,
+                                 *dem_cuda.systems(), reduce_cuda.system(), transform,
                                  integrate_bodies, *boundary_cuda.systems())}
     return [twins.get(s.name, s) if s.cuda is None else s for s in systems]

@@ -15,9 +15,10 @@ Per-particle physics (`build`, shared with systems/dem_cuda.py): rigid_contacts_
 sorted dynamic particle: dynamic grid R, static grid S, fluid grid F, each queried only if
 the body's broad-phase flag has it) and fluid_contacts_at (one fluid particle: dynamic grid
 inside the F bodies' box, static grid where the fluid cell is marked near a static
-particle). The kernels rigid_contacts / fluid_contacts only pick the particle and store;
-fluid_contacts adds f / m to fluid.a, so this system runs after sph_forces and before
-integrate_fluid. Compiled without fastmath on both targets (`for_target(build,
+particle). Two systems, one per gather, with no hazard between them (they may run side by
+side on CUDA lanes): dem_rigid (rigid_contacts -> rigid_particle.force) and dem_fluid
+(fluid_contacts adds f / m to fluid.a, so it runs after sph_forces and before
+integrate_fluid). The kernels only pick the particle and store. Compiled without fastmath on both targets (`for_target(build,
 "cpu_exact")`), so the two sides of a pair round alike.
 
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
@@ -303,44 +304,68 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
         a[i, 2] += (uz + tz) * inv_m
 
 
-def dem_contacts_cpu(world, dt_s):
+def _packed(world, dt_s):
+    dem = world.rigid.packed
+    dem[C_HALF_DT] = 0.5 * dt_s
+    return dem
+
+
+def dem_rigid_cpu(world, dt_s):
+    """dem_rigid: the DEM force on every sorted rigid particle -> rigid_particle.force."""
     r = world.rigid
     f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
     body, st = world.tables["body"], world.tables["static_particle"]
-    dyn_start = world.tables["rigid_grid"]["cell_start"].host
-    st_start = world.tables["static_grid"]["cell_start"].host
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    f_start = world.tables["fluid_grid"]["cell_start"].host
-    dem = r.packed
-    dem[C_HALF_DT] = 0.5 * dt_s
     rigid_contacts_cpu(srt["x"].host, srt["v"].host, srt["body"].host, srt["particle"].host,
-                       dyn_start, r.dyn_hash_f, r.dyn_hash_i, body["flags"].host,
-                       body["radius_m"].host, body["mass_kg"].host, st["x"].host, st["radius_m"].host, st_start,
-                       r.static_hash_f, r.static_hash_i, f["x"].host, f["v"].host, f_start,
-                       fgrid_f, fgrid_i, dem, rp["force"].host, r.force_from_fluid)
+                       world.tables["rigid_grid"]["cell_start"].host, r.dyn_hash_f,
+                       r.dyn_hash_i, body["flags"].host, body["radius_m"].host,
+                       body["mass_kg"].host, st["x"].host, st["radius_m"].host,
+                       world.tables["static_grid"]["cell_start"].host, r.static_hash_f,
+                       r.static_hash_i, f["x"].host, f["v"].host,
+                       world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
+                       _packed(world, dt_s), rp["force"].host, r.force_from_fluid)
+
+
+def dem_fluid_cpu(world, dt_s):
+    """dem_fluid: the DEM acceleration of every fluid particle from rigid and static
+    particles, added to fluid.a."""
+    r, f = world.rigid, world.fluid
     if len(f) == 0:
         return
+    srt, body, st = world.tables["rigid_sorted"], world.tables["body"], \
+        world.tables["static_particle"]
+    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     if len(r.fluid_force_from_rigid) != len(f):
         r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
     fluid_contacts_cpu(f["x"].host, f["v"].host, world.tables["narrow"]["box"].host[0],
-                       srt["x"].host, srt["v"].host,
-                       srt["body"].host, body["flags"].host, body["radius_m"].host,
-                       body["mass_kg"].host, dyn_start,
-                       r.dyn_hash_f, r.dyn_hash_i, st["x"].host, st["radius_m"].host, st_start,
-                       r.static_hash_f, r.static_hash_i, r.near_static, fgrid_f, fgrid_i, dem,
+                       srt["x"].host, srt["v"].host, srt["body"].host, body["flags"].host,
+                       body["radius_m"].host, body["mass_kg"].host,
+                       world.tables["rigid_grid"]["cell_start"].host, r.dyn_hash_f,
+                       r.dyn_hash_i, st["x"].host, st["radius_m"].host,
+                       world.tables["static_grid"]["cell_start"].host, r.static_hash_f,
+                       r.static_hash_i, r.near_static, fgrid_f, fgrid_i, _packed(world, dt_s),
                        f["a"].host, r.fluid_force_from_rigid)
 
 
-def _system():
+def _systems():
     from hetflow.scheduler import System
-    return System("dem_contacts",
-                  reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",
-                         "rigid_sorted.particle", "rigid_grid.cell_start", "body.flags",
-                         "narrow.box",
-                         "static_particle.x", "static_grid.cell_start", "fluid.x", "fluid.v",
-                         "fluid.a", "fluid_grid.cell_start"),
-                  writes=("rigid_particle.force", "fluid.a"), cpu=dem_contacts_cpu,
-                  doc="DEM spring-damper contacts, eq. 12-13 (section 5.4)")
+    grids = ("rigid_grid.cell_start", "static_grid.cell_start", "fluid_grid.cell_start")
+    bodies = ("body.flags", "body.radius_m", "body.mass_kg")
+    statics = ("static_particle.x", "static_particle.radius_m")
+    return (System("dem_rigid",
+                   reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",
+                          "rigid_sorted.particle", "fluid.x", "fluid.v") + grids + bodies
+                   + statics,
+                   writes=("rigid_particle.force",), cpu=dem_rigid_cpu,
+                   doc="DEM forces on rigid particles from bodies, static and fluid particles, "
+                       "eq. 12-13 (section 5.4)"),
+            System("dem_fluid",
+                   reads=("fluid.x", "fluid.v", "fluid.a", "fluid.entity", "narrow.box",
+                          "rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body") + grids
+                   + bodies + statics,
+                   writes=("fluid.a",), cpu=dem_fluid_cpu,
+                   doc="DEM forces on fluid particles from rigid and static particles, "
+                       "eq. 12-13 (section 5.4)"))
 
 
-DEM_CONTACTS = _system()
+DEM_RIGID, DEM_FLUID = _systems()

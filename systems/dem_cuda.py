@@ -67,46 +67,59 @@ def cuda_kernels():
     return _cuda
 
 
-def dem_contacts_cuda(world, dt_s):
+def _common(world):
     ctx, r = world.cuda, world.rigid
-    k = cuda_kernels()
-    f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
     body, st = world.tables["body"], world.tables["static_particle"]
-    dyn_start = world.tables["rigid_grid"]["cell_start"].on("cuda")
-    st_start = world.tables["static_grid"]["cell_start"].on("cuda")
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    fgf, fgi = ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)
-    f_start = world.tables["fluid_grid"]["cell_start"].on("cuda")
     packed = r.packed.copy()
     packed[C_HALF_DT] = 0.0  # per substep: the kernels take dt from ctx.step (no re-upload)
-    dem_c = ctx.const("dem", packed)
-    dyn_f, dyn_i = ctx.const("dyn_hash_f", r.dyn_hash_f), ctx.const("dyn_hash_i", r.dyn_hash_i)
-    st_f = ctx.const("static_hash_f", r.static_hash_f)
-    st_i = ctx.const("static_hash_i", r.static_hash_i)
-    flags, brad = body["flags"].on("cuda"), body["radius_m"].on("cuda")
-    bmass = body["mass_kg"].on("cuda")
-    stx, strad = st["x"].on("cuda"), st["radius_m"].on("cuda")
-    sx, sv, sbody = srt["x"].on("cuda"), srt["v"].on("cuda"), srt["body"].on("cuda")
-    fxd, fvd = f["x"].on("cuda"), f["v"].on("cuda")
-    nrp, nf = len(rp), len(f)
-    if nrp:
-        ctx.launch(k["rigid_contacts"], len(srt), sx, sv, sbody, srt["particle"].on("cuda"),
-                   dyn_start, dyn_f, dyn_i, flags, brad, bmass, stx, strad, st_start, st_f,
-                   st_i, fxd, fvd, f_start, fgf, fgi, dem_c, ctx.step, rp["force"].on("cuda"),
-                   ctx.scratch_array("force_from_fluid", (nrp, 3), np.float32), block=128)
+    return dict(
+        dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
+             ctx.const("dyn_hash_f", r.dyn_hash_f), ctx.const("dyn_hash_i", r.dyn_hash_i)),
+        bodies=(body["flags"].on("cuda"), body["radius_m"].on("cuda"),
+                body["mass_kg"].on("cuda")),
+        st=(st["x"].on("cuda"), st["radius_m"].on("cuda"),
+            world.tables["static_grid"]["cell_start"].on("cuda"),
+            ctx.const("static_hash_f", r.static_hash_f),
+            ctx.const("static_hash_i", r.static_hash_i)),
+        fgrid=(ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)),
+        dem=ctx.const("dem", packed))
+
+
+def dem_rigid_cuda(world, dt_s):
+    ctx = world.cuda
+    f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
+    if len(rp) == 0:
+        return
+    c = _common(world)
+    (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
+    ctx.launch(cuda_kernels()["rigid_contacts"], len(srt), srt["x"].on("cuda"),
+               srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
+               dyn_start, dyn_f, dyn_i, flags, brad, bmass, *c["st"], f["x"].on("cuda"),
+               f["v"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
+               *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
+               ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32), block=128)
+
+
+def dem_fluid_cuda(world, dt_s):
+    ctx, r = world.cuda, world.rigid
+    f, srt = world.fluid, world.tables["rigid_sorted"]
+    nf = len(f)
     if nf == 0:
         return
-    box = world.tables["narrow"]["box"].on("cuda")[0]
-    ctx.launch(k["fluid_contacts"], nf, fxd, fvd, box, sx, sv, sbody, flags, brad, bmass,
-               dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
-               ctx.const_ref("near_static", r.near_static), fgf, fgi, dem_c, ctx.step,
-               *checks.inline_check_args(world, "dem_contacts", "fluid.a"), f["a"].on("cuda"),
+    c = _common(world)
+    (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
+    ctx.launch(cuda_kernels()["fluid_contacts"], nf, f["x"].on("cuda"), f["v"].on("cuda"),
+               world.tables["narrow"]["box"].on("cuda")[0], srt["x"].on("cuda"),
+               srt["v"].on("cuda"), srt["body"].on("cuda"), flags, brad, bmass, dyn_start,
+               dyn_f, dyn_i, *c["st"], ctx.const_ref("near_static", r.near_static),
+               *c["fgrid"], c["dem"], ctx.step,
+               *checks.inline_check_args(world, "dem_fluid", "fluid.a"), f["a"].on("cuda"),
                ctx.scratch_array("fluid_force_from_rigid", (nf, 3), np.float32), block=128)
 
 
-def system():
-    s = dem.DEM_CONTACTS
-    return dataclasses.replace(
-        s, cuda=dem_contacts_cuda, checks=(),  # fluid.a is checked inside fluid_contacts
-        reads=s.reads + ("body.radius_m", "body.mass_kg", "static_particle.radius_m",
-                         "fluid.entity"))
+def systems():
+    """dem.DEM_RIGID and dem.DEM_FLUID with these CUDA paths (dem_fluid checks the fluid
+    rows it writes inside fluid_contacts)."""
+    return (dataclasses.replace(dem.DEM_RIGID, cuda=dem_rigid_cuda, checks=()),
+            dataclasses.replace(dem.DEM_FLUID, cuda=dem_fluid_cuda, checks=()))

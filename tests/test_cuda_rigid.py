@@ -89,7 +89,7 @@ def test_rigid_stats_on_cuda_match_cpu_last_step(pair):
     assert gpu["culled_bodies"] >= 1 and math.isnan(gpu["narrow_phase_bodies_mean"])
 
 
-@pytest.mark.parametrize("system", ["dem_contacts", "boundary_pressure"])
+@pytest.mark.parametrize("system", ["dem_fluid", "boundary_pressure_fluid"])
 def test_in_kernel_check_names_the_system_and_fluid_particle(system):
     """A NaN velocity on a fluid particle beside the F body: the kernel that adds the
     particle's contact force flags its own fluid.a row (no separate check launch)."""

@@ -65,8 +65,10 @@ def test_rigid_pipeline_overlaps_fluid_sort_with_broad_phase():
     assert lane["sort_fluid"] != lane["broad_phase"]
     assert lane["sort_fluid"] != lane["sort_rigid"]
     assert lane["integrate_fluid"] != lane["integrate_bodies"]
+    assert lane["dem_rigid"] != lane["dem_fluid"]
+    assert lane["boundary_pressure_rigid"] != lane["boundary_pressure_fluid"]
     waits = sum(len(w) for _, w in plan)
-    assert waits <= 3  # implied orders add no event edges
+    assert waits <= 4  # implied orders add no event edges
 
 
 def test_fluid_pipeline_is_one_lane():
