@@ -8,10 +8,13 @@ timings, and checks the written columns for non-finite values so a NaN is report
 system and the entity that produced it, in the frame it happened.
 
 Contiguous systems placed on CUDA form a segment that runs as one unit on the CUDA context's
-stream (`engine/cuda_graph.py`): its columns are made current on the device once, its
-launches are captured into a CUDA graph and replayed, and it is timed with CUDA events (one
-entry "cuda: first..last" in `timings`). Each CUDA system's written float columns are checked
-on the device (`systems/checks.py`); the flags are read back once per frame (`end_frame`).
+stream (`engine/cuda_graph.py`): its columns are made current on the device once, systems
+with no hazard between them (declared reads and writes, `System.must_follow`) go on
+separate streams ("lanes", `lane_plan`) forked and joined by events, its launches are
+captured into a CUDA graph (parallel branches where lanes overlap) and replayed, and it is
+timed with CUDA events (one entry "cuda: first..last" in `timings`). Each CUDA system's
+written float columns are checked on the device (`systems/checks.py`: a check launch, or
+inside the system's own kernel); the flag record is read back once per frame (`end_frame`).
 `profile_cuda=True` (or HETFLOW_CUDA_PROFILE=1) runs the CUDA systems one by one instead,
 synchronising after each so that each gets its own time (slower: for attributing time).
 """
@@ -228,7 +231,7 @@ class Scheduler:
                 ctx.mark_done((seg_name, k))
             ctx.join()
 
-        key = tuple([(id(c.device), id(c.spare), len(c)) for c in cols])
+        key = (self.check_finite,) + tuple((id(c.device), id(c.spare), len(c)) for c in cols)
         timed = self._substep_count % self.cuda_timing_every == 0
         self._substep_count += 1
         if timed:
