@@ -22,6 +22,7 @@ def add_bench_cli(bench_sub):
                    help="comma-separated fluid particle counts")
     p.add_argument("--teapots", default="0", help="comma-separated teapot counts per size")
     p.add_argument("--paper", action="store_true", help="also the paper scenes S1-S4")
+    p.add_argument("--scenes", default="1,2,3,4", help="which paper scenes with --paper")
     p.add_argument("--steps", type=int, default=200, help="timed steps per case")
     p.add_argument("--graphs", choices=("on", "off", "both"), default="on")
     p.add_argument("--no-profile", action="store_true", help="skip the per-kernel pass")
@@ -207,7 +208,7 @@ def run(args):
     results, errors = [], []
     cases = [("fluid", n, t) for n in sizes for t in pots]
     if args.paper:
-        cases += [("paper", k, 0) for k in (1, 2, 3, 4)]
+        cases += [("paper", int(k), 0) for k in str(args.scenes).replace("S", "").split(",")]
     for kind, a, b in cases:
         for g, c in modes:
             try:
