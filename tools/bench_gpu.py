@@ -208,7 +208,11 @@ def run(args):
     results, errors = [], []
     cases = [("fluid", n, t) for n in sizes for t in pots]
     if args.paper:
-        cases += [("paper", int(k), 0) for k in str(args.scenes).replace("S", "").split(",")]
+        scenes = [k.strip().upper().lstrip("S") for k in str(args.scenes).split(",")]
+        if not scenes or any(k not in ("1", "2", "3", "4") for k in scenes):
+            raise ParameterError(f"--scenes must list paper scenes 1-4 (or S1-S4), got "
+                                 f"{args.scenes!r}")
+        cases += [("paper", int(k), 0) for k in scenes]
     for kind, a, b in cases:
         for g, c in modes:
             try:
