@@ -178,7 +178,7 @@ def _system():
 SCAN_THREADS = 256
 SCAN_ITEMS = 8
 SCAN_TILE = SCAN_THREADS * SCAN_ITEMS
-DIRECT_SCAN_TILES = 32  # up to this many tiles (65,536 cells) the scan is one launch
+DIRECT_SCAN_TILES = 64  # up to this many tiles (131,072 cells) the scan is one launch
 _cuda = {}
 
 
