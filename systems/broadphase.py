@@ -173,12 +173,28 @@ def compact_cpu(flags, first, count, active_body, active_offset, active_count,
     return nb, npart
 
 
+@CPU_SERIAL
+def aabb_cpu(x, pad, lo, hi):
+    """lo[0], hi[0] = the min / max of the rows of x, padded (one pass, no temporaries)."""
+    for d in range(3):
+        lo[0, d] = x[0, d]
+        hi[0, d] = x[0, d]
+    for i in range(1, x.shape[0]):
+        for d in range(3):
+            lo[0, d] = min(lo[0, d], x[i, d])
+            hi[0, d] = max(hi[0, d], x[i, d])
+    for d in range(3):
+        lo[0, d] -= pad
+        hi[0, d] += pad
+
+
 def fluid_aabb(world, pad_m):
     x = world.fluid.host("x")
     if len(x) == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
-    return ((x.min(axis=0) - pad_m)[None].astype(np.float32),
-            (x.max(axis=0) + pad_m)[None].astype(np.float32))
+    lo, hi = np.empty((1, 3), np.float32), np.empty((1, 3), np.float32)
+    aabb_cpu(x, np.float32(pad_m), lo, hi)
+    return lo, hi
 
 
 def narrow_reach_m(world):

@@ -131,3 +131,13 @@ def test_culling_off_narrow_phases_every_particle():
     world.substep(world.loop.stable_dt(0.0))
     assert len(world.rigid.active_particles) == len(world.tables["rigid_particle"])
     assert (world.tables["body"].host("flags") == BODY_F | BODY_R | BODY_S).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 300), st.floats(0.0, 0.05))
+def test_fluid_aabb_is_the_padded_min_max(n, pad):
+    x = np.random.default_rng(n).uniform(-1, 2, (n, 3)).astype(np.float32)
+    lo, hi = np.empty((1, 3), np.float32), np.empty((1, 3), np.float32)
+    broadphase.aabb_cpu(x, np.float32(pad), lo, hi)
+    np.testing.assert_array_equal(lo[0], x.min(0) - np.float32(pad))
+    np.testing.assert_array_equal(hi[0], x.max(0) + np.float32(pad))
