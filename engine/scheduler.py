@@ -99,6 +99,7 @@ class Scheduler:
     profile_cuda: bool = None
     timings: dict = field(default_factory=dict)
     log: list = field(default_factory=list)
+    later_systems: tuple = ()  # names a placement dict may pin before they join the pipeline
 
     def __post_init__(self):
         self.systems = list(self.systems)
@@ -150,7 +151,7 @@ class Scheduler:
     def _resolve(self, placement):
         pins = placement if isinstance(placement, dict) else {}
         default = resolve_backend(None if isinstance(placement, dict) else placement)
-        unknown = set(pins) - {s.name for s in self.systems}
+        unknown = set(pins) - {s.name for s in self.systems} - set(self.later_systems)
         if unknown:
             raise ParameterError(f"placement names unknown systems {sorted(unknown)}")
         return {s.name: resolve_backend(pins.get(s.name, default)) for s in self.systems}

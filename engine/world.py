@@ -50,8 +50,10 @@ class World:
         self.time_s = 0.0
         self.frame = 0
         self.substeps = 0
-        self.scheduler = Scheduler(systems if systems is not None else fluid_pipeline(),
-                                   placement=backend)
+        self.scheduler = Scheduler(  # a placement dict may already pin the rigid systems
+            systems if systems is not None else fluid_pipeline(), placement=backend,
+            later_systems=() if systems is not None else
+            tuple(s.name for s in rigid_pipeline()))
         self._backend, self._custom_systems = backend, systems is not None
         self.loop = FrameLoop(self)
         self.dt_bounds = []        # callables world -> seconds (read by loop.stable_dt)

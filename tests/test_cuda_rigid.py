@@ -147,6 +147,23 @@ def test_in_kernel_checks_of_body_reduction_and_integration():
     assert ctx.read_flags() == ("integrate_bodies", "body.v", 2, w.entity_of_row("body", 2))
 
 
+def test_cpu_broad_phase_with_cuda_narrow_phase_matches_cpu(pair):
+    """The supported mix: broad phase on the CPU cores (as in the paper), everything else on
+    CUDA; its flags and narrow.box move to the device, and the bodies end where the all-CPU
+    run puts them."""
+    cpu, _ = pair
+    w = tiny_world({"broad_phase": "cpu", **{s: "cuda" for s in (
+        "transform_bodies", "sort_fluid", "sort_rigid", "sph_density", "boundary_density",
+        "sph_forces", "dem_fluid", "boundary_pressure_fluid", "dem_rigid",
+        "boundary_pressure_rigid", "reduce_bodies", "integrate_fluid", "integrate_bodies")}})
+    dt = w.loop.stable_dt(0.2) * 0.5
+    for _ in range(SUBSTEPS):
+        w.substep(dt)
+    assert [seg[0] for seg in w.scheduler.segments] == ["cpu", "cuda"]
+    np.testing.assert_allclose(w.tables["body"].host("x"), cpu.tables["body"].host("x"),
+                               rtol=0, atol=POSE_ATOL_M)
+
+
 def test_body_forces_and_torques_match(pair):
     cpu, gpu = pair
     for key in ("force", "torque"):
