@@ -109,6 +109,7 @@ def measure(world, steps, graphs=True, profile=True, checks=True):
            "host_launch_ms_per_step": 1e3 * host_seg_s / steps,
            "host_launch_share": host_seg_s / wall,
            "compile_s": compile_s,
+           "lanes": [ln for ln in world.scheduler.log if ln.startswith("CUDA lanes")],
            "devices": sorted(set(world.scheduler.device_of.values()))}
     if profile:
         ctx.profile_kernels = []
