@@ -14,6 +14,13 @@ side and the rigid side are separate systems with no hazard between them, so on 
 run on separate lanes); the segmented reduction (5.5) sums them per body, and both
 integrators (5.5) advance.
 """
+import functools
+
+
+@functools.cache
+def rigid_system_names():
+    """The rigid pipeline's system names (what a placement dict may pin before bodies)."""
+    return tuple(s.name for s in rigid_pipeline())
 
 
 def fluid_pipeline():

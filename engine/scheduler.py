@@ -212,12 +212,11 @@ class Scheduler:
         for col in cols:
             if CUDA not in col.current:
                 col.on(CUDA)
-        limit = world.params.solver.speed_limit_m_s
         if self.profile_cuda:
             for system in group:
                 self._run_one(world, dt_s, system, CUDA)
                 if self.check_finite:
-                    check_columns_cuda(ctx, world, system.checked, limit, system.name)
+                    check_columns_cuda(ctx, world, system.checked, system.name)
             return
 
         plan = self._lane_plan(group)
@@ -228,7 +227,7 @@ class Scheduler:
                 ctx.enter_lane(lane, [(seg_name, j) for j in waits])
                 system.impl(CUDA)(world, dt_s)
                 if self.check_finite:
-                    check_columns_cuda(ctx, world, system.checked, limit, system.name)
+                    check_columns_cuda(ctx, world, system.checked, system.name)
                 ctx.mark_done((seg_name, k))
             ctx.join()
 

@@ -18,7 +18,7 @@ from . import schema
 from .errors import ParameterError, NonFiniteStateError
 from .loop import FrameLoop
 from .params import WorldParams
-from .pipeline import fluid_pipeline, rigid_pipeline
+from .pipeline import fluid_pipeline, rigid_pipeline, rigid_system_names
 from .rigid import (DemParams, RigidState, Shape, check_positive, check_quaternion, check_vec3,
                     contact_dt_bound, quat_matrix, rigid_stats)
 from .scheduler import Scheduler
@@ -52,8 +52,7 @@ class World:
         self.substeps = 0
         self.scheduler = Scheduler(  # a placement dict may already pin the rigid systems
             systems if systems is not None else fluid_pipeline(), placement=backend,
-            later_systems=() if systems is not None else
-            tuple(s.name for s in rigid_pipeline()))
+            later_systems=() if systems is not None else rigid_system_names())
         self._backend, self._custom_systems = backend, systems is not None
         self.loop = FrameLoop(self)
         self.dt_bounds = []        # callables world -> seconds (read by loop.stable_dt)

@@ -58,7 +58,7 @@ def pack_boundary(material) -> np.ndarray:
 
 
 def build(jit):
-    zero, eight = np.float32(0.0), np.float32(8.0)
+    zero, one, eight = np.float32(0.0), np.float32(1.0), np.float32(8.0)
     sph_fns = sph.build(jit)
     poly6_sum_term, pressure = sph_fns[0], sph_fns[1]
     cell_of, hash_cell, same_cell = rigidgrid.build(jit)
@@ -217,15 +217,64 @@ def build(jit):
             pforce_fluid[q, 1] += uy
             pforce_fluid[q, 2] += uz
 
+    @jit
+    def fluid_density_into(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
+                           dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, mat,
+                           rho, p):
+        """rho[i] += the boundary share (dynamic and/or static particles, as the caller's gate
+        says), p[i] again; True if it changed (fluid away from bodies is left bit for bit)."""
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        s = zero
+        if near_dynamic:
+            s += dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f,
+                                     dyn_i, bnd, mat)
+        if near_static:
+            s += static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat)
+        if s > zero:
+            rho[i], p[i] = finish_density(rho[i], s, mat)
+            return True
+        return False
+
+    @jit
+    def fluid_pressure_into(i, near_dynamic, near_static, fx, fv, p, rho, sx, sv, sbody,
+                            bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
+                            st_f, st_i, bnd, mat, a, f_rigid):
+        """a[i] += the boundary pressure force / m (dynamic and/or static particles, as the
+        caller's gate says); f_rigid[i] += the dynamic bodies' part."""
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
+        ux = uy = uz = tx = ty = tz = zero
+        if near_dynamic:
+            ux, uy, uz = dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], sx, sv,
+                                              sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
+                                              bnd, mat)
+        if near_static:
+            tx, ty, tz = static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], stx,
+                                             strad, st_start, st_f, st_i, bnd, mat)
+        inv_m = one / mat[M_MASS]
+        f_rigid[i, 0] += ux
+        f_rigid[i, 1] += uy
+        f_rigid[i, 2] += uz
+        a[i, 0] += (ux + tx) * inv_m
+        a[i, 1] += (uy + ty) * inv_m
+        a[i, 2] += (uz + tz) * inv_m
+
     return (boundary_psi, boundary_density_term, boundary_force, finish_density,
             dynamic_density_sum, static_density_sum, dynamic_pressure_sum, static_pressure_sum,
-            rigid_pressure_at, rigid_pressure_into)
+            rigid_pressure_at, rigid_pressure_into, fluid_density_into, fluid_pressure_into)
 
 
 (boundary_psi, boundary_density_term, boundary_force, finish_density, dynamic_density_sum,
  static_density_sum, dynamic_pressure_sum, static_pressure_sum, rigid_pressure_at,
- rigid_pressure_into) = for_target(build, "cpu_exact")
+ rigid_pressure_into, fluid_density_into, fluid_pressure_into) = for_target(build, "cpu_exact")
 cell_coords = grid.cell_coords
+
+
+@numba.njit(inline="always")
+def fluid_cell(fx, i, fgrid_f, fgrid_i):
+    """Linear fluid-grid cell of fluid particle i (the near-body marks are per cell)."""
+    c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
+    return c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
 
 
 @BOUNDARY_KERNEL
@@ -237,17 +286,10 @@ def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, dy
     bodies' particles where the fluid cell is marked near_dyn, static particles where it is
     marked near_h); p again."""
     for i in prange(fx.shape[0]):
-        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        c0, c1, c2 = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
-        cell = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
-        s = np.float32(0.0)
-        if near_dyn[cell]:
-            s += dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f,
-                                     dyn_i, bnd, mat)
-        if near_h[cell]:
-            s += static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat)
-        if s > np.float32(0.0):  # untouched otherwise: fluid away from bodies is unchanged
-            rho[i], p[i] = finish_density(rho[i], s, mat)
+        cell = fluid_cell(fx, i, fgrid_f, fgrid_i)
+        fluid_density_into(i, near_dyn[cell], near_h[cell], fx, sx, sbody, bflags, bradius,
+                           dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, mat,
+                           rho, p)
 
 
 @BOUNDARY_KERNEL
@@ -258,28 +300,12 @@ def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags,
                                 a, f_rigid):
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
     bodies' part (the fluid side of the fluid-rigid exchange)."""
-    inv_m = np.float32(1.0) / mat[M_MASS]
     for i in prange(fx.shape[0]):
-        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        c0, c1, c2 = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
-        cell = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
-        if not (near_dyn[cell] or near_h[cell]):
-            continue
-        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
-        ux = uy = uz = tx = ty = tz = np.float32(0.0)
-        if near_dyn[cell]:
-            ux, uy, uz = dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], sx, sv,
-                                              sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                                              bnd, mat)
-        if near_h[cell]:
-            tx, ty, tz = static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], stx,
-                                             strad, st_start, st_f, st_i, bnd, mat)
-        f_rigid[i, 0] += ux
-        f_rigid[i, 1] += uy
-        f_rigid[i, 2] += uz
-        a[i, 0] += (ux + tx) * inv_m
-        a[i, 1] += (uy + ty) * inv_m
-        a[i, 2] += (uz + tz) * inv_m
+        cell = fluid_cell(fx, i, fgrid_f, fgrid_i)
+        if near_dyn[cell] or near_h[cell]:
+            fluid_pressure_into(i, near_dyn[cell], near_h[cell], fx, fv, p, rho, sx, sv, sbody,
+                                bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
+                                st_f, st_i, bnd, mat, a, f_rigid)
 
 
 @BOUNDARY_KERNEL

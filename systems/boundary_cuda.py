@@ -11,9 +11,8 @@ import math
 
 import numpy as np
 
-from . import boundary, checks
+from . import boundary, broadphase, checks
 from .jit import for_target
-from .sph import M_MASS
 
 _cuda = {}
 
@@ -23,12 +22,14 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    (_, _, _, finish_density, dynamic_density_sum, static_density_sum, dynamic_pressure_sum,
-     static_pressure_sum, _, rigid_pressure_into) = for_target(boundary.build, "cuda")
+    (*_, rigid_pressure_into, fluid_density_into,
+     fluid_pressure_into) = for_target(boundary.build, "cuda")
     flag_row, check_row3 = checks.cuda_kernels()["flag_row"], checks.cuda_kernels()["check_row3"]
 
     @cuda.jit(device=True)
-    def in_box(box, x, y, z):
+    def in_box(box, fx, i):
+        """Fluid particle i inside narrow.box (may touch an F body)."""
+        x, y, z = fx[i, 0], fx[i, 1], fx[i, 2]
         return (box[0] <= x and x <= box[3] and box[1] <= y and y <= box[4]
                 and box[2] <= z and z <= box[5])
 
@@ -38,17 +39,10 @@ def cuda_kernels():
         i = cuda.grid(1)
         if i >= fx.shape[0]:
             return
-        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        s = np.float32(0.0)
-        if in_box(box, xi, yi, zi):
-            s += dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f,
-                                     dyn_i, bnd, mat)
-        if stx.shape[0] > 0:
-            s += static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat)
-        if s > np.float32(0.0):
-            rho_i, p_i = finish_density(rho[i], s, mat)
-            rho[i], p[i] = rho_i, p_i
-            if slot >= 0 and not math.isfinite(rho_i):
+        if fluid_density_into(i, in_box(box, fx, i), stx.shape[0] > 0, fx, sx, sbody, bflags,
+                              bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f,
+                              st_i, bnd, mat, rho, p):
+            if slot >= 0 and not math.isfinite(rho[i]):
                 flag_row(flags, slot, i, ent[i])
 
     @cuda.jit
@@ -58,23 +52,9 @@ def cuda_kernels():
         i = cuda.grid(1)
         if i >= fx.shape[0]:
             return
-        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
-        ux = uy = uz = tx = ty = tz = np.float32(0.0)
-        if in_box(box, xi, yi, zi):
-            ux, uy, uz = dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], sx, sv,
-                                              sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                                              bnd, mat)
-        if stx.shape[0] > 0:
-            tx, ty, tz = static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], stx,
-                                             strad, st_start, st_f, st_i, bnd, mat)
-        inv_m = np.float32(1.0) / mat[M_MASS]
-        f_rigid[i, 0] += ux
-        f_rigid[i, 1] += uy
-        f_rigid[i, 2] += uz
-        a[i, 0] += (ux + tx) * inv_m
-        a[i, 1] += (uy + ty) * inv_m
-        a[i, 2] += (uz + tz) * inv_m
+        fluid_pressure_into(i, in_box(box, fx, i), stx.shape[0] > 0, fx, fv, p, rho, sx, sv,
+                            sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
+                            st_start, st_f, st_i, bnd, mat, a, f_rigid)
         check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
     @cuda.jit
@@ -90,15 +70,11 @@ def cuda_kernels():
     return _cuda
 
 
-def _box(world):
-    """narrow.box: the broad phase's union AABB of the F bodies, padded by the narrow reach."""
-    return world.tables["narrow"]["box"].on("cuda")[0]
-
-
 def _rigid_args(world):
     ctx, r = world.cuda, world.rigid
     srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
     return dict(
+        box=broadphase.narrow_box(world, "cuda"),
         sx=srt["x"].on("cuda"), sbody=srt["body"].on("cuda"),
         flags=body["flags"].on("cuda"), brad=body["radius_m"].on("cuda"),
         dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
@@ -117,10 +93,9 @@ def boundary_density_cuda(world, dt_s):
     if n == 0:
         return
     g = _rigid_args(world)
-    world.cuda.launch(cuda_kernels()["density"], n, f["x"].on("cuda"), _box(world), g["sx"],
+    world.cuda.launch(cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"], g["sx"],
                       g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["mat"],
-                      g["bnd"],
-                      *checks.inline_check_args(world, "boundary_density", "fluid.rho"),
+                      g["bnd"], *checks.inline_check_args(world, "boundary_density", "fluid.rho"),
                       f["rho"].on("cuda"), f["p"].on("cuda"), block=128)
 
 
@@ -149,7 +124,7 @@ def boundary_pressure_fluid_cuda(world, dt_s):
         return
     g = _rigid_args(world)
     ctx.launch(cuda_kernels()["pressure_fluid"], n, f["x"].on("cuda"), f["v"].on("cuda"),
-               f["p"].on("cuda"), f["rho"].on("cuda"), _box(world), g["sx"],
+               f["p"].on("cuda"), f["rho"].on("cuda"), g["box"], g["sx"],
                world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"], g["flags"],
                g["brad"], *g["dyn"], *g["st"], g["mat"], g["bnd"],
                *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),

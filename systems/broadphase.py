@@ -203,6 +203,11 @@ def narrow_reach_m(world):
     return max(world.rigid.fluid_radius_m, world.params.fluid.smoothing_length_m)
 
 
+def narrow_box(world, device):
+    """narrow.box's one row [lo xyz, hi xyz] on `device`, for the fluid-side narrow phase."""
+    return world.tables["narrow"]["box"].on(device)[0]
+
+
 def narrow_box_cpu(world, flags, lo, hi):
     """narrow.box: union AABB of the F bodies padded by the narrow reach (schema.NARROW)."""
     box = world.tables["narrow"]["box"].host

@@ -41,6 +41,26 @@ def cuda_kernels():
             fbox[0, t] = np.float32(EMPTY_BOX[0])
             fbox[0, 3 + t] = np.float32(EMPTY_BOX[3])
 
+    @cuda.jit(device=True)
+    def box_reduce(ub, t, width):
+        """ub[:3, 0] = min, ub[3:, 0] = max over the block's `width` columns of the shared
+        (6, width) array ub (every thread of the block calls it; ends synchronised)."""
+        cuda.syncthreads()
+        step = width // 2
+        while step > 0:
+            if t < step:
+                for d in range(3):
+                    ub[d, t] = min(ub[d, t], ub[d, t + step])
+                    ub[3 + d, t] = max(ub[3 + d, t], ub[3 + d, t + step])
+            cuda.syncthreads()
+            step //= 2
+
+    @cuda.jit(device=True)
+    def empty_column(ub, t):
+        for d in range(3):
+            ub[d, t] = np.float32(math.inf)
+            ub[3 + d, t] = np.float32(-math.inf)
+
     @cuda.jit
     def reset_box_cuda(fbox):
         """narrow.box := empty (when there is no fluid, so no fluid_aabb launch)."""
@@ -51,31 +71,19 @@ def cuda_kernels():
         """part[block] = [lo xyz, hi xyz] of the block's fluid particles (no atomics, nothing
         to reset: flag_bodies reduces the partials); block 0 empties narrow.box for the
         flags kernel's atomics."""
-        lo = cuda.shared.array((3, BLOCK), np.float32)
-        hi = cuda.shared.array((3, BLOCK), np.float32)
+        ub = cuda.shared.array((6, BLOCK), np.float32)
         i = cuda.grid(1)
         t = cuda.threadIdx.x
         if cuda.blockIdx.x == 0:
             reset_narrow_box(fbox, t)
-        for d in range(3):
-            if i < x.shape[0]:
-                lo[d, t] = x[i, d]
-                hi[d, t] = x[i, d]
-            else:
-                lo[d, t] = np.float32(math.inf)
-                hi[d, t] = np.float32(-math.inf)
-        cuda.syncthreads()
-        step = BLOCK // 2
-        while step > 0:
-            if t < step:
-                for d in range(3):
-                    lo[d, t] = min(lo[d, t], lo[d, t + step])
-                    hi[d, t] = max(hi[d, t], hi[d, t + step])
-            cuda.syncthreads()
-            step //= 2
-        if t < 3:
-            part[cuda.blockIdx.x, t] = lo[t, 0]
-            part[cuda.blockIdx.x, 3 + t] = hi[t, 0]
+        empty_column(ub, t)
+        if i < x.shape[0]:
+            for d in range(3):
+                ub[d, t] = x[i, d]
+                ub[3 + d, t] = x[i, d]
+        box_reduce(ub, t, BLOCK)
+        if t < 6:
+            part[cuda.blockIdx.x, t] = ub[t, 0]
 
     @cuda.jit
     def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, culling, reach,
@@ -90,22 +98,12 @@ def cuda_kernels():
         ub = cuda.shared.array((6, TILE), np.float32)
         b = cuda.grid(1)
         t = cuda.threadIdx.x
-        for d in range(3):
-            ub[d, t] = np.float32(math.inf)
-            ub[3 + d, t] = np.float32(-math.inf)
+        empty_column(ub, t)
         for k in range(t, part.shape[0], TILE):
             for d in range(3):
                 ub[d, t] = min(ub[d, t], part[k, d])
                 ub[3 + d, t] = max(ub[3 + d, t], part[k, 3 + d])
-        cuda.syncthreads()
-        step = TILE // 2
-        while step > 0:
-            if t < step:
-                for d in range(3):
-                    ub[d, t] = min(ub[d, t], ub[d, t + step])
-                    ub[3 + d, t] = max(ub[3 + d, t], ub[3 + d, t + step])
-            cuda.syncthreads()
-            step //= 2
+        box_reduce(ub, t, TILE)
         flo0, flo1, flo2 = ub[0, 0] - pad, ub[1, 0] - pad, ub[2, 0] - pad
         fhi0, fhi1, fhi2 = ub[3, 0] + pad, ub[4, 0] + pad, ub[5, 0] + pad
         cuda.syncthreads()
@@ -150,21 +148,11 @@ def cuda_kernels():
             f = BODY_F | BODY_R | BODY_S
         if live:
             flags[b] = f
-        for d in range(3):
-            ub[d, t] = np.float32(math.inf)
-            ub[3 + d, t] = np.float32(-math.inf)
+        empty_column(ub, t)
         if live and (f & BODY_F):
             ub[0, t], ub[1, t], ub[2, t] = x0 - rb - reach, x1 - rb - reach, x2 - rb - reach
             ub[3, t], ub[4, t], ub[5, t] = x0 + rb + reach, x1 + rb + reach, x2 + rb + reach
-        cuda.syncthreads()
-        step = TILE // 2
-        while step > 0:
-            if t < step:
-                for d in range(3):
-                    ub[d, t] = min(ub[d, t], ub[d, t + step])
-                    ub[3 + d, t] = max(ub[3 + d, t], ub[3 + d, t + step])
-            cuda.syncthreads()
-            step //= 2
+        box_reduce(ub, t, TILE)
         if t < 3 and ub[t, 0] <= ub[3 + t, 0]:
             cuda.atomic.min(fbox, (0, t), ub[t, 0])
             cuda.atomic.max(fbox, (0, 3 + t), ub[3 + t, 0])

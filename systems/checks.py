@@ -98,11 +98,11 @@ def cuda_kernels():
     return _cuda
 
 
-def check_columns_cuda(ctx, world, column_names, speed_limit_m_s, system_name):
+def check_columns_cuda(ctx, world, column_names, system_name):
     """Launch one row check per float column in `column_names` (qualified names) that
     `system_name` wrote; flags go to the (system, column) slot."""
     k = cuda_kernels()["check"]
-    limit2 = np.float32(np.float32(speed_limit_m_s) ** 2)
+    limit2 = speed_limit2(world)
     checked = []
     for name in column_names:
         col = world.column(name)

@@ -14,12 +14,13 @@ its own sum in parallel.
 Per-particle physics (`build`, shared with systems/dem_cuda.py): rigid_contacts_at (one
 sorted dynamic particle: dynamic grid R, static grid S, fluid grid F, each queried only if
 the body's broad-phase flag has it) and fluid_contacts_at (one fluid particle: dynamic grid
-inside the F bodies' box, static grid where the fluid cell is marked near a static
-particle). Two systems, one per gather, with no hazard between them (they may run side by
-side on CUDA lanes): dem_rigid (rigid_contacts -> rigid_particle.force) and dem_fluid
-(fluid_contacts adds f / m to fluid.a, so it runs after sph_forces and before
-integrate_fluid). The kernels only pick the particle and store. Compiled without fastmath on both targets (`for_target(build,
-"cpu_exact")`), so the two sides of a pair round alike.
+inside narrow.box, the broad phase's padded union of the F bodies; static grid where the
+fluid cell is marked near a static particle). Two systems, one per gather, with no hazard
+between them (they may run side by side on CUDA lanes): dem_rigid (rigid_contacts ->
+rigid_particle.force) and dem_fluid (fluid_contacts adds f / m to fluid.a, so it runs after
+sph_forces and before integrate_fluid). The kernels only pick the particle and store.
+Compiled without fastmath on both targets (`for_target(build, "cpu_exact")`), so the two
+sides of a pair round alike.
 
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
 four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle radius), C_INV_MF
@@ -34,7 +35,7 @@ from numba import prange
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S
 
-from . import grid, rigidgrid
+from . import broadphase, grid, rigidgrid
 from .jit import for_target
 
 K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
@@ -337,7 +338,7 @@ def dem_fluid_cpu(world, dt_s):
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     if len(r.fluid_force_from_rigid) != len(f):
         r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
-    fluid_contacts_cpu(f["x"].host, f["v"].host, world.tables["narrow"]["box"].host[0],
+    fluid_contacts_cpu(f["x"].host, f["v"].host, broadphase.narrow_box(world, "cpu"),
                        srt["x"].host, srt["v"].host, srt["body"].host, body["flags"].host,
                        body["radius_m"].host, body["mass_kg"].host,
                        world.tables["rigid_grid"]["cell_start"].host, r.dyn_hash_f,

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 
 
-from . import checks, dem
+from . import broadphase, checks, dem
 from .dem import C_HALF_DT, C_INV_MF
 from .jit import for_target
 
@@ -110,7 +110,7 @@ def dem_fluid_cuda(world, dt_s):
     c = _common(world)
     (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
     ctx.launch(cuda_kernels()["fluid_contacts"], nf, f["x"].on("cuda"), f["v"].on("cuda"),
-               world.tables["narrow"]["box"].on("cuda")[0], srt["x"].on("cuda"),
+               broadphase.narrow_box(world, "cuda"), srt["x"].on("cuda"),
                srt["v"].on("cuda"), srt["body"].on("cuda"), flags, brad, bmass, dyn_start,
                dyn_f, dyn_i, *c["st"], ctx.const_ref("near_static", r.near_static),
                *c["fgrid"], c["dem"], ctx.step,
