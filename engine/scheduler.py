@@ -41,6 +41,11 @@ class System:
     checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
     renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
     cuda_omits: tuple = ()  # columns the CPU implementation writes and the CUDA one does not
+    # Columns whose incoming rows this system's CUDA kernel checks (compiled without
+    # fastmath, it reads them anyway): where it is the first reader of a column an earlier
+    # system in its CUDA segment checks, that check launch is left out and the kernel flags
+    # a bad incoming row under the writer's name (`Scheduler.deferred_checks`).
+    checks_incoming: tuple = ()
 
     def must_follow(self, earlier):
         """True if this system may start only after `earlier` (before it in the step) has
@@ -132,6 +137,7 @@ class Scheduler:
         self._columns_of = {}
         self._substep_count = 0
         self._plans = {}
+        self.deferred_checks, self._skipped_checks = defer_checks(self.segments)
         self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
         self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
 
@@ -216,7 +222,7 @@ class Scheduler:
             for system in group:
                 self._run_one(world, dt_s, system, CUDA)
                 if self.check_finite:
-                    check_columns_cuda(ctx, world, system.checked, system.name)
+                    check_columns_cuda(ctx, world, self._launch_checks(system), system.name)
             return
 
         plan = self._lane_plan(group)
@@ -227,7 +233,7 @@ class Scheduler:
                 ctx.enter_lane(lane, [(seg_name, j) for j in waits])
                 system.impl(CUDA)(world, dt_s)
                 if self.check_finite:
-                    check_columns_cuda(ctx, world, system.checked, system.name)
+                    check_columns_cuda(ctx, world, self._launch_checks(system), system.name)
                 ctx.mark_done((seg_name, k))
             ctx.join()
 
@@ -247,6 +253,11 @@ class Scheduler:
             col.written(CUDA)
         if len(self._pending_events) >= 64:
             self._drain_events(world)
+
+    def _launch_checks(self, system):
+        """The columns `system` checks by a launch of its own (not deferred to a reader)."""
+        skip = self._skipped_checks.get(system.name)
+        return system.checked if not skip else tuple(c for c in system.checked if c not in skip)
 
     def _lane_plan(self, group):
         """Streams for a CUDA segment (cached): [(lane, earlier systems to wait for)] per
@@ -339,6 +350,28 @@ def lane_plan(group, max_lanes=4):
         clocks.append(clock)
         plan.append((lane, sorted(waits)))
     return plan
+
+
+def defer_checks(segments):
+    """Check launches a reader can take over: in a CUDA segment, writer W checks column c
+    and the first later system R that touches c reads it, declares c in checks_incoming,
+    and either writes c in place (every later reader follows R) or is its last reader (so
+    no other kernel consumes a bad row of W's unchecked). Returns ({(R, c): W}, {W: {c}})."""
+    deferred, skipped = {}, {}
+    for device, group, _ in segments:
+        if device != CUDA:
+            continue
+        for k, writer in enumerate(group):
+            for col in writer.checked:
+                touching = [s for s in group[k + 1:] if col in s.reads or col in s.writes]
+                if not touching or col not in touching[0].reads:
+                    continue
+                reader = touching[0]
+                later_readers = [s for s in touching[1:] if col in s.reads]
+                if col in reader.checks_incoming and (col in reader.writes or not later_readers):
+                    deferred[(reader.name, col)] = writer.name
+                    skipped.setdefault(writer.name, set()).add(col)
+    return deferred, skipped
 
 
 def check_finite(world, system):

@@ -61,8 +61,8 @@ def build(jit):
     zero, one, eight = np.float32(0.0), np.float32(1.0), np.float32(8.0)
     sph_fns = sph.build(jit)
     poly6_sum_term, pressure = sph_fns[0], sph_fns[1]
-    cell_of, hash_cell, same_cell = rigidgrid.build(jit)
-    _, cell_coords, _, _ = grid.build(jit)
+    _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
+    grid_rows = grid.build(jit)[4]
 
     @jit
     def boundary_psi(radius, bnd):
@@ -98,159 +98,157 @@ def build(jit):
 
     @jit
     def dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                            bnd, mat):
-        """Sum of boundary_density_term over the F bodies' particles within h (hash grid)."""
-        h = mat[M_H]
+                            bnd, mat, lane, lanes):
+        """Sum of boundary_density_term over the F bodies' particles within h (hash grid),
+        over rows lane, lane + lanes, ... of the cells (hash_rows)."""
         s = zero
         inv, mask = dyn_f[0], dyn_i[0]
-        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                    hh = hash_cell(cx, cy, cz, mask)
-                    for j in range(dyn_start[hh], dyn_start[hh + 1]):
-                        bj = sbody[j]
-                        if not (bflags[bj] & BODY_F) or not same_cell(
-                                sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                            continue
-                        s += boundary_density_term(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                                   boundary_psi(bradius[bj], bnd), mat)
+        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                hh = hash_cell(cx, cy, cz, mask)
+                for j in range(dyn_start[hh], dyn_start[hh + 1]):
+                    bj = sbody[j]
+                    if not (bflags[bj] & BODY_F) or not same_cell(
+                            sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                        continue
+                    s += boundary_density_term(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                               boundary_psi(bradius[bj], bnd), mat)
         return s
 
     @jit
-    def static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat):
-        """Sum of boundary_density_term over the static particles within h (static grid)."""
-        h = mat[M_H]
+    def static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat, lane,
+                           lanes):
+        """Sum of boundary_density_term over the static particles within h (static grid),
+        over rows lane, lane + lanes, ... of the cells."""
         s = zero
         inv, mask = st_f[0], st_i[0]
-        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                    hh = hash_cell(cx, cy, cz, mask)
-                    for j in range(st_start[hh], st_start[hh + 1]):
-                        if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                            continue
-                        s += boundary_density_term(xi - stx[j, 0], yi - stx[j, 1],
-                                                   zi - stx[j, 2],
-                                                   boundary_psi(strad[j], bnd), mat)
+        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                hh = hash_cell(cx, cy, cz, mask)
+                for j in range(st_start[hh], st_start[hh + 1]):
+                    if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                        continue
+                    s += boundary_density_term(xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
+                                               boundary_psi(strad[j], bnd), mat)
         return s
 
     @jit
     def dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, sx, sv, sbody, bflags,
-                             bradius, dyn_start, dyn_f, dyn_i, bnd, mat):
-        """Boundary force on fluid particle i from the F bodies' particles within h."""
-        h = mat[M_H]
+                             bradius, dyn_start, dyn_f, dyn_i, bnd, mat, lane, lanes):
+        """Boundary force on fluid particle i from the F bodies' particles within h, over
+        rows lane, lane + lanes, ... of the cells."""
         ux = uy = uz = zero
         inv, mask = dyn_f[0], dyn_i[0]
-        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                    hh = hash_cell(cx, cy, cz, mask)
-                    for j in range(dyn_start[hh], dyn_start[hh + 1]):
-                        bj = sbody[j]
-                        if not (bflags[bj] & BODY_F) or not same_cell(
-                                sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                            continue
-                        gx, gy, gz = boundary_force(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                                    sv[j, 0] - vxi, sv[j, 1] - vyi,
-                                                    sv[j, 2] - vzi, p_i, rho_i,
-                                                    boundary_psi(bradius[bj], bnd), mat)
-                        ux, uy, uz = ux + gx, uy + gy, uz + gz
+        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                hh = hash_cell(cx, cy, cz, mask)
+                for j in range(dyn_start[hh], dyn_start[hh + 1]):
+                    bj = sbody[j]
+                    if not (bflags[bj] & BODY_F) or not same_cell(
+                            sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                        continue
+                    gx, gy, gz = boundary_force(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                                sv[j, 0] - vxi, sv[j, 1] - vyi,
+                                                sv[j, 2] - vzi, p_i, rho_i,
+                                                boundary_psi(bradius[bj], bnd), mat)
+                    ux, uy, uz = ux + gx, uy + gy, uz + gz
         return ux, uy, uz
 
     @jit
     def static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, stx, strad, st_start,
-                            st_f, st_i, bnd, mat):
-        """Boundary force on fluid particle i from the static particles within h."""
-        h = mat[M_H]
+                            st_f, st_i, bnd, mat, lane, lanes):
+        """Boundary force on fluid particle i from the static particles within h, over rows
+        lane, lane + lanes, ... of the cells."""
         tx = ty = tz = zero
         inv, mask = st_f[0], st_i[0]
-        for cz in range(cell_of(zi - h, inv), cell_of(zi + h, inv) + 1):
-            for cy in range(cell_of(yi - h, inv), cell_of(yi + h, inv) + 1):
-                for cx in range(cell_of(xi - h, inv), cell_of(xi + h, inv) + 1):
-                    hh = hash_cell(cx, cy, cz, mask)
-                    for j in range(st_start[hh], st_start[hh + 1]):
-                        if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                            continue
-                        gx, gy, gz = boundary_force(xi - stx[j, 0], yi - stx[j, 1],
-                                                    zi - stx[j, 2], -vxi, -vyi, -vzi, p_i,
-                                                    rho_i, boundary_psi(strad[j], bnd), mat)
-                        tx, ty, tz = tx + gx, ty + gy, tz + gz
+        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                hh = hash_cell(cx, cy, cz, mask)
+                for j in range(st_start[hh], st_start[hh + 1]):
+                    if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                        continue
+                    gx, gy, gz = boundary_force(xi - stx[j, 0], yi - stx[j, 1],
+                                                zi - stx[j, 2], -vxi, -vyi, -vzi, p_i,
+                                                rho_i, boundary_psi(strad[j], bnd), mat)
+                    tx, ty, tz = tx + gx, ty + gy, tz + gz
         return tx, ty, tz
 
     @jit
     def rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i,
-                          mat, bnd):
+                          mat, bnd, lane, lanes):
         """Force on sorted rigid particle k (of F body b) from the fluid within h: the
-        opposite of each pair's boundary_force, gathered from the fluid grid (cell h)."""
-        h = mat[M_H]
+        opposite of each pair's boundary_force, gathered from the fluid grid (cell h), cell
+        rows lane, lane + lanes, ... (grid.grid_rows)."""
         xk, yk, zk = sx[k, 0], sx[k, 1], sx[k, 2]
         vxk, vyk, vzk = sv[k, 0], sv[k, 1], sv[k, 2]
         psi = boundary_psi(bradius[b], bnd)
-        n = int(math.ceil(h * fgrid_f[3]))
-        ix, iy, iz = cell_coords(xk, yk, zk, fgrid_f, fgrid_i)
-        x0 = max(ix - n, 0)
-        x1 = min(ix + n, fgrid_i[0] - 1)
         ux = uy = uz = zero
-        for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
-            for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
-                base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
-                for j in range(f_start[base + x0], f_start[base + x1 + 1]):
-                    gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
-                                                vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2],
-                                                p[j], rho[j], psi, mat)
-                    ux, uy, uz = ux - gx, uy - gy, uz - gz
+        x0, x1, y0, ny, z0, rows = grid_rows(xk, yk, zk, mat[M_H], fgrid_f, fgrid_i)
+        for r in range(lane, rows, lanes):
+            base = fgrid_i[0] * (y0 + r % ny + fgrid_i[1] * (z0 + r // ny))
+            for j in range(f_start[base + x0], f_start[base + x1 + 1]):
+                gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
+                                            vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2],
+                                            p[j], rho[j], psi, mat)
+                ux, uy, uz = ux - gx, uy - gy, uz - gz
         return ux, uy, uz
 
     @jit
-    def rigid_pressure_into(k, sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
-                            fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid):
-        """rigid_particle.force and force_from_fluid += rigid_pressure_at (F bodies only)."""
-        b = sbody[k]
-        if bflags[b] & BODY_F:
-            ux, uy, uz = rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start,
-                                           fgrid_f, fgrid_i, mat, bnd)
-            q = spart[k]
-            pforce[q, 0] += ux
-            pforce[q, 1] += uy
-            pforce[q, 2] += uz
-            pforce_fluid[q, 0] += ux
-            pforce_fluid[q, 1] += uy
-            pforce_fluid[q, 2] += uz
+    def add_rigid_pressure(q, ux, uy, uz, pforce, pforce_fluid):
+        """rigid_particle q's force and force_from_fluid += (ux, uy, uz)."""
+        pforce[q, 0] += ux
+        pforce[q, 1] += uy
+        pforce[q, 2] += uz
+        pforce_fluid[q, 0] += ux
+        pforce_fluid[q, 1] += uy
+        pforce_fluid[q, 2] += uz
 
     @jit
-    def fluid_density_into(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
-                           dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, mat,
-                           rho, p):
-        """rho[i] += the boundary share (dynamic and/or static particles, as the caller's gate
-        says), p[i] again; True if it changed (fluid away from bodies is left bit for bit)."""
+    def fluid_density_share(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
+                            dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd,
+                            mat, lane, lanes):
+        """Fluid particle i's boundary density sum (dynamic and/or static particles, as the
+        caller's gate says) over rows lane, lane + lanes, ... (lane 0 of 1: all of it)."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         s = zero
         if near_dynamic:
             s += dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f,
-                                     dyn_i, bnd, mat)
+                                     dyn_i, bnd, mat, lane, lanes)
         if near_static:
-            s += static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat)
-        if s > zero:
-            rho[i], p[i] = finish_density(rho[i], s, mat)
-            return True
-        return False
+            s += static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat,
+                                    lane, lanes)
+        return s
 
     @jit
-    def fluid_pressure_into(i, near_dynamic, near_static, fx, fv, p, rho, sx, sv, sbody,
-                            bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
-                            st_f, st_i, bnd, mat, a, f_rigid):
-        """a[i] += the boundary pressure force / m (dynamic and/or static particles, as the
-        caller's gate says); f_rigid[i] += the dynamic bodies' part."""
+    def fluid_pressure_share(i, near_dynamic, near_static, fx, fv, p, rho, sx, sv, sbody,
+                             bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
+                             st_f, st_i, bnd, mat, lane, lanes):
+        """Boundary pressure force on fluid particle i from the dynamic (u) and the static
+        (t) particles, as the caller's gate says, over rows lane, lane + lanes, ..."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
         ux = uy = uz = tx = ty = tz = zero
         if near_dynamic:
             ux, uy, uz = dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], sx, sv,
                                               sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                                              bnd, mat)
+                                              bnd, mat, lane, lanes)
         if near_static:
             tx, ty, tz = static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], stx,
-                                             strad, st_start, st_f, st_i, bnd, mat)
+                                             strad, st_start, st_f, st_i, bnd, mat, lane,
+                                             lanes)
+        return ux, uy, uz, tx, ty, tz
+
+    @jit
+    def add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid):
+        """a[i] += the boundary pressure force / m; f_rigid[i] += the dynamic bodies' part."""
         inv_m = one / mat[M_MASS]
         f_rigid[i, 0] += ux
         f_rigid[i, 1] += uy
@@ -261,12 +259,14 @@ def build(jit):
 
     return (boundary_psi, boundary_density_term, boundary_force, finish_density,
             dynamic_density_sum, static_density_sum, dynamic_pressure_sum, static_pressure_sum,
-            rigid_pressure_at, rigid_pressure_into, fluid_density_into, fluid_pressure_into)
+            rigid_pressure_at, add_rigid_pressure, fluid_density_share, fluid_pressure_share,
+            add_pressure)
 
 
 (boundary_psi, boundary_density_term, boundary_force, finish_density, dynamic_density_sum,
  static_density_sum, dynamic_pressure_sum, static_pressure_sum, rigid_pressure_at,
- rigid_pressure_into, fluid_density_into, fluid_pressure_into) = for_target(build, "cpu_exact")
+ add_rigid_pressure, fluid_density_share, fluid_pressure_share,
+ add_pressure) = for_target(build, "cpu_exact")
 cell_coords = grid.cell_coords
 
 
@@ -287,9 +287,11 @@ def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, dy
     marked near_h); p again."""
     for i in prange(fx.shape[0]):
         cell = fluid_cell(fx, i, fgrid_f, fgrid_i)
-        fluid_density_into(i, near_dyn[cell], near_h[cell], fx, sx, sbody, bflags, bradius,
-                           dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, mat,
-                           rho, p)
+        s = fluid_density_share(i, near_dyn[cell], near_h[cell], fx, sx, sbody, bflags,
+                                bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f,
+                                st_i, bnd, mat, 0, 1)
+        if s > 0:  # fluid away from boundary particles keeps its rho and p bit for bit
+            rho[i], p[i] = finish_density(rho[i], s, mat)
 
 
 @BOUNDARY_KERNEL
@@ -303,9 +305,11 @@ def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags,
     for i in prange(fx.shape[0]):
         cell = fluid_cell(fx, i, fgrid_f, fgrid_i)
         if near_dyn[cell] or near_h[cell]:
-            fluid_pressure_into(i, near_dyn[cell], near_h[cell], fx, fv, p, rho, sx, sv, sbody,
-                                bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
-                                st_f, st_i, bnd, mat, a, f_rigid)
+            ux, uy, uz, tx, ty, tz = fluid_pressure_share(
+                i, near_dyn[cell], near_h[cell], fx, fv, p, rho, sx, sv, sbody, bflags,
+                bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, mat,
+                0, 1)
+            add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid)
 
 
 @BOUNDARY_KERNEL
@@ -316,8 +320,11 @@ def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p
     """The opposite of boundary_force on each F-flagged body's particles, gathered from the
     fluid grid (cell h): += rigid_particle.force and force_from_fluid."""
     for k in prange(sx.shape[0]):
-        rigid_pressure_into(k, sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
-                            fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid)
+        b = sbody[k]
+        if bflags[b] & BODY_F:
+            ux, uy, uz = rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start,
+                                           fgrid_f, fgrid_i, mat, bnd, 0, 1)
+            add_rigid_pressure(spart[k], ux, uy, uz, pforce, pforce_fluid)
 
 
 # --- host side ------------------------------------------------------------------------

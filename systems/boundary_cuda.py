@@ -1,17 +1,20 @@
 """Boundary particles (systems/boundary.py, after Akinci et al. 2012) on CUDA: thin kernels
-over boundary.build's gathers (for_target(boundary.build, "cuda")), one thread per fluid
-particle (density; pressure on the fluid) and one per sorted rigid particle (the opposite
-pressure force), each pair evaluated on the same inputs by `boundary_force` so the two sides
-get opposite forces without atomics. Compiled without fastmath, like dem_cuda. Static
-particles are queried wherever there are any (no near-static mask, as in dem_cuda), dynamic
-ones inside narrow.box (the CPU path marks fluid cells instead).
+over boundary.build's gathers (for_target(boundary.build, "cuda")), a group of
+coop_cuda.group_for threads per fluid particle (density; pressure on the fluid) and per
+sorted rigid particle (the opposite pressure force), each thread taking every group-th cell
+row; each pair is evaluated on the same inputs by `boundary_force`, so the two sides get
+opposite forces without atomics. Compiled without fastmath, like dem_cuda. Static particles
+are queried where the fluid cell is marked within h of one (near_static_h, as on the CPU),
+dynamic ones inside narrow.box (the CPU path marks fluid cells instead).
 """
 import dataclasses
 import math
 
 import numpy as np
 
-from . import boundary, broadphase, checks
+from hetflow.schema import BODY_F
+
+from . import boundary, broadphase, checks, coop_cuda, grid
 from .jit import for_target
 
 _cuda = {}
@@ -22,9 +25,12 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    (*_, rigid_pressure_into, fluid_density_into,
-     fluid_pressure_into) = for_target(boundary.build, "cuda")
+    (_, _, _, finish_density, *_, rigid_pressure_at, add_rigid_pressure, fluid_density_share,
+     fluid_pressure_share, add_pressure) = for_target(boundary.build, "cuda")
+    cell_coords = for_target(grid.build, "cuda")[1]
     flag_row, check_row3 = checks.cuda_kernels()["flag_row"], checks.cuda_kernels()["check_row3"]
+    group_sum = coop_cuda.cuda_kernels()["group_sum"]
+    BLOCK = coop_cuda.BLOCK
 
     @cuda.jit(device=True)
     def in_box(box, fx, i):
@@ -33,37 +39,74 @@ def cuda_kernels():
         return (box[0] <= x and x <= box[3] and box[1] <= y and y <= box[4]
                 and box[2] <= z and z <= box[5])
 
+    @cuda.jit(device=True)
+    def near_static(near_h, fx, i, fgrid_f, fgrid_i):
+        """Fluid particle i's grid cell is within h of a static particle (rigidgrid marks)."""
+        c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
+        c = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
+        return c < near_h.shape[0] and near_h[c] != 0
+
     @cuda.jit
     def density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
-                     st_start, st_f, st_i, mat, bnd, ent, flags, slot, rho, p):
-        i = cuda.grid(1)
-        if i >= fx.shape[0]:
-            return
-        if fluid_density_into(i, in_box(box, fx, i), stx.shape[0] > 0, fx, sx, sbody, bflags,
-                              bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f,
-                              st_i, bnd, mat, rho, p):
+                     st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat, bnd, ent, flags,
+                     slot, in_slot, rho, p, group):
+        sh = cuda.shared.array((1, BLOCK), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        i, lane = g // group, g % group
+        live = i < fx.shape[0]
+        s = np.float32(0.0)
+        if live:
+            if lane == 0 and in_slot >= 0 and not math.isfinite(rho[i]):
+                flag_row(flags, in_slot, i, ent[i])  # SPH density's row (deferred check)
+            s = fluid_density_share(i, in_box(box, fx, i),
+                                    near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, sx,
+                                    sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
+                                    st_start, st_f, st_i, bnd, mat, lane, group)
+        sh[0, t] = s
+        group_sum(sh, 1, t, group)
+        if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else rho, p stay bit for bit
+            rho[i], p[i] = finish_density(rho[i], sh[0, t], mat)
             if slot >= 0 and not math.isfinite(rho[i]):
                 flag_row(flags, slot, i, ent[i])
 
     @cuda.jit
     def pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius, dyn_start,
-                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, mat, bnd, ent,
-                            flags, slot, a, f_rigid):
-        i = cuda.grid(1)
-        if i >= fx.shape[0]:
-            return
-        fluid_pressure_into(i, in_box(box, fx, i), stx.shape[0] > 0, fx, fv, p, rho, sx, sv,
-                            sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
-                            st_start, st_f, st_i, bnd, mat, a, f_rigid)
-        check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
+                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_h, fgrid_f,
+                            fgrid_i, mat, bnd, ent, flags, slot, a, f_rigid, group):
+        sh = cuda.shared.array((6, BLOCK), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        i, lane = g // group, g % group
+        live = i < fx.shape[0]
+        for v in range(6):
+            sh[v, t] = np.float32(0.0)
+        if live:
+            (sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t],
+             sh[5, t]) = fluid_pressure_share(
+                i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, fv,
+                p, rho, sx, sv, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
+                st_start, st_f, st_i, bnd, mat, lane, group)
+        group_sum(sh, 6, t, group)
+        if live and lane == 0:
+            add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,
+                         a, f_rigid)
+            check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
     @cuda.jit
     def pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
-                            fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid):
-        k = cuda.grid(1)
-        if k < sx.shape[0]:
-            rigid_pressure_into(k, sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho,
-                                f_start, fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid)
+                            fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid, group):
+        sh = cuda.shared.array((3, BLOCK), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        k, lane = g // group, g % group
+        active = k < sx.shape[0] and (bflags[sbody[k]] & BODY_F) != 0  # F bodies only
+        for v in range(3):
+            sh[v, t] = np.float32(0.0)
+        if active:
+            sh[0, t], sh[1, t], sh[2, t] = rigid_pressure_at(
+                k, sx, sv, sbody[k], bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i, mat,
+                bnd, lane, group)
+        group_sum(sh, 3, t, group)
+        if active and lane == 0:
+            add_rigid_pressure(spart[k], sh[0, t], sh[1, t], sh[2, t], pforce, pforce_fluid)
 
     _cuda.update(density=density_cuda, pressure_fluid=pressure_fluid_cuda,
                  pressure_rigid=pressure_rigid_cuda)
@@ -73,6 +116,7 @@ def cuda_kernels():
 def _rigid_args(world):
     ctx, r = world.cuda, world.rigid
     srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
+    fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     return dict(
         box=broadphase.narrow_box(world, "cuda"),
         sx=srt["x"].on("cuda"), sbody=srt["body"].on("cuda"),
@@ -83,6 +127,8 @@ def _rigid_args(world):
             world.tables["static_grid"]["cell_start"].on("cuda"),
             ctx.const("static_hash_f", r.static_hash_f),
             ctx.const("static_hash_i", r.static_hash_i)),
+        near_h=ctx.const_ref("near_static_h", boundary.near_static_h(world)),
+        fgrid=(ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)),
         mat=ctx.const("fluid.material", world.material),
         bnd=ctx.const("boundary", boundary.packed(world)))
 
@@ -93,10 +139,12 @@ def boundary_density_cuda(world, dt_s):
     if n == 0:
         return
     g = _rigid_args(world)
-    world.cuda.launch(cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"], g["sx"],
-                      g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["mat"],
-                      g["bnd"], *checks.inline_check_args(world, "boundary_density", "fluid.rho"),
-                      f["rho"].on("cuda"), f["p"].on("cuda"), block=128)
+    coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"],
+                     g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"],
+                     g["near_h"], *g["fgrid"], g["mat"], g["bnd"],
+                     *checks.inline_check_args(world, "boundary_density", "fluid.rho"),
+                     checks.incoming_slot(world, "boundary_density", "fluid.rho"),
+                     f["rho"].on("cuda"), f["p"].on("cuda"))
 
 
 def boundary_pressure_rigid_cuda(world, dt_s):
@@ -106,15 +154,15 @@ def boundary_pressure_rigid_cuda(world, dt_s):
         return
     body = world.tables["body"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    ctx.launch(cuda_kernels()["pressure_rigid"], len(srt), srt["x"].on("cuda"),
-               srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
-               body["flags"].on("cuda"), body["radius_m"].on("cuda"),
-               f["x"].on("cuda"), f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"),
-               world.tables["fluid_grid"]["cell_start"].on("cuda"),
-               ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
-               ctx.const("fluid.material", world.material),
-               ctx.const("boundary", boundary.packed(world)), rp["force"].on("cuda"),
-               ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32), block=128)
+    coop_cuda.launch(ctx, cuda_kernels()["pressure_rigid"], len(srt), srt["x"].on("cuda"),
+                     srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
+                     body["flags"].on("cuda"), body["radius_m"].on("cuda"),
+                     f["x"].on("cuda"), f["v"].on("cuda"), f["p"].on("cuda"),
+                     f["rho"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
+                     ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
+                     ctx.const("fluid.material", world.material),
+                     ctx.const("boundary", boundary.packed(world)), rp["force"].on("cuda"),
+                     ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32))
 
 
 def boundary_pressure_fluid_cuda(world, dt_s):
@@ -123,22 +171,25 @@ def boundary_pressure_fluid_cuda(world, dt_s):
     if n == 0:
         return
     g = _rigid_args(world)
-    ctx.launch(cuda_kernels()["pressure_fluid"], n, f["x"].on("cuda"), f["v"].on("cuda"),
-               f["p"].on("cuda"), f["rho"].on("cuda"), g["box"], g["sx"],
-               world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"], g["flags"],
-               g["brad"], *g["dyn"], *g["st"], g["mat"], g["bnd"],
-               *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),
-               f["a"].on("cuda"),
-               ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32), block=128)
+    coop_cuda.launch(ctx, cuda_kernels()["pressure_fluid"], n, f["x"].on("cuda"),
+                     f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"), g["box"],
+                     g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
+                     g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
+                     g["mat"], g["bnd"],
+                     *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),
+                     f["a"].on("cuda"),
+                     ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32))
 
 
 def systems():
     """The boundary systems with these CUDA paths; the fluid-side kernels check the rows they
-    write (checks.check_row3), so no separate check launch."""
+    write (checks.check_row3), so no separate check launch, and boundary density checks
+    the incoming rho rows for SPH density."""
     d = boundary.BOUNDARY_DENSITY
     pf, pr = boundary.BOUNDARY_PRESSURE_FLUID, boundary.BOUNDARY_PRESSURE_RIGID
     return (dataclasses.replace(d, cuda=boundary_density_cuda, checks=(),
-                                reads=d.reads + ("fluid.entity",)),
+                                reads=d.reads + ("fluid.entity",),
+                                checks_incoming=("fluid.rho",)),
             dataclasses.replace(pf, cuda=boundary_pressure_fluid_cuda, checks=(),
                                 reads=pf.reads + ("fluid.entity",)),
             dataclasses.replace(pr, cuda=boundary_pressure_rigid_cuda))

@@ -6,7 +6,10 @@ velocity row above the speed limit, claims the one flag record [slot, row, entit
 atomic compare-and-swap, first come first served. Kernels compiled without fastmath check
 the rows they write themselves (`check_row3`, `check_speed3`, `inline_check_args`; their
 systems declare no `checks`), which saves the launch: DEM fluid contacts, boundary density
-and pressure, fluid and body integration, the body reduction. The stream runs the checks in pipeline
+and pressure, fluid and body integration, the body reduction. They also check the incoming
+rows of a column they read (`System.checks_incoming`, `incoming_slot`) where the scheduler
+defers the check launch of a fastmath writer to them (SPH density -> boundary density,
+SPH forces -> DEM fluid contacts or the fluid integration), under the writer's name. The stream runs the checks in pipeline
 order, substep after substep, so the record names the first (system, column) to go bad,
 which produced it: a bad value propagates only downstream. The scheduler reads the three
 ints back once per frame (`Scheduler.end_frame`).
@@ -128,6 +131,18 @@ def inline_check_args(world, system_name, column):
     slot = ctx.check_slot(system_name, column) if on else -1
     flags = ctx.flags if ctx.flags is not None else ctx.const("no_flags", np.zeros(3, np.int32))
     return table["entity"].on("cuda"), flags, np.int32(slot)
+
+
+def incoming_slot(world, system_name, column):
+    """Flag slot for the incoming rows of `column` in `system_name`'s kernel: the slot of the
+    writer whose check launch the scheduler deferred to this system (System.checks_incoming,
+    scheduler.defer_checks), so a bad row is named by the system that produced it; -1 (no
+    check) when nothing was deferred here or checks are off."""
+    sched = getattr(world, "scheduler", None)
+    writer = getattr(sched, "deferred_checks", {}).get((system_name, column))
+    if writer is None or not sched.check_finite:
+        return np.int32(-1)
+    return np.int32(world.cuda.check_slot(writer, column))
 
 
 def speed_limit2(world):

@@ -61,8 +61,8 @@ def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,
 def build(jit):
     zero = np.float32(0.0)
     one = np.float32(1.0)
-    cell_of, hash_cell, same_cell = rigidgrid.build(jit)
-    _, cell_coords, _, _ = grid.build(jit)
+    _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
+    _, cell_coords, _, _, grid_rows = grid.build(jit)
 
     @jit
     def contact_force(dx, dy, dz, dvx, dvy, dvz, t_rad, dem, kind, h_over_m):
@@ -97,9 +97,10 @@ def build(jit):
 
     @jit
     def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bradius, bmass, dem,
-                       half_dt, ax, ay, az):
+                       half_dt, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on sorted rigid particle k from other bodies'
-        particles in the dynamic grid, each pair in canonical order (lower row is a)."""
+        particles in the dynamic grid, each pair in canonical order (lower row is a); cell
+        rows lane, lane + lanes, ... (rigidgrid.hash_rows)."""
         xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
         vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
         b = sbody[k]
@@ -107,56 +108,57 @@ def build(jit):
         ri = bradius[b]
         inv_mb = one / bmass[b]
         inv, mask = dyn_f[0], dyn_i[0]
-        d = ri + dem[C_RMAX]
-        for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
-            for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
-                for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
-                    h = hash_cell(cx, cy, cz, mask)
-                    for j in range(dyn_start[h], dyn_start[h + 1]):
-                        bj = sbody[j]
-                        if bj == b or not same_cell(sx[j, 0], sx[j, 1], sx[j, 2], inv,
-                                                    cx, cy, cz):
-                            continue
-                        t_rad = ri + bradius[bj]
-                        hm = half_dt * (inv_mb + one / bmass[bj])
-                        if p < spart[j]:
-                            gx, gy, gz = contact_force(
-                                xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
-                                t_rad, dem, K_RR, hm)
-                            ax, ay, az = ax + gx, ay + gy, az + gz
-                        else:
-                            gx, gy, gz = contact_force(
-                                sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
-                                vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                                t_rad, dem, K_RR, hm)
-                            ax, ay, az = ax - gx, ay - gy, az - gz
+        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, ri + dem[C_RMAX], inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                h = hash_cell(cx, cy, cz, mask)
+                for j in range(dyn_start[h], dyn_start[h + 1]):
+                    bj = sbody[j]
+                    if bj == b or not same_cell(sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                        continue
+                    t_rad = ri + bradius[bj]
+                    hm = half_dt * (inv_mb + one / bmass[bj])
+                    if p < spart[j]:
+                        gx, gy, gz = contact_force(
+                            xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                            sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
+                            t_rad, dem, K_RR, hm)
+                        ax, ay, az = ax + gx, ay + gy, az + gz
+                    else:
+                        gx, gy, gz = contact_force(
+                            sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                            vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                            t_rad, dem, K_RR, hm)
+                        ax, ay, az = ax - gx, ay - gy, az - gz
         return ax, ay, az
 
     @jit
     def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, st_f, st_i, dem, kind,
-                  h_over_m, ax, ay, az):
+                  h_over_m, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on a particle at x (velocity v, radius ri) from the
-        static particles in the static grid (pair kind K_RS or K_FS; static is b)."""
+        static particles in the static grid (pair kind K_RS or K_FS; static is b); cell rows
+        lane, lane + lanes, ..."""
         inv, mask = st_f[0], st_i[0]
-        d = ri + dem[C_SMAX]
-        for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
-            for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
-                for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
-                    h = hash_cell(cx, cy, cz, mask)
-                    for j in range(st_start[h], st_start[h + 1]):
-                        if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                            continue
-                        gx, gy, gz = contact_force(
-                            xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                            -vxi, -vyi, -vzi, ri + strad[j], dem, kind, h_over_m)
-                        ax, ay, az = ax + gx, ay + gy, az + gz
+        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, ri + dem[C_SMAX], inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                h = hash_cell(cx, cy, cz, mask)
+                for j in range(st_start[h], st_start[h + 1]):
+                    if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
+                        continue
+                    gx, gy, gz = contact_force(
+                        xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
+                        -vxi, -vyi, -vzi, ri + strad[j], dem, kind, h_over_m)
+                    ax, ay, az = ax + gx, ay + gy, az + gz
         return ax, ay, az
 
     @jit
     def rigid_fluid_at(k, sx, sv, sbody, bradius, bmass, fx, fv, f_start, fgrid_f, fgrid_i,
-                       dem, half_dt):
-        """Force on sorted rigid particle k from the fluid particles (fluid grid)."""
+                       dem, half_dt, lane, lanes):
+        """Force on sorted rigid particle k from the fluid particles (fluid grid), cell rows
+        lane, lane + lanes, ... (grid.grid_rows)."""
         ux = zero
         uy = zero
         uz = zero
@@ -167,27 +169,24 @@ def build(jit):
         b = sbody[k]
         inv_mb = one / bmass[b]
         t_rad = bradius[b] + dem[C_RF]
-        n = int(math.ceil(t_rad * fgrid_f[3]))
-        ix, iy, iz = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
-        x0 = max(ix - n, 0)
-        x1 = min(ix + n, fgrid_i[0] - 1)
-        for cz in range(max(iz - n, 0), min(iz + n, fgrid_i[2] - 1) + 1):
-            for cy in range(max(iy - n, 0), min(iy + n, fgrid_i[1] - 1) + 1):
-                base = fgrid_i[0] * (cy + fgrid_i[1] * cz)
-                for j in range(f_start[base + x0], f_start[base + x1 + 1]):
-                    gx, gy, gz = contact_force(
-                        xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
-                        fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi,
-                        t_rad, dem, K_FR, half_dt * (inv_mb + dem[C_INV_MF]))
-                    ux, uy, uz = ux + gx, uy + gy, uz + gz
+        x0, x1, y0, ny, z0, rows = grid_rows(xi, yi, zi, t_rad, fgrid_f, fgrid_i)
+        for r in range(lane, rows, lanes):
+            base = fgrid_i[0] * (y0 + r % ny + fgrid_i[1] * (z0 + r // ny))
+            for j in range(f_start[base + x0], f_start[base + x1 + 1]):
+                gx, gy, gz = contact_force(
+                    xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
+                    fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi,
+                    t_rad, dem, K_FR, half_dt * (inv_mb + dem[C_INV_MF]))
+                ux, uy, uz = ux + gx, uy + gy, uz + gz
         return ux, uy, uz
 
     @jit
     def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
                           bmass, stx, strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f,
-                          fgrid_i, dem, half_dt):
+                          fgrid_i, dem, half_dt, lane, lanes):
         """Total DEM force on sorted rigid particle k and the fluid's part of it (6 values),
-        each kind of neighbour only where the body's broad-phase flag has it."""
+        each kind of neighbour only where the body's broad-phase flag has it; cell rows
+        lane, lane + lanes, ... of each query."""
         b = sbody[k]
         flags = bflags[b]
         ax = zero
@@ -197,24 +196,25 @@ def build(jit):
             return ax, ay, az, ax, ay, az
         if flags & BODY_R:
             ax, ay, az = rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i,
-                                        bradius, bmass, dem, half_dt, ax, ay, az)
+                                        bradius, bmass, dem, half_dt, ax, ay, az, lane, lanes)
         if flags & BODY_S:
             ax, ay, az = static_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1], sv[k, 2],
                                    bradius[b], stx, strad, st_start, st_f, st_i, dem, K_RS,
-                                   half_dt * (one / bmass[b]), ax, ay, az)
+                                   half_dt * (one / bmass[b]), ax, ay, az, lane, lanes)
         ux = zero
         uy = zero
         uz = zero
         if flags & BODY_F:
             ux, uy, uz = rigid_fluid_at(k, sx, sv, sbody, bradius, bmass, fx, fv, f_start,
-                                        fgrid_f, fgrid_i, dem, half_dt)
+                                        fgrid_f, fgrid_i, dem, half_dt, lane, lanes)
         return ax + ux, ay + uy, az + uz, ux, uy, uz
 
     @jit
     def fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                       dyn_f, dyn_i, dem, half_dt):
+                       dyn_f, dyn_i, dem, half_dt, lane, lanes):
         """Force on fluid particle i from the F-flagged bodies' particles (dynamic grid),
-        zero outside `box` (their union AABB); the rigid particle is a of each pair."""
+        zero outside `box` (their union AABB); the rigid particle is a of each pair; cell
+        rows lane, lane + lanes, ..."""
         ux = zero
         uy = zero
         uz = zero
@@ -225,32 +225,32 @@ def build(jit):
         vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
         rf = dem[C_RF]
         inv, mask = dyn_f[0], dyn_i[0]
-        d = rf + dem[C_RMAX]
-        for cz in range(cell_of(zi - d, inv), cell_of(zi + d, inv) + 1):
-            for cy in range(cell_of(yi - d, inv), cell_of(yi + d, inv) + 1):
-                for cx in range(cell_of(xi - d, inv), cell_of(xi + d, inv) + 1):
-                    h = hash_cell(cx, cy, cz, mask)
-                    for j in range(dyn_start[h], dyn_start[h + 1]):
-                        bj = sbody[j]
-                        if not (bflags[bj] & BODY_F) or not same_cell(
-                                sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                            continue
-                        gx, gy, gz = contact_force(
-                            sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
-                            vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                            bradius[bj] + rf, dem, K_FR,
-                            half_dt * (one / bmass[bj] + dem[C_INV_MF]))
-                        ux, uy, uz = ux - gx, uy - gy, uz - gz
+        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, rf + dem[C_RMAX], inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                h = hash_cell(cx, cy, cz, mask)
+                for j in range(dyn_start[h], dyn_start[h + 1]):
+                    bj = sbody[j]
+                    if not (bflags[bj] & BODY_F) or not same_cell(
+                            sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
+                        continue
+                    gx, gy, gz = contact_force(
+                        sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                        vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                        bradius[bj] + rf, dem, K_FR,
+                        half_dt * (one / bmass[bj] + dem[C_INV_MF]))
+                    ux, uy, uz = ux - gx, uy - gy, uz - gz
         return ux, uy, uz
 
     @jit
     def fluid_contacts_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
                           dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
-                          fgrid_f, fgrid_i, dem, half_dt):
+                          fgrid_f, fgrid_i, dem, half_dt, lane, lanes):
         """DEM force on fluid particle i from rigid and from static particles (6 values);
-        static ones only from fluid cells marked near one."""
+        static ones only from fluid cells marked near one; cell rows lane, lane + lanes..."""
         ux, uy, uz = fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass,
-                                    dyn_start, dyn_f, dyn_i, dem, half_dt)
+                                    dyn_start, dyn_f, dyn_i, dem, half_dt, lane, lanes)
         tx = zero
         ty = zero
         tz = zero
@@ -260,7 +260,7 @@ def build(jit):
         if stx.shape[0] > 0 and c < near_static.shape[0] and near_static[c] != 0:
             tx, ty, tz = static_at(xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], dem[C_RF], stx,
                                    strad, st_start, st_f, st_i, dem, K_FS,
-                                   half_dt * dem[C_INV_MF], tx, ty, tz)
+                                   half_dt * dem[C_INV_MF], tx, ty, tz, lane, lanes)
         return ux, uy, uz, tx, ty, tz
 
     return contact_force, rigid_contacts_at, fluid_contacts_at
@@ -283,7 +283,7 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, br
          pforce_fluid[p, 2]) = rigid_contacts_at(
             k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass, stx,
             strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f, fgrid_i, dem,
-            dem[C_HALF_DT])
+            dem[C_HALF_DT], 0, 1)
 
 
 @DEM_KERNEL
@@ -298,7 +298,7 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
         ux, uy, uz, tx, ty, tz = fluid_contacts_at(
             i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f, dyn_i,
             stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem,
-            dem[C_HALF_DT])
+            dem[C_HALF_DT], 0, 1)
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
         a[i, 0] += (ux + tx) * inv_m
         a[i, 1] += (uy + ty) * inv_m

@@ -1,7 +1,7 @@
 """DEM contacts on CUDA (paper section 5.4, eq. 12-13): thin kernels over systems/dem.py's
 `build` factory (rigid_contacts_at, fluid_contacts_at), the same two gathers as the CPU
-path, one thread per sorted rigid particle (rigid_contacts) and one per fluid particle
-(fluid_contacts, adding f / m to fluid.a), each pair evaluated in the canonical order so the
+path, coop_cuda.group_for threads per sorted rigid particle (rigid_contacts) and per fluid
+particle (fluid_contacts, adding f / m to fluid.a), each taking every group-th cell row, each pair evaluated in the canonical order so the
 two sides get opposite forces without atomics; fluid particles outside narrow.box (the
 broad phase's padded union of the F bodies) skip the rigid search. Compiled without
 fastmath, like the CPU kernels (both sides of a pair must round alike).
@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 
 
-from . import broadphase, checks, dem
+from . import broadphase, checks, coop_cuda, dem
 from .dem import C_HALF_DT, C_INV_MF
 from .jit import for_target
 
@@ -25,41 +25,60 @@ def cuda_kernels():
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
     check_row3 = checks.cuda_kernels()["check_row3"]
+    group_sum, BLOCK = coop_cuda.cuda_kernels()["group_sum"], coop_cuda.BLOCK
 
     @cuda.jit
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
                             bmass, stx, strad, st_start, st_f, st_i,
                             fx, fv, f_start, fgrid_f, fgrid_i, dem_c, step,
                             # outputs
-                            pforce, pforce_fluid):
-        k = cuda.grid(1)
-        if k >= sx.shape[0]:
-            return
-        p = spart[k]
-        (pforce[p, 0], pforce[p, 1], pforce[p, 2], pforce_fluid[p, 0], pforce_fluid[p, 1],
-         pforce_fluid[p, 2]) = rigid_contacts_at(
-            k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass, stx,
-            strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
-            np.float32(0.5) * step[0])  # the CPU path's dem[C_HALF_DT]
+                            pforce, pforce_fluid, group):
+        sh = cuda.shared.array((6, BLOCK), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        k, lane = g // group, g % group
+        live = k < sx.shape[0]
+        for v in range(6):
+            sh[v, t] = np.float32(0.0)
+        if live:
+            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = rigid_contacts_at(
+                k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass, stx,
+                strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+                np.float32(0.5) * step[0], lane, group)  # the CPU path's dem[C_HALF_DT]
+        group_sum(sh, 6, t, group)
+        if live and lane == 0:
+            p = spart[k]
+            pforce[p, 0], pforce[p, 1], pforce[p, 2] = sh[0, t], sh[1, t], sh[2, t]
+            pforce_fluid[p, 0], pforce_fluid[p, 1], pforce_fluid[p, 2] = (sh[3, t], sh[4, t],
+                                                                          sh[5, t])
 
     @cuda.jit
     def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
                             dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
-                            fgrid_f, fgrid_i, dem_c, step, ent, flags, slot,
+                            fgrid_f, fgrid_i, dem_c, step, ent, flags, slot, in_slot,
                             # outputs
-                            a, f_rigid):
-        i = cuda.grid(1)
-        if i >= fx.shape[0]:
+                            a, f_rigid, group):
+        sh = cuda.shared.array((6, BLOCK), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        i, lane = g // group, g % group
+        live = i < fx.shape[0]
+        for v in range(6):
+            sh[v, t] = np.float32(0.0)
+        if live:
+            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = fluid_contacts_at(
+                i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f,
+                dyn_i, stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem_c,
+                np.float32(0.5) * step[0], lane, group)
+        group_sum(sh, 6, t, group)
+        if not (live and lane == 0):
             return
         inv_m = dem_c[C_INV_MF]
-        ux, uy, uz, tx, ty, tz = fluid_contacts_at(
-            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f, dyn_i,
-            stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem_c,
-            np.float32(0.5) * step[0])
+        ux, uy, uz, tx, ty, tz = sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t]
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
-        a[i, 0] += (ux + tx) * inv_m
-        a[i, 1] += (uy + ty) * inv_m
-        a[i, 2] += (uz + tz) * inv_m
+        a0, a1, a2 = a[i, 0], a[i, 1], a[i, 2]
+        check_row3(flags, in_slot, i, ent[i], a0, a1, a2)  # SPH forces' row (deferred check)
+        a[i, 0] = a0 + (ux + tx) * inv_m
+        a[i, 1] = a1 + (uy + ty) * inv_m
+        a[i, 2] = a2 + (uz + tz) * inv_m
         check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
     _cuda.update(rigid_contacts=rigid_contacts_cuda,
@@ -93,12 +112,12 @@ def dem_rigid_cuda(world, dt_s):
         return
     c = _common(world)
     (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
-    ctx.launch(cuda_kernels()["rigid_contacts"], len(srt), srt["x"].on("cuda"),
-               srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
-               dyn_start, dyn_f, dyn_i, flags, brad, bmass, *c["st"], f["x"].on("cuda"),
-               f["v"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
-               *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
-               ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32), block=128)
+    coop_cuda.launch(ctx, cuda_kernels()["rigid_contacts"], len(srt), srt["x"].on("cuda"),
+                     srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
+                     dyn_start, dyn_f, dyn_i, flags, brad, bmass, *c["st"], f["x"].on("cuda"),
+                     f["v"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
+                     *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
+                     ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32))
 
 
 def dem_fluid_cuda(world, dt_s):
@@ -109,17 +128,19 @@ def dem_fluid_cuda(world, dt_s):
         return
     c = _common(world)
     (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
-    ctx.launch(cuda_kernels()["fluid_contacts"], nf, f["x"].on("cuda"), f["v"].on("cuda"),
-               broadphase.narrow_box(world, "cuda"), srt["x"].on("cuda"),
-               srt["v"].on("cuda"), srt["body"].on("cuda"), flags, brad, bmass, dyn_start,
-               dyn_f, dyn_i, *c["st"], ctx.const_ref("near_static", r.near_static),
-               *c["fgrid"], c["dem"], ctx.step,
-               *checks.inline_check_args(world, "dem_fluid", "fluid.a"), f["a"].on("cuda"),
-               ctx.scratch_array("fluid_force_from_rigid", (nf, 3), np.float32), block=128)
+    coop_cuda.launch(ctx, cuda_kernels()["fluid_contacts"], nf, f["x"].on("cuda"),
+                     f["v"].on("cuda"), broadphase.narrow_box(world, "cuda"),
+                     srt["x"].on("cuda"), srt["v"].on("cuda"), srt["body"].on("cuda"), flags,
+                     brad, bmass, dyn_start, dyn_f, dyn_i, *c["st"],
+                     ctx.const_ref("near_static", r.near_static), *c["fgrid"], c["dem"],
+                     ctx.step, *checks.inline_check_args(world, "dem_fluid", "fluid.a"),
+                     checks.incoming_slot(world, "dem_fluid", "fluid.a"), f["a"].on("cuda"),
+                     ctx.scratch_array("fluid_force_from_rigid", (nf, 3), np.float32))
 
 
 def systems():
     """dem.DEM_RIGID and dem.DEM_FLUID with these CUDA paths (dem_fluid checks the fluid
-    rows it writes inside fluid_contacts)."""
+    rows it writes inside fluid_contacts, and the incoming fluid.a rows for SPH forces)."""
     return (dataclasses.replace(dem.DEM_RIGID, cuda=dem_rigid_cuda, checks=()),
-            dataclasses.replace(dem.DEM_FLUID, cuda=dem_fluid_cuda, checks=()))
+            dataclasses.replace(dem.DEM_FLUID, cuda=dem_fluid_cuda, checks=(),
+                                checks_incoming=("fluid.a",)))

@@ -13,6 +13,8 @@ cell_start[c] .. cell_start[c+1].
 """
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from numba import prange
 
@@ -90,10 +92,22 @@ def build(jit):
         base = grid_i[0] * (iy + grid_i[1] * iz)
         return cell_start[base + x0], cell_start[base + x1 + 1]
 
-    return clamp_cell, cell_coords, linear_cell, row_range
+    @jit
+    def grid_rows(px, py, pz, reach, grid_f, grid_i):
+        """The cells within `reach` of a point, clamped to the grid, as rows along x:
+        (x0, x1, y0, ny, z0, rows); row r (0 <= r < rows) is cy = y0 + r % ny,
+        cz = z0 + r // ny, cells x0..x1. Threads sharing one query take every lanes-th row."""
+        n = int(math.ceil(reach * grid_f[3]))
+        ix, iy, iz = cell_coords(px, py, pz, grid_f, grid_i)
+        y0, z0 = max(iy - n, 0), max(iz - n, 0)
+        ny = min(iy + n, grid_i[1] - 1) - y0 + 1
+        rows = ny * (min(iz + n, grid_i[2] - 1) - z0 + 1)
+        return max(ix - n, 0), min(ix + n, grid_i[0] - 1), y0, ny, z0, rows
+
+    return clamp_cell, cell_coords, linear_cell, row_range, grid_rows
 
 
-_, cell_coords, linear_cell, row_range = for_target(build, "cpu")
+_, cell_coords, linear_cell, row_range, grid_rows = for_target(build, "cpu")
 
 
 @CPU_KERNEL
@@ -187,7 +201,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    _, cell_coords_d, linear_cell_d, _ = for_target(build, "cuda")
+    _, cell_coords_d, linear_cell_d, _, _ = for_target(build, "cuda")
 
     @cuda.jit(fastmath=True)
     def count_cells_cuda(x, grid_f, grid_i, cell_of, rank, count):

@@ -74,12 +74,15 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, euler_axis_d = for_target(build, "cuda")
-    check_speed3 = checks.cuda_kernels()["check_speed3"]
+    k = checks.cuda_kernels()
+    check_speed3, check_row3 = k["check_speed3"], k["check_row3"]
 
     @cuda.jit  # no fastmath: the kernel checks the velocities it writes (math.isfinite)
-    def integrate_cuda(x, v, a, s, limit2, ent, flags, slot):
+    def integrate_cuda(x, v, a, s, limit2, ent, flags, slot, in_slot):
         i = cuda.grid(1)
         if i < x.shape[0]:
+            # SPH forces' row, where its check launch was deferred here (fluid-only step)
+            check_row3(flags, in_slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
             for d in range(3):
                 x[i, d], v[i, d] = euler_axis_d(x[i, d], v[i, d], a[i, d], s, d)
             check_speed3(flags, slot, i, ent[i], v[i, 0], v[i, 1], v[i, 2], limit2)
@@ -95,7 +98,8 @@ def integrate_system_cuda(world, dt_s):
     x = f["x"].on("cuda")
     world.cuda.launch(cuda_kernels()["integrate"], x.shape[0], x, f["v"].on("cuda"),
                       f["a"].on("cuda"), world.cuda.step, checks.speed_limit2(world),
-                      *checks.inline_check_args(world, "integrate_fluid", "fluid.v"))
+                      *checks.inline_check_args(world, "integrate_fluid", "fluid.v"),
+                      checks.incoming_slot(world, "integrate_fluid", "fluid.a"))
 
 
 def _system():
@@ -103,6 +107,7 @@ def _system():
     return System("integrate_fluid", reads=("fluid.x", "fluid.v", "fluid.a", "fluid.entity"),
                   writes=("fluid.x", "fluid.v"), cpu=integrate_system_cpu,
                   cuda=integrate_system_cuda, checks=(),  # v checked in integrate_cuda
+                  checks_incoming=("fluid.a",),  # for SPH forces in the fluid-only step
                   doc="semi-implicit Euler with gravity and penalty walls (section 5.5)")
 
 

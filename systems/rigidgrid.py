@@ -34,10 +34,20 @@ def build(jit):
     def same_cell(px, py, pz, inv, ix, iy, iz):
         return cell_of(px, inv) == ix and cell_of(py, inv) == iy and cell_of(pz, inv) == iz
 
-    return cell_of, hash_cell, same_cell
+    @jit
+    def hash_rows(x, y, z, reach, inv):
+        """The cells a sphere of `reach` about (x, y, z) can touch, as rows along x:
+        (x0, x1, y0, ny, z0, rows); row r (0 <= r < rows) is cy = y0 + r % ny,
+        cz = z0 + r // ny, cells x0..x1. Threads sharing one query take every lanes-th row."""
+        y0, z0 = cell_of(y - reach, inv), cell_of(z - reach, inv)
+        ny = cell_of(y + reach, inv) - y0 + 1
+        rows = ny * (cell_of(z + reach, inv) - z0 + 1)
+        return cell_of(x - reach, inv), cell_of(x + reach, inv), y0, ny, z0, rows
+
+    return cell_of, hash_cell, same_cell, hash_rows
 
 
-cell_of, hash_cell, same_cell = for_target(build, "cpu")
+cell_of, hash_cell, same_cell, hash_rows = for_target(build, "cpu")
 
 
 def bucket_count(n):

@@ -24,7 +24,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    cell_of, hash_cell, _ = for_target(rigidgrid.build, "cuda")
+    cell_of, hash_cell, _, _ = for_target(rigidgrid.build, "cuda")
     stable_row = grid.cuda_kernels()["stable_row"]
 
     @cuda.jit

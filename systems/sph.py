@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import prange
 
-from . import grid
+from . import coop_cuda, grid
 from .jit import CPU_KERNEL, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
@@ -99,7 +99,7 @@ def build(jit):
     """Per-particle SPH physics. density_at / accel_at are the whole per-particle passes;
     the CPU and CUDA kernels only choose i and store the result."""
     zero, one, half = np.float32(0.0), np.float32(1.0), np.float32(0.5)
-    _, cell_coords, _, row_range = grid.build(jit)
+    _, cell_coords, _, row_range, _ = grid.build(jit)
 
     @jit
     def poly6_sum_term(r2, h2):
@@ -208,42 +208,54 @@ def build(jit):
         return zero, zero, zero
 
     @jit
-    def density_at(i, x, cell_start, grid_f, grid_i, mat):
-        """Density and pressure of particle i from the 27 neighbouring cells."""
+    def poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, lanes):
+        """sum_j (h^2 - r^2)^3 over the 27 neighbouring cells of particle i: rows lane,
+        lane + lanes, ... of their 9 rows along x (row r: dy = r % 3 - 1, dz = r // 3 - 1)."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
         h2 = mat[M_H2]
         s = zero
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                j0, j1 = row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
-                for j in range(j0, j1):
-                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-                    s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
-        return density_from_sum(s, xi, yi, zi, mat)
+        for r in range(lane, 9, lanes):
+            j0, j1 = row_range(cell_start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
+            for j in range(j0, j1):
+                rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+                s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
+        return s
+
+    @jit
+    def density_at(i, x, cell_start, grid_f, grid_i, mat):
+        """Density and pressure of particle i from the 27 neighbouring cells."""
+        return density_from_sum(poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, 0, 1),
+                                x[i, 0], x[i, 1], x[i, 2], mat)
+
+    @jit
+    def force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, lane, lanes):
+        """sum_j of pair_force_density on particle i over rows lane, lane + lanes, ... of
+        the 9 rows of its 27 neighbouring cells (as poly6_sum_at)."""
+        ix, iy, iz = cell_coords(x[i, 0], x[i, 1], x[i, 2], grid_f, grid_i)
+        fx = fy = fz = zero
+        for r in range(lane, 9, lanes):
+            j0, j1 = row_range(cell_start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
+            for j in range(j0, j1):
+                gx, gy, gz = pair_at(i, j, x, v, p, rho, mat)
+                fx += gx
+                fy += gy
+                fz += gz
+        return fx, fy, fz
 
     @jit
     def accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat):
         """Acceleration of particle i (eq. 7, 8, 10) from the 27 neighbouring cells."""
-        ix, iy, iz = cell_coords(x[i, 0], x[i, 1], x[i, 2], grid_f, grid_i)
-        fx = fy = fz = zero
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                j0, j1 = row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
-                for j in range(j0, j1):
-                    gx, gy, gz = pair_at(i, j, x, v, p, rho, mat)
-                    fx += gx
-                    fy += gy
-                    fz += gz
+        fx, fy, fz = force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, 0, 1)
         return accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2],
                               p[i], rho[i], mat)
 
     return (poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
-            density_from_sum, accel_from_sum, pair_at)
+            density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at)
 
 
 (poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
- density_from_sum, accel_from_sum, pair_at) = for_target(build, "cpu")
+ density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at) = for_target(build, "cpu")
 cell_coords, row_range = grid.cell_coords, grid.row_range
 
 
@@ -353,9 +365,9 @@ def forces_system_cpu(world, dt_s):
 
 
 # --- CUDA ------------------------------------------------------------------------------
-# One thread per sorted particle; the same physics functions, compiled by cuda.jit.
+# coop_cuda.group_for(n) threads per sorted particle, each taking every group-th of the 9
+# cell rows; the same physics functions, compiled by cuda.jit.
 _cuda = {}
-CUDA_BLOCK = 128
 
 
 def cuda_kernels():
@@ -363,20 +375,39 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    density_at_d, accel_at_d = for_target(build, "cuda")[4:6]
+    d = for_target(build, "cuda")
+    density_from_sum, accel_from_sum, poly6_sum_at, force_sum_at = d[6], d[7], d[9], d[10]
+    group_sum, BLOCK = coop_cuda.cuda_kernels()["group_sum"], coop_cuda.BLOCK
 
     @cuda.jit(fastmath=True)
-    def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p):
-        i = cuda.grid(1)
-        if i < x.shape[0]:
-            rho[i], p[i] = density_at_d(i, x, cell_start, grid_f, grid_i, mat)
+    def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, group):
+        sh = cuda.shared.array((1, BLOCK), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        i, lane = g // group, g % group
+        live = i < x.shape[0]
+        sh[0, t] = np.float32(0.0)
+        if live:
+            sh[0, t] = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, group)
+        group_sum(sh, 1, t, group)
+        if live and lane == 0:
+            rho[i], p[i] = density_from_sum(sh[0, t], x[i, 0], x[i, 1], x[i, 2], mat)
 
     @cuda.jit(fastmath=True)
-    def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, a):
-        i = cuda.grid(1)
-        if i < x.shape[0]:
-            a[i, 0], a[i, 1], a[i, 2] = accel_at_d(i, x, v, rho, p, cell_start, grid_f,
-                                                   grid_i, mat)
+    def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, a, group):
+        sh = cuda.shared.array((3, BLOCK), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        i, lane = g // group, g % group
+        live = i < x.shape[0]
+        for k in range(3):
+            sh[k, t] = np.float32(0.0)
+        if live:
+            sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, p, cell_start, grid_f,
+                                                        grid_i, mat, lane, group)
+        group_sum(sh, 3, t, group)
+        if live and lane == 0:
+            a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(
+                sh[0, t], sh[1, t], sh[2, t], x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1],
+                v[i, 2], p[i], rho[i], mat)
 
     _cuda.update(density=density_cuda, forces=forces_cuda)
     return _cuda
@@ -394,17 +425,17 @@ def density_system_cuda(world, dt_s):
     f = world.fluid
     x = f["x"].on("cuda")
     n = x.shape[0]
-    world.cuda.launch(cuda_kernels()["density"], n, x, *_grid_args_cuda(world),
-                      f["rho"].device_out((n,)), f["p"].device_out((n,)), block=CUDA_BLOCK)
+    coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, x, *_grid_args_cuda(world),
+                     f["rho"].device_out((n,)), f["p"].device_out((n,)))
 
 
 def forces_system_cuda(world, dt_s):
     f = world.fluid
     x = f["x"].on("cuda")
     n = x.shape[0]
-    world.cuda.launch(cuda_kernels()["forces"], n, x, f["v"].on("cuda"), f["rho"].on("cuda"),
-                      f["p"].on("cuda"), *_grid_args_cuda(world), f["a"].device_out((n, 3)),
-                      block=CUDA_BLOCK)
+    coop_cuda.launch(world.cuda, cuda_kernels()["forces"], n, x, f["v"].on("cuda"),
+                     f["rho"].on("cuda"), f["p"].on("cuda"), *_grid_args_cuda(world),
+                     f["a"].device_out((n, 3)))
 
 
 def _systems():

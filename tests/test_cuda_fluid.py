@@ -180,6 +180,22 @@ def test_device_check_names_density_for_nan_input():
     assert err.value.system == "sph_density"
 
 
+def test_device_check_names_forces_through_the_deferred_check():
+    """SPH forces has no check launch of its own in the fluid step (the integration, compiled
+    without fastmath, checks the incoming fluid.a rows for it): a NaN viscosity still names
+    sph_forces, not the integration that reads it."""
+    w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    assert w.scheduler.deferred_checks == {("integrate_fluid", "fluid.a"): "sph_forces"}
+    dt = w.loop.stable_dt(0.0) * 0.5
+    w.substep(dt)
+    mat = w.material.copy()
+    mat[sph.M_MU] = np.nan  # only the forces read it: they are the first to go bad
+    w.material = mat
+    with pytest.raises(NonFiniteStateError) as err:
+        w.substep(dt)
+    assert err.value.system == "sph_forces" and "fluid.a" in str(err.value)
+
+
 @gpu_only
 def test_graph_replay_matches_plain_launches():
     from hetflow.cuda_graph import CudaContext
@@ -209,7 +225,7 @@ def test_kernels_compile_to_float32_only():
     w.step()
     kernels = {}
     for mod in ("grid", "sph", "integrate", "checks", "broadphase_cuda", "rigid_cuda",
-                "rigidgrid_cuda", "dem_cuda", "reduce_cuda"):
+                "rigidgrid_cuda", "dem_cuda", "reduce_cuda", "boundary_cuda"):
         m = importlib.import_module(f"hetflow.systems.{mod}")
         kernels.update({f"{mod}.{k}": v for k, v in m.cuda_kernels().items()})
     found = 0

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from cuda_util import REAL_GPU, gpu_only
+from hetflow.errors import NonFiniteStateError
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
 from hetflow.rigid import ContactParams, DemParams, box_shape
 from hetflow.scenes.fluid import lattice_block
@@ -110,6 +111,42 @@ def test_in_kernel_check_names_the_system_and_fluid_particle(system):
     got = ctx.read_flags()
     assert got is not None and got[:3] == (system, "fluid.a", row)
     assert got[3] == w.entity_of_row("fluid", row)
+
+
+def test_sph_checks_deferred_to_the_first_reader():
+    """On CUDA, SPH density's and forces' check launches are taken over by the kernels that
+    read their output first (boundary density, DEM fluid contacts); with that reader on the
+    CPU the launch stays."""
+    from hetflow.pipeline import rigid_pipeline
+    from hetflow.scheduler import Scheduler
+    sched = Scheduler(rigid_pipeline(), placement="cuda")
+    assert sched.deferred_checks == {("boundary_density", "fluid.rho"): "sph_density",
+                                     ("dem_fluid", "fluid.a"): "sph_forces"}
+    forces = next(s for s in sched.systems if s.name == "sph_forces")
+    assert sched._launch_checks(forces) == ()
+    names = [s.name for s in rigid_pipeline()]
+    mixed = Scheduler(rigid_pipeline(),
+                      placement={n: "cpu" if n == "dem_fluid" else "cuda" for n in names})
+    assert ("dem_fluid", "fluid.a") not in mixed.deferred_checks
+    forces = next(s for s in mixed.systems if s.name == "sph_forces")
+    assert mixed._launch_checks(forces) == ("fluid.a",)
+
+
+@pytest.mark.parametrize("constant, system, column", [
+    ("M_MASS", "sph_density", "fluid.rho"), ("M_MU", "sph_forces", "fluid.a")])
+def test_deferred_check_names_the_sph_system(constant, system, column):
+    """A NaN material constant makes SPH density (or forces) the first to go bad: the
+    boundary density (DEM fluid contacts) kernel flags the incoming row under its name."""
+    from hetflow.systems import sph
+    w = tiny_world("cuda")
+    dt = w.loop.stable_dt(0.2) * 0.5
+    w.substep(dt)
+    mat = w.material.copy()
+    mat[getattr(sph, constant)] = np.nan
+    w.material = mat
+    with pytest.raises(NonFiniteStateError) as err:
+        w.substep(dt)
+    assert err.value.system == system and column in str(err.value)
 
 
 def test_cuda_broad_phase_with_cpu_narrow_phase_is_a_placement_error():

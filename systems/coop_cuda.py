@@ -1,0 +1,71 @@
+"""Cooperative gathers on CUDA: a group of threads shares one particle's neighbour query.
+
+A gather over a hash grid visits ~125 cells per particle (reach h = 4 cells of the rigid
+particle diameter, rigidgrid.hash_rows). With one thread per particle the few thousand
+fluid particles of the paper scenes leave the GPU idle while each thread walks its cells one
+after another (latency-bound: S4's boundary density took ~0.12 ms for 8,192 particles on an
+H200). Here `group` consecutive threads take one particle, each every group-th cell row, and
+their partial sums meet in shared memory (`group_sum`, a fixed tree: deterministic). The
+physics is the CPU's function called with (lane, group) instead of (0, 1).
+
+The group shrinks as the particle count grows (`group_for`): once one thread per particle
+fills the GPU, splitting a query only adds the reduction.
+"""
+import os
+
+from hetflow.cuda_graph import simulator_enabled
+from hetflow.errors import ParameterError
+
+MAX_GROUP = 16         # threads per particle at most (powers of two dividing BLOCK)
+SIM_MAX_GROUP = 2      # under the simulator (each thread is a Python thread): still > 1 lane
+BLOCK = 128
+MAX_GROUP_ENV = "HETFLOW_CUDA_MAX_GROUP"
+FILL_THREADS = 1 << 20  # about 4x what an H100 / H200 keeps resident (132 SMs x 2048)
+
+_cuda = {}
+
+
+def group_for(particles):
+    """Threads per particle: the largest power of two <= MAX_GROUP (or
+    $HETFLOW_CUDA_MAX_GROUP, for tuning) keeping particles * group <= FILL_THREADS (1 from
+    ~1M particles on)."""
+    g = SIM_MAX_GROUP if simulator_enabled() else int(os.environ.get(MAX_GROUP_ENV, MAX_GROUP))
+    if g < 1 or g & (g - 1) or BLOCK % g:
+        raise ParameterError(f"{MAX_GROUP_ENV}={g}: threads per particle must be a power of "
+                             f"two dividing {BLOCK}")
+    while g > 1 and particles * g > FILL_THREADS:
+        g //= 2
+    return g
+
+
+def cuda_kernels():
+    if _cuda:
+        return _cuda
+    global cuda  # a module global: the simulator swaps it for its own while a kernel runs
+    from numba import cuda
+
+    @cuda.jit(device=True)
+    def group_sum(sh, nvals, t, group):
+        """Sum rows 0..nvals-1 of sh (nvals x BLOCK) over each group of `group` threads in
+        place: the group's totals land in its first thread's column. Every thread of the
+        block calls it (it synchronises)."""
+        if group == 1:  # one thread per particle: its partial is the total, no barrier
+            return
+        cuda.syncthreads()
+        step = group // 2
+        while step > 0:
+            if t % group < step:
+                for v in range(nvals):
+                    sh[v, t] += sh[v, t + step]
+            cuda.syncthreads()
+            step //= 2
+
+    _cuda.update(group_sum=group_sum)
+    return _cuda
+
+
+def launch(ctx, kernel, particles, *args):
+    """Launch `kernel` with group_for(particles) threads per particle; the kernel's last
+    argument is the group size."""
+    group = group_for(particles)
+    ctx.launch(kernel, particles * group, *args, group, block=BLOCK)
