@@ -47,9 +47,9 @@ def cuda_kernels():
         return c < near_h.shape[0] and near_h[c] != 0
 
     @cuda.jit
-    def density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
-                     st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat, bnd, ent, flags,
-                     slot, in_slot, rho, p, group):
+    def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
+                              stx, strad, st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat,
+                              bnd, ent, flags, slot, in_slot, rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
         g, t = cuda.grid(1), cuda.threadIdx.x
         i, lane = g // group, g % group
@@ -70,9 +70,10 @@ def cuda_kernels():
                 flag_row(flags, slot, i, ent[i])
 
     @cuda.jit
-    def pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius, dyn_start,
-                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_h, fgrid_f,
-                            fgrid_i, mat, bnd, ent, flags, slot, a, f_rigid, group):
+    def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
+                                     dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
+                                     near_h, fgrid_f, fgrid_i, mat, bnd, ent, flags, slot, a,
+                                     f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         g, t = cuda.grid(1), cuda.threadIdx.x
         i, lane = g // group, g % group
@@ -92,8 +93,9 @@ def cuda_kernels():
             check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
     @cuda.jit
-    def pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
-                            fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid, group):
+    def boundary_pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho,
+                                     f_start, fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid,
+                                     group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         g, t = cuda.grid(1), cuda.threadIdx.x
         k, lane = g // group, g % group
@@ -108,8 +110,8 @@ def cuda_kernels():
         if active and lane == 0:
             add_rigid_pressure(spart[k], sh[0, t], sh[1, t], sh[2, t], pforce, pforce_fluid)
 
-    _cuda.update(density=density_cuda, pressure_fluid=pressure_fluid_cuda,
-                 pressure_rigid=pressure_rigid_cuda)
+    _cuda.update(density=boundary_density_cuda, pressure_fluid=boundary_pressure_fluid_cuda,
+                 pressure_rigid=boundary_pressure_rigid_cuda)
     return _cuda
 
 

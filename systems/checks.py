@@ -9,9 +9,10 @@ systems declare no `checks`), which saves the launch: DEM fluid contacts, bounda
 and pressure, fluid and body integration, the body reduction. They also check the incoming
 rows of a column they read (`System.checks_incoming`, `incoming_slot`) where the scheduler
 defers the check launch of a fastmath writer to them (SPH density -> boundary density,
-SPH forces -> DEM fluid contacts or the fluid integration), under the writer's name. The stream runs the checks in pipeline
-order, substep after substep, so the record names the first (system, column) to go bad,
-which produced it: a bad value propagates only downstream. The scheduler reads the three
+SPH forces -> DEM fluid contacts or the fluid integration), under the writer's name. The
+stream runs the checks in pipeline order, substep after substep, so the record names the
+first (system, column) to go bad, which produced it: a bad value propagates only
+downstream. The scheduler reads the three
 ints back once per frame (`Scheduler.end_frame`).
 
 `max_speed_cuda` is the frame loop's |v|max: a block reduction and one atomic max per block,

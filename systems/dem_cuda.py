@@ -1,10 +1,11 @@
 """DEM contacts on CUDA (paper section 5.4, eq. 12-13): thin kernels over systems/dem.py's
 `build` factory (rigid_contacts_at, fluid_contacts_at), the same two gathers as the CPU
-path, coop_cuda.group_for threads per sorted rigid particle (rigid_contacts) and per fluid
-particle (fluid_contacts, adding f / m to fluid.a), each taking every group-th cell row, each pair evaluated in the canonical order so the
-two sides get opposite forces without atomics; fluid particles outside narrow.box (the
-broad phase's padded union of the F bodies) skip the rigid search. Compiled without
-fastmath, like the CPU kernels (both sides of a pair must round alike).
+path, with coop_cuda.group_for threads per sorted rigid particle (rigid_contacts) and per
+fluid particle (fluid_contacts, adding f / m to fluid.a), each thread taking every group-th
+cell row. Each pair is evaluated in the canonical order, so the two sides get opposite
+forces without atomics; fluid particles outside narrow.box (the broad phase's padded union
+of the F bodies) skip the rigid search. Compiled without fastmath, like the CPU kernels
+(both sides of a pair must round alike).
 """
 import dataclasses
 
