@@ -262,5 +262,7 @@ def test_ptx_has_no_float64_without_a_gpu():
     r = subprocess.run([sys.executable, "-m", "hetflow.tools.ptx_check"], env=env,
                        capture_output=True, text=True, timeout=300)
     if "float64 in:" not in r.stdout:
-        pytest.skip(f"could not compile PTX here: {r.stderr.strip().splitlines()[-1:]}")
+        if "nvvm" in r.stderr.lower():  # no NVVM on this machine: nothing to compile with
+            pytest.skip(f"could not compile PTX here: {r.stderr.strip().splitlines()[-1:]}")
+        pytest.fail(f"ptx_check failed (a kernel signature out of date?):\n{r.stderr[-3000:]}")
     assert r.returncode == 0 and "float64 in: none" in r.stdout, r.stdout

@@ -8,6 +8,7 @@ F32_2D = "float32[:, ::1]"
 F32 = "float32[::1]"
 I32 = "int32[::1]"
 I32_2D = "int32[:, ::1]"
+GROUP = "int64"  # coop_cuda's threads per particle (a Python int)
 
 
 def signatures():
@@ -21,11 +22,12 @@ def signatures():
         "scatter": (g["scatter"], f"void({I32}, {I32}, {I32}, {I32}, {I32})"),
         "gather_fluid": (g["gather_fluid"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
                                             f"{I32}, {I32}, {F32_2D}, {F32_2D}, {I32}, {I32})"),
-        "density": (s["density"], f"void({F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, {F32})"),
+        "density": (s["density"], f"void({F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, {F32}, "
+                                  f"{GROUP})"),
         "forces": (s["forces"], f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
-                                f"{F32}, {F32_2D})"),
+                                f"{F32}, {F32_2D}, {GROUP})"),
         "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32}, float32, "
-                                      f"{I32}, {I32}, int32)"),
+                                      f"{I32}, {I32}, int32, int32)"),
         "check_rows": (c["check"], f"void({F32_2D}, {I32}, float32, boolean, {I32}, int32)"),
         "max_speed2": (c["max_speed2"], f"void({F32_2D}, {F32_2D}, {F32})"),
         **rigid_signatures(),
@@ -33,11 +35,11 @@ def signatures():
 
 
 def rigid_signatures():
-    from hetflow.systems import (broadphase_cuda, dem_cuda, reduce_cuda, rigid_cuda,
-                                 rigidgrid_cuda)
-    b, d, r, t, g = (broadphase_cuda.cuda_kernels(), dem_cuda.cuda_kernels(),
-                     reduce_cuda.cuda_kernels(), rigid_cuda.cuda_kernels(),
-                     rigidgrid_cuda.cuda_kernels())
+    from hetflow.systems import (boundary_cuda, broadphase_cuda, dem_cuda, reduce_cuda,
+                                 rigid_cuda, rigidgrid_cuda)
+    b, d, r, t, g, k = (broadphase_cuda.cuda_kernels(), dem_cuda.cuda_kernels(),
+                        reduce_cuda.cuda_kernels(), rigid_cuda.cuda_kernels(),
+                        rigidgrid_cuda.cuda_kernels(), boundary_cuda.cuda_kernels())
     I64 = "int64[::1]"
     F32_3D = "float32[:, :, ::1]"
     U8 = "uint8[::1]"
@@ -56,17 +58,34 @@ def rigid_signatures():
                            f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, {I64}, "
                            f"{I32}, {F32}, {F32}, {F32_2D}, {F32}, {I32}, {F32}, {I64}, "
                            f"{F32_2D}, {F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, "
-                           f"{F32_2D}, {F32_2D})"),
+                           f"{F32_2D}, {F32_2D}, {GROUP})"),
         "fluid_contacts": (d["fluid_contacts"],
                            f"void({F32_2D}, {F32_2D}, {F32}, {F32_2D}, {F32_2D}, {I32}, "
                            f"{I32}, {F32}, {F32}, {I32}, {F32}, {I64}, {F32_2D}, {F32}, "
                            f"{I32}, {F32}, {I64}, {U8}, {F32}, {I32}, {F32}, {F32}, "
-                           f"{I32}, {I32}, int32, {F32_2D}, {F32_2D})"),
+                           f"{I32}, {I32}, int32, int32, {F32_2D}, {F32_2D}, {GROUP})"),
         "reduce_bodies": (r["reduce_bodies"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
                                               f"{F32_2D}, {I32}, {I32}, int32, {F32_2D}, "
                                               f"{F32_2D})"),
         "transform": (t["transform"], f"void({I32}, {I32}, {F32_2D}, {F32_2D}, {F32_2D}, "
                                       f"{F32_2D}, {F32_2D}, {F32_2D}, {F32_2D})"),
+        # (fx, box, sx, sbody, bflags, bradius, dynamic grid, static particles and grid,
+        #  near-static marks, fluid grid, material, boundary constants, checks, rho, p)
+        "boundary_density": (k["density"],
+                             f"void({F32_2D}, {F32}, {F32_2D}, {I32}, {I32}, {F32}, {I32}, "
+                             f"{F32}, {I64}, {F32_2D}, {F32}, {I32}, {F32}, {I64}, {U8}, "
+                             f"{F32}, {I32}, {F32}, {F32}, {I32}, {I32}, int32, int32, {F32}, "
+                             f"{F32}, {GROUP})"),
+        "boundary_pressure_fluid": (k["pressure_fluid"],
+                                    f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {F32}, {F32_2D}, "
+                                    f"{F32_2D}, {I32}, {I32}, {F32}, {I32}, {F32}, {I64}, "
+                                    f"{F32_2D}, {F32}, {I32}, {F32}, {I64}, {U8}, {F32}, "
+                                    f"{I32}, {F32}, {F32}, {I32}, {I32}, int32, {F32_2D}, "
+                                    f"{F32_2D}, {GROUP})"),
+        "boundary_pressure_rigid": (k["pressure_rigid"],
+                                    f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, "
+                                    f"{F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
+                                    f"{F32}, {F32}, {F32_2D}, {F32_2D}, {GROUP})"),
         "integrate_bodies": (t["integrate_bodies"],
                              f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32_2D}, {F32}, {F32_3D}, "
                              f"{F32_3D}, {F32_2D}, {F32_2D}, {F32}, float32, {I32}, {I32}, "
