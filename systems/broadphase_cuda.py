@@ -19,12 +19,12 @@ import numpy as np
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
-from . import broadphase
+from . import broadphase, coop_cuda
 from .broadphase import narrow_reach_m
 from .jit import for_target
 
 BLOCK = 256
-TILE = 128  # bodies per shared-memory tile of the R test (= the flags kernel's block)
+TILE = coop_cuda.BLOCK  # bodies per shared-memory tile of the R test (= the flags block)
 _cuda = {}
 
 
@@ -34,6 +34,7 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     overlaps_d = for_target(broadphase.build, "cuda")[0]
+    group_sum = coop_cuda.cuda_kernels()["group_sum"]
 
     @cuda.jit(device=True)
     def reset_narrow_box(fbox, t):
@@ -88,16 +89,18 @@ def cuda_kernels():
     @cuda.jit
     def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, culling, reach,
                          # outputs
-                         lo, hi, flags, fbox):
+                         lo, hi, flags, fbox, group):
         """AABB of body b, then F (vs the padded fluid AABB), S (static AABBs), R (others).
         R tests every other body in tiles of TILE bodies staged in shared memory (every
         thread of the block takes part in each tile, so no thread returns early). The fluid
         AABB is first reduced from fluid_aabb's per-block partials `part`. Last, fbox =
-        union of the F bodies' AABBs padded by `reach`."""
+        union of the F bodies' AABBs padded by `reach`. `group` threads share a body
+        (coop_cuda): each tests every group-th body of a tile; the first writes."""
         tx = cuda.shared.array((4, TILE), np.float32)
         ub = cuda.shared.array((6, TILE), np.float32)
-        b = cuda.grid(1)
-        t = cuda.threadIdx.x
+        hit = cuda.shared.array((1, TILE), np.float32)
+        g, t = cuda.grid(1), cuda.threadIdx.x
+        b, lane = g // group, g % group
         empty_column(ub, t)
         for k in range(t, part.shape[0], TILE):
             for d in range(3):
@@ -109,6 +112,7 @@ def cuda_kernels():
         cuda.syncthreads()
         n = x.shape[0]
         live = b < n
+        head = live and lane == 0
         f = 0
         x0 = np.float32(0.0)
         x1 = np.float32(0.0)
@@ -116,6 +120,7 @@ def cuda_kernels():
         rb = np.float32(0.0)
         if live:
             x0, x1, x2, rb = x[b, 0], x[b, 1], x[b, 2], bound[b]
+        if head:
             for d in range(3):
                 lo[b, d] = x[b, d] - rb
                 hi[b, d] = x[b, d] + rb
@@ -133,7 +138,7 @@ def cuda_kernels():
                 tx[0, t], tx[1, t], tx[2, t], tx[3, t] = x[j, 0], x[j, 1], x[j, 2], bound[j]
             cuda.syncthreads()
             if live and not found:
-                for k in range(min(TILE, n - base)):
+                for k in range(lane, min(TILE, n - base), group):
                     if base + k != b:
                         rj = tx[3, k]
                         if (x0 - rb <= tx[0, k] + rj and tx[0, k] - rj <= x0 + rb
@@ -142,14 +147,16 @@ def cuda_kernels():
                             found = True
                             break
             cuda.syncthreads()
-        if found:
+        hit[0, t] = np.float32(1.0) if found else np.float32(0.0)
+        group_sum(hit, 1, t, group)  # the group's hits land in its first thread's column
+        if hit[0, t] > np.float32(0.0):
             f |= BODY_R
         if not culling:
             f = BODY_F | BODY_R | BODY_S
-        if live:
+        if head:
             flags[b] = f
         empty_column(ub, t)
-        if live and (f & BODY_F):
+        if head and (f & BODY_F):
             ub[0, t], ub[1, t], ub[2, t] = x0 - rb - reach, x1 - rb - reach, x2 - rb - reach
             ub[3, t], ub[4, t], ub[5, t] = x0 + rb + reach, x1 + rb + reach, x2 + rb + reach
         box_reduce(ub, t, TILE)
@@ -175,12 +182,12 @@ def broad_phase_cuda(world, dt_s):
         ctx.launch(k["reset_box"], 1, fbox, block=32)
     if n == 0:
         return
-    ctx.launch(k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"), part,
-               np.float32(r.fluid_radius_m), ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
-               ctx.const("static_hi", r.static_hi.reshape(-1, 3)), bool(r.culling),
-               np.float32(narrow_reach_m(world)),
-               body["aabb_min"].device_out((n, 3)), body["aabb_max"].device_out((n, 3)),
-               body["flags"].device_out((n,)), fbox, block=TILE)
+    coop_cuda.launch(ctx, k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"),
+                     part, np.float32(r.fluid_radius_m),
+                     ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
+                     ctx.const("static_hi", r.static_hi.reshape(-1, 3)), bool(r.culling),
+                     np.float32(narrow_reach_m(world)), body["aabb_min"].device_out((n, 3)),
+                     body["aabb_max"].device_out((n, 3)), body["flags"].device_out((n,)), fbox)
 
 
 def system():

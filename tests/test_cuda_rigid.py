@@ -318,9 +318,11 @@ def test_cuda_systems_touch_only_declared_columns():
         assert outs <= set(system.writes), f"{system.name} writes undeclared {outs}"
 
 
-def test_broad_phase_kernel_matches_brute_force_across_tiles():
-    """The tiled R test over more bodies than one shared-memory tile, and the narrow box
-    (padded union of the F bodies, reduced per block), against numpy."""
+@pytest.mark.parametrize("group", [1, 2] + ([16] if REAL_GPU else []))
+def test_broad_phase_kernel_matches_brute_force_across_tiles(group):
+    """The tiled R test over more bodies than one shared-memory tile, `group` threads per
+    body, and the narrow box (padded union of the F bodies, reduced per block), against
+    numpy."""
     from numba import cuda
     from hetflow.cuda_graph import CudaContext
     from hetflow.systems import broadphase, broadphase_cuda
@@ -338,8 +340,9 @@ def test_broad_phase_kernel_matches_brute_force_across_tiles():
     flags = cuda.device_array(n, np.int32)
     fbox = cuda.to_device(np.array([EMPTY_BOX], np.float32))
     reach = np.float32(0.02)
-    ctx.launch(k["flags"], n, cuda.to_device(x), cuda.to_device(bound), box, np.float32(0.01),
-               empty, empty, True, reach, lo, hi, flags, fbox, block=broadphase_cuda.TILE)
+    ctx.launch(k["flags"], n * group, cuda.to_device(x), cuda.to_device(bound), box,
+               np.float32(0.01), empty, empty, True, reach, lo, hi, flags, fbox, group,
+               block=broadphase_cuda.TILE)
     got = flags.copy_to_host()
     pairs = broadphase.brute_force_pairs(x - bound[:, None], x + bound[:, None])
     want_r = np.zeros(n, bool)
