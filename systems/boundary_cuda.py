@@ -29,7 +29,8 @@ def cuda_kernels():
      fluid_pressure_share, add_pressure) = for_target(boundary.build, "cuda")
     cell_coords = for_target(grid.build, "cuda")[1]
     flag_row, check_row3 = checks.cuda_kernels()["flag_row"], checks.cuda_kernels()["check_row3"]
-    group_sum = coop_cuda.cuda_kernels()["group_sum"]
+    coop = coop_cuda.cuda_kernels()
+    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
 
     @cuda.jit(device=True)
@@ -51,18 +52,15 @@ def cuda_kernels():
                               stx, strad, st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat,
                               bnd, ent, flags, slot, in_slot, rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        i, lane = g // group, g % group
+        i, lane, t = group_thread(sh, 1, group)
         live = i < fx.shape[0]
-        s = np.float32(0.0)
         if live:
             if lane == 0 and in_slot >= 0 and not math.isfinite(rho[i]):
                 flag_row(flags, in_slot, i, ent[i])  # SPH density's row (deferred check)
-            s = fluid_density_share(i, in_box(box, fx, i),
-                                    near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, sx,
-                                    sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
-                                    st_start, st_f, st_i, bnd, mat, lane, group)
-        sh[0, t] = s
+            sh[0, t] = fluid_density_share(
+                i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, sx,
+                sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f,
+                st_i, bnd, mat, lane, group)
         group_sum(sh, 1, t, group)
         if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else rho, p stay bit for bit
             rho[i], p[i] = finish_density(rho[i], sh[0, t], mat)
@@ -75,11 +73,8 @@ def cuda_kernels():
                                      near_h, fgrid_f, fgrid_i, mat, bnd, ent, flags, slot, a,
                                      f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        i, lane = g // group, g % group
+        i, lane, t = group_thread(sh, 6, group)
         live = i < fx.shape[0]
-        for v in range(6):
-            sh[v, t] = np.float32(0.0)
         if live:
             (sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t],
              sh[5, t]) = fluid_pressure_share(
@@ -97,11 +92,8 @@ def cuda_kernels():
                                      f_start, fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid,
                                      group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        k, lane = g // group, g % group
+        k, lane, t = group_thread(sh, 3, group)
         active = k < sx.shape[0] and (bflags[sbody[k]] & BODY_F) != 0  # F bodies only
-        for v in range(3):
-            sh[v, t] = np.float32(0.0)
         if active:
             sh[0, t], sh[1, t], sh[2, t] = rigid_pressure_at(
                 k, sx, sv, sbody[k], bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i, mat,

@@ -60,7 +60,17 @@ def cuda_kernels():
             cuda.syncthreads()
             step //= 2
 
-    _cuda.update(group_sum=group_sum)
+    @cuda.jit(device=True)
+    def group_thread(sh, nvals, group):
+        """(particle, lane, thread of the block) of this thread with `group` threads per
+        particle; zeroes its column of rows 0..nvals-1 of the shared partials sh."""
+        t = cuda.threadIdx.x
+        for v in range(nvals):
+            sh[v, t] = 0.0
+        g = cuda.grid(1)
+        return g // group, g % group, t
+
+    _cuda.update(group_sum=group_sum, group_thread=group_thread)
     return _cuda
 
 

@@ -26,7 +26,9 @@ def cuda_kernels():
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
     check_row3 = checks.cuda_kernels()["check_row3"]
-    group_sum, BLOCK = coop_cuda.cuda_kernels()["group_sum"], coop_cuda.BLOCK
+    coop = coop_cuda.cuda_kernels()
+    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
+    BLOCK = coop_cuda.BLOCK
 
     @cuda.jit
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
@@ -35,11 +37,8 @@ def cuda_kernels():
                             # outputs
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        k, lane = g // group, g % group
+        k, lane, t = group_thread(sh, 6, group)
         live = k < sx.shape[0]
-        for v in range(6):
-            sh[v, t] = np.float32(0.0)
         if live:
             sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = rigid_contacts_at(
                 k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass, stx,
@@ -59,11 +58,8 @@ def cuda_kernels():
                             # outputs
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        i, lane = g // group, g % group
+        i, lane, t = group_thread(sh, 6, group)
         live = i < fx.shape[0]
-        for v in range(6):
-            sh[v, t] = np.float32(0.0)
         if live:
             sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = fluid_contacts_at(
                 i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f,

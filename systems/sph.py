@@ -377,15 +377,15 @@ def cuda_kernels():
     from numba import cuda
     d = for_target(build, "cuda")
     density_from_sum, accel_from_sum, poly6_sum_at, force_sum_at = d[6], d[7], d[9], d[10]
-    group_sum, BLOCK = coop_cuda.cuda_kernels()["group_sum"], coop_cuda.BLOCK
+    coop = coop_cuda.cuda_kernels()
+    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
+    BLOCK = coop_cuda.BLOCK
 
     @cuda.jit(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        i, lane = g // group, g % group
+        i, lane, t = group_thread(sh, 1, group)
         live = i < x.shape[0]
-        sh[0, t] = np.float32(0.0)
         if live:
             sh[0, t] = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, group)
         group_sum(sh, 1, t, group)
@@ -395,11 +395,8 @@ def cuda_kernels():
     @cuda.jit(fastmath=True)
     def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        i, lane = g // group, g % group
+        i, lane, t = group_thread(sh, 3, group)
         live = i < x.shape[0]
-        for k in range(3):
-            sh[k, t] = np.float32(0.0)
         if live:
             sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, p, cell_start, grid_f,
                                                         grid_i, mat, lane, group)
