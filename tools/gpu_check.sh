@@ -3,6 +3,9 @@
 # put hetflow on the path, then run what the arguments name:
 #   tools/gpu_check.sh tests          CUDA tests on the real GPU
 #   tools/gpu_check.sh bench ARGS...  hetflow bench gpu ARGS
+#   tools/gpu_check.sh all DIR         everything one device call should bring back, each
+#                                      step under its own time limit (<= 9 min in all), logs
+#                                      and JSON in DIR (e.g. $OUT), most important first
 mkdir -p /tmp/site; [ -d /tmp/site/numba ] || tar -C /tmp/site -xJf .gpu/site.tar.xz
 mkdir -p /tmp/hf; ln -sfn "$PWD/engine" /tmp/hf/hetflow
 export PYTHONPATH=/tmp/site:/tmp/hf PYTHONUNBUFFERED=1 HETFLOW_REAL_GPU=1
@@ -10,5 +13,25 @@ what=$1; shift
 case "$what" in
   tests) python3 -m pytest -q -p no:cacheprovider tests/test_cuda_*.py "$@" ;;
   bench) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'gpu'] + sys.argv[1:]))" "$@" ;;
-  *) echo "usage: $0 tests|bench ..."; exit 2 ;;
+  all)
+    out=${1:?usage: $0 all DIR}; mkdir -p "$out"; t0=$(date +%s)
+    step() {  # step NAME SECONDS COMMAND...: run it, log to DIR/NAME.log, say how it went
+      local name=$1 limit=$2; shift 2
+      timeout "$limit" "$@" > "$out/$name.log" 2>&1
+      echo "$name rc=$? at $(( $(date +%s) - t0 )) s"
+      grep -hE "steps/s|passed|failed|FAILED" "$out/$name.log" | tail -12 | cut -c1-220
+    }
+    self="bash $0"
+    nvidia-smi -L
+    step paper 90 $self bench --fluid 8 --paper --steps 200 --json --out "$out/paper.json"
+    step tests 200 $self tests -q
+    step fluid 120 $self bench --fluid 65536,262144,1048576 --teapots 0,1000,10000 \
+      --steps 200 --json --out "$out/fluid.json"
+    for g in 1 4; do
+      HETFLOW_CUDA_MAX_GROUP=$g step "s4_group$g" 40 $self bench --fluid 8 --paper \
+        --scenes S4 --steps 200 --no-profile --json --out "$out/s4_group$g.json"
+    done
+    HETFLOW_CUDA_LANES=0 step s4_one_stream 40 $self bench --fluid 8 --paper --scenes S4 \
+      --steps 200 --no-profile --json --out "$out/s4_one_stream.json" ;;
+  *) echo "usage: $0 tests|bench|all ..."; exit 2 ;;
 esac
