@@ -95,12 +95,16 @@ class BoxContainer:
     """Axis-aligned tank with penalty walls (until static bodies shape containers).
     The faces act on the fluid as fluid at rest beyond them (systems/sph.py wall_terms), with
     wall_viscosity_pa_s (default: the fluid's) in the no-slip term; the penalty force per unit
-    mass wall_stiffness_1_s2 * depth - wall_damping_1_s * v_normal backs them up."""
+    mass wall_stiffness_1_s2 * depth - wall_damping_1_s * v_normal backs them up.
+    rigid_walls=True: the six faces hold the rigid bodies too (each body particle meets a
+    face plane as a DEM rigid-static contact, systems/dem.py wall_at); off by default, since
+    bodies may live outside the fluid's box (the paper scenes stack them around the tank)."""
     min_m: tuple = (0.0, 0.0, 0.0)
     max_m: tuple = (1.0, 1.0, 1.0)
     wall_stiffness_1_s2: float = 2.0e5
     wall_damping_1_s: float = 200.0
     wall_viscosity_pa_s: float = None
+    rigid_walls: bool = False
 
     def __post_init__(self):
         lo, hi = _vec3("BoxContainer", "min_m", self.min_m), _vec3("BoxContainer", "max_m", self.max_m)
@@ -112,6 +116,9 @@ class BoxContainer:
         _non_negative("BoxContainer", wall_damping_1_s=self.wall_damping_1_s)
         if self.wall_viscosity_pa_s is not None:
             _non_negative("BoxContainer", wall_viscosity_pa_s=self.wall_viscosity_pa_s)
+        if not isinstance(self.rigid_walls, bool):
+            raise ParameterError(f"BoxContainer.rigid_walls must be True or False, got "
+                                 f"{self.rigid_walls!r}")
 
 
 @dataclass(frozen=True)

@@ -187,7 +187,7 @@ class World:
         if 2.0 * reach != r.static_cell_m:
             r.static_cell_m, r.static_dirty = 2.0 * reach, True
         r.packed = pack_dem(r.dem, r.fluid_radius_m, f.particle_mass_kg,
-                            r.rigid_radius_max_m, r.static_radius_max_m)
+                            r.rigid_radius_max_m, r.static_radius_max_m, self.params.container)
         r.dt_bound_s = (self._contact_dt_bound(False), self._contact_dt_bound(True))
         if not self._rigid_on:
             self._rigid_on = True

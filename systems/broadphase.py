@@ -2,7 +2,8 @@
 
 Each body's world AABB is its centre of mass +- its bounding-sphere radius (rotation
 invariant, so no particle is transformed to find it). In parallel over bodies (prange), each
-body is tested against the fluid's AABB (F) and the static bodies' AABBs (S), and against
+body is tested against the fluid's AABB (F), the static bodies' AABBs and, with
+BoxContainer.rigid_walls, the container faces (S), and against
 the other bodies (R) by sweep and prune: bodies sorted by aabb_min.x (stable), each scans
 forward only while the next interval starts before its own ends. A scan of the per-body
 pair counts gives each body's offset, a second prange pass writes the pairs (i < j), sorted,
@@ -24,6 +25,13 @@ from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 
 
+def container_walls(world) -> np.ndarray:
+    """[on, min xyz, max xyz] of the container faces that hold bodies
+    (BoxContainer.rigid_walls), as the DEM constants carry them."""
+    from .dem import C_WALL_HI, C_WALLS
+    return world.rigid.packed[C_WALLS:C_WALL_HI + 3]
+
+
 def build(jit):
     @jit
     def overlaps(alo, ahi, i, blo, bhi, j):
@@ -33,21 +41,33 @@ def build(jit):
                 and alo[i, 2] <= bhi[j, 2] and blo[j, 2] <= ahi[i, 2])
 
     @jit
-    def fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi):
-        """F if body b's AABB overlaps the fluid's, S if it overlaps any static body's."""
+    def leaves_box(lo, hi, b, walls):
+        """Body b's AABB reaches past a face of walls = [on, min xyz, max xyz] (the
+        container faces that hold bodies, container_walls; on = 0: none)."""
+        return walls[0] > 0 and (lo[b, 0] < walls[1] or lo[b, 1] < walls[2]
+                                 or lo[b, 2] < walls[3] or hi[b, 0] > walls[4]
+                                 or hi[b, 1] > walls[5] or hi[b, 2] > walls[6])
+
+    @jit
+    def fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls):
+        """F if body b's AABB overlaps the fluid's, S if it overlaps any static body's or
+        reaches a container face that holds bodies."""
         f = 0
         if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
             f |= BODY_F
+        if leaves_box(lo, hi, b, walls):
+            f |= BODY_S
         for s in range(static_lo.shape[0]):
             if overlaps(lo, hi, b, static_lo, static_hi, s):
                 f |= BODY_S
                 break
         return f
 
-    return overlaps, fluid_static_flags
+    return overlaps, fluid_static_flags, leaves_box
 
 
-overlaps, fluid_static_flags = for_target(build, "cpu")
+overlaps, fluid_static_flags, _ = for_target(build, "cpu")
+NO_WALLS = np.zeros(7, np.float32)  # container faces hold no bodies
 
 
 @CPU_KERNEL
@@ -59,14 +79,14 @@ def body_aabb_cpu(x, bound, lo, hi):
 
 
 @CPU_KERNEL
-def flag_bodies_cpu(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling,
+def flag_bodies_cpu(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, walls, culling,
                     # outputs
                     flags, pair_count):
     """flags[b] (F|R|S) and pair_count[b] = number of bodies j > b whose AABB overlaps b's.
     Brute force over all bodies (reference for the sweep below; O(N^2))."""
     n = lo.shape[0]
     for b in prange(n):
-        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi)
+        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
         c = 0
         for j in range(n):
             if j != b and overlaps(lo, hi, b, lo, hi, j):
@@ -92,7 +112,7 @@ def write_pairs_cpu(lo, hi, pair_start, pairs):
 
 
 @CPU_KERNEL
-def sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi,
+def sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi, walls,
                     # outputs
                     flags, pair_count):
     """Sweep and prune along x (bodies in `order` of aabb_min.x): slot a counts the bodies
@@ -101,7 +121,7 @@ def sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi,
     n = lo.shape[0]
     for a in prange(n):
         b = order[a]
-        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi)
+        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
         flags[b] = f
         c = 0
         k = a + 1
@@ -138,12 +158,14 @@ def flag_pairs_cpu(pairs, culling, flags):
             flags[b] = BODY_F | BODY_R | BODY_S
 
 
-def sweep_and_prune(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags):
+def sweep_and_prune(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
+                    walls=NO_WALLS):
     """Flags (F|R|S) and the overlapping body pairs (i < j, sorted) of all bodies."""
     n = lo.shape[0]
     order = np.argsort(lo[:, 0], kind="stable").astype(np.int32)
     pair_count = np.empty(n, np.int32)
-    sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi, flags, pair_count)
+    sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi, walls, flags,
+                    pair_count)
     pair_start = np.zeros(n + 1, np.int64)
     np.cumsum(pair_count, out=pair_start[1:])
     pairs = np.empty((int(pair_start[-1]), 2), np.int32)
@@ -228,7 +250,8 @@ def broad_phase_cpu(world, dt_s):
     body_aabb_cpu(body["x"].host, body["bound_m"].host, lo, hi)
     flo, fhi = fluid_aabb(world, r.fluid_radius_m)
     flags = body["flags"].host
-    r.pairs = sweep_and_prune(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags)
+    r.pairs = sweep_and_prune(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags,
+                              container_walls(world))
     narrow_box_cpu(world, flags, lo, hi)
     act = world.tables["active_body"]
     act.resize(n)

@@ -33,7 +33,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    overlaps_d = for_target(broadphase.build, "cuda")[0]
+    overlaps_d, _, leaves_box_d = for_target(broadphase.build, "cuda")
     group_sum = coop_cuda.cuda_kernels()["group_sum"]
 
     @cuda.jit(device=True)
@@ -87,10 +87,11 @@ def cuda_kernels():
             part[cuda.blockIdx.x, t] = ub[t, 0]
 
     @cuda.jit
-    def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, culling, reach,
+    def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, walls, culling, reach,
                          # outputs
                          lo, hi, flags, fbox, group):
-        """AABB of body b, then F (vs the padded fluid AABB), S (static AABBs), R (others).
+        """AABB of body b, then F (vs the padded fluid AABB), S (static AABBs, container
+        faces that hold bodies), R (others).
         R tests every other body in tiles of TILE bodies staged in shared memory (every
         thread of the block takes part in each tile, so no thread returns early). The fluid
         AABB is first reduced from fluid_aabb's per-block partials `part`. Last, fbox =
@@ -127,6 +128,8 @@ def cuda_kernels():
             if (flo0 <= x0 + rb and x0 - rb <= fhi0 and flo1 <= x1 + rb and x1 - rb <= fhi1
                     and flo2 <= x2 + rb and x2 - rb <= fhi2):
                 f |= BODY_F
+            if leaves_box_d(lo, hi, b, walls):
+                f |= BODY_S
             for s in range(static_lo.shape[0]):
                 if overlaps_d(lo, hi, b, static_lo, static_hi, s):
                     f |= BODY_S
@@ -185,7 +188,9 @@ def broad_phase_cuda(world, dt_s):
     coop_cuda.launch(ctx, k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"),
                      part, np.float32(r.fluid_radius_m),
                      ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
-                     ctx.const("static_hi", r.static_hi.reshape(-1, 3)), bool(r.culling),
+                     ctx.const("static_hi", r.static_hi.reshape(-1, 3)),
+                     ctx.const("container_walls", broadphase.container_walls(world)),
+                     bool(r.culling),
                      np.float32(narrow_reach_m(world)), body["aabb_min"].device_out((n, 3)),
                      body["aabb_max"].device_out((n, 3)), body["flags"].device_out((n,)), fbox)
 

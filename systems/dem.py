@@ -1,5 +1,7 @@
 """DEM contacts (paper section 5.4, eq. 12-13) between particle pairs:
-fluid-rigid, rigid-rigid, rigid-static and fluid-static.
+fluid-rigid, rigid-rigid, rigid-static and fluid-static, and between rigid particles and
+the container faces where BoxContainer.rigid_walls is set (`wall_at`: a face is static
+matter, the contact runs along its normal).
 
 One pure function, `contact_force`, gives the force on particle a from particle b:
     f = k (t_rad - |r|) n + eta (v_ab . n) n + f_t        (eq. 12 spring, eq. 13 damper)
@@ -25,7 +27,8 @@ sides of a pair round alike.
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
 four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle radius), C_INV_MF
 (1 / fluid particle mass), C_RMAX (largest rigid particle radius), C_SMAX (largest static
-particle radius), C_HALF_DT (dt / 2, set each step).
+particle radius), C_HALF_DT (dt / 2, set each step), C_WALLS (1: the container faces hold
+bodies), C_WALL_LO / C_WALL_HI (the faces, 3 values each).
 """
 import math
 
@@ -40,7 +43,8 @@ from .jit import for_target
 
 K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
 C_RF, C_INV_MF, C_RMAX, C_SMAX, C_HALF_DT = 16, 17, 18, 19, 20
-DEM_SIZE = 21
+C_WALLS, C_WALL_LO, C_WALL_HI = 21, 22, 25  # BoxContainer.rigid_walls (1/0), faces min, max
+DEM_SIZE = 28
 
 # No fastmath here (nor in the "cpu_exact" helpers): the two sides of a pair must round
 # identically (no FMA contraction that could differ between the rigid and the fluid kernel).
@@ -48,13 +52,17 @@ DEM_KERNEL = numba.njit(parallel=True)
 
 
 def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,
-             static_radius_max_m) -> np.ndarray:
+             static_radius_max_m, container=None) -> np.ndarray:
     out = np.zeros(DEM_SIZE, np.float32)
     for kind, c in enumerate(dem_params.kinds()):
         out[kind * 4:kind * 4 + 4] = (c.stiffness_n_m, c.damping_n_s_m, c.friction,
                                       c.tangential_damping_n_s_m)
     out[C_RF], out[C_INV_MF] = fluid_radius_m, 1.0 / fluid_mass_kg
     out[C_RMAX], out[C_SMAX] = rigid_radius_max_m, static_radius_max_m
+    if container is not None and container.rigid_walls:
+        out[C_WALLS] = 1.0
+        out[C_WALL_LO:C_WALL_LO + 3], out[C_WALL_HI:C_WALL_HI + 3] = container.min_m, \
+            container.max_m
     return out
 
 
@@ -65,17 +73,8 @@ def build(jit):
     _, cell_coords, _, _, grid_rows = grid.build(jit)
 
     @jit
-    def contact_force(dx, dy, dz, dvx, dvy, dvz, t_rad, dem, kind, h_over_m):
-        """Force on a from b (eq. 12-13): d = x_a - x_b, dv = v_b - v_a, t_rad = R_a + R_b.
-        h_over_m = (dt / 2) (1/m_a + 1/m_b): the damper reads the normal velocity predicted
-        half a step ahead under this pair's force (first-order explicit damping loses or
-        gains up to ~10% of the restitution at 20 steps per contact; this keeps it < 1%)."""
-        r2 = dx * dx + dy * dy + dz * dz
-        if r2 >= t_rad * t_rad or r2 <= zero:
-            return zero, zero, zero
-        r = math.sqrt(r2)
-        inv = one / r
-        nx, ny, nz = dx * inv, dy * inv, dz * inv
+    def normal_contact(nx, ny, nz, r, dvx, dvy, dvz, t_rad, dem, kind, h_over_m):
+        """contact_force along the unit normal n (b to a) at centre distance r < t_rad."""
         base = kind * 4
         vn = dvx * nx + dvy * ny + dvz * nz
         spring = dem[base] * (t_rad - r)  # eq. 12
@@ -94,6 +93,20 @@ def build(jit):
                 s = ft / vt
                 fx, fy, fz = fx + s * tx, fy + s * ty, fz + s * tz
         return fx, fy, fz
+
+    @jit
+    def contact_force(dx, dy, dz, dvx, dvy, dvz, t_rad, dem, kind, h_over_m):
+        """Force on a from b (eq. 12-13): d = x_a - x_b, dv = v_b - v_a, t_rad = R_a + R_b.
+        h_over_m = (dt / 2) (1/m_a + 1/m_b): the damper reads the normal velocity predicted
+        half a step ahead under this pair's force (first-order explicit damping loses or
+        gains up to ~10% of the restitution at 20 steps per contact; this keeps it < 1%)."""
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 >= t_rad * t_rad or r2 <= zero:
+            return zero, zero, zero
+        r = math.sqrt(r2)
+        inv = one / r
+        return normal_contact(dx * inv, dy * inv, dz * inv, r, dvx, dvy, dvz, t_rad, dem, kind,
+                              h_over_m)
 
     @jit
     def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bradius, bmass, dem,
@@ -155,6 +168,27 @@ def build(jit):
         return ax, ay, az
 
     @jit
+    def wall_at(xi, yi, zi, vxi, vyi, vzi, ri, dem, h_over_m, ax, ay, az):
+        """(ax, ay, az) plus the push of the container faces that hold bodies
+        (BoxContainer.rigid_walls) on a rigid particle at x (velocity v, radius ri): each face
+        is static matter, a rigid-static contact (K_RS, eq. 12-13) along its inward normal
+        at the particle centre's distance d from it, for d < ri (d <= 0: past the face)."""
+        if dem[C_WALLS] == zero:
+            return ax, ay, az
+        for axis in range(3):
+            c = xi if axis == 0 else (yi if axis == 1 else zi)
+            for side in range(2):
+                d = c - dem[C_WALL_LO + axis] if side == 0 else dem[C_WALL_HI + axis] - c
+                if d < ri:
+                    inward = one if side == 0 else -one
+                    gx, gy, gz = normal_contact(
+                        inward if axis == 0 else zero, inward if axis == 1 else zero,
+                        inward if axis == 2 else zero, d, -vxi, -vyi, -vzi, ri, dem, K_RS,
+                        h_over_m)
+                    ax, ay, az = ax + gx, ay + gy, az + gz
+        return ax, ay, az
+
+    @jit
     def rigid_fluid_at(k, sx, sv, sbody, bradius, bmass, fx, fv, f_start, fgrid_f, fgrid_i,
                        dem, half_dt, lane, lanes):
         """Force on sorted rigid particle k from the fluid particles (fluid grid), cell rows
@@ -201,6 +235,10 @@ def build(jit):
             ax, ay, az = static_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1], sv[k, 2],
                                    bradius[b], stx, strad, st_start, st_f, st_i, dem, K_RS,
                                    half_dt * (one / bmass[b]), ax, ay, az, lane, lanes)
+            if lane == 0:  # once per particle, not once per thread of its group
+                ax, ay, az = wall_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1],
+                                     sv[k, 2], bradius[b], dem, half_dt * (one / bmass[b]),
+                                     ax, ay, az)
         ux = zero
         uy = zero
         uz = zero

@@ -29,7 +29,8 @@ def brute_flags(lo, hi, flo, fhi, slo, shi):
 def run_kernels(lo, hi, flo, fhi, slo, shi, culling=True):
     n = len(lo)
     flags, count = np.empty(n, np.int32), np.empty(n, np.int32)
-    broadphase.flag_bodies_cpu(lo, hi, flo, fhi, slo, shi, culling, flags, count)
+    broadphase.flag_bodies_cpu(lo, hi, flo, fhi, slo, shi, broadphase.NO_WALLS, culling, flags,
+                               count)
     start = np.zeros(n + 1, np.int64)
     np.cumsum(count, out=start[1:])
     pairs = np.empty((int(start[-1]), 2), np.int32)

@@ -341,7 +341,8 @@ def test_broad_phase_kernel_matches_brute_force_across_tiles(group):
     fbox = cuda.to_device(np.array([EMPTY_BOX], np.float32))
     reach = np.float32(0.02)
     ctx.launch(k["flags"], n * group, cuda.to_device(x), cuda.to_device(bound), box,
-               np.float32(0.01), empty, empty, True, reach, lo, hi, flags, fbox, group,
+               np.float32(0.01), empty, empty, cuda.to_device(np.zeros(7, np.float32)), True,
+               reach, lo, hi, flags, fbox, group,
                block=broadphase_cuda.TILE)
     got = flags.copy_to_host()
     pairs = broadphase.brute_force_pairs(x - bound[:, None], x + bound[:, None])

@@ -47,7 +47,7 @@ def rigid_signatures():
         "fluid_aabb": (b["fluid_aabb"], f"void({F32_2D}, {F32_2D}, {F32_2D})"),
         "reset_box": (b["reset_box"], f"void({F32_2D})"),
         "flag_bodies": (b["flags"], f"void({F32_2D}, {F32}, {F32_2D}, float32, {F32_2D}, "
-                                    f"{F32_2D}, boolean, float32, {F32_2D}, {F32_2D}, {I32}, "
+                                    f"{F32_2D}, {F32}, boolean, float32, {F32_2D}, {F32_2D}, {I32}, "
                                     f"{F32_2D}, {GROUP})"),
         "hash_count": (g["hash_count"], f"void({F32_2D}, {I32}, {I32}, {F32}, {I64}, {I32}, "
                                         f"{I32}, {I32})"),
