@@ -208,8 +208,8 @@ class World:
             m_p = float((body.host("mass_kg") / body.host("particle_count")).min())
             if len(body) > 1:
                 bounds.append((d.rigid_rigid, 0.5 * m_p))
-            if len(self.tables["static_particle"]):
-                bounds.append((d.rigid_static, m_p))
+            if len(self.tables["static_particle"]) or self.params.container.rigid_walls:
+                bounds.append((d.rigid_static, m_p))  # static particles or the faces
             if with_fluid:
                 bounds.append((d.fluid_rigid, m_f * m_p / (m_f + m_p)))
         if with_fluid and len(self.tables["static_particle"]):

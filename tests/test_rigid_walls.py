@@ -3,12 +3,14 @@ face as a rigid-static DEM contact along the face's normal, systems/dem.py wall_
 dropped on the floor face rests at the height the contact springs predict, one thrown at a
 side face comes back, bodies fall through when the option is off (the default), and the
 CUDA path (simulator in CI) matches the CPU."""
+import math
+
 import numpy as np
 import pytest
 
 from hetflow.errors import ParameterError
 from hetflow.params import BoxContainer, FluidMaterial
-from hetflow.rigid import box_shape
+from hetflow.rigid import box_shape, contact_dt_bound
 from hetflow.scenes.rigid import BOX_COUNTS, BOX_RADIUS_M, _rigid_world, box_dem
 from hetflow.schema import BODY_S
 
@@ -73,6 +75,16 @@ def test_broad_phase_flags_bodies_at_the_faces():
         w.substep(w.loop.stable_dt(0.0) * 0.5)
         flags[name] = int(w.tables["body"].host("flags")[0])
     assert flags["near"] & BODY_S and not flags["far"] & BODY_S and not flags["off"] & BODY_S
+
+
+def test_faces_bound_the_substep_like_static_particles():
+    """The face contacts are rigid-static contacts: they bound the substep as such."""
+    held, free = walled(), walled(rigid_walls=False)
+    assert math.isinf(free.rigid.dt_bound_s[0])  # one body, nothing to touch
+    c, m_p = held.rigid.dem.rigid_static, float(held.tables["body"].host("mass_kg")[0]) / 64
+    want = contact_dt_bound(c.stiffness_n_m, c.damping_n_s_m, m_p,
+                            held.rigid.dem.steps_per_contact)
+    assert held.rigid.dt_bound_s[0] == pytest.approx(want)
 
 
 def test_rigid_walls_must_be_a_bool():
