@@ -363,6 +363,8 @@ def defer_checks(segments):
             continue
         for k, writer in enumerate(group):
             for col in writer.checked:
+                if col.endswith(".v"):  # the writer's launch also checks the speed limit
+                    continue
                 touching = [s for s in group[k + 1:] if col in s.reads or col in s.writes]
                 if not touching or col not in touching[0].reads:
                     continue
