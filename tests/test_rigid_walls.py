@@ -95,9 +95,10 @@ def test_rigid_walls_must_be_a_bool():
 def test_cuda_matches_cpu_at_the_faces():
     out = {}
     for backend in ("cpu", "cuda"):
-        w = walled(backend, position_m=(0.26, 0.045, 0.15), velocity_m_s=(0.3, -0.2, 0.0))
+        # starts 3 mm into the +x face (its outer particles' centres 7 mm from it, R = 10 mm)
+        w = walled(backend, position_m=(0.263, 0.045, 0.15), velocity_m_s=(0.1, -0.2, 0.0))
         dt = w.loop.stable_dt(0.5) * 0.5
-        for _ in range(8):
+        for _ in range(6):
             w.substep(dt)
         out[backend] = state(w)
     np.testing.assert_allclose(out["cuda"][0], out["cpu"][0], rtol=0, atol=POSE_ATOL_M)
