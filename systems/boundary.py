@@ -267,14 +267,14 @@ def build(jit):
  static_density_sum, dynamic_pressure_sum, static_pressure_sum, rigid_pressure_at,
  add_rigid_pressure, fluid_density_share, fluid_pressure_share,
  add_pressure) = for_target(build, "cpu_exact")
-cell_coords = grid.cell_coords
+cell_coords, linear_cell = grid.cell_coords, grid.linear_cell
 
 
 @numba.njit(inline="always")
 def fluid_cell(fx, i, fgrid_f, fgrid_i):
     """Linear fluid-grid cell of fluid particle i (the near-body marks are per cell)."""
     c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
-    return c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
+    return linear_cell(c0, c1, c2, fgrid_i)
 
 
 @BOUNDARY_KERNEL

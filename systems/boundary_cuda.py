@@ -27,24 +27,18 @@ def cuda_kernels():
     from numba import cuda
     (_, _, _, finish_density, *_, rigid_pressure_at, add_rigid_pressure, fluid_density_share,
      fluid_pressure_share, add_pressure) = for_target(boundary.build, "cuda")
-    cell_coords = for_target(grid.build, "cuda")[1]
+    _, cell_coords, linear_cell, _, _ = for_target(grid.build, "cuda")
+    in_box = for_target(broadphase.build, "cuda")[3]
     flag_row, check_row3 = checks.cuda_kernels()["flag_row"], checks.cuda_kernels()["check_row3"]
     coop = coop_cuda.cuda_kernels()
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
 
     @cuda.jit(device=True)
-    def in_box(box, fx, i):
-        """Fluid particle i inside narrow.box (may touch an F body)."""
-        x, y, z = fx[i, 0], fx[i, 1], fx[i, 2]
-        return (box[0] <= x and x <= box[3] and box[1] <= y and y <= box[4]
-                and box[2] <= z and z <= box[5])
-
-    @cuda.jit(device=True)
     def near_static(near_h, fx, i, fgrid_f, fgrid_i):
         """Fluid particle i's grid cell is within h of a static particle (rigidgrid marks)."""
         c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
-        c = c0 + fgrid_i[0] * (c1 + fgrid_i[1] * c2)
+        c = linear_cell(c0, c1, c2, fgrid_i)
         return c < near_h.shape[0] and near_h[c] != 0
 
     @cuda.jit

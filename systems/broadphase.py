@@ -63,10 +63,17 @@ def build(jit):
                 break
         return f
 
-    return overlaps, fluid_static_flags, leaves_box
+    @jit
+    def in_box(box, x, i):
+        """Row i of x inside box = [lo xyz, hi xyz] (closed), e.g. a fluid particle inside
+        narrow.box, so it may touch an F body."""
+        return (box[0] <= x[i, 0] and x[i, 0] <= box[3] and box[1] <= x[i, 1]
+                and x[i, 1] <= box[4] and box[2] <= x[i, 2] and x[i, 2] <= box[5])
+
+    return overlaps, fluid_static_flags, leaves_box, in_box
 
 
-overlaps, fluid_static_flags, _ = for_target(build, "cpu")
+overlaps, fluid_static_flags, _, _ = for_target(build, "cpu")
 NO_WALLS = np.zeros(7, np.float32)  # container faces hold no bodies
 
 

@@ -33,7 +33,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    overlaps_d, _, leaves_box_d = for_target(broadphase.build, "cuda")
+    overlaps_d, _, leaves_box_d, _ = for_target(broadphase.build, "cuda")
     group_sum = coop_cuda.cuda_kernels()["group_sum"]
 
     @cuda.jit(device=True)

@@ -70,7 +70,8 @@ def build(jit):
     zero = np.float32(0.0)
     one = np.float32(1.0)
     _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
-    _, cell_coords, _, _, grid_rows = grid.build(jit)
+    _, cell_coords, linear_cell, _, grid_rows = grid.build(jit)
+    in_box = broadphase.build(jit)[3]
 
     @jit
     def normal_contact(nx, ny, nz, r, dvx, dvy, dvz, t_rad, dem, kind, h_over_m):
@@ -256,10 +257,9 @@ def build(jit):
         ux = zero
         uy = zero
         uz = zero
-        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        if not (box[0] <= xi and xi <= box[3] and box[1] <= yi and yi <= box[4]
-                and box[2] <= zi and zi <= box[5]):
+        if not in_box(box, fx, i):
             return ux, uy, uz
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
         rf = dem[C_RF]
         inv, mask = dyn_f[0], dyn_i[0]
@@ -294,7 +294,7 @@ def build(jit):
         tz = zero
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         ci, cj, ck = cell_coords(xi, yi, zi, fgrid_f, fgrid_i)
-        c = ci + fgrid_i[0] * (cj + fgrid_i[1] * ck)
+        c = linear_cell(ci, cj, ck, fgrid_i)
         if stx.shape[0] > 0 and c < near_static.shape[0] and near_static[c] != 0:
             tx, ty, tz = static_at(xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], dem[C_RF], stx,
                                    strad, st_start, st_f, st_i, dem, K_FS,
