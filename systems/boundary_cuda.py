@@ -8,7 +8,6 @@ are queried where the fluid cell is marked within h of one (near_static_h, as on
 dynamic ones inside narrow.box (the CPU path marks fluid cells instead).
 """
 import dataclasses
-import math
 
 import numpy as np
 
@@ -29,7 +28,8 @@ def cuda_kernels():
      fluid_pressure_share, add_pressure) = for_target(boundary.build, "cuda")
     _, cell_coords, linear_cell, _, _ = for_target(grid.build, "cuda")
     in_box = for_target(broadphase.build, "cuda")[3]
-    flag_row, check_row3 = checks.cuda_kernels()["flag_row"], checks.cuda_kernels()["check_row3"]
+    chk = checks.cuda_kernels()
+    check_row1, check_row3 = chk["check_row1"], chk["check_row3"]
     coop = coop_cuda.cuda_kernels()
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
@@ -49,8 +49,8 @@ def cuda_kernels():
         i, lane, t = group_thread(sh, 1, group)
         live = i < fx.shape[0]
         if live:
-            if lane == 0 and in_slot >= 0 and not math.isfinite(rho[i]):
-                flag_row(flags, in_slot, i, ent[i])  # SPH density's row (deferred check)
+            if lane == 0:  # SPH density's row (deferred check)
+                check_row1(flags, in_slot, i, ent[i], rho[i])
             sh[0, t] = fluid_density_share(
                 i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, sx,
                 sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f,
@@ -58,8 +58,7 @@ def cuda_kernels():
         group_sum(sh, 1, t, group)
         if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else rho, p stay bit for bit
             rho[i], p[i] = finish_density(rho[i], sh[0, t], mat)
-            if slot >= 0 and not math.isfinite(rho[i]):
-                flag_row(flags, slot, i, ent[i])
+            check_row1(flags, slot, i, ent[i], rho[i])
 
     @cuda.jit
     def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
@@ -171,7 +170,7 @@ def boundary_pressure_fluid_cuda(world, dt_s):
 
 def systems():
     """The boundary systems with these CUDA paths; the fluid-side kernels check the rows they
-    write (checks.check_row3), so no separate check launch, and boundary density checks
+    write (checks.check_row1 / check_row3), so no separate check launch, and boundary density checks
     the incoming rho rows for SPH density."""
     d = boundary.BOUNDARY_DENSITY
     pf, pr = boundary.BOUNDARY_PRESSURE_FLUID, boundary.BOUNDARY_PRESSURE_RIGID

@@ -44,6 +44,13 @@ def cuda_kernels():
             flags[2] = entity
 
     @cuda.jit(device=True)
+    def check_row1(flags, slot, row, entity, a):
+        """In-kernel check of one written scalar (kernels compiled without fastmath);
+        slot < 0: checks off."""
+        if slot >= 0 and not math.isfinite(a):
+            flag_row(flags, slot, row, entity)
+
+    @cuda.jit(device=True)
     def check_row3(flags, slot, row, entity, a, b, c):
         """In-kernel check of one written 3-vector (kernels compiled without fastmath);
         slot < 0: checks off."""
@@ -98,7 +105,7 @@ def cuda_kernels():
             cuda.atomic.max(out, 0, sh[0])
 
     _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row,
-                 check_row3=check_row3, check_speed3=check_speed3)
+                 check_row1=check_row1, check_row3=check_row3, check_speed3=check_speed3)
     return _cuda
 
 
