@@ -7,7 +7,7 @@ def add_cli(sub):
     run = sub.add_parser("run", help="run a named scene and print timings and physics stats")
     run.add_argument("scene", help="scene name (hetflow info lists them)")
     run.add_argument("--frames", type=int, default=200, help="frames to run (default 200)")
-    run.add_argument("--backend", default=None, help="cpu or cuda (default: $HETFLOW_BACKEND or cpu)")
+    run.add_argument("--backend", default=None, help="cpu, cuda or auto (measure both, run the faster; default: $HETFLOW_BACKEND or cpu)")
     run.add_argument("--json", action="store_true", help="print one JSON object of the results")
     run.add_argument("--option", "-o", action="append", default=[], metavar="KEY=VALUE",
                      help="scene option, e.g. -o resolution=20 (repeatable)")
@@ -65,7 +65,9 @@ def run_scene(args):
               "wall_s_after_first": run_s,
               "ms_per_frame": 1e3 * run_s / max(args.frames - 1, 1), "stats": stats,
               "systems": {n: {"device": t.device, "calls": t.calls, "ms_per_call": t.mean_ms}
-                          for n, t in world.scheduler.timings.items()}}
+                          for n, t in world.scheduler.timings.items()},
+              "placement_log": [line for line in world.scheduler.log
+                                if line.startswith("auto:")]}
     if args.json:
         print(json.dumps(result))
         return 0
@@ -74,6 +76,8 @@ def run_scene(args):
     print(f"first frame (includes compile) {compile_s:.2f} s; then "
           f"{result['ms_per_frame']:.1f} ms/frame")
     print(world.scheduler.timing_table())
+    for line in result["placement_log"]:
+        print(line)
     print("physics:")
     for key, value in stats.items():
         print(f"  {key:<22} {value:.6g}" if isinstance(value, float) else f"  {key:<22} {value}")

@@ -25,8 +25,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .backend import resolve_backend
+from .backend import AUTO, cuda_available, resolve_backend
 from .errors import BackendError, NonFiniteStateError, ParameterError, PlacementError
+from .placer import AutoParams, AutoPlacer, describe, placement_groups
 from .table import CPU, CUDA
 
 
@@ -46,6 +47,10 @@ class System:
     # system in its CUDA segment checks, that check launch is left out and the kernel flags
     # a bad incoming row under the writer's name (`Scheduler.deferred_checks`).
     checks_incoming: tuple = ()
+    # The auto placement may put this system on another device than its neighbours: it
+    # exchanges little with them (the broad phase: flags and compacted lists). Others are
+    # judged with their contiguous neighbours as one group (engine/placer.py).
+    own_group: bool = False
 
     def must_follow(self, earlier):
         """True if this system may start only after `earlier` (before it in the step) has
@@ -105,20 +110,47 @@ class Scheduler:
     timings: dict = field(default_factory=dict)
     log: list = field(default_factory=list)
     later_systems: tuple = ()  # names a placement dict may pin before they join the pipeline
+    auto_params: AutoParams = None  # how placement "auto" measures (engine/placer.py)
 
     def __post_init__(self):
         self.systems = list(self.systems)
         names = [s.name for s in self.systems]
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate system names in {names}")
-        self.device_of = self._resolve(self.placement)
-        self._check_placement()
-        for s in self.systems:
-            s.impl(self.device_of[s.name])  # fails now, not mid-frame, if a kernel is missing
-            self.timings[s.name] = SystemTiming(self.device_of[s.name])
-            self.log.append(f"placed {s.name} on {self.device_of[s.name]}")
         if self.profile_cuda is None:
             self.profile_cuda = os.environ.get("HETFLOW_CUDA_PROFILE", "0") == "1"
+        self._pending_events = []
+        self._event_pool = []
+        self._step_consts = {}
+        self._columns_of = {}
+        self._substep_count = 0
+        self._plans = {}
+        self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
+        self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
+        self.auto, self._frame_t0, self._frame_substeps = None, None, 0
+        self.clock = time.perf_counter  # what "auto" times frames with (tests replace it)
+        device_of = self._resolve(self.placement)
+        if AUTO in device_of.values():
+            pins = {s.name: CPU if device_of[s.name] == AUTO else device_of[s.name]
+                    for s in self.systems if device_of[s.name] != AUTO or s.cuda is None}
+            self.auto = AutoPlacer(placement_groups(self.systems), pins, cuda_available(),
+                                   self.auto_params, validate=self._check_placement)
+            self.log.extend(self.auto.intro())
+            device_of = self.auto.first()
+        self._place(device_of)
+        if self.auto is None:
+            self.log.extend(f"placed {s.name} on {self.device_of[s.name]}" for s in self.systems)
+
+    def _place(self, device_of):
+        """Put each system on device_of[name]: its implementation, its timing entry (a new
+        one where the device changed), the segments of contiguous systems on one device."""
+        self._check_placement(device_of)
+        for s in self.systems:
+            s.impl(device_of[s.name])  # fails now, not mid-frame, if a kernel is missing
+            old = self.timings.get(s.name)
+            if old is None or old.device != device_of[s.name]:
+                self.timings[s.name] = SystemTiming(device_of[s.name])
+        self.device_of = dict(device_of)
         self.segments = []  # [(device, [systems], timing name or None)]
         for s in self.systems:
             dev = self.device_of[s.name]
@@ -130,26 +162,22 @@ class Scheduler:
             if dev == CUDA:
                 name = f"cuda: {group[0].name}..{group[-1].name}"
                 self.segments[k] = (dev, group, name)
-                self.timings[name] = SystemTiming(CUDA)
-        self._pending_events = []
-        self._event_pool = []
-        self._step_consts = {}
-        self._columns_of = {}
-        self._substep_count = 0
-        self._plans = {}
+                self.timings.setdefault(name, SystemTiming(CUDA))
+        segment_names = {name for _, _, name in self.segments}
+        for name in [n for n in self.timings if n.startswith("cuda: ")]:
+            if name not in segment_names:  # a segment of an earlier (auto) placement
+                del self.timings[name]
         self.deferred_checks, self._skipped_checks = defer_checks(self.segments)
-        self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
-        self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
 
-    def _check_placement(self):
+    def _check_placement(self, device_of):
         """A system on CPU must not read a column that a system placed on CUDA leaves out
         (System.cuda_omits): it would read stale rows."""
         for w in self.systems:
-            if self.device_of[w.name] != CUDA or not w.cuda_omits:
+            if device_of[w.name] != CUDA or not w.cuda_omits:
                 continue
             for s in self.systems:
                 stale = sorted(set(s.reads) & set(w.cuda_omits))
-                if self.device_of[s.name] == CPU and stale:
+                if device_of[s.name] == CPU and stale:
                     raise PlacementError(
                         f"{s.name!r} on cpu reads {stale}, which {w.name!r} on cuda does not "
                         f"produce; place {s.name!r} on cuda too, or {w.name!r} on cpu")
@@ -163,6 +191,10 @@ class Scheduler:
         return {s.name: resolve_backend(pins.get(s.name, default)) for s in self.systems}
 
     def run(self, world, dt_s):
+        if self.auto is not None:
+            if self._frame_t0 is None:
+                self._frame_t0 = self.clock()
+            self._frame_substeps += 1
         for device, group, seg_name in self.segments:
             if device == CPU:
                 for system in group:
@@ -291,19 +323,32 @@ class Scheduler:
         """Once per frame: collect CUDA segment times and read the device-side check flags
         (12 bytes); a flagged value raises NonFiniteStateError naming the system that
         wrote it first (systems/checks.py), the row and the entity."""
-        if getattr(world, "cuda", None) is None:
-            return
-        self._drain_events(world)
-        if not self.check_finite:
-            return
-        bad = world.cuda.read_flags()
-        if bad is None:
-            return
-        system, column, row, entity = bad
-        raise NonFiniteStateError(
-            f"non-finite or over-limit value in {column} written by system {system!r} on CUDA "
-            f"at row {row} (entity {entity}) in frame {world.frame}",
-            system=system, entity=entity, index=row, frame=world.frame)
+        if getattr(world, "cuda", None) is not None:
+            self._drain_events(world)
+            bad = world.cuda.read_flags() if self.check_finite else None
+            if bad is not None:
+                self._frame_t0, self._frame_substeps = None, 0  # not a frame to time
+                system, column, row, entity = bad
+                raise NonFiniteStateError(
+                    f"non-finite or over-limit value in {column} written by system "
+                    f"{system!r} on CUDA at row {row} (entity {entity}) in frame {world.frame}",
+                    system=system, entity=entity, index=row, frame=world.frame)
+        if self.auto is not None and self._frame_t0 is not None:
+            self._auto_frame(world)
+
+    def _auto_frame(self, world):
+        """Hand the frame's time (device synchronised) to the placer; switch if it says."""
+        if getattr(world, "cuda", None) is not None:
+            world.cuda.synchronize()
+        wall_s = self.clock() - self._frame_t0
+        new, lines = self.auto.frame_done(world, wall_s, self._frame_substeps)
+        self._frame_t0, self._frame_substeps = None, 0
+        self.log.extend(lines)
+        if new is not None and new != self.device_of:
+            to_host(world)
+            self._place(new)
+            self.log.append(f"auto: frame {world.frame}: now "
+                            f"{describe(self.auto.groups, self.device_of)}")
 
     def timing_table(self):
         rows = [(name, t.device, t.calls, t.mean_ms) for name, t in self.timings.items()]
@@ -374,6 +419,14 @@ def defer_checks(segments):
                     deferred[(reader.name, col)] = writer.name
                     skipped.setdefault(writer.name, set()).add(col)
     return deferred, skipped
+
+
+def to_host(world):
+    """Make every column current on the host (before a placement switch: the systems that
+    move to the CPU then find whole, correctly shaped host arrays, however they write)."""
+    for table in world.tables.values():
+        for col in table.columns.values():
+            col.on(CPU)
 
 
 def check_finite(world, system):

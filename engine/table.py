@@ -175,7 +175,9 @@ class Table:
         return slice(start, start + n)
 
     def resize(self, n):
-        """Set the row count to n (zeroed if grown): for derived tables such as grids."""
+        """Set the host row count to n, for a CPU system about to rewrite a derived table
+        (grids, compacted lists): zeroed where the host array had another length, even if
+        the device copy (written by a CUDA system) has n rows."""
         for col in self.columns.values():
-            if len(col) != n:
+            if len(col) != n or len(col.host) != n:
                 col.replace(np.zeros((n, *col.spec.row_shape), col.spec.dtype))

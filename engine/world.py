@@ -18,6 +18,7 @@ from . import schema
 from .errors import ParameterError, NonFiniteStateError
 from .loop import FrameLoop
 from .params import WorldParams
+from .placer import AutoParams
 from .pipeline import fluid_pipeline, rigid_pipeline, rigid_system_names
 from .rigid import (DemParams, RigidState, Shape, check_positive, check_quaternion, check_vec3,
                     contact_dt_bound, quat_matrix, rigid_stats)
@@ -36,7 +37,7 @@ class Entity:
 
 class World:
     def __init__(self, params: WorldParams = None, *, backend=None, systems=None,
-                 dem: DemParams = None):
+                 dem: DemParams = None, auto: AutoParams = None):
         from hetflow.systems.grid import GridSpec
         from hetflow.systems.sph import pack_material
         self.params = params or WorldParams()
@@ -52,8 +53,9 @@ class World:
         self.substeps = 0
         self.scheduler = Scheduler(  # a placement dict may already pin the rigid systems
             systems if systems is not None else fluid_pipeline(), placement=backend,
-            later_systems=() if systems is not None else rigid_system_names())
-        self._backend, self._custom_systems = backend, systems is not None
+            later_systems=() if systems is not None else rigid_system_names(),
+            auto_params=auto)
+        self._backend, self._custom_systems, self._auto = backend, systems is not None, auto
         self.loop = FrameLoop(self)
         self.dt_bounds = []        # callables world -> seconds (read by loop.stable_dt)
         self.stats_providers = []  # callables world -> dict (merged into world_stats)
@@ -192,7 +194,8 @@ class World:
         if not self._rigid_on:
             self._rigid_on = True
             if not self._custom_systems:
-                self.scheduler = Scheduler(rigid_pipeline(), placement=self._backend)
+                self.scheduler = Scheduler(rigid_pipeline(), placement=self._backend,
+                                           auto_params=self._auto)
             self.dt_bounds.append(lambda world: world.rigid.dt_bound_s[len(world.fluid) > 0])
             self.stats_providers.append(rigid_stats)
 

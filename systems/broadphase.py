@@ -293,7 +293,7 @@ def _system():
                   writes=("body.flags", "body.aabb_min", "body.aabb_max", "narrow.box",
                           "active_body.body",
                           "active_body.offset", "active_body.count"),
-                  cpu=broad_phase_cpu,
+                  cpu=broad_phase_cpu, own_group=True,
                   doc="AABB culling on all CPU cores; flags F/R/S and compacted arrays "
                       "(section 5.2, Fig. 6-7)")
 

@@ -21,19 +21,21 @@ SIM_MAX_GROUP = 2      # under the simulator (each thread is a Python thread): s
 BLOCK = 128
 MAX_GROUP_ENV = "HETFLOW_CUDA_MAX_GROUP"
 FILL_THREADS = 1 << 20  # about 4x what an H100 / H200 keeps resident (132 SMs x 2048)
+FILL_THREADS_ENV = "HETFLOW_CUDA_FILL_THREADS"  # for tuning
 
 _cuda = {}
 
 
 def group_for(particles):
     """Threads per particle: the largest power of two <= MAX_GROUP (or
-    $HETFLOW_CUDA_MAX_GROUP, for tuning) keeping particles * group <= FILL_THREADS (1 from
-    ~1M particles on)."""
+    $HETFLOW_CUDA_MAX_GROUP, for tuning) keeping particles * group <= FILL_THREADS (or
+    $HETFLOW_CUDA_FILL_THREADS; 1 from ~1M particles on)."""
     g = SIM_MAX_GROUP if simulator_enabled() else int(os.environ.get(MAX_GROUP_ENV, MAX_GROUP))
     if g < 1 or g & (g - 1) or BLOCK % g:
         raise ParameterError(f"{MAX_GROUP_ENV}={g}: threads per particle must be a power of "
                              f"two dividing {BLOCK}")
-    while g > 1 and particles * g > FILL_THREADS:
+    fill = int(os.environ.get(FILL_THREADS_ENV, FILL_THREADS))
+    while g > 1 and particles * g > fill:
         g //= 2
     return g
 

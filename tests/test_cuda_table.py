@@ -40,13 +40,12 @@ def test_replace_device_swaps_without_touching_host(table):
     np.testing.assert_array_equal(col.on(CPU), 7)
 
 
-def test_len_resize_append_with_device_only_state(table):
+def test_len_and_append_with_device_only_state(table):
     cs = Table("fluid_grid", {"cell_start": FLUID["id"]})
     dev = cs["cell_start"].device_out((9,))
     dev.copy_to_device(np.arange(9, dtype=np.int32))
     cs["cell_start"].written(CUDA)
     assert len(cs) == 9  # the device copy's length; the host array is still empty
-    cs.resize(9)  # same length: nothing replaced
     np.testing.assert_array_equal(cs.host("cell_start"), np.arange(9))
     for key in ("x", "id"):
         table[key].on(CUDA)
@@ -55,3 +54,17 @@ def test_len_resize_append_with_device_only_state(table):
     assert len(table) == 7
     np.testing.assert_array_equal(table.host("id"), [0, 1, 2, 3, 4, 0, 0])
     np.testing.assert_array_equal(table.host("x")[5:], 1)
+
+
+def test_resize_for_a_cpu_writer_gives_host_rows_after_a_device_writer():
+    """A grid the CUDA sort wrote (device copy of n rows, host array still empty) resized
+    by the CPU sort: the host array it writes into has n rows (it once kept 0 rows, and
+    the CPU counting sort wrote past its end after a switch from CUDA to CPU)."""
+    from hetflow.schema import GRID
+    grid = Table("fluid_grid", GRID)
+    grid["cell_start"].device_out((9,))
+    assert len(grid["cell_start"]) == 9 and len(grid["cell_start"].host) == 0
+    grid.resize(9)
+    col = grid["cell_start"]
+    assert col.host.shape == (9,) and col.current == {CPU}
+    np.testing.assert_array_equal(col.host, 0)  # zeroed for the writer, not device data

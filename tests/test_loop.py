@@ -118,3 +118,11 @@ def test_speed_limit_trips_the_same_guard():
     world.fluid.host("v")[0] = (60.0, 0.0, 0.0)
     with pytest.raises(NonFiniteStateError, match="speed limit"):
         world.step()
+
+
+def test_unknown_scene_option_is_a_scene_error_naming_it():
+    from hetflow.errors import SceneError
+    with pytest.raises(SceneError, match="'fluid-block' has no option 'resolution'"):
+        scenes.make("fluid-block", particles=64, resolution=10)
+    with pytest.raises(SceneError, match="unknown scene"):
+        scenes.make("no-such-scene")

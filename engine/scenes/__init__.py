@@ -15,7 +15,14 @@ def make(name, **options):
     _load_all()
     if name not in SCENES:
         raise SceneError(f"unknown scene {name!r}; known scenes: {', '.join(sorted(SCENES))}")
-    return SCENES[name](**options)
+    try:
+        return SCENES[name](**options)
+    except TypeError as e:  # an option neither the scene nor SolverParams takes
+        unknown = [k for k in options if f"keyword argument '{k}'" in str(e)]
+        if not unknown:
+            raise
+        raise SceneError(f"scene {name!r} has no option {unknown[0]!r} (options are the "
+                         f"scene's parameters and SolverParams fields)") from e
 
 
 def names():

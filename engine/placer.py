@@ -1,0 +1,213 @@
+"""The adaptive placement (Joselli et al. 2009): which device each group of systems runs on.
+
+`placement="auto"` (or HETFLOW_BACKEND=auto) hands the choice to an AutoPlacer. The
+pipeline is cut into groups of contiguous systems (placement_groups; System.own_group marks
+one that stands alone) that exchange large columns every substep, so a group is judged as one unit and its data
+does not bounce between devices: the fluid pipeline is one group; the rigid pipeline is the
+broad phase (the paper runs it on the CPU cores while the GPU sorts, Fig. 5) and the rest.
+A candidate is one device per group; candidates that would leave a CPU reader with a column
+CUDA does not produce are dropped (Scheduler's PlacementError).
+
+Without a CUDA device every candidate is the CPU one: auto is then "cpu", said in the log.
+With one, the placer measures each candidate for real: `warmup_frames` frames (compilation,
+graph capture, the columns' one-time move) that do not count, then `probe_frames` frames
+timed from the first substep to the end of the frame with the device synchronised, in
+seconds per substep (frames differ in substep count); one over `far_ratio` times the best so
+far needs no more frames. It takes the fastest. While running it
+keeps a moving average of the current candidate's time per substep and measures the other
+candidates again every `retest_frames` frames, when the workload changes (fluid, body,
+static particle counts) or when the average drifts by more than `drift` from what was
+measured (on the timer it leaves out candidates over far_ratio times slower: a game should
+not stall on a CPU frame of a million particles every few seconds); it switches only to a
+candidate faster by more than `margin` (hysteresis), so
+that noise does not make it flap. Every measurement and decision goes to the scheduler's
+log, which the Rerun recording shows.
+"""
+from dataclasses import dataclass
+
+from .errors import ParameterError, PlacementError
+from .table import CPU, CUDA
+
+
+@dataclass(frozen=True)
+class AutoParams:
+    """How the auto placement measures and when it switches (see module doc)."""
+    warmup_frames: int = 1
+    probe_frames: int = 3
+    retest_frames: int = 300
+    margin: float = 0.15   # switch only to a candidate at least 15% faster per substep
+    drift: float = 0.5     # re-test when the running average leaves +-50% of the measured
+    ema_alpha: float = 0.1
+    far_ratio: float = 3.0  # a candidate this many times the best so far: one frame is enough
+
+    def __post_init__(self):
+        for name in ("probe_frames", "retest_frames"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ParameterError(f"AutoParams.{name} must be an integer >= 1, got {value!r}")
+        if not isinstance(self.warmup_frames, int) or self.warmup_frames < 0:
+            raise ParameterError(f"AutoParams.warmup_frames must be an integer >= 0, got "
+                                 f"{self.warmup_frames!r}")
+        if not (isinstance(self.far_ratio, (int, float)) and self.far_ratio > 1.0):
+            raise ParameterError(f"AutoParams.far_ratio must be a number > 1, got "
+                                 f"{self.far_ratio!r}")
+        for name in ("margin", "drift", "ema_alpha"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 < value < 1.0):
+                raise ParameterError(f"AutoParams.{name} must be in (0, 1), got {value!r}")
+
+
+def placement_groups(systems):
+    """System names in contiguous groups, each System.own_group one alone."""
+    groups, alone = [], False
+    for s in systems:
+        if not groups or s.own_group or alone:
+            groups.append([s.name])
+        else:
+            groups[-1].append(s.name)
+        alone = s.own_group
+    return groups
+
+
+def candidates(groups, pins, cuda_present):
+    """Every device-per-group assignment as {system name: device}, pinned systems keeping
+    their pin, the most CUDA first (so that a slow CPU candidate measured after it needs one
+    frame, far_ratio). Without CUDA only the all-CPU one."""
+    devices = (CUDA, CPU) if cuda_present else (CPU,)
+    out = [{}]
+    for group in groups:
+        out = [dict(c, **{name: pins.get(name, dev) for name in group})
+               for c in out for dev in devices]
+    unique = []
+    for c in out:
+        if c not in unique:
+            unique.append(c)
+    return unique
+
+
+def describe(groups, device_of):
+    """'broad_phase@cpu, transform_bodies..integrate_bodies@cuda' for the log."""
+    parts = []
+    for group in groups:
+        devs = [device_of[n] for n in group]
+        name = group[0] if len(group) == 1 else f"{group[0]}..{group[-1]}"
+        parts.append(f"{name}@{devs[0]}" if len(set(devs)) == 1
+                     else ", ".join(f"{n}@{device_of[n]}" for n in group))
+    return ", ".join(parts)
+
+
+def choose(current, measured_s, margin):
+    """The candidate to run: the fastest measured one if it beats `current` by more than
+    `margin` (fraction of current's time per substep), else `current`. measured_s maps a
+    candidate key to seconds per substep; current None (nothing runs yet) takes the fastest."""
+    best = min(measured_s, key=measured_s.get)
+    if current is None or current not in measured_s:
+        return best
+    return best if measured_s[best] < (1.0 - margin) * measured_s[current] else current
+
+
+def workload(world):
+    """What a re-test watches for: particle and body counts."""
+    t = world.tables
+    return tuple(len(t[name]) for name in ("fluid", "body", "static_particle") if name in t)
+
+
+class AutoPlacer:
+    """Measures the candidates and picks the placement (module doc). Driven by the
+    Scheduler: `frame_done` after every frame with its wall time and substep count."""
+
+    def __init__(self, groups, pins, cuda_present, params: AutoParams = None, validate=None):
+        self.groups, self.params = groups, params or AutoParams()
+        self.options, self.rejected = [], []
+        for c in candidates(groups, pins, cuda_present):
+            try:
+                if validate is not None:
+                    validate(c)
+                self.options.append(c)
+            except PlacementError as e:
+                self.rejected.append((c, str(e)))
+        self.keys = [describe(groups, c) for c in self.options]
+        self.current = None        # key chosen to run
+        self.measured_s = {}       # key -> seconds per substep, last measurement
+        self.round_s = {}          # this round's measurements (what a decision compares)
+        self.queue = list(self.keys) if len(self.keys) > 1 else []  # keys left to measure
+        self.ema_s = None          # running average of the current key
+        self.frames_in, self.samples = 0, []  # frames on the running key since it started
+        self.since_test, self.load = 0, None
+        self.decisions = []        # (frame, key, reason) at the end of every round
+
+    def first(self):
+        """The placement to start with: the first to measure, or the only candidate."""
+        return self.options[self.keys.index(self.queue[0] if self.queue else self.keys[0])]
+
+    def intro(self):
+        lines = [f"auto: candidates {'; '.join(self.keys)}"]
+        lines += [f"auto: not a candidate ({describe(self.groups, c)}): {why}"
+                  for c, why in self.rejected]
+        if len(self.keys) == 1:
+            cuda = any(CUDA in c.values() for c in self.options)
+            lines.append(f"auto: one candidate, {self.keys[0]}{'' if cuda else ' (no CUDA)'}")
+        return lines
+
+    def frame_done(self, world, wall_s, substeps):
+        """Account one frame run on the placement this placer last asked for. Returns (the
+        placement to switch to or None, log lines)."""
+        if not substeps or len(self.keys) == 1:
+            return None, []
+        self.frames_in += 1
+        if self.frames_in <= self.params.warmup_frames:
+            return None, []  # compilation, capture, the columns' move: not steady state
+        if self.queue:
+            return self._probe(world, wall_s / substeps)
+        return self._watch(world, wall_s / substeps)
+
+    def _probe(self, world, per_substep):
+        p = self.params
+        self.samples.append(per_substep)
+        best = min(self.round_s.values(), default=None)
+        hopeless = best is not None and per_substep > p.far_ratio * best
+        if len(self.samples) < p.probe_frames and not hopeless:
+            return None, []
+        key = self.queue.pop(0)
+        self.round_s[key] = self.measured_s[key] = sorted(self.samples)[len(self.samples) // 2]
+        lines = [f"auto: measured {key}: {1e3 * self.round_s[key]:.3f} ms/substep"
+                 + (f" (over {p.far_ratio:g}x the best: one frame)" if hopeless else "")]
+        if self.queue:
+            return self._start(self.queue[0]), lines
+        keep = self.current
+        self.current = choose(keep, self.round_s, p.margin)
+        reason = ("fastest" if keep is None else
+                  f"kept: no other {100 * p.margin:.0f}% faster" if self.current == keep else
+                  f"faster than {keep} by over {100 * p.margin:.0f}%")
+        self.decisions.append((world.frame, self.current, reason))
+        lines.append(f"auto: frame {world.frame}: {self.current} ({reason})")
+        self.ema_s, self.since_test, self.load = self.round_s[self.current], 0, workload(world)
+        return self._start(self.current, keep_frames=self.current == key), lines
+
+    def _watch(self, world, per_substep):
+        p = self.params
+        self.ema_s = (1 - p.ema_alpha) * self.ema_s + p.ema_alpha * per_substep
+        self.since_test += 1
+        base = self.measured_s[self.current]
+        changed = workload(world) != self.load
+        why = ("workload changed" if changed else
+               "time drifted" if abs(self.ema_s - base) > p.drift * base else
+               f"{p.retest_frames} frames" if self.since_test >= p.retest_frames else None)
+        if why is None:
+            return None, []
+        others = [k for k in self.keys if k != self.current]
+        if why.endswith("frames"):  # on the timer, leave out what was far slower
+            others = [k for k in others if self.measured_s[k] <= p.far_ratio * self.ema_s]
+        self.since_test = 0
+        if not others:
+            return None, []
+        self.round_s = {self.current: self.ema_s}
+        self.queue = others
+        return self._start(others[0]), [f"auto: frame {world.frame}: re-test ({why})"]
+
+    def _start(self, key, keep_frames=False):
+        """The placement of `key`, its frame count restarted (None: it is running)."""
+        if keep_frames:
+            return None
+        self.frames_in, self.samples = 0, []
+        return self.options[self.keys.index(key)]
