@@ -7,7 +7,9 @@ def add_cli(sub):
     run = sub.add_parser("run", help="run a named scene and print timings and physics stats")
     run.add_argument("scene", help="scene name (hetflow info lists them)")
     run.add_argument("--frames", type=int, default=200, help="frames to run (default 200)")
-    run.add_argument("--backend", default=None, help="cpu, cuda or auto (measure both, run the faster; default: $HETFLOW_BACKEND or cpu)")
+    run.add_argument("--backend", default=None,
+                     help="cpu, cuda or auto (measure both, run the faster; default: "
+                          "$HETFLOW_BACKEND or cpu)")
     run.add_argument("--json", action="store_true", help="print one JSON object of the results")
     run.add_argument("--option", "-o", action="append", default=[], metavar="KEY=VALUE",
                      help="scene option, e.g. -o resolution=20 (repeatable)")

@@ -34,7 +34,10 @@ def group_for(particles):
     if g < 1 or g & (g - 1) or BLOCK % g:
         raise ParameterError(f"{MAX_GROUP_ENV}={g}: threads per particle must be a power of "
                              f"two dividing {BLOCK}")
-    fill = int(os.environ.get(FILL_THREADS_ENV, FILL_THREADS))
+    fill = os.environ.get(FILL_THREADS_ENV, str(FILL_THREADS))
+    if not fill.isdigit() or int(fill) < 1:
+        raise ParameterError(f"{FILL_THREADS_ENV}={fill!r}: must be a whole number >= 1")
+    fill = int(fill)
     while g > 1 and particles * g > fill:
         g //= 2
     return g

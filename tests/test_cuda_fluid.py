@@ -266,3 +266,17 @@ def test_ptx_has_no_float64_without_a_gpu():
             pytest.skip(f"could not compile PTX here: {r.stderr.strip().splitlines()[-1:]}")
         pytest.fail(f"ptx_check failed (a kernel signature out of date?):\n{r.stderr[-3000:]}")
     assert r.returncode == 0 and "float64 in: none" in r.stdout, r.stdout
+
+
+def test_group_for_keeps_threads_within_the_fill_and_rejects_a_bad_setting(monkeypatch):
+    from hetflow.errors import ParameterError
+    from hetflow.systems.coop_cuda import FILL_THREADS_ENV, group_for
+    monkeypatch.setenv(FILL_THREADS_ENV, "1000")
+    for n in (10, 100, 400):
+        g = group_for(n)
+        assert g >= 1 and g & (g - 1) == 0 and (n * g <= 1000 or g == 1)
+        assert 2 * g * n > 1000 or g == group_for(1)  # the largest that fits
+    assert group_for(2000) == 1
+    monkeypatch.setenv(FILL_THREADS_ENV, "lots")
+    with pytest.raises(ParameterError, match=FILL_THREADS_ENV):
+        group_for(10)
