@@ -12,6 +12,13 @@ and stored as a .npz of plain arrays (no pickles). Keys, all required:
     mesh_sha256, mode, axes, pairing, combine, particle_model, tool_version   () str
     format_version   ()    int64
 
+Optional (assets written before them load without; both or neither):
+
+    mesh_vertices_m  (V,3) float64  the source mesh's vertices, mesh coordinates (as voxelized)
+    mesh_faces       (T,3) int32    its triangles (vertex indices)
+
+Recordings draw a body as this mesh (body space = mesh - com_mesh_m); the physics never reads it.
+
 Mass model: each particle is a cube of side pitch and unit density (`particle_model="cube"`),
 so the particles tile the body and count * pitch^3 approximates the mesh volume.
 """
@@ -27,6 +34,7 @@ from .errors import AssetError, ParameterError
 
 FORMAT_VERSION = 1
 PARTICLE_MODEL = "cube"
+OPTIONAL_FIELDS = ("mesh_vertices_m", "mesh_faces")
 STRING_FIELDS = ("mesh_sha256", "mode", "axes", "pairing", "combine", "particle_model",
                  "tool_version")
 SCALAR_FIELDS = ("radius_m", "pitch_m", "volume_m3")
@@ -52,6 +60,8 @@ class ParticleAsset:
     particle_model: str = PARTICLE_MODEL
     tool_version: str = "0"
     format_version: int = FORMAT_VERSION
+    mesh_vertices_m: np.ndarray = None  # (V,3) float64 or None: the source mesh (recordings)
+    mesh_faces: np.ndarray = None       # (T,3) int32 or None
 
     @property
     def count(self) -> int:
@@ -69,6 +79,8 @@ class ParticleAsset:
             return NotImplemented
         for f in fields(self):
             a, b = getattr(self, f.name), getattr(other, f.name)
+            if (a is None) != (b is None):
+                return False
             if isinstance(a, np.ndarray):
                 if a.dtype != b.dtype or a.shape != b.shape or a.tobytes() != b.tobytes():
                     return False
@@ -98,6 +110,9 @@ def make_asset(centres_mesh_m: np.ndarray, radius_m: float, **meta) -> ParticleA
     pitch_m = 2.0 * float(radius_m)
     volume_m3, com_m, inertia = cube_mass_properties(centres_mesh_m, pitch_m)
     body = (np.asarray(centres_mesh_m, np.float64) - com_m).astype(np.float32)
+    for name, dtype in (("mesh_vertices_m", np.float64), ("mesh_faces", np.int32)):
+        if meta.get(name) is not None:
+            meta[name] = np.array(meta[name], dtype).reshape(-1, 3)
     asset = ParticleAsset(centres_body_m=body, radius_m=float(radius_m), pitch_m=pitch_m,
                           volume_m3=float(volume_m3), com_mesh_m=com_m, inertia_com_m5=inertia,
                           **meta)
@@ -106,8 +121,9 @@ def make_asset(centres_mesh_m: np.ndarray, radius_m: float, **meta) -> ParticleA
 
 
 def _frozen_arrays(asset: ParticleAsset) -> ParticleAsset:
-    for f in ("centres_body_m", "com_mesh_m", "inertia_com_m5"):
-        getattr(asset, f).setflags(write=False)
+    for f in ("centres_body_m", "com_mesh_m", "inertia_com_m5") + OPTIONAL_FIELDS:
+        if getattr(asset, f) is not None:
+            getattr(asset, f).setflags(write=False)
     return asset
 
 
@@ -116,7 +132,8 @@ def save_asset(asset: ParticleAsset, path) -> Path:
     validate_asset(asset, source=str(path))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {f.name: getattr(asset, f.name) for f in fields(asset)}
+    arrays = {f.name: getattr(asset, f.name) for f in fields(asset)
+              if getattr(asset, f.name) is not None}
     for name in STRING_FIELDS:
         arrays[name] = np.array(arrays[name], dtype=np.str_)
     for name in SCALAR_FIELDS:
@@ -144,7 +161,8 @@ def load_asset(path) -> ParticleAsset:
 
 
 def _asset_from_arrays(arrays: dict, source: str) -> ParticleAsset:
-    names = [f.name for f in fields(ParticleAsset)]
+    names = [f.name for f in fields(ParticleAsset)
+             if f.name not in OPTIONAL_FIELDS or f.name in arrays]
     missing = [n for n in names if n not in arrays]
     if missing:
         raise AssetError(f"{source}: missing keys {missing}")
@@ -205,6 +223,29 @@ def validate_asset(asset: ParticleAsset, source: str = "asset") -> None:
         fail(f"mode must be 'solid' or 'shell', got {asset.mode!r}")
     if asset.format_version != FORMAT_VERSION:
         fail(f"format_version {asset.format_version} is not {FORMAT_VERSION}; re-voxelize")
+    _validate_mesh(asset, fail)
+
+
+def _validate_mesh(asset: ParticleAsset, fail) -> None:
+    """The optional source mesh: both arrays or neither, (V,3) float64 finite, (T,3) int32
+    indices into the vertices."""
+    verts, faces = asset.mesh_vertices_m, asset.mesh_faces
+    if verts is None and faces is None:
+        return
+    if verts is None or faces is None:
+        fail("mesh_vertices_m and mesh_faces come together: one is missing")
+    if not isinstance(verts, np.ndarray) or verts.ndim != 2 or verts.shape[1] != 3 \
+            or verts.dtype != np.float64 or len(verts) < 3:
+        fail(f"mesh_vertices_m must be float64 (V>=3,3), got {getattr(verts, 'dtype', verts)} "
+             f"{getattr(verts, 'shape', '')}")
+    if not np.isfinite(verts).all():
+        fail("mesh_vertices_m has non-finite values")
+    if not isinstance(faces, np.ndarray) or faces.ndim != 2 or faces.shape[1] != 3 \
+            or faces.dtype != np.int32 or len(faces) < 1:
+        fail(f"mesh_faces must be int32 (T>=1,3), got {getattr(faces, 'dtype', faces)} "
+             f"{getattr(faces, 'shape', '')}")
+    if faces.min() < 0 or faces.max() >= len(verts):
+        fail(f"mesh_faces index vertices outside 0..{len(verts) - 1}")
 
 
 def default_cache_dir() -> Path:

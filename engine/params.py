@@ -97,14 +97,15 @@ class BoxContainer:
     wall_viscosity_pa_s (default: the fluid's) in the no-slip term; the penalty force per unit
     mass wall_stiffness_1_s2 * depth - wall_damping_1_s * v_normal backs them up.
     rigid_walls=True: the six faces hold the rigid bodies too (each body particle meets a
-    face plane as a DEM rigid-static contact, systems/dem.py wall_at); off by default, since
-    bodies may live outside the fluid's box (the paper scenes stack them around the tank)."""
+    face plane as a DEM rigid-static contact, systems/dem.py wall_at). On by default, so a
+    body cannot leave the world through a face; a scene whose bodies live outside the fluid's
+    box (the paper scenes stack them around the tank) turns it off and holds them itself."""
     min_m: tuple = (0.0, 0.0, 0.0)
     max_m: tuple = (1.0, 1.0, 1.0)
     wall_stiffness_1_s2: float = 2.0e5
     wall_damping_1_s: float = 200.0
     wall_viscosity_pa_s: float = None
-    rigid_walls: bool = False
+    rigid_walls: bool = True
 
     def __post_init__(self):
         lo, hi = _vec3("BoxContainer", "min_m", self.min_m), _vec3("BoxContainer", "max_m", self.max_m)

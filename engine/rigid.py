@@ -25,6 +25,9 @@ class Shape:
     radius_m: float             # particle radius R
     volume_m3: float            # mass per unit density
     inertia_m5: np.ndarray      # (3,3) float64 inertia about the com per unit density
+    # Optional source mesh in body space (for recordings; the physics never reads it):
+    mesh_vertices_m: np.ndarray = None  # (V,3) float32, same frame as offsets_m
+    mesh_faces: np.ndarray = None       # (T,3) int32 vertex indices
 
     @property
     def count(self) -> int:
@@ -70,13 +73,21 @@ def make_shape(offsets_m, radius_m, name="shape") -> Shape:
 
 def shape_from_asset(asset, radius_m=None, name="asset") -> Shape:
     """A shape from a voxelized ParticleAsset (hetflow.asset), optionally rescaled so that
-    its particle radius is `radius_m` (volume scales as s^3, inertia as s^5)."""
+    its particle radius is `radius_m` (volume scales as s^3, inertia as s^5). The asset's
+    source mesh, if it keeps one, comes along in body space (mesh - com, scaled by s)."""
     s = 1.0 if radius_m is None else check_positive("radius_m", radius_m) / asset.radius_m
     offsets = (asset.centres_body_m.astype(np.float64) * s).astype(np.float32)
     inertia = np.array(asset.inertia_com_m5, np.float64) * s ** 5
+    verts = faces = None
+    if getattr(asset, "mesh_vertices_m", None) is not None:
+        verts = ((asset.mesh_vertices_m - asset.com_mesh_m) * s).astype(np.float32)
+        faces = np.array(asset.mesh_faces, np.int32)
+        verts.setflags(write=False)
+        faces.setflags(write=False)
     offsets.setflags(write=False)
     inertia.setflags(write=False)
-    return Shape(name, offsets, asset.radius_m * s, asset.volume_m3 * s ** 3, inertia)
+    return Shape(name, offsets, asset.radius_m * s, asset.volume_m3 * s ** 3, inertia,
+                 mesh_vertices_m=verts, mesh_faces=faces)
 
 
 def box_shape(counts, radius_m, name="box") -> Shape:

@@ -348,7 +348,8 @@ def voxelize_file(path, radius_m=None, count=None, mode="solid", axes=DEFAULT_AX
     report.update(stats, radius_m=radius_m)
     asset = make_asset(centres_m, radius_m, mesh_sha256=file_sha256(path), mode=mode,
                        axes=",".join(depth_peel.AXIS_NAMES[a] for a in parse_axes(axes)),
-                       pairing=pairing, combine=combine, tool_version=TOOL_VERSION)
+                       pairing=pairing, combine=combine, tool_version=TOOL_VERSION,
+                       mesh_vertices_m=mesh.vertices, mesh_faces=mesh.faces)
     return asset, report
 
 
