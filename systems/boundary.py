@@ -36,20 +36,19 @@ Constants: sph's material array (h, poly6, spiky, M_PGRAD, mass, eq. 9) and B_PS
 import math
 
 import numpy as np
-import numba
 from numba import prange
 
 from hetflow.schema import BODY_F
 
 from . import grid, rigidgrid, sph
-from .jit import for_target
+from .jit import CPU_DEVICE_EXACT, CPU_KERNEL_EXACT, for_target
 from .sph import M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_VISC, M_WALL_MU
 
 B_PSI = 0
 BOUNDARY_SIZE = 1
 
 # No fastmath: both gathers of a pressure pair must round identically (see dem.py).
-BOUNDARY_KERNEL = numba.njit(parallel=True)
+BOUNDARY_KERNEL = CPU_KERNEL_EXACT
 
 
 def pack_boundary(material) -> np.ndarray:
@@ -270,7 +269,7 @@ def build(jit):
 cell_coords, linear_cell = grid.cell_coords, grid.linear_cell
 
 
-@numba.njit(inline="always")
+@CPU_DEVICE_EXACT
 def fluid_cell(fx, i, fgrid_f, fgrid_i):
     """Linear fluid-grid cell of fluid particle i (the near-body marks are per cell)."""
     c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)

@@ -14,7 +14,7 @@ import numpy as np
 from hetflow.schema import BODY_F
 
 from . import boundary, broadphase, checks, coop_cuda, grid
-from .jit import for_target
+from .jit import cuda_kernel, for_target
 
 _cuda = {}
 
@@ -41,7 +41,7 @@ def cuda_kernels():
         c = linear_cell(c0, c1, c2, fgrid_i)
         return c < near_h.shape[0] and near_h[c] != 0
 
-    @cuda.jit
+    @cuda_kernel
     def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
                               stx, strad, st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat,
                               bnd, ent, flags, slot, in_slot, rho, p, group):
@@ -60,7 +60,7 @@ def cuda_kernels():
             rho[i], p[i] = finish_density(rho[i], sh[0, t], mat)
             check_row1(flags, slot, i, ent[i], rho[i])
 
-    @cuda.jit
+    @cuda_kernel
     def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
                                      dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
                                      near_h, fgrid_f, fgrid_i, mat, bnd, ent, flags, slot, a,
@@ -80,7 +80,7 @@ def cuda_kernels():
                          a, f_rigid)
             check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
-    @cuda.jit
+    @cuda_kernel
     def boundary_pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho,
                                      f_start, fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid,
                                      group):

@@ -21,7 +21,7 @@ from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
 from . import broadphase, coop_cuda
 from .broadphase import narrow_reach_m
-from .jit import for_target
+from .jit import cuda_kernel, for_target
 
 BLOCK = 256
 TILE = coop_cuda.BLOCK  # bodies per shared-memory tile of the R test (= the flags block)
@@ -62,12 +62,12 @@ def cuda_kernels():
             ub[d, t] = np.float32(math.inf)
             ub[3 + d, t] = np.float32(-math.inf)
 
-    @cuda.jit
+    @cuda_kernel
     def reset_box_cuda(fbox):
         """narrow.box := empty (when there is no fluid, so no fluid_aabb launch)."""
         reset_narrow_box(fbox, cuda.threadIdx.x)
 
-    @cuda.jit
+    @cuda_kernel
     def fluid_aabb_cuda(x, part, fbox):
         """part[block] = [lo xyz, hi xyz] of the block's fluid particles (no atomics, nothing
         to reset: flag_bodies reduces the partials); block 0 empties narrow.box for the
@@ -86,7 +86,7 @@ def cuda_kernels():
         if t < 6:
             part[cuda.blockIdx.x, t] = ub[t, 0]
 
-    @cuda.jit
+    @cuda_kernel
     def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, walls, culling, reach,
                          # outputs
                          lo, hi, flags, fbox, group):

@@ -26,6 +26,8 @@ import numpy as np
 
 from hetflow.cuda_graph import NO_FLAG
 
+from .jit import cuda_kernel
+
 _cuda = {}
 BLOCK = 256
 
@@ -63,7 +65,7 @@ def cuda_kernels():
         if slot >= 0 and not (vx * vx + vy * vy + vz * vz <= limit2):
             flag_row(flags, slot, row, entity)
 
-    @cuda.jit
+    @cuda_kernel
     def check_rows_cuda(arr, ent, limit2, is_velocity, flags, slot):
         i = cuda.grid(1)
         if i >= arr.shape[0]:
@@ -80,7 +82,7 @@ def cuda_kernels():
         if bad:
             flag_row(flags, slot, i, ent[i])
 
-    @cuda.jit
+    @cuda_kernel
     def max_speed2_cuda(v, x, out):
         sh = cuda.shared.array(BLOCK, np.float32)
         i = cuda.grid(1)

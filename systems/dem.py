@@ -33,13 +33,12 @@ bodies), C_WALL_LO / C_WALL_HI (the faces, 3 values each).
 import math
 
 import numpy as np
-import numba
 from numba import prange
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S
 
 from . import broadphase, grid, rigidgrid
-from .jit import for_target
+from .jit import CPU_KERNEL_EXACT, for_target
 
 K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
 C_RF, C_INV_MF, C_RMAX, C_SMAX, C_HALF_DT = 16, 17, 18, 19, 20
@@ -48,7 +47,7 @@ DEM_SIZE = 28
 
 # No fastmath here (nor in the "cpu_exact" helpers): the two sides of a pair must round
 # identically (no FMA contraction that could differ between the rigid and the fluid kernel).
-DEM_KERNEL = numba.njit(parallel=True)
+DEM_KERNEL = CPU_KERNEL_EXACT
 
 
 def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import broadphase, checks, coop_cuda, dem
 from .dem import C_HALF_DT, C_INV_MF
-from .jit import for_target
+from .jit import cuda_kernel, for_target
 
 _cuda = {}
 
@@ -30,7 +30,7 @@ def cuda_kernels():
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
 
-    @cuda.jit
+    @cuda_kernel
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
                             bmass, stx, strad, st_start, st_f, st_i,
                             fx, fv, f_start, fgrid_f, fgrid_i, dem_c, step,
@@ -51,7 +51,7 @@ def cuda_kernels():
             pforce_fluid[p, 0], pforce_fluid[p, 1], pforce_fluid[p, 2] = (sh[3, t], sh[4, t],
                                                                           sh[5, t])
 
-    @cuda.jit
+    @cuda_kernel
     def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
                             dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
                             fgrid_f, fgrid_i, dem_c, step, ent, flags, slot, in_slot,

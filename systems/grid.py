@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import prange
 
-from .jit import CPU_KERNEL, CPU_SERIAL, for_target
+from .jit import CPU_KERNEL, CPU_SERIAL, cuda_kernel, for_target
 
 
 MAX_CELLS = 1 << 24  # 64 MiB of cell_start
@@ -203,7 +203,7 @@ def cuda_kernels():
     from numba import cuda
     _, cell_coords_d, linear_cell_d, _, _ = for_target(build, "cuda")
 
-    @cuda.jit(fastmath=True)
+    @cuda_kernel(fastmath=True)
     def count_cells_cuda(x, grid_f, grid_i, cell_of, rank, count):
         i = cuda.grid(1)
         if i < x.shape[0]:
@@ -227,7 +227,7 @@ def cuda_kernels():
         cuda.syncthreads()
         return total
 
-    @cuda.jit
+    @cuda_kernel
     def tile_sums_cuda(count, sums):
         sh = cuda.shared.array(SCAN_THREADS, np.int32)
         t = cuda.threadIdx.x
@@ -241,7 +241,7 @@ def cuda_kernels():
         if t == 0:
             sums[cuda.blockIdx.x] = total
 
-    @cuda.jit
+    @cuda_kernel
     def scan_cells_cuda(count, sums, direct, cell_start):
         """cell_start[c + 1] = sum of count[0..c]; cell_start[0] = 0. The tile's
         offset is the sum of the earlier tiles' `sums`, or with `direct` (few tiles: no
@@ -288,7 +288,7 @@ def cuda_kernels():
         if b == 0 and t == 0:
             cell_start[0] = 0
 
-    @cuda.jit
+    @cuda_kernel
     def scatter_cuda(cell_of, rank, cell_start, order, count):
         """order[cell_start[c] + rank] = i; count := 0 for the next sort (every member of a
         cell writes its zero; empty cells are zero already)."""
@@ -310,14 +310,14 @@ def cuda_kernels():
                 r += 1
         return i, r
 
-    @cuda.jit
+    @cuda_kernel
     def gather_stable_cuda(order, cell_of, cell_start, perm):
         k = cuda.grid(1)
         if k < order.shape[0]:
             i, r = stable_row(order, cell_of, cell_start, k)
             perm[r] = i
 
-    @cuda.jit
+    @cuda_kernel
     def gather_fluid_cuda(order, cell_of, cell_start, x, v, pid, ent, x2, v2, pid2, ent2):
         """Fused stable gather of the fluid's carried columns (x, v, id, entity)."""
         k = cuda.grid(1)
@@ -329,13 +329,13 @@ def cuda_kernels():
             pid2[r] = pid[i]
             ent2[r] = ent[i]
 
-    @cuda.jit
+    @cuda_kernel
     def gather_rows_cuda(perm, src, dst):
         k = cuda.grid(1)
         if k < perm.shape[0]:
             dst[k] = src[perm[k]]
 
-    @cuda.jit
+    @cuda_kernel
     def gather_rows3_cuda(perm, src, dst):
         k = cuda.grid(1)
         if k < perm.shape[0]:

@@ -7,7 +7,7 @@ import numpy as np
 from numba import prange
 
 from . import checks
-from .jit import CPU_KERNEL, for_target
+from .jit import CPU_KERNEL, cuda_kernel, for_target
 
 S_DT, S_GX, S_GY, S_GZ, S_LO, S_HI, S_KWALL, S_CWALL, S_MARGIN = 0, 1, 2, 3, 4, 7, 10, 11, 12
 STEP_SIZE = 13
@@ -77,7 +77,7 @@ def cuda_kernels():
     k = checks.cuda_kernels()
     check_speed3, check_row3 = k["check_speed3"], k["check_row3"]
 
-    @cuda.jit  # no fastmath: the kernel checks the velocities it writes (math.isfinite)
+    @cuda_kernel  # no fastmath: the kernel checks the velocities it writes (math.isfinite)
     def integrate_cuda(x, v, a, s, limit2, ent, flags, slot, in_slot):
         i = cuda.grid(1)
         if i < x.shape[0]:

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 
 from . import checks, reduce
-from .jit import for_target
+from .jit import cuda_kernel, for_target
 
 WARP = 32
 BODIES_PER_BLOCK = 4
@@ -23,7 +23,7 @@ def cuda_kernels():
     (body_sums_at,) = for_target(reduce.build, "cuda")
     check_row3 = checks.cuda_kernels()["check_row3"]
 
-    @cuda.jit  # no fastmath: it checks the forces it writes
+    @cuda_kernel  # no fastmath: it checks the forces it writes
     def reduce_bodies_cuda(flags, first, count, bx, px, pforce, ent, check_flags, check_slot,
                            force, torque):
         sh = cuda.shared.array((BODIES_PER_BLOCK, 6, WARP), np.float32)

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 
 from . import checks, rigid
-from .jit import for_target
+from .jit import cuda_kernel, for_target
 
 _cuda = {}
 
@@ -24,7 +24,7 @@ def cuda_kernels():
     transform_at, integrate_body_at = for_target(rigid.build, "cuda")[4:6]
     check_speed3 = checks.cuda_kernels()["check_speed3"]
 
-    @cuda.jit(fastmath=True)
+    @cuda_kernel(fastmath=True)
     def transform_cuda(pbody, flags, bx, bq, bv, bw, offset,
                        # outputs
                        px, pv):
@@ -34,7 +34,7 @@ def cuda_kernels():
         px[p, 0], px[p, 1], px[p, 2], pv[p, 0], pv[p, 1], pv[p, 2] = transform_at(
             p, pbody[p], bx, bq, bv, bw, offset)
 
-    @cuda.jit  # no fastmath: it checks the velocities it writes
+    @cuda_kernel  # no fastmath: it checks the velocities it writes
     def integrate_bodies_cuda(x, q, v, w, mass, inertia, inv_inertia, force, torque, s,
                               limit2, ent, flags, slot):
         b = cuda.grid(1)

@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 
 from . import grid, rigidgrid
-from .jit import for_target
+from .jit import cuda_kernel, for_target
 
 _cuda = {}
 
@@ -27,7 +27,7 @@ def cuda_kernels():
     cell_of, hash_cell, _, _ = for_target(rigidgrid.build, "cuda")
     stable_row = grid.cuda_kernels()["stable_row"]
 
-    @cuda.jit
+    @cuda_kernel
     def hash_count_cuda(x, pbody, flags, hash_f, hash_i, key, rank, count):
         """Bucket and atomic rank of each particle. Culled particles all share the sentinel
         bucket: they are counted in shared memory first and reserve their block's range
@@ -57,7 +57,7 @@ def cuda_kernels():
         if local >= 0:
             rank[p] = block_culled[1] + local
 
-    @cuda.jit
+    @cuda_kernel
     def gather_sorted_cuda(order, key, cell_start, sentinel, px, pv, pbody,
                            sx, sv, spart, sbody):
         k = cuda.grid(1)

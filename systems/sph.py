@@ -19,7 +19,7 @@ import numpy as np
 from numba import prange
 
 from . import coop_cuda, grid
-from .jit import CPU_KERNEL, for_target
+from .jit import CPU_KERNEL, cuda_kernel, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
 M_WALL_LO, M_WALL_HI, M_WALL_SHIFT, M_WALL_MU = 10, 13, 16, 17  # container faces
@@ -381,7 +381,7 @@ def cuda_kernels():
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
 
-    @cuda.jit(fastmath=True)
+    @cuda_kernel(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
         i, lane, t = group_thread(sh, 1, group)
@@ -392,7 +392,7 @@ def cuda_kernels():
         if live and lane == 0:
             rho[i], p[i] = density_from_sum(sh[0, t], x[i, 0], x[i, 1], x[i, 2], mat)
 
-    @cuda.jit(fastmath=True)
+    @cuda_kernel(fastmath=True)
     def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         i, lane, t = group_thread(sh, 3, group)

@@ -1,0 +1,279 @@
+"""Kernels cached on disk, so that a game compiles each kernel once per machine, not per start.
+
+numba's own `cache=True` cannot serve hetflow as it is: the physics is made by factories
+(`build(jit)`, jit.py) whose functions reach the kernels as closure cells, and numba keys a
+closure by pickling its cells, which holds a per-process id for each dispatcher (so it never
+hits); it also watches only the kernel's own file, though a kernel inlines physics from other
+files. This module keeps numba's cache files (index + data, written by temp file and rename,
+so two processes starting at once can both write) and replaces two things:
+
+- the key: the kernel's signature and target, plus a digest of its closure and of the global
+  values it freezes, where a dispatcher counts as its name, options and own closure (stable
+  across processes; two builds of one source differ by their options, e.g. fastmath);
+- the place and the freshness: one folder per digest of every kernel source file (systems/,
+  engine/schema.py, engine/cuda_graph.py), numba, numba-cuda and Python, under
+  $NUMBA_CACHE_DIR if set, else $XDG_CACHE_HOME/hetflow/kernels (~/.cache/hetflow/kernels).
+  Any change of that source or of those versions makes a new folder: nothing stale is read.
+
+First-run compiles are announced on stderr (`announce`), one line per kernel.
+"""
+import hashlib
+import os
+import sys
+import time
+import types
+from pathlib import Path
+
+import numba
+import numpy as np
+
+SYSTEMS_DIR = Path(__file__).resolve().parent
+ENGINE_KERNEL_FILES = ("schema.py", "cuda_graph.py")  # engine modules kernels read or define
+_registered = []      # every cached dispatcher, for the compile count and `describe`
+_compiled = {"count": 0, "seconds": 0.0, "announced": False}
+
+
+def engine_dir() -> Path:
+    import hetflow
+    return Path(hetflow.__file__).resolve().parent
+
+
+def kernel_sources():
+    files = sorted(SYSTEMS_DIR.glob("*.py"))
+    return files + [engine_dir() / name for name in ENGINE_KERNEL_FILES]
+
+
+def _numba_cuda_version():
+    try:
+        import numba_cuda
+        return numba_cuda.__version__
+    except ImportError:  # pragma: no cover - numba-cuda is a dependency
+        return "none"
+
+
+_digest = None
+
+
+def source_digest() -> str:
+    """sha256 over the kernel source files and the compiler versions (hex, 16 chars)."""
+    global _digest
+    if _digest is None:
+        h = hashlib.sha256()
+        for path in kernel_sources():
+            h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+        h.update(f"numba {numba.__version__} numba-cuda {_numba_cuda_version()} "
+                 f"python {sys.version_info[:3]}".encode())
+        _digest = h.hexdigest()[:16]
+    return _digest
+
+
+def cache_root() -> Path:
+    """$NUMBA_CACHE_DIR, else the per-user cache folder."""
+    if numba.config.CACHE_DIR:
+        return Path(numba.config.CACHE_DIR)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "hetflow" / "kernels"
+
+
+def cache_dir() -> Path:
+    import hetflow
+    return cache_root() / f"hetflow-{hetflow.__version__}-{source_digest()}"
+
+
+# --- the key -------------------------------------------------------------------------------
+def _value_digest(value, h, seen):
+    """Feed a stable description of a value a kernel captures into hash `h`."""
+    if isinstance(value, (bool, int, float, complex, str, bytes, type(None))):
+        h.update(repr((type(value).__name__, value)).encode())
+    elif isinstance(value, np.generic):
+        h.update(f"{value.dtype.str}:{value!r}".encode())
+    elif isinstance(value, np.ndarray):
+        h.update(f"{value.dtype.str}{value.shape}".encode() + value.tobytes())
+    elif isinstance(value, (tuple, list)):
+        h.update(f"{type(value).__name__}{len(value)}(".encode())
+        for item in value:
+            _value_digest(item, h, seen)
+        h.update(b")")
+    elif isinstance(value, types.ModuleType):
+        h.update(f"module {value.__name__}".encode())
+    elif isinstance(value, type):
+        h.update(f"type {value.__module__}.{value.__qualname__}".encode())
+    elif hasattr(value, "py_func"):  # a numba dispatcher (CPU or CUDA, device or kernel)
+        options = getattr(value, "targetoptions", {})
+        h.update(f"dispatcher {type(value).__name__} {sorted(options.items())!r}".encode())
+        function_digest(value.py_func, h, seen)
+    elif isinstance(value, types.FunctionType):
+        function_digest(value, h, seen)
+    else:  # anything else: its type, and its repr unless that is an address (an object
+        # numba cannot freeze into a kernel, named by an attribute that shares its name)
+        text = repr(value)
+        h.update(f"{type(value).__module__}.{type(value).__qualname__}".encode())
+        if " at 0x" not in text:
+            h.update(text.encode())
+
+
+def function_digest(fn, h, seen):
+    """A function's identity (file, line, name), closure cells and the globals it names."""
+    code = fn.__code__
+    ident = (code.co_filename, code.co_firstlineno, fn.__qualname__)
+    h.update(repr(ident).encode())
+    if ident in seen:
+        return
+    seen.add(ident)
+    for cell in fn.__closure__ or ():
+        _value_digest(cell.cell_contents, h, seen)
+    for name in sorted(_names(code)):
+        if name in fn.__globals__:
+            h.update(name.encode())
+            _value_digest(fn.__globals__[name], h, seen)
+
+
+def _names(code):
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            names |= _names(const)
+    return names
+
+
+def closure_key(py_func) -> str:
+    h = hashlib.sha256()
+    function_digest(py_func, h, set())
+    return h.hexdigest()
+
+
+# --- the cache classes ---------------------------------------------------------------------
+def _locator_class(base):
+    class HetflowLocator(base):
+        """Every kernel in cache_dir(); fresh while the kernel sources are unchanged."""
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+
+        def get_cache_path(self):
+            return str(cache_dir())
+
+        def get_source_stamp(self):
+            return source_digest()
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            self = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError:
+                return None
+            return self
+    return HetflowLocator
+
+
+def _cache_class(cache_base, impl_base, locator_base):
+    class Impl(impl_base):
+        _locator_classes = [_locator_class(locator_base)]
+
+    class HetflowCache(cache_base):
+        _impl_class = Impl
+
+        def _index_key(self, sig, codegen):
+            key = (sig, codegen.magic_tuple(), closure_key(self._py_func))
+            launch = getattr(self, "_launch_config_key", None)  # numba-cuda's, when it sets one
+            return key if launch is None else key + (("launch_config", launch),)
+
+        def load_overload(self, sig, target_context):
+            data = super().load_overload(sig, target_context)
+            if data is None:
+                self._started = time.perf_counter()
+                announce_compile(self._py_func.__name__)
+            return data
+
+        def save_overload(self, sig, data):
+            super().save_overload(sig, data)
+            started = getattr(self, "_started", None)
+            if started is not None:
+                finish_compile(self._py_func.__name__, time.perf_counter() - started)
+                self._started = None
+    return HetflowCache
+
+
+_classes = {}
+
+
+def _cpu_cache_class():
+    if "cpu" not in _classes:
+        from numba.core import caching
+        _classes["cpu"] = _cache_class(caching.FunctionCache, caching.CompileResultCacheImpl,
+                                       caching._CacheLocator)
+    return _classes["cpu"]
+
+
+def _cuda_cache_class():
+    if "cuda" not in _classes:
+        from numba.cuda import dispatcher
+        from numba.cuda.core import caching
+        _classes["cuda"] = _cache_class(dispatcher.CUDACache, dispatcher.CUDACacheImpl,
+                                        caching._CacheLocator)
+    return _classes["cuda"]
+
+
+def enabled() -> bool:
+    """Off with HETFLOW_KERNEL_CACHE=0 (or numba's NUMBA_DISABLE_JIT)."""
+    return os.environ.get("HETFLOW_KERNEL_CACHE", "1").strip().lower() not in ("0", "off",
+                                                                            "false")
+
+
+def on_disk(dispatcher, target="cpu"):
+    """Give a CPU (`numba.njit`) or CUDA (`cuda.jit`) kernel the disk cache; returns it.
+    Under the CUDA simulator (no compiled code) and with the cache off it is returned as is.
+    A cache folder that cannot be written leaves the kernel uncached, with one warning."""
+    if not enabled() or not hasattr(dispatcher, "_cache"):
+        return dispatcher
+    cls = _cuda_cache_class() if target == "cuda" else _cpu_cache_class()
+    try:
+        dispatcher._cache = cls(dispatcher.py_func)
+    except RuntimeError as exc:  # numba: no locator (the folder is not writable)
+        _warn_once(f"hetflow: kernel cache off ({cache_dir()} is not writable: {exc}); "
+                   "set NUMBA_CACHE_DIR to a writable folder")
+        return dispatcher
+    _registered.append(dispatcher)
+    return dispatcher
+
+
+_warned = set()
+
+
+def _warn_once(text):
+    if text not in _warned:
+        _warned.add(text)
+        print(text, file=sys.stderr, flush=True)
+
+
+def quiet() -> bool:
+    return os.environ.get("HETFLOW_QUIET_COMPILE", "0") == "1"
+
+
+def announce_compile(name):
+    if not _compiled["announced"]:
+        _compiled["announced"] = True
+        if not quiet():
+            print(f"hetflow: compiling kernels for this machine, first run only (up to "
+                  f"{len(_registered)} kernels; cached in {cache_dir()})",
+                  file=sys.stderr, flush=True)
+    if not quiet():
+        print(f"hetflow:   [{_compiled['count'] + 1}] {name} ...", end="", file=sys.stderr,
+              flush=True)
+
+
+def finish_compile(name, seconds):
+    _compiled["count"] += 1
+    _compiled["seconds"] += seconds
+    if not quiet():
+        print(f" {seconds:.1f} s", file=sys.stderr, flush=True)
+
+
+def compile_stats() -> dict:
+    """Kernels compiled (cache misses) in this process and the seconds they took."""
+    return {"compiled": _compiled["count"], "compile_s": round(_compiled["seconds"], 3),
+            "registered": len(_registered), "cache_dir": str(cache_dir())}
