@@ -9,7 +9,6 @@ per-unit-density figures times the body's density.
 """
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -112,22 +111,15 @@ def cluster_shape(count, radius_m, aspect=(1.0, 1.0, 1.0), name="cluster") -> Sh
     return make_shape(idx[keep] * 2.0 * radius_m, radius_m, name)
 
 
-TEAPOT_ASSET = Path(__file__).resolve().parent.parent / "assets" / "teapot_76.npz"
+TEAPOT_ASSET = "teapot_76.npz"  # in hetflow.assets (engine/resources.py)
 
 
 def teapot_shape(radius_m=0.006) -> Shape:
-    """The paper's 76-particle teapot: assets/teapot_76.npz (the voxelizer's asset) rescaled
-    to particle radius `radius_m`; while that file does not exist, a 76-particle
-    teapot-sized blob (aspect 1.6 : 1 : 1.1) stands in."""
-    path = Path(TEAPOT_ASSET)
-    if path.is_file():
-        try:
-            from hetflow.asset import load_asset
-        except ImportError:  # pragma: no cover - loader not shipped
-            load_asset = None
-        if load_asset is not None:
-            return shape_from_asset(load_asset(path), radius_m, "teapot_76")
-    return cluster_shape(76, radius_m, (1.6, 1.0, 1.1), "teapot_76_standin")
+    """The paper's 76-particle teapot: the voxelizer's asset hetflow/assets/teapot_76.npz,
+    rescaled to particle radius `radius_m`. A missing asset is an AssetError."""
+    from .asset import load_asset
+    from .resources import packaged
+    return shape_from_asset(load_asset(packaged(TEAPOT_ASSET)), radius_m, "teapot_76")
 
 
 # --- poses ---------------------------------------------------------------------------------

@@ -24,13 +24,17 @@ import numpy as np
 
 from hetflow.tools.voxelize import boundary_loops, cap_loops, orient_shells
 
-DATA_PATH = Path(__file__).resolve().parent.parent / "assets" / "newell-teapot.txt"
+DATA_FILE = "newell-teapot.txt"  # in hetflow.assets (hetflow.resources.packaged)
 WELD_DIGITS = 8  # seam vertices closer than ~1e-8 are one vertex
 LID_GAP_Z = 2.4
 
 
-def read_newell(path=DATA_PATH) -> tuple:
-    """(control points (306,3) float64, patches (32,16) zero-based indices)."""
+def read_newell(path=None) -> tuple:
+    """(control points (306,3) float64, patches (32,16) zero-based indices) of Newell's data
+    (`path`, default the packaged assets/newell-teapot.txt)."""
+    if path is None:
+        from hetflow.resources import packaged
+        path = packaged(DATA_FILE)
     rows = [line.split() for line in Path(path).read_text().splitlines()
             if line.strip() and not line.startswith("#")]
     n_vertices = int(rows[0][1])
@@ -102,7 +106,7 @@ def close_loops(vertices, faces, loops) -> tuple:
     return vertices, faces, notes
 
 
-def build_teapot(segments: int = 8, data_path=DATA_PATH) -> tuple:
+def build_teapot(segments: int = 8, data_path=None) -> tuple:
     """(trimesh.Trimesh, notes): closed, outward-wound, self-intersecting teapot."""
     import trimesh
 
