@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import AssetError, ParameterError
+from .atomic import atomic_write
+from .errors import AssetError, ParameterError  # noqa: F401 (ParameterError: re-exported)
 
 FORMAT_VERSION = 1
 PARTICLE_MODEL = "cube"
@@ -69,8 +70,8 @@ class ParticleAsset:
 
     def mass_properties(self, density_kg_m3: float) -> tuple:
         """(mass_kg, inertia about the com in kg m^2) of the body at a uniform density."""
-        if not np.isfinite(density_kg_m3) or density_kg_m3 <= 0:
-            raise ParameterError(f"density must be positive and finite, got {density_kg_m3}")
+        from .params import check_number
+        check_number("density_kg_m3", density_kg_m3, 0.0, lo_open=True)
         return self.volume_m3 * density_kg_m3, self.inertia_com_m5 * density_kg_m3
 
     def __eq__(self, other) -> bool:
@@ -105,8 +106,11 @@ def cube_mass_properties(centres_m: np.ndarray, pitch_m: float) -> tuple:
 
 def make_asset(centres_mesh_m: np.ndarray, radius_m: float, **meta) -> ParticleAsset:
     """Build an asset from particle centres in mesh coordinates (float64 preferred)."""
+    from .params import check_number, check_points
+    centres_mesh_m = check_points("asset particle centres", centres_mesh_m, allow_empty=True)
     if len(centres_mesh_m) == 0:
         raise AssetError("no particles: an asset needs at least one")
+    radius_m = check_number("asset radius_m", radius_m, 0.0, lo_open=True)
     pitch_m = 2.0 * float(radius_m)
     volume_m3, com_m, inertia = cube_mass_properties(centres_mesh_m, pitch_m)
     body = (np.asarray(centres_mesh_m, np.float64) - com_m).astype(np.float32)
@@ -128,10 +132,11 @@ def _frozen_arrays(asset: ParticleAsset) -> ParticleAsset:
 
 
 def save_asset(asset: ParticleAsset, path) -> Path:
-    """Write `asset` to `path` (.npz, atomically: a temporary file then a rename)."""
+    """Write `asset` to `path` (.npz) atomically (engine/atomic.py: a temporary file then a
+    rename, only over a regular file; OutputError if it cannot be written)."""
+    if not isinstance(asset, ParticleAsset):
+        raise AssetError(f"save_asset needs a ParticleAsset, got {type(asset).__name__}")
     validate_asset(asset, source=str(path))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f.name: getattr(asset, f.name) for f in fields(asset)
               if getattr(asset, f.name) is not None}
     for name in STRING_FIELDS:
@@ -139,15 +144,14 @@ def save_asset(asset: ParticleAsset, path) -> Path:
     for name in SCALAR_FIELDS:
         arrays[name] = np.array(arrays[name], dtype=np.float64)
     arrays["format_version"] = np.array(asset.format_version, dtype=np.int64)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
-    return path
+    atomic_write(path, lambda fh: np.savez(fh, **arrays), what="asset", make_dirs=True)
+    return Path(path)
 
 
 def load_asset(path) -> ParticleAsset:
     """Read and validate an asset file; any problem raises AssetError naming the file."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise AssetError(f"load_asset needs a file path, got {type(path).__name__} {path!r}")
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -173,10 +177,14 @@ def _asset_from_arrays(arrays: dict, source: str) -> ParticleAsset:
             if a.shape != () or a.dtype.kind != "U":
                 raise AssetError(f"{source}: {name} must be a string, got {a.dtype} {a.shape}")
             values[name] = str(a)
-        elif name in SCALAR_FIELDS or name == "format_version":
+        elif name == "format_version":
+            if a.shape != () or a.dtype.kind not in "iu":
+                raise AssetError(f"{source}: {name} must be an integer, got {a.dtype} {a.shape}")
+            values[name] = int(a)
+        elif name in SCALAR_FIELDS:
             if a.shape != () or a.dtype.kind not in "fiu":
                 raise AssetError(f"{source}: {name} must be a number, got {a.dtype} {a.shape}")
-            values[name] = int(a) if name == "format_version" else float(a)
+            values[name] = float(a)
         else:
             values[name] = a
     asset = ParticleAsset(**values)

@@ -1,6 +1,11 @@
 """Typed errors. Each message says what was wrong and what to do about it."""
 
 
+# The system a NonFiniteStateError names when the value was found in the state a frame starts
+# from: put there from outside the step (or by frames that ran with checks off).
+FRAME_START = "frame start"
+
+
 class HetflowError(Exception):
     """Base of every error hetflow raises on purpose."""
 
@@ -9,19 +14,31 @@ class ParameterError(HetflowError, ValueError):
     """A parameter is out of its physical or numerical range (negative mass, h too small...)."""
 
 
+class SizeLimitError(ParameterError):
+    """A request would need more memory (or work) than its declared limit: refused before
+    anything is allocated. The message gives the estimate, the limit and how to change it."""
+
+
 class CFLError(ParameterError):
     """A time step is larger than the stability bound dt <= lambda*h/(c + |v|max)."""
 
 
 class NonFiniteStateError(HetflowError, FloatingPointError):
-    """A system produced NaN/inf or out-of-bound state; names the system and the entity."""
+    """A system produced NaN/inf or out-of-bound state; names the system, the table, the
+    entity, the row (`index`) and the particle (its persistent id in the table, or for a
+    rigid particle its number within its body). State found bad at the start of a frame
+    (set from outside the step, or produced while checks were off) names
+    `systems.checks.FRAME_START` as its system."""
 
-    def __init__(self, message, *, system=None, entity=None, index=None, frame=None):
+    def __init__(self, message, *, system=None, entity=None, index=None, frame=None,
+                 table=None, particle=None):
         super().__init__(message)
         self.system = system
         self.entity = entity
         self.index = index
         self.frame = frame
+        self.table = table
+        self.particle = particle
 
 
 class BackendError(HetflowError, RuntimeError):
@@ -43,6 +60,11 @@ class MeshError(HetflowError, ValueError):
 
 class AssetError(HetflowError, ValueError):
     """A particle asset file is missing fields, inconsistent or corrupt."""
+
+
+class OutputError(HetflowError, OSError):
+    """An output file cannot be written: the directory is missing or read-only, or the path
+    is not a regular file (a device node, a directory) that hetflow would replace."""
 
 
 class RecordingError(HetflowError, OSError):

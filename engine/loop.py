@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import CFLError, NonFiniteStateError, ParameterError
+from .errors import FRAME_START, CFLError, NonFiniteStateError, ParameterError
 
 
 @dataclass(frozen=True)
@@ -56,8 +56,8 @@ class FrameLoop:
             raise NonFiniteStateError(
                 f"fluid particle id {int(w.fluid.host('id')[row])} (entity {entity}) has "
                 f"x={x[row]}, v={v[row]} at the start of frame {w.frame}: set outside the "
-                f"systems (speed limit {limit} m/s)", system=None, entity=entity, index=row,
-                frame=w.frame)
+                f"systems (speed limit {limit} m/s)", system=FRAME_START, entity=entity,
+                index=row, frame=w.frame, table="fluid", particle=int(w.fluid.host("id")[row]))
         return vmax
 
     def _device_max_speed(self):
@@ -90,6 +90,7 @@ class FrameLoop:
     def substep(self, dt_s):
         if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
             raise ParameterError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        self.world.scheduler.begin_frame(self.world)  # checks the starting state if due
         bound = self.stable_dt(self.max_speed())
         if dt_s > bound * (1 + 1e-9):
             raise CFLError(f"dt {dt_s:.3e} s exceeds the stability bound {bound:.3e} s "
@@ -107,6 +108,7 @@ class FrameLoop:
     def step(self):
         w = self.world
         frame_dt = w.params.solver.frame_dt_s
+        w.scheduler.begin_frame(w)  # checks the starting state if due (check_finite_every)
         vmax = self.max_speed()
         n = max(1, math.ceil(frame_dt / self.stable_dt(vmax) - 1e-9))
         if n > w.params.solver.max_substeps:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import NonFiniteStateError, ParameterError
+from .params import check_int, check_number, check_points, check_size, memory_limit_bytes
 
 QUAT_UNIT_TOL = 1e-4  # |q| must be within this of 1 (float32 state is renormalised each step)
 
@@ -45,18 +46,19 @@ class Shape:
 
 
 def check_positive(name, value):
-    if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and value > 0):
-        raise ParameterError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
+    """A finite float32-representable number > 0 (numpy scalars too; not bool/str/None)."""
+    return check_number(name, value, 0.0, lo_open=True)
+
+
+# Bytes a shape particle costs while a shape is built (float64 lattice, offsets, sort keys).
+SHAPE_BYTES_PER_PARTICLE = 96
+MIN_STEPS_PER_CONTACT = 10  # docs/rigid.md: at 10, e is ~3% high for zeta = 0.2
 
 
 def make_shape(offsets_m, radius_m, name="shape") -> Shape:
     """A shape from particle centres (any frame: they are re-centred on their centroid)."""
     radius_m = check_positive(f"shape {name!r} radius_m", radius_m)
-    c = np.asarray(offsets_m, np.float64)
-    if c.ndim != 2 or c.shape[1] != 3 or len(c) == 0:
-        raise ParameterError(f"shape {name!r} needs particle offsets of shape (N>0, 3), "
-                             f"got {c.shape}")
+    c = check_points(f"shape {name!r} particle offsets", offsets_m)
     if not np.isfinite(c).all():
         raise ParameterError(f"shape {name!r} has non-finite particle offsets")
     pitch = 2.0 * radius_m
@@ -91,9 +93,12 @@ def shape_from_asset(asset, radius_m=None, name="asset") -> Shape:
 
 def box_shape(counts, radius_m, name="box") -> Shape:
     """A box of counts = (nx, ny, nz) particles on a cubic lattice of pitch 2R."""
-    counts = tuple(int(n) for n in counts)
-    if len(counts) != 3 or min(counts) < 1:
-        raise ParameterError(f"box counts must be three integers >= 1, got {counts}")
+    if isinstance(counts, (str, bytes)) or not hasattr(counts, "__len__") or len(counts) != 3:
+        raise ParameterError(f"box counts must be three integers >= 1, got {counts!r}")
+    counts = tuple(check_int(f"box counts[{k}]", n, 1) for k, n in enumerate(counts))
+    check_positive(f"shape {name!r} radius_m", radius_m)
+    check_size(f"box shape {counts}", math.prod(counts), SHAPE_BYTES_PER_PARTICLE,
+               memory_limit_bytes())
     idx = np.stack(np.meshgrid(*[np.arange(n) for n in counts], indexing="ij"), -1)
     return make_shape(idx.reshape(-1, 3) * 2.0 * radius_m, radius_m, name)
 
@@ -101,9 +106,14 @@ def box_shape(counts, radius_m, name="box") -> Shape:
 def cluster_shape(count, radius_m, aspect=(1.0, 1.0, 1.0), name="cluster") -> Shape:
     """The `count` lattice sites (pitch 2R) nearest the centre of an ellipsoid of axis
     ratios `aspect`: a compact blob (ties broken by a fixed order, so it is deterministic)."""
-    if int(count) < 1:
-        raise ParameterError(f"cluster count must be >= 1, got {count}")
+    count = check_int("cluster count", count, 1)
+    check_positive(f"shape {name!r} radius_m", radius_m)
+    if isinstance(aspect, (str, bytes)) or not hasattr(aspect, "__len__") or len(aspect) != 3:
+        raise ParameterError(f"cluster aspect must be three numbers > 0, got {aspect!r}")
+    aspect = [check_number(f"cluster aspect[{k}]", a, 1e-3, 1e3) for k, a in enumerate(aspect)]
     n = int(math.ceil(count ** (1 / 3) * 2 * max(aspect) / min(aspect))) + 2
+    check_size(f"cluster shape of {count} particles (a lattice of {2 * n + 1}^3 sites)",
+               (2 * n + 1) ** 3, SHAPE_BYTES_PER_PARTICLE, memory_limit_bytes())
     r = np.arange(-n, n + 1, dtype=np.float64) + 0.5
     idx = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     d2 = ((idx / np.asarray(aspect, np.float64)) ** 2).sum(1)
@@ -123,23 +133,32 @@ def teapot_shape(radius_m=0.006) -> Shape:
 
 
 # --- poses ---------------------------------------------------------------------------------
-def check_vec3(name, value):
-    a = np.asarray(value, np.float64)
-    if a.shape != (3,):
-        raise ParameterError(f"{name} must be three numbers, got shape {a.shape}")
+def _real_vector(name, value, n, what):
+    """A float64 (n,) array of real numbers from any array-like, or ParameterError (strings,
+    None, ragged, complex, wrong length); NaN/inf is a NonFiniteStateError; magnitudes beyond
+    float32 (they would become inf in the state) a ParameterError."""
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError):
+        a = np.asarray(None)
+    if a.dtype.kind not in "iuf" or a.shape != (n,):
+        raise ParameterError(f"{name} must be {what}, got {value!r}")
+    a = a.astype(np.float64)
     if not np.isfinite(a).all():
         raise NonFiniteStateError(f"{name} is not finite: {a}")
+    if np.abs(a).max() > np.finfo(np.float32).max:
+        raise ParameterError(f"{name} = {a} is beyond float32's range: it would become inf")
     return a
+
+
+def check_vec3(name, value):
+    return _real_vector(name, value, 3, "three numbers")
 
 
 def check_quaternion(q):
     """A unit quaternion (w, x, y, z); not unit within QUAT_UNIT_TOL is a ParameterError
     (nothing is silently normalised)."""
-    a = np.asarray(q, np.float64)
-    if a.shape != (4,):
-        raise ParameterError(f"orientation must be a quaternion (w, x, y, z), got shape {a.shape}")
-    if not np.isfinite(a).all():
-        raise NonFiniteStateError(f"orientation is not finite: {a}")
+    a = _real_vector("orientation", q, 4, "a quaternion (w, x, y, z) of four numbers")
     norm = float(np.sqrt((a * a).sum()))
     if abs(norm - 1.0) > QUAT_UNIT_TOL:
         raise ParameterError(f"orientation {a} is not a unit quaternion (|q| = {norm:.6g}); "
@@ -176,21 +195,19 @@ class ContactParams:
     tangential_damping_n_s_m: float = 0.0
 
     def __post_init__(self):
-        if not (math.isfinite(self.stiffness_n_m) and self.stiffness_n_m > 0):
-            raise ParameterError(f"ContactParams.stiffness_n_m must be a finite number > 0, "
-                                 f"got {self.stiffness_n_m!r}")
+        object.__setattr__(self, "stiffness_n_m", check_positive(
+            "ContactParams.stiffness_n_m", self.stiffness_n_m))
         for name in ("damping_n_s_m", "friction", "tangential_damping_n_s_m"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ParameterError(f"ContactParams.{name} must be a finite number >= 0, "
-                                     f"got {value!r}")
+            object.__setattr__(self, name, check_number(f"ContactParams.{name}",
+                                                        getattr(self, name), 0.0))
 
     @classmethod
     def for_restitution(cls, stiffness_n_m, restitution, mass_eff_kg, **kw):
         """The damping that gives restitution e for a head-on contact of effective mass m:
         e = exp(-pi zeta / sqrt(1 - zeta^2)), zeta = eta / (2 sqrt(k m))."""
-        if not 0 < restitution <= 1:
-            raise ParameterError(f"restitution must be in (0, 1], got {restitution!r}")
+        restitution = check_number("restitution", restitution, 0.0, 1.0, lo_open=True)
+        mass_eff_kg = check_positive("mass_eff_kg", mass_eff_kg)
+        stiffness_n_m = check_positive("ContactParams.stiffness_n_m", stiffness_n_m)
         lne = math.log(restitution)
         zeta = -lne / math.sqrt(math.pi ** 2 + lne * lne)
         return cls(stiffness_n_m, 2 * zeta * math.sqrt(stiffness_n_m * mass_eff_kg), **kw)
@@ -210,9 +227,9 @@ class DemParams:
         for name in ("rigid_rigid", "rigid_static", "fluid_rigid", "fluid_static"):
             if not isinstance(getattr(self, name), ContactParams):
                 raise ParameterError(f"DemParams.{name} must be a ContactParams")
-        if not (math.isfinite(self.steps_per_contact) and self.steps_per_contact >= 1):
-            raise ParameterError(f"DemParams.steps_per_contact must be >= 1, "
-                                 f"got {self.steps_per_contact!r}")
+        object.__setattr__(self, "steps_per_contact", check_number(
+            "DemParams.steps_per_contact", self.steps_per_contact, MIN_STEPS_PER_CONTACT,
+            1.0e4))
 
     def kinds(self):
         return (self.rigid_rigid, self.rigid_static, self.fluid_rigid, self.fluid_static)

@@ -23,10 +23,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import numpy as np
-
 from .backend import AUTO, cuda_available, resolve_backend
-from .errors import BackendError, NonFiniteStateError, ParameterError, PlacementError
+from .errors import BackendError, ParameterError, PlacementError
 from .placer import AutoParams, AutoPlacer, describe, placement_groups
 from .table import CPU, CUDA
 
@@ -111,6 +109,9 @@ class Scheduler:
     log: list = field(default_factory=list)
     later_systems: tuple = ()  # names a placement dict may pin before they join the pipeline
     auto_params: AutoParams = None  # how placement "auto" measures (engine/placer.py)
+    # Checks run on every SolverParams.check_finite_every-th frame (all frames when
+    # debug_checks, default: HETFLOW_DEBUG_CHECKS=1); check_finite=False turns them off.
+    debug_checks: bool = None
 
     def __post_init__(self):
         self.systems = list(self.systems)
@@ -119,6 +120,9 @@ class Scheduler:
             raise ParameterError(f"duplicate system names in {names}")
         if self.profile_cuda is None:
             self.profile_cuda = os.environ.get("HETFLOW_CUDA_PROFILE", "0") == "1"
+        if self.debug_checks is None:
+            self.debug_checks = os.environ.get("HETFLOW_DEBUG_CHECKS", "0") == "1"
+        self._checks_due, self._begun_frame, self._last_checked_frame = True, None, None
         self._pending_events = []
         self._event_pool = []
         self._step_consts = {}
@@ -190,6 +194,26 @@ class Scheduler:
             raise ParameterError(f"placement names unknown systems {sorted(unknown)}")
         return {s.name: resolve_backend(pins.get(s.name, default)) for s in self.systems}
 
+    @property
+    def checks_now(self):
+        """Whether this frame's systems are checked (check_finite and a due frame)."""
+        return self.check_finite and self._checks_due
+
+    def begin_frame(self, world):
+        """Once per frame, before its first substep: decide whether the frame is checked
+        (every check_finite_every-th frame, or every frame with debug_checks) and, if so,
+        check the state it starts from (systems/checks.py check_state), so a value set from
+        outside the step or produced by unchecked frames is named as found here."""
+        if world.frame == self._begun_frame:
+            return
+        from hetflow.systems.checks import check_state
+        self._begun_frame = world.frame
+        every = world.params.solver.check_finite_every
+        self._checks_due = self.debug_checks or world.frame % every == 0
+        if self.checks_now:
+            check_state(world, self._last_checked_frame)
+            self._last_checked_frame = world.frame
+
     def run(self, world, dt_s):
         if self.auto is not None:
             if self._frame_t0 is None:
@@ -212,7 +236,7 @@ class Scheduler:
         self.timings[system.name].add(time.perf_counter() - t0)
         for name in system.writes:
             world.column(name).written(device)
-        if self.check_finite and device == CPU:
+        if self.checks_now and device == CPU:
             check_finite(world, system)
 
     # --- CUDA segments -------------------------------------------------------------------
@@ -253,7 +277,7 @@ class Scheduler:
         if self.profile_cuda:
             for system in group:
                 self._run_one(world, dt_s, system, CUDA)
-                if self.check_finite:
+                if self.checks_now:
                     check_columns_cuda(ctx, world, self._launch_checks(system), system.name)
             return
 
@@ -264,12 +288,12 @@ class Scheduler:
             for k, (system, (lane, waits)) in enumerate(zip(group, plan)):
                 ctx.enter_lane(lane, [(seg_name, j) for j in waits])
                 system.impl(CUDA)(world, dt_s)
-                if self.check_finite:
+                if self.checks_now:
                     check_columns_cuda(ctx, world, self._launch_checks(system), system.name)
                 ctx.mark_done((seg_name, k))
             ctx.join()
 
-        key = (self.check_finite,) + tuple((id(c.device), id(c.spare), len(c)) for c in cols)
+        key = (self.checks_now,) + tuple((id(c.device), id(c.spare), len(c)) for c in cols)
         timed = self._substep_count % self.cuda_timing_every == 0
         self._substep_count += 1
         if timed:
@@ -325,14 +349,13 @@ class Scheduler:
         wrote it first (systems/checks.py), the row and the entity."""
         if getattr(world, "cuda", None) is not None:
             self._drain_events(world)
-            bad = world.cuda.read_flags() if self.check_finite else None
+            bad = world.cuda.read_flags() if self.checks_now else None
             if bad is not None:
+                from hetflow.systems.checks import non_finite_error
                 self._frame_t0, self._frame_substeps = None, 0  # not a frame to time
-                system, column, row, entity = bad
-                raise NonFiniteStateError(
-                    f"non-finite or over-limit value in {column} written by system "
-                    f"{system!r} on CUDA at row {row} (entity {entity}) in frame {world.frame}",
-                    system=system, entity=entity, index=row, frame=world.frame)
+                system, column, row, _ = bad  # entity and particle: from the row, on the host
+                raise non_finite_error(world, system, column, row, "non-finite or over-limit",
+                                       f"written by system {system!r} on CUDA")
         if self.auto is not None and self._frame_t0 is not None:
             self._auto_frame(world)
 
@@ -431,21 +454,7 @@ def to_host(world):
 
 def check_finite(world, system):
     """Raise NonFiniteStateError if a float column `system` wrote holds NaN/inf, or a
-    velocity column exceeds the solver's speed limit; names the system, row and entity."""
-    limit = world.params.solver.speed_limit_m_s
-    for name in system.writes:
-        arr = world.column(name).host
-        if arr.dtype.kind != "f" or arr.size == 0:
-            continue
-        bad = ~np.isfinite(arr)
-        what = "non-finite"
-        if name.endswith(".v") and not bad.any():
-            bad = np.einsum("ij,ij->i", arr, arr) > limit * limit
-            what = f"speed above {limit} m/s"
-        if bad.any():
-            row = int(np.argmax(bad.reshape(len(arr), -1).any(axis=1)))
-            entity = world.entity_of_row(name.split(".")[0], row)
-            raise NonFiniteStateError(
-                f"{what} value in {name} written by system {system.name!r} at row {row} "
-                f"(entity {entity}) in frame {world.frame}", system=system.name,
-                entity=entity, index=row, frame=world.frame)
+    velocity column exceeds the solver's speed limit; names the system, row, entity and
+    particle (systems/checks.py check_written)."""
+    from hetflow.systems.checks import check_written
+    check_written(world, system)

@@ -17,7 +17,7 @@ import numpy as np
 from . import schema
 from .errors import ParameterError, NonFiniteStateError
 from .loop import FrameLoop
-from .params import WorldParams
+from .params import WorldParams, check_points
 from .placer import AutoParams
 from .pipeline import fluid_pipeline, rigid_pipeline, rigid_system_names
 from .rigid import (DemParams, RigidState, Shape, check_positive, check_quaternion, check_vec3,
@@ -40,7 +40,9 @@ class World:
                  dem: DemParams = None, auto: AutoParams = None):
         from hetflow.systems.grid import GridSpec
         from hetflow.systems.sph import pack_material
-        self.params = params or WorldParams()
+        self.params = params if params is not None else WorldParams()
+        if not isinstance(self.params, WorldParams):
+            raise ParameterError(f"params must be a WorldParams, got {type(params).__name__}")
         h = self.params.fluid.smoothing_length_m
         c = self.params.container
         self.tables = {"fluid": Table("fluid", schema.FLUID),
@@ -85,10 +87,9 @@ class World:
 
     def add_fluid_block(self, positions_m, velocities_m_s=None) -> int:
         """A fluid entity: a contiguous block of particle ids. Returns the entity id."""
-        x = np.asarray(positions_m, np.float64)
-        if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
-            raise ParameterError(f"positions_m must have shape (N>0, 3), got {x.shape}")
-        v = np.zeros_like(x) if velocities_m_s is None else np.asarray(velocities_m_s, np.float64)
+        x = check_points("positions_m", positions_m)
+        v = np.zeros_like(x) if velocities_m_s is None else check_points(
+            "velocities_m_s", velocities_m_s, allow_empty=True)
         if v.shape != x.shape:
             raise ParameterError(f"velocities_m_s shape {v.shape} != positions shape {x.shape}")
         for name, arr in (("positions_m", x), ("velocities_m_s", v)):
@@ -122,7 +123,7 @@ class World:
         """A dynamic rigid body of `shape` (a Shape or an index into world.shapes) with its
         centre of mass at position_m; mass and inertia from the shape's particles at
         density_kg_m3. Returns the entity id."""
-        if isinstance(shape, (int, np.integer)):
+        if isinstance(shape, (int, np.integer)) and not isinstance(shape, (bool, np.bool_)):
             if not 0 <= shape < len(self.shapes):
                 raise ParameterError(f"shape index {shape} is not in world.shapes "
                                      f"({len(self.shapes)} shapes)")
@@ -160,9 +161,7 @@ class World:
         """A static body (floor, wall, container mesh): particles of radius_m at world
         positions that never move. Returns the entity id; the static grid is rebuilt."""
         radius = check_positive("radius_m", radius_m)
-        x = np.asarray(positions_m, np.float64)
-        if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
-            raise ParameterError(f"static positions_m must have shape (N>0, 3), got {x.shape}")
+        x = check_points("static positions_m", positions_m)
         if not np.isfinite(x).all():
             row = int(np.argmax(~np.isfinite(x).all(axis=1)))
             raise NonFiniteStateError(f"static positions_m row {row} is not finite: {x[row]}",
@@ -229,9 +228,9 @@ class World:
         return tuple(b.host(k)[e.start].astype(np.float64) for k in ("x", "q", "v", "w"))
 
     def entity_of_row(self, table, row):
-        if "entity" in self.tables[table].columns:
-            return int(self.tables[table].host("entity")[row])
-        return None
+        """The entity owning `row` of `table` (rigid particles: their body's), or None."""
+        from hetflow.systems.checks import describe_row
+        return describe_row(self, table, row)[0]
 
     def fluid_state(self, entity=None):
         """(positions, velocities) in particle-id order, for one fluid entity or all fluid."""

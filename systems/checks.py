@@ -1,4 +1,13 @@
-"""Device-side state checks for CUDA steps (no column leaves the GPU).
+"""State checks: host-side checks of CPU systems and of the frame's starting state, and
+device-side checks for CUDA steps (no column leaves the GPU).
+
+Host side (`check_written`, `check_state`, `describe_row`): after each CPU system the columns
+it wrote are checked (NaN/inf, velocities over the solver's speed limit); at the start of a
+checked frame (`Scheduler.begin_frame`) the state the frame starts from (`STATE_COLUMNS`:
+fluid, bodies, rigid offsets, static particles) is checked as well, so a value planted from
+outside the step, or produced while checks were off (`SolverParams.check_finite_every`), is
+reported as found at the start of the frame (system `FRAME_START`). Every report names the
+system, the table and column, the row, the entity and the particle (`describe_row`).
 
 After each CUDA system, `check_columns_cuda` launches one row check per float column the
 system declares in `System.checks` (inside the captured graph): a row holding NaN/inf, or a
@@ -25,6 +34,105 @@ import math
 import numpy as np
 
 from hetflow.cuda_graph import NO_FLAG
+from hetflow.errors import FRAME_START, NonFiniteStateError
+
+# What the frame-start check reads: the State and the per-row constants the step divides by
+# (derived columns are rewritten before they are read, so a value planted there is harmless).
+STATE_COLUMNS = {
+    "fluid": ("x", "v"),
+    "body": ("x", "q", "v", "w", "mass_kg", "inertia_body", "inv_inertia_body"),
+    "rigid_particle": ("offset",),
+    "static_particle": ("x", "radius_m"),
+}
+
+
+# --- host side -------------------------------------------------------------------------------
+def first_bad_row(arr, speed_limit=None):
+    """(row, what) of the first row of `arr` holding NaN/inf (or, with speed_limit, a 3-vector
+    faster than it), or None. Rows are arr's first axis."""
+    if arr.dtype.kind != "f" or arr.size == 0:
+        return None
+    rows = arr.reshape(len(arr), -1)
+    bad = ~np.isfinite(rows).all(axis=1)
+    what = "non-finite"
+    if speed_limit is not None and not bad.any():
+        bad = np.einsum("ij,ij->i", rows, rows) > speed_limit * speed_limit
+        what = f"over-speed (above the speed limit {speed_limit:g} m/s)"
+    if not bad.any():
+        return None
+    return int(np.argmax(bad)), what
+
+
+def describe_row(world, table, row):
+    """(entity, particle) of a row: the owning entity, and the particle's persistent id
+    (fluid, static) or its number within its body (rigid particles); None where the table
+    has no such notion (bodies have no particle; grids and pair lists no entity)."""
+    t = world.tables[table]
+    if not 0 <= row < len(t):
+        return None, None
+    if table in ("fluid", "static_particle"):
+        return int(t.host("entity")[row]), int(t.host("id")[row])
+    if table == "body":
+        return int(t.host("entity")[row]), None
+    if table == "rigid_sorted":
+        table, row = "rigid_particle", int(t.host("particle")[row])
+    if table == "rigid_particle":
+        body = int(world.tables["rigid_particle"].host("body")[row])
+        b = world.tables["body"]
+        return int(b.host("entity")[body]), row - int(b.host("first_particle")[body])
+    if "entity" in t.columns:
+        return int(t.host("entity")[row]), None
+    return None, None
+
+
+def non_finite_error(world, system, column, row, what, where):
+    """The NonFiniteStateError for `row` of `column` (qualified), naming everything."""
+    table = column.split(".")[0]
+    entity, particle = describe_row(world, table, row)
+    who = f"entity {entity}" + ("" if particle is None else f", particle {particle}")
+    return NonFiniteStateError(
+        f"{what} value in {column} {where} at row {row} ({who}) in frame {world.frame}",
+        system=system, entity=entity, index=row, frame=world.frame, table=table,
+        particle=particle)
+
+
+def _limit_for(world, column):
+    return world.params.solver.speed_limit_m_s if column.endswith(".v") else None
+
+
+def check_written(world, system):
+    """After CPU system `system`: raise NonFiniteStateError if a float column it wrote holds
+    NaN/inf or a velocity column exceeds the solver's speed limit."""
+    for name in system.writes:
+        bad = first_bad_row(world.column(name).host, _limit_for(world, name))
+        if bad is not None:
+            raise non_finite_error(world, system.name, name, bad[0], bad[1],
+                                   f"written by system {system.name!r}")
+
+
+def check_state(world, since_frame=None):
+    """At the start of a frame: the state in STATE_COLUMNS whose host copy is current (device
+    copies were checked by the CUDA kernels that wrote them). A bad value was set from outside
+    the step, or (since_frame given) produced by an unchecked frame since since_frame."""
+    if since_frame is not None and since_frame < world.frame - 1:
+        where = (f"found at the start of the frame (set outside the step, or produced by "
+                 f"frames {since_frame + 1}..{world.frame - 1}, which ran without checks)")
+    else:
+        where = "found at the start of the frame (set outside the step)"
+    for table, keys in STATE_COLUMNS.items():
+        t = world.tables.get(table)
+        if t is None or len(t) == 0:
+            continue
+        for key in keys:
+            col = t[key]
+            if "cpu" not in col.current:
+                continue
+            bad = first_bad_row(col.host, _limit_for(world, col.name))
+            if bad is not None:
+                raise non_finite_error(world, FRAME_START, col.name, bad[0], bad[1], where)
+
+
+# --- device side -----------------------------------------------------------------------------
 
 from .jit import cuda_kernel
 
@@ -137,7 +245,7 @@ def inline_check_args(world, system_name, column):
     when the scheduler's checks are off."""
     ctx = world.cuda
     table = world.tables[column.split(".")[0]]
-    on = getattr(getattr(world, "scheduler", None), "check_finite", True)
+    on = getattr(getattr(world, "scheduler", None), "checks_now", True)
     slot = ctx.check_slot(system_name, column) if on else -1
     flags = ctx.flags if ctx.flags is not None else ctx.const("no_flags", np.zeros(3, np.int32))
     return table["entity"].on("cuda"), flags, np.int32(slot)
@@ -150,7 +258,7 @@ def incoming_slot(world, system_name, column):
     check) when nothing was deferred here or checks are off."""
     sched = getattr(world, "scheduler", None)
     writer = getattr(sched, "deferred_checks", {}).get((system_name, column))
-    if writer is None or not sched.check_finite:
+    if writer is None or not sched.checks_now:
         return np.int32(-1)
     return np.int32(world.cuda.check_slot(writer, column))
 

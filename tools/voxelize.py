@@ -9,6 +9,7 @@ Heavy imports (trimesh, rerun) stay inside functions so `hetflow --help` stays f
 """
 import hashlib
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -56,16 +57,37 @@ def check_radius(radius_m) -> float:
         radius_m = float(radius_m)
     except (TypeError, ValueError) as exc:
         raise ParameterError(f"radius must be a number, got {radius_m!r}") from exc
-    if not math.isfinite(radius_m) or radius_m <= 0:
+    if not math.isfinite(radius_m) or radius_m <= 0 or not math.isfinite(2.0 * radius_m):
         raise ParameterError(f"radius must be positive and finite (pitch = 2 * radius), "
                              f"got {radius_m}")
     return radius_m
+
+
+def check_memory_limit(max_memory_bytes) -> float:
+    """The voxelizer's memory guard: a finite number of bytes > 0 (NaN would turn it off)."""
+    from hetflow.params import check_number
+    return check_number("max_memory_bytes", max_memory_bytes, 1.0, float32=False)
+
+
+def check_lattice_size(bounds_m, pitch_m, max_memory_bytes):
+    """Refuse, before building the lattice, a grid whose cell count alone (float, so a tiny
+    radius cannot overflow an integer) exceeds the memory limit or 2^62 cells."""
+    extent = np.asarray(bounds_m, np.float64)[1] - np.asarray(bounds_m, np.float64)[0]
+    with np.errstate(over="ignore"):
+        cells = float(np.prod(np.maximum(np.ceil(extent / pitch_m), 1.0)))
+    if not cells * depth_peel.BYTES_PER_CELL <= max_memory_bytes or not cells <= 2.0 ** 62:
+        raise ParameterError(
+            f"grid too large: {cells:.3g} cells at pitch {pitch_m:g} over a mesh of extent "
+            f"{extent.round(6).tolist()} (limit {max_memory_bytes / 2**30:.2f} GiB); use a "
+            "larger radius or raise max_memory_bytes (--max-memory-gb)")
 
 
 def read_mesh(path):
     """Load any mesh trimesh reads (OBJ, STL, PLY, GLB, OFF...) as one unprocessed Trimesh."""
     import trimesh
 
+    if not isinstance(path, (str, os.PathLike)):
+        raise MeshError(f"the mesh must be a file path, got {type(path).__name__} {path!r}")
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: no such mesh file")
@@ -233,6 +255,7 @@ def voxelize_mesh(mesh, radius_m, mode="solid", axes=DEFAULT_AXES, pairing="wind
     """Particle centres (N,3) float64 in mesh coordinates and a stats dict. `mesh` must have
     passed `prepare_mesh`. Pitch = 2 * radius (equal spheres touching, section 3.2)."""
     radius_m = check_radius(radius_m)
+    max_memory_bytes = check_memory_limit(max_memory_bytes)
     axes_t = parse_axes(axes)
     check_choice("mode", mode, MODES)
     check_choice("pairing", pairing, PAIRINGS)
@@ -240,6 +263,7 @@ def voxelize_mesh(mesh, radius_m, mode="solid", axes=DEFAULT_AXES, pairing="wind
     t0 = time.perf_counter()
     tri_m = np.asarray(mesh.triangles, dtype=np.float64)
     tri_ids = np.asarray(mesh.faces, dtype=np.int64)
+    check_lattice_size(mesh.bounds, 2.0 * radius_m, max_memory_bytes)
     lattice = depth_peel.lattice_around(np.asarray(mesh.bounds, np.float64), 2.0 * radius_m)
     need = depth_peel.estimate_bytes(tri_m, lattice, axes_t, mode)
     if need > max_memory_bytes or lattice.cell_count > 2 ** 62:
@@ -291,8 +315,8 @@ def radius_for_count(mesh, count: int, **kwargs) -> tuple:
     The count falls roughly as volume / (2R)^3 but not monotonically (Fig. 2: 600 spheres at
     0.9, 668 at 1.0), so: bisection in log R, then a scan around the final bracket. Returns
     (radius_m, particles_found, evaluations); the nearest reachable count if none is exact."""
-    if int(count) != count or count < 1:
-        raise ParameterError(f"count must be a positive integer, got {count!r}")
+    from hetflow.params import check_int
+    count = check_int("count", count, 1)
     cache = {}
 
     def particles(r):
@@ -329,6 +353,15 @@ def voxelize_file(path, radius_m=None, count=None, mode="solid", axes=DEFAULT_AX
 
     if (radius_m is None) == (count is None):
         raise ParameterError("give exactly one of radius (m) or count (particles)")
+    if radius_m is not None:
+        radius_m = check_radius(radius_m)
+    max_memory_bytes = check_memory_limit(max_memory_bytes)
+    for name, value, choices in (("mode", mode, MODES), ("pairing", pairing, PAIRINGS),
+                                 ("combine", combine, COMBINES)):
+        check_choice(name, value, choices)
+    parse_axes(axes)
+    if not isinstance(repair, (bool, np.bool_)):
+        raise ParameterError(f"repair must be True or False, got {repair!r}")
     try:
         mesh, actions = prepare_mesh(read_mesh(path), repair=repair, pairing=pairing)
     except MeshError as exc:
@@ -387,11 +420,16 @@ def vertex_normals(mesh) -> np.ndarray:
 
 def run_cli(args) -> int:
     from hetflow.asset import save_asset
+    from hetflow.atomic import output_path
 
+    output_path(args.output, "asset", make_dirs=True)  # refused before any work: a device...
+    if args.record:
+        output_path(args.record, "Rerun recording")
+    memory_gb = check_memory_limit(args.max_memory_gb * 2 ** 30) / 2 ** 30
     asset, report = voxelize_file(
         args.mesh, radius_m=args.radius, count=args.count, mode=args.mode, axes=args.axes,
         pairing=args.pairing, combine=args.combine, repair=args.repair,
-        max_memory_bytes=int(args.max_memory_gb * 2 ** 30), progress=True)
+        max_memory_bytes=memory_gb * 2 ** 30, progress=True)
     for action in report["actions"]:
         print(f"voxelize: mesh: {action}", file=sys.stderr)
     if args.count is not None and not report["count_exact"]:
