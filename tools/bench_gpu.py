@@ -197,7 +197,12 @@ def paper_case(k, steps, graphs, profile, checks=True):
 
 def run(args):
     import warnings
+    from hetflow.atomic import atomic_write_json, output_path
+    from hetflow.backend import resolve_backend
     from hetflow.errors import ParameterError
+    resolve_backend("cuda")  # CudaUnavailableError here, not a raw driver error later
+    if args.out:
+        output_path(args.out, "bench gpu --out")
     from numba.core.errors import NumbaPerformanceWarning
     warnings.simplefilter("ignore", NumbaPerformanceWarning)
     sizes = [int(s) for s in str(args.fluid).split(",") if s.strip()]
@@ -231,8 +236,7 @@ def run(args):
                     print(f"{kind} {a} {b}: {exc!r}")
             out = _summary(results, errors)
             if args.out:
-                with open(args.out, "w") as fh:
-                    json.dump(out, fh)
+                atomic_write_json(args.out, out, what="bench gpu --out")
     out = _summary(results, errors)
     if args.json:
         print(json.dumps(out))
