@@ -81,7 +81,7 @@ def test_touching_boxes_overlap_and_culling_off_flags_all():
 def scattered_world():
     """Two boxes about to touch, one box near the floor, two boxes far from everything."""
     params = WorldParams(FluidMaterial(smoothing_length_m=0.05, particle_spacing_m=0.025),
-                         BoxContainer((0, 0, 0), (0.3, 0.3, 0.3)),
+                         BoxContainer((0, 0, 0), (0.3, 0.3, 0.3), rigid_walls=False),
                          SolverParams(gravity_m_s2=(0, 0, 0)))
     world = World(params)
     shape = box_shape((2, 2, 2), 0.01)

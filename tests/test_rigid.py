@@ -70,7 +70,7 @@ def test_stack_of_three_boxes_stays_up():
 
 def empty_world(gravity=(0, -9.81, 0), frame_dt_s=1 / 60):
     params = WorldParams(FluidMaterial(smoothing_length_m=0.05, particle_spacing_m=0.025),
-                         BoxContainer((0, 0, 0), (0.3, 0.3, 0.3)),
+                         BoxContainer((0, 0, 0), (0.3, 0.3, 0.3), rigid_walls=False),
                          SolverParams(gravity_m_s2=gravity, frame_dt_s=frame_dt_s))
     return World(params)
 

@@ -1,7 +1,7 @@
 """BoxContainer.rigid_walls: the container faces hold rigid bodies (each body particle meets a
 face as a rigid-static DEM contact along the face's normal, systems/dem.py wall_at). A box
 dropped on the floor face rests at the height the contact springs predict, one thrown at a
-side face comes back, bodies fall through when the option is off (the default), and the
+side face comes back, bodies fall through only when the option is off (on by default), and the
 CUDA path (simulator in CI) matches the CPU."""
 import math
 
@@ -60,11 +60,27 @@ def test_box_thrown_at_a_side_face_comes_back():
     assert furthest < 0.3 - 3 * R  # never through the face
 
 
-def test_faces_hold_no_bodies_by_default():
+def test_faces_hold_bodies_by_default():
+    assert BoxContainer().rigid_walls is True  # issue 14: bodies never leave silently
+
+
+def test_faces_hold_no_bodies_when_turned_off():
     w = walled(rigid_walls=False)
     for _ in range(30):
         w.step()
     assert state(w)[0][1] < 0.0  # fell through the floor face
+
+
+def test_a_body_thrown_hard_at_a_face_stays_in_the_box():
+    """A body at 5 m/s (its particle radius crossed in 2 ms) into the floor face: the face
+    acts on every particle centre short of R past it, from any depth, so it comes back."""
+    w = walled(position_m=(0.15, 0.2, 0.15), velocity_m_s=(0.0, -5.0, 0.0))
+    lowest = 1.0
+    for _ in range(30):  # 0.5 s
+        w.step()
+        lowest = min(lowest, state(w)[0][1])
+    x = state(w)[0]
+    assert lowest > 0.0 and np.all(x > 0.0) and np.all(x < (0.3, 0.4, 0.3))
 
 
 def test_broad_phase_flags_bodies_at_the_faces():

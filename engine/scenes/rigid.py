@@ -125,12 +125,13 @@ def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cell
 
 PAPER_SCENES = {"S1": (4096, 200), "S2": (4096, 400), "S3": (8192, 200), "S4": (8192, 400)}
 TEAPOT_RADIUS_M = 0.006
+FLOOR_RIM_M = 0.1  # static rim around the paper scenes' floor: bodies cannot roll off it
 
 
 def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, into_fluid=0.1,
                 **solver):
     """Fluid (a block of fluid_particles at spacing_m) in a tank of static particles that
-    holds a small part of the world (0.24 m of a 2.4 m floor), and `bodies` 76-particle
+    holds a small part of the world (0.24 m of a 2.4 m floor with a 0.1 m rim), and `bodies` 76-particle
     teapots on random sites of a jittered lattice (pitch 0.16 m) around it, the lowest layer resting
     on the floor, the others in the air; a fraction `into_fluid` of them in a column above
     the fluid, the lowest four touching it at the start."""
@@ -150,8 +151,11 @@ def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, i
     lo = np.array([c - 0.5 * tank_w, 0.0, c - 0.5 * tank_w])
     hi = np.array([c + 0.5 * tank_w, 2.0 * size[1], c + 0.5 * tank_w])
     rs = 0.5 * s  # tank particle radius
+    # The container is the fluid's box (its grid is dense: cell h over the container), so it
+    # does not hold the bodies, which stand around the tank: the world's floor plate and a rim
+    # of static particles around it do (rigid_walls off; the layout is the paper's).
     box = BoxContainer(tuple(lo - 2 * s), tuple(hi + [2 * s, 4 * size[1], 2 * s]),
-                       **_wall_params(s, mat.sound_speed_m_s))
+                       rigid_walls=False, **_wall_params(s, mat.sound_speed_m_s))
     shape = teapot_shape(TEAPOT_RADIUS_M)
     density = 700.0
     m_p = shape.volume_m3 * density / shape.count
@@ -168,8 +172,9 @@ def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, i
     world.add_fluid_block(lattice_block(lo + [0.25 * size[0], rs + 0.5 * s, 0.25 * size[0]],
                                         counts, s))
     world.add_static(tank(lo - [rs, 0, rs], hi + [rs, 0, rs], 2 * rs), rs)
-    world.add_static(plate((0.0, 0.0), (world_w, world_w), 2 * TEAPOT_RADIUS_M, -rs - 0.02),
-                     TEAPOT_RADIUS_M)
+    floor_y = -rs - 0.02
+    world.add_static(tank((0.0, floor_y, 0.0), (world_w, floor_y + FLOOR_RIM_M, world_w),
+                          2 * TEAPOT_RADIUS_M), TEAPOT_RADIUS_M)  # floor plate and its rim
     n_in = int(round(into_fluid * bodies))
     pitch = 0.16
     sites = []
