@@ -44,6 +44,8 @@ K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
 C_RF, C_INV_MF, C_RMAX, C_SMAX, C_HALF_DT = 16, 17, 18, 19, 20
 C_WALLS, C_WALL_LO, C_WALL_HI = 21, 22, 25  # BoxContainer.rigid_walls (1/0), faces min, max
 DEM_SIZE = 28
+# The contact normal of a coincident pair (r = 0), for particle a of its canonical order.
+COINCIDENT_NORMAL = (0.0, 1.0, 0.0)
 
 # No fastmath here (nor in the "cpu_exact" helpers): the two sides of a pair must round
 # identically (no FMA contraction that could differ between the rigid and the fluid kernel).
@@ -99,10 +101,16 @@ def build(jit):
         """Force on a from b (eq. 12-13): d = x_a - x_b, dv = v_b - v_a, t_rad = R_a + R_b.
         h_over_m = (dt / 2) (1/m_a + 1/m_b): the damper reads the normal velocity predicted
         half a step ahead under this pair's force (first-order explicit damping loses or
-        gains up to ~10% of the restitution at 20 steps per contact; this keeps it < 1%)."""
+        gains up to ~10% of the restitution at 20 steps per contact; this keeps it < 1%).
+        At r = 0 the normal is COINCIDENT_NORMAL (+y for a): every pair is evaluated in its
+        canonical order, so b gets exactly the opposite and coincident particles separate
+        (full spring k t_rad) deterministically, on both targets."""
         r2 = dx * dx + dy * dy + dz * dz
-        if r2 >= t_rad * t_rad or r2 <= zero:
+        if r2 >= t_rad * t_rad:
             return zero, zero, zero
+        if r2 <= zero:  # coincident: a is pushed along +y, b along -y (COINCIDENT_NORMAL)
+            return normal_contact(zero, one, zero, zero, dvx, dvy, dvz, t_rad, dem, kind,
+                                  h_over_m)
         r = math.sqrt(r2)
         inv = one / r
         return normal_contact(dx * inv, dy * inv, dz * inv, r, dvx, dvy, dvz, t_rad, dem, kind,

@@ -32,6 +32,7 @@ NO_WALL_M = 1.0e30
 # symmetric (momentum-conserving) and makes the pressure of eq. 9 the mechanical pressure,
 # with sound speed sqrt(k) as the CFL bound assumes (validation.md, hydrostatic column).
 PRESSURE_GRADIENT_SCALE = 2.0
+COINCIDENT_R = 1.0e-4  # pair_at: a coincident neighbour is taken this many h apart
 
 
 def pack_material(material, container=None) -> np.ndarray:
@@ -199,10 +200,20 @@ def build(jit):
 
     @jit
     def pair_at(i, j, x, v, p, rho, mat):
-        """pair_force_density of neighbour j on i from the columns (zero for j = i)."""
+        """pair_force_density of neighbour j on i from the columns (zero for j = i).
+        A neighbour at r = 0 (coincident) is taken at r = COINCIDENT_R * h along +y if
+        i < j, -y if i > j (the spiky gradient's limit, C h^2, in a defined direction): the
+        two rows compute opposite forces, so coincident particles separate."""
         rx, ry, rz = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1], x[i, 2] - x[j, 2]
         r2 = rx * rx + ry * ry + rz * rz
-        if r2 < mat[M_H2] and r2 > zero:
+        if r2 <= zero:
+            if i == j:
+                return zero, zero, zero
+            ry = mat[M_H] * np.float32(COINCIDENT_R)
+            if i > j:
+                ry = -ry
+            r2 = ry * ry
+        if r2 < mat[M_H2]:
             return pair_force_density(rx, ry, rz, r2, v[j, 0] - v[i, 0], v[j, 1] - v[i, 1],
                                       v[j, 2] - v[i, 2], p[i], p[j], rho[j], mat)
         return zero, zero, zero

@@ -130,3 +130,63 @@ def test_for_restitution_inverts_the_formula():
     zeta = c.damping_n_s_m / (2 * math.sqrt(1e4 * 4e-3))
     assert expected_e(zeta) == pytest.approx(0.5, rel=1e-12)
 
+
+
+# --- coincident particles (issue 14): a defined normal at r = 0 ----------------------------
+SEPARATED_GAP_M = 0.0      # coincident spheres end apart: centre distance >= 2 R + this
+MOMENTUM_ATOL = 1e-7       # |m va + m vb| (kg m/s) after they separate (float32 velocities)
+
+
+def test_coincident_pair_pushes_along_the_defined_normal_both_ways():
+    """At r = 0 the pair force is the full spring k t_rad along COINCIDENT_NORMAL for a, and
+    the other side of the pair (the same call, negated) gets exactly the opposite."""
+    from hetflow.systems.dem import COINCIDENT_NORMAL
+    k = 100.0
+    dem = pack_dem(DemParams(rigid_rigid=ContactParams(k, 0.0)), 0.005, 1e-3, 0.01, 0.01)
+    z = np.float32(0.0)
+    f = contact_force(z, z, z, z, z, z, np.float32(0.02), dem, K_RR, z)
+    np.testing.assert_allclose(f, np.array(COINCIDENT_NORMAL) * k * 0.02, rtol=1e-6)
+    # the b side of the same pair, from its own coordinates (d = 0 too): the same arithmetic,
+    # so rigid_rigid_at's negation of it is exactly -f
+    assert contact_force(-z, -z, -z, z, z, z, np.float32(0.02), dem, K_RR, z) == f
+
+
+def coincident_spheres(backend="cpu"):
+    c = ContactParams(K_N_M, 2 * 0.2 * math.sqrt(K_N_M * 0.5 * RHO * (2 * R_M) ** 3))
+    params = WorldParams(FluidMaterial(smoothing_length_m=0.05, particle_spacing_m=0.025),
+                         BoxContainer((0, 0, 0), (0.2, 0.2, 0.2)),
+                         SolverParams(gravity_m_s2=(0, 0, 0), frame_dt_s=1 / 240))
+    world = World(params, dem=DemParams(rigid_rigid=c, rigid_static=c), backend=backend)
+    sphere = make_shape([[0.0, 0.0, 0.0]], R_M, "sphere")
+    a = world.add_body(sphere, (0.1, 0.1, 0.1))
+    b = world.add_body(sphere, (0.1, 0.1, 0.1))
+    return world, a, b
+
+
+def test_two_bodies_added_at_one_position_separate_deterministically():
+    runs = []
+    for _ in range(2):
+        world, a, b = coincident_spheres()
+        dt = world.loop.stable_dt(0.0)
+        for _ in range(15):  # the full overlap's spring throws them apart in ~10 substeps
+            world.substep(dt)
+        runs.append((world.body_state(a), world.body_state(b)))
+        (xa, _, va, _), (xb, _, vb, _) = runs[-1]
+        assert np.linalg.norm(xb - xa) >= 2 * R_M + SEPARATED_GAP_M
+        m = RHO * (2 * R_M) ** 3
+        assert np.abs(m * (va + vb)).max() < MOMENTUM_ATOL  # Newton's third law
+    for s0, s1 in zip(*runs):
+        for c0, c1 in zip(s0, s1):
+            np.testing.assert_array_equal(c0, c1)
+
+
+def test_coincident_separation_on_cuda_matches_cpu():
+    """Same pair physics on both targets (simulator in CI)."""
+    out = {}
+    for backend in ("cpu", "cuda"):
+        world, a, b = coincident_spheres(backend)
+        for _ in range(3):
+            world.substep(world.loop.stable_dt(0.0))
+        out[backend] = np.concatenate([world.body_state(a)[2], world.body_state(b)[2]])
+    assert np.abs(out["cpu"]).max() > 0
+    np.testing.assert_allclose(out["cuda"], out["cpu"], rtol=1e-5, atol=1e-7)

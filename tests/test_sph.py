@@ -45,3 +45,19 @@ def test_forces_without_a_fresh_list_scan_the_cells():
     sph.forces_system_cpu(world, 0.0)
     _, a = scan_reference(world, density=False)
     np.testing.assert_array_equal(world.fluid.host("a"), a)
+
+
+def test_coincident_fluid_particles_push_apart_oppositely():
+    """A neighbour at r = 0 gets the spiky gradient's limit along +y (i < j) / -y (i > j):
+    equal and opposite, so two coincident fluid particles separate (issue 14)."""
+    world = scenes.make("dam-break", resolution=6, depth_cells=3)
+    mat = world.material
+    x = np.array([[0.1, 0.1, 0.05], [0.1, 0.1, 0.05]], np.float32)
+    v = np.zeros_like(x)
+    p = np.array([50.0, 50.0], np.float32)
+    rho = np.array([1000.0, 1000.0], np.float32)
+    f01 = np.array(sph.pair_at(0, 1, x, v, p, rho, mat))
+    f10 = np.array(sph.pair_at(1, 0, x, v, p, rho, mat))
+    assert f01[1] > 0 and f01[0] == 0 and f01[2] == 0
+    np.testing.assert_array_equal(f01, -f10)
+    assert sph.pair_at(0, 0, x, v, p, rho, mat) == (0, 0, 0)
