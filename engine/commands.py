@@ -22,7 +22,7 @@ def add_cli(sub):
 
 
 # Extensions of `run` (recording): objects with add_arguments(parser) and attach(world, args),
-# whose attach returns a closer or None.
+# whose attach returns a closer or None; a run that raises calls closer(error=exc) first.
 RUN_HOOKS = []
 
 
@@ -48,20 +48,24 @@ def run_scene(args):
     if args.frames < 1:
         raise ParameterError(f"--frames must be >= 1, got {args.frames}")
     world = scenes.make(args.scene, backend=args.backend, **parse_options(args.option))
-    closers = [hook.attach(world, args) for hook in RUN_HOOKS]
-    t0 = time.perf_counter()
-    world.step()  # first frame compiles the kernels
-    compile_s = time.perf_counter() - t0
-    bar = Progress(args.frames, f"{args.scene}")
-    t1 = time.perf_counter()
-    for k in range(1, args.frames):
-        world.step()
-        bar.update(k + 1)
-    bar.close()
-    run_s = time.perf_counter() - t1
+    closers = [close for close in (hook.attach(world, args) for hook in RUN_HOOKS) if close]
+    try:
+        t0 = time.perf_counter()
+        world.step()  # first frame compiles the kernels
+        compile_s = time.perf_counter() - t0
+        bar = Progress(args.frames, f"{args.scene}")
+        t1 = time.perf_counter()
+        for k in range(1, args.frames):
+            world.step()
+            bar.update(k + 1)
+        bar.close()
+        run_s = time.perf_counter() - t1
+    except Exception as exc:  # the recording keeps the error at the frame that broke
+        for close in closers:
+            close(error=exc)
+        raise
     for close in closers:
-        if close:
-            close()
+        close()
     stats = world_stats(world)
     result = {"scene": args.scene, "frames": args.frames, "first_frame_s": compile_s,
               "wall_s_after_first": run_s,

@@ -25,9 +25,26 @@ TIMING = "timing"                     # timing/<system>: ms of that system per f
 DEVICES = "devices"                   # devices/<system>: 0 = cpu, 1 = cuda
 STATS = "stats"                       # stats/<key>: world_stats() numbers
 SCHEDULER_LOG = "scheduler/log"       # TextLog: scheduler decisions and switches
+EVENTS_LOG = "events/log"             # TextLog: errors and warnings at the frame they happen
+ERROR_MARK = "world/errors"           # world/errors/<kind>: the failing particle or body
+# full detail (--record-detail full) only:
+BODY_LABELS = "label"                 # world/bodies/<entity>/label: Points3D at the com, label
+BODY_LABEL_POINTS = "world/labels"    # full: Points3D at every com, 'name #entity FLAGS'
+FORCES = "world/forces"               # world/forces/{fluid,contact,total}: Arrows3D per body
+CONTACTS = "world/contacts"           # Points3D: rigid particles in contact
+CONTACT_NORMALS = "world/contacts/normals"  # Arrows3D: their contact normals
+VELOCITY = "world/velocity"           # world/velocity/{fluid,bodies}: Arrows3D, hidden
+VELOCITY_PATHS = (f"{VELOCITY}/fluid", f"{VELOCITY}/bodies")
+FORCE_COLORS = {"fluid": [40, 140, 255], "contact": [255, 80, 40], "total": [240, 240, 240]}
+FLUID_COLORS = "FluidColors"          # DynamicArchetype on world/fluid: one colour set per
+FLUID_VALUES = "FluidValues"          #   channel; values (hover) on world/fluid
+DIFF = "diff"                         # diff/<key>: comparison of two runs (recording_compare)
 
 DEVICE_CODE = {"cpu": 0.0, "cuda": 1.0}
-COLOR_BY = ("density", "speed", "none")
+COLOR_BY = ("density", "pressure", "speed", "neighbours", "none")
+DETAIL = ("light", "full")
+# Colour channels of the fluid in full detail (each a FluidColors component, one 3D tab each).
+CHANNELS = ("density", "pressure", "speed", "neighbours")
 
 # Broad-phase flags (paper Fig. 7; engine/schema.py): 1 = touches fluid (F), 2 = touches a
 # body (R), 4 = touches a static body (S). Indexed by flags & 7.
@@ -117,11 +134,27 @@ def check_writable(path):
     return p
 
 
-def check_options(every, color_by):
+def check_options(every, color_by, detail="light"):
     if not isinstance(every, int) or isinstance(every, bool) or every < 1:
         raise ParameterError(f"record every must be an integer >= 1 (frames), got {every!r}")
     if color_by not in COLOR_BY:
         raise ParameterError(f"color_by must be one of {COLOR_BY}, got {color_by!r}")
+    if detail not in DETAIL:
+        raise ParameterError(f"record detail must be one of {DETAIL}, got {detail!r}")
+    if color_by == "neighbours" and detail != "full":
+        raise ParameterError("color_by 'neighbours' is counted only in full detail: add "
+                             "--record-detail full (detail='full')")
+
+
+def flag_text(flags):
+    """Broad-phase flags as letters: 'F', 'FR', 'FRS', ... or '-' (culled)."""
+    f = int(flags)
+    return "".join(c for bit, c in ((1, "F"), (2, "R"), (4, "S")) if f & bit) or "-"
+
+
+def under(root, path):
+    """`path` under an entity root ('' = the recording's root): two runs in one recording."""
+    return f"{root}/{path}" if root else path
 
 
 def shape_offsets(shape):
@@ -146,7 +179,12 @@ def shape_offsets(shape):
 
 
 def shape_mesh(shape):
-    """(vertices in body space (V,3) float32, triangles (T,3) uint32) or None."""
+    """(vertices in body space (V,3) float32, triangles (T,3) uint32) or None.
+    hetflow.rigid.Shape keeps them as mesh_vertices_m / mesh_faces (from the asset)."""
+    verts = getattr(shape, "mesh_vertices_m", None)
+    if verts is not None:
+        return (np.asarray(verts, np.float32),
+                np.asarray(shape.mesh_faces, np.uint32).reshape(-1, 3))
     mesh = getattr(shape, "mesh", None)
     verts = getattr(mesh, "vertices", None) if mesh is not None else getattr(shape, "vertices",
                                                                                 None)

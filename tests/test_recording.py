@@ -204,7 +204,8 @@ def test_bad_options():
     world = tiny_world()
     with pytest.raises(ParameterError):
         scenes_recorder(world, None)  # no sink
-    for kw in ({"every": 0}, {"every": 1.5}, {"color_by": "pressure"}):
+    for kw in ({"every": 0}, {"every": 1.5}, {"color_by": "viscosity"}, {"detail": "medium"},
+               {"color_by": "neighbours"}):  # neighbours: full detail only
         with pytest.raises(ParameterError):
             scenes_recorder(world, "x.rrd", **kw)
 
@@ -232,11 +233,7 @@ def fake_body_world(n_bodies=3):
     from hetflow.table import ColumnSpec, Table
     from hetflow.world import World
     F32, I32 = np.float32, np.int32
-    body_schema = {"x": ColumnSpec(F32, (3,)), "q": ColumnSpec(F32, (4,)),
-                   "v": ColumnSpec(F32, (3,)), "w": ColumnSpec(F32, (3,)),
-                   "flags": ColumnSpec(I32), "aabb_min": ColumnSpec(F32, (3,)),
-                   "aabb_max": ColumnSpec(F32, (3,)), "entity": ColumnSpec(I32),
-                   "shape": ColumnSpec(I32)}
+    body_schema = schema.BODY  # every column a real body has (the frame-start checks read them)
 
     def move(world, dt_s):
         b = world.tables["body"]
