@@ -18,3 +18,41 @@ if not (_here / "systems").is_dir() and (_here.parent / "systems").is_dir():
     __path__.append(str(_here.parent))  # source tree: hetflow.systems -> ../systems
 
 __version__ = "0.1.0"
+
+# The public API, imported on first use (PEP 562), so that `import hetflow` and
+# `hetflow --help` stay fast; `from hetflow import World` loads only what World needs.
+_EXPORTS = {
+    "World": "world", "Entity": "world",
+    "WorldParams": "params", "FluidMaterial": "params", "BoxContainer": "params",
+    "SolverParams": "params",
+    "DemParams": "rigid", "ContactParams": "rigid", "Shape": "rigid", "make_shape": "rigid",
+    "box_shape": "rigid", "cluster_shape": "rigid", "teapot_shape": "rigid",
+    "shape_from_asset": "rigid", "quat_about": "rigid",
+    "ParticleAsset": "asset", "load_asset": "asset", "save_asset": "asset",
+    "asset_from_mesh": "asset",
+    "Recorder": "recording",
+    "HetflowError": "errors", "ParameterError": "errors", "SizeLimitError": "errors",
+    "CFLError": "errors", "NonFiniteStateError": "errors", "BackendError": "errors",
+    "PlacementError": "errors", "CudaUnavailableError": "errors", "MeshError": "errors",
+    "AssetError": "errors", "OutputError": "errors", "RecordingError": "errors",
+    "SceneError": "errors",
+    "cuda_available": "backend",
+}
+_SUBMODULES = ("scenes",)
+__all__ = sorted(_EXPORTS) + list(_SUBMODULES) + ["__version__"]
+
+
+def __getattr__(name):
+    import importlib
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'hetflow' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

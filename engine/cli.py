@@ -18,6 +18,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hetflow", description="SPH fluid with two-way coupled rigid bodies, scheduled on "
         "CUDA and CPU cores: run scenes, benchmark, voxelize meshes into particle assets.")
+    from . import __version__
+    parser.add_argument("--version", action="version", version=f"hetflow {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(name).add_cli(sub)
