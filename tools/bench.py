@@ -10,6 +10,7 @@ BENCH_MODULES = (
     "hetflow.tools.bench_gpu",       # GPU scaling series, launches per step
     "hetflow.tools.bench_record",    # Rerun recording overhead
     "hetflow.tools.voxelize_bench",  # mesh -> particles
+    "hetflow.tools.bench_startup",   # cold / warm time to the first frame (kernel cache)
 )
 
 
