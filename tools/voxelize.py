@@ -8,6 +8,7 @@ the parameters, finds a radius for a wanted particle count, builds the asset and
 Heavy imports (trimesh, rerun) stay inside functions so `hetflow --help` stays fast.
 """
 import hashlib
+import json
 import math
 import os
 import sys
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hetflow.errors import MeshError, ParameterError, RecordingError
+from hetflow.errors import MeshError, OutputError, ParameterError, RecordingError
 
 from . import depth_peel
 
@@ -286,8 +287,6 @@ def voxelize_mesh(mesh, radius_m, mode="solid", axes=DEFAULT_AXES, pairing="wind
             keys.append(depth_peel.solid_cells(ray, start, end, lattice, axis))
         else:
             points.append(depth_peel.shell_points(ray, start, end, lattice, axis, radius_m))
-    if report is not None:
-        print(file=sys.stderr)
     if mode == "solid":
         cells = depth_peel.combine_axes(keys, combine)
         centres_m = lattice.centres_m(lattice.unkey(cells))
@@ -299,14 +298,20 @@ def voxelize_mesh(mesh, radius_m, mode="solid", axes=DEFAULT_AXES, pairing="wind
 
 
 def _progress_printer():
-    last = [0.0]
+    """progress(axis, done, total) for depth_peel.cast_layers: one hetflow Progress per axis
+    (a bar on a terminal, sparse lines in a log), for meshes big enough to take a while."""
+    from hetflow.progress import Progress
+    bars = {}
 
     def report(axis_name, done, total):
-        now = time.perf_counter()
-        if total >= PROGRESS_MIN_CANDIDATES and (now - last[0] > 0.5 or done == total):
-            last[0] = now
-            print(f"\rvoxelize: axis {axis_name}: {100.0 * done / max(total, 1):5.1f}% of "
-                  f"{total} ray/triangle tests", end="", file=sys.stderr, flush=True)
+        if total < PROGRESS_MIN_CANDIDATES:
+            return
+        if axis_name not in bars:
+            bars[axis_name] = Progress(total, f"voxelize: axis {axis_name}", delay_s=0.5,
+                                       unit=" ray/triangle tests")
+        bars[axis_name].update(done)
+        if done >= total:
+            bars[axis_name].close()
     return report
 
 
@@ -422,8 +427,10 @@ def run_cli(args) -> int:
     from hetflow.asset import save_asset
     from hetflow.atomic import output_path
 
+    require_suffix(args.output, ".npz", "-o/--output (a particle asset)")
     output_path(args.output, "asset", make_dirs=True)  # refused before any work: a device...
     if args.record:
+        require_suffix(args.record, ".rrd", "--record (a Rerun recording)")
         output_path(args.record, "Rerun recording")
     memory_gb = check_memory_limit(args.max_memory_gb * 2 ** 30) / 2 ** 30
     asset, report = voxelize_file(
@@ -439,13 +446,34 @@ def run_cli(args) -> int:
         print(f"voxelize: warning: rays whose layers do not pair up (dropped): "
               f"{report['unbalanced_rays']}", file=sys.stderr)
     save_asset(asset, args.output)
+    if args.record:
+        record_rerun(args.record, args.mesh, asset)
+    if args.json:
+        print(json.dumps(summary(args, asset, report)))
+        return 0
     print(f"{args.output}: {asset.count} particles, radius {asset.radius_m:.6g}, "
           f"{asset.mode}, axes {asset.axes}, volume {asset.volume_m3:.6g}, "
           f"{report['triangles']} triangles, {report['seconds']:.3f} s")
     if args.record:
-        record_rerun(args.record, args.mesh, asset)
         print(f"{args.record}: Rerun recording of the mesh and its particles")
     return 0
+
+
+def require_suffix(path, suffix, what):
+    """An output name must say what it holds: `--output teapot.npz`, not `teapot` or
+    `teapot.obj` (which would write an .npz under a mesh's name)."""
+    if Path(str(path)).suffix.lower() != suffix:
+        raise OutputError(f"{what}: {path!r} must end in {suffix}")
+
+
+def summary(args, asset, report) -> dict:
+    """What `voxelize --json` prints: the asset written and the voxelizer's report."""
+    return {"output": str(args.output), "record": args.record, "particles": asset.count,
+            "radius_m": float(asset.radius_m), "mode": asset.mode, "axes": asset.axes,
+            "volume_m3": float(asset.volume_m3),
+            "triangles": int(report["triangles"]), "seconds": float(report["seconds"]),
+            "count_requested": args.count, "count_exact": report.get("count_exact"),
+            "unbalanced_rays": report["unbalanced_rays"], "mesh_actions": report["actions"]}
 
 
 def add_cli(subparsers) -> None:
@@ -472,4 +500,5 @@ def add_cli(subparsers) -> None:
     p.add_argument("--max-memory-gb", type=float, default=DEFAULT_MAX_MEMORY_BYTES / 2 ** 30,
                    help="refuse jobs estimated to need more memory (default 2)")
     p.add_argument("--record", metavar="FILE.rrd", help="write the mesh and particles to Rerun")
+    p.add_argument("--json", action="store_true", help="print one JSON object of the result")
     p.set_defaults(func=run_cli)
