@@ -61,3 +61,35 @@ def test_shape_carries_the_mesh_in_body_space(box_asset):
     np.testing.assert_allclose(verts.max(0), [0.1, 0.05, 0.05], atol=1e-6)
     assert (np.abs(shape.offsets_m).max(0) <= verts.max(0)).all()  # particles inside the mesh
     assert (shape.mesh_faces == box_asset.mesh_faces).all()
+
+
+# --- hetflow voxelize --record -------------------------------------------------------------
+def test_voxelize_record_has_view_blueprint_and_peel_layers(tmp_path):
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+    from test_recording import column, frames_of, read_rrd
+    from test_recording_detail import blueprint_rows, views
+    from hetflow.cli import main
+    mesh_path, out, rrd = tmp_path / "box.obj", tmp_path / "box.npz", tmp_path / "box.rrd"
+    trimesh.creation.box((0.4, 0.2, 0.2)).export(str(mesh_path))
+    assert main(["voxelize", str(mesh_path), "-o", str(out), "--radius", "0.05", "--axes",
+                 "x,z", "--record", str(rrd)]) == 0
+    asset = load_asset(out)
+    data = read_rrd(rrd)
+    assert column(data["/"]["static"], "ViewCoordinates:xyz")  # view coordinates
+    assert len(column(data["/mesh"]["static"], "Mesh3D:triangle_indices")[0]) == 12
+    assert len(column(data["/particles"]["static"], "Points3D:positions")[0]) == asset.count
+    # a box: every ray enters once and leaves once, so two layers per axis
+    for axis in ("x", "z"):
+        layer = data[f"/peel/{axis}/layer"]["temporal"]
+        fill = data[f"/peel/{axis}/fill"]["temporal"]
+        assert frames_of(layer, "layer") == [0, 1] and frames_of(fill, "layer") == [0, 1]
+        entry, exit_ = (np.array(p) for p in column(layer, "Points3D:positions"))
+        w = "xyz".index(axis)
+        np.testing.assert_allclose(entry[:, w], -asset.mesh_vertices_m[:, w].max(), atol=1e-6)
+        np.testing.assert_allclose(exit_[:, w], asset.mesh_vertices_m[:, w].max(), atol=1e-6)
+        fills = column(fill, "Points3D:positions")
+        assert len(fills[0]) == 0 and len(fills[1]) == asset.count  # filled when the ray exits
+    rows = blueprint_rows(rrd)
+    assert {"mesh and particles", "peel x", "peel z", "voxelize"} <= set(views(rows))
+    assert RrdReader(rrd).blueprints()

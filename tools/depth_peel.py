@@ -220,6 +220,32 @@ def pair_layers(ray: np.ndarray, depth_m: np.ndarray, sign: np.ndarray,
     return ray[a], depth_m[a], depth_m[b], unbalanced
 
 
+def layer_rank(ray: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+    """Depth layer of each hit within its ray: 0 for the nearest crossing, 1 for the next...
+    (the k-th peel of depth peeling; a recording shows the layers one step each)."""
+    order = np.lexsort((depth_m, ray))
+    rank = np.empty(len(ray), np.int64)
+    if len(ray) == 0:
+        return rank
+    sorted_ray = ray[order]
+    first = np.ones(len(ray), dtype=bool)
+    first[1:] = sorted_ray[1:] != sorted_ray[:-1]
+    starts = np.flatnonzero(first)
+    rank[order] = np.arange(len(ray)) - np.repeat(starts, np.diff(np.append(starts, len(ray))))
+    return rank
+
+
+def hit_points(ray: np.ndarray, depth_m: np.ndarray, lattice: Lattice, axis: int) -> np.ndarray:
+    """World positions (M,3) of ray crossings: the pixel centre at the crossing's depth."""
+    u, v, w = axis_frame(axis)
+    i, j = ray_index(ray, lattice, axis)
+    points = np.empty((len(ray), 3))
+    points[:, u] = lattice.origin_m[u] + (i + 0.5) * lattice.pitch_m
+    points[:, v] = lattice.origin_m[v] + (j + 0.5) * lattice.pitch_m
+    points[:, w] = depth_m
+    return points
+
+
 def ray_index(ray: np.ndarray, lattice: Lattice, axis: int) -> tuple:
     """Pixel (i, j) of ray ids on the (u, v) grid of `axis`."""
     n_v = lattice.dims[axis_frame(axis)[1]]

@@ -392,24 +392,18 @@ def voxelize_file(path, radius_m=None, count=None, mode="solid", axes=DEFAULT_AX
 
 
 # ---------------------------------------------------------------- Rerun and CLI
-def record_rerun(path, mesh_path, asset) -> None:
-    """Write the mesh and its particles (in mesh coordinates) to a Rerun .rrd file."""
-    try:
-        import rerun as rr
-    except ImportError as exc:
-        raise RecordingError("--record needs rerun-sdk (pip install rerun-sdk)") from exc
-    mesh = read_mesh(mesh_path)
-    try:
-        rec = rr.RecordingStream("hetflow_voxelize")
-        rec.save(str(path))
-        rec.log("mesh", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
-                                  triangle_indices=np.asarray(mesh.faces, np.uint32),
-                                  vertex_normals=vertex_normals(mesh)))
-        centres = asset.centres_body_m + asset.com_mesh_m.astype(np.float32)
-        rec.log("particles", rr.Points3D(centres, radii=np.float32(asset.radius_m)))
-        rec.flush()
-    except Exception as exc:
-        raise RecordingError(f"cannot write Rerun recording {path}: {exc}") from exc
+def record_rerun(path, mesh_path, asset, repair=False, up="z", notes=()) -> None:
+    """Write the mesh, its particles and the peeling layers (a `layer` timeline, one step per
+    depth layer) to a Rerun .rrd file, with view coordinates (`up`: the mesh's up axis) and a
+    blueprint (tools/voxelize_record.py). The mesh is the asset's own when it keeps it, else
+    the file read and prepared again as voxelize_file did."""
+    from . import voxelize_record
+    if asset.mesh_vertices_m is not None:
+        import trimesh
+        mesh = trimesh.Trimesh(asset.mesh_vertices_m, asset.mesh_faces, process=False)
+    else:
+        mesh = prepare_mesh(read_mesh(mesh_path), repair=repair, pairing=asset.pairing)[0]
+    voxelize_record.record(path, mesh, asset, notes=notes, up=up)
 
 
 def vertex_normals(mesh) -> np.ndarray:
