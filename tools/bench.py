@@ -11,6 +11,8 @@ BENCH_MODULES = (
     "hetflow.tools.bench_record",    # Rerun recording overhead
     "hetflow.tools.voxelize_bench",  # mesh -> particles
     "hetflow.tools.bench_startup",   # cold / warm time to the first frame (kernel cache)
+    "hetflow.tools.bench_fuzz",      # hypothesis fuzz suite, many examples (issue 14)
+    "hetflow.tools.bench_soak",      # busy scene for N frames: memory and errors (issue 14)
 )
 
 

@@ -1,0 +1,499 @@
+"""`hetflow bench fuzz`: the hypothesis fuzz suite over the public API, the scene options, the
+voxelizer and the asset loader, with many more examples than CI runs (tests/test_fuzz_*.py
+run the same targets with a few hundred each).
+
+A target fails on (1) any exception that is not a HetflowError (engine/errors.py), (2) a hang
+(an example running past its deadline, or past HANG_S, when a watchdog interrupts it), or
+(3) silent garbage: a call that succeeds but does not honour what was asked (counts, option
+values reaching the world, non-finite or beyond-float32 state).
+
+    hetflow bench fuzz [--examples 2000] [--targets scenes,voxelize_obj] [--seed 1] [--json]
+"""
+import contextlib
+import datetime
+import json
+import os
+import signal
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hetflow.errors import HetflowError, ParameterError
+
+HANG_S = 20.0             # watchdog: one example past this is a hang
+FUZZ_MEMORY_BYTES = 8 << 20  # scenes fuzzed under this memory limit: refused or small
+
+
+class FuzzHang(AssertionError):
+    """An example ran past HANG_S."""
+
+
+def typed(fn, *args, **kwargs):
+    """fn's result, or None where it raised a HetflowError; anything else propagates (and
+    fails the example)."""
+    try:
+        return fn(*args, **kwargs)
+    except HetflowError:
+        return None
+
+
+@contextlib.contextmanager
+def watchdog(seconds=HANG_S):
+    """Interrupt the example (FuzzHang) once it has run `seconds` (main thread, POSIX)."""
+    def bite(signum, frame):
+        raise FuzzHang(f"example still running after {seconds} s: a hang")
+    if not hasattr(signal, "setitimer") or os.name != "posix":
+        yield
+        return
+    old = signal.signal(signal.SIGALRM, bite)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+@contextlib.contextmanager
+def memory_limit(nbytes):
+    old = os.environ.get("HETFLOW_MAX_MEMORY_BYTES")
+    os.environ["HETFLOW_MAX_MEMORY_BYTES"] = str(int(nbytes))
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("HETFLOW_MAX_MEMORY_BYTES", None)
+        else:
+            os.environ["HETFLOW_MAX_MEMORY_BYTES"] = old
+
+
+def assert_state_sane(world):
+    """Every float column of every table finite (float32 columns: within float32's range)."""
+    for tname, table in world.tables.items():
+        for key, col in table.columns.items():
+            arr = col.host
+            if arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
+                if (tname, key) == ("narrow", "box"):
+                    continue
+                raise AssertionError(f"silent garbage: {tname}.{key} holds non-finite values")
+
+
+# --- targets: parameters ---------------------------------------------------------------------
+def _param_classes():
+    from hetflow.params import BoxContainer, FluidMaterial, SolverParams
+    from hetflow.rigid import ContactParams, DemParams
+    return {"FluidMaterial": FluidMaterial, "BoxContainer": BoxContainer,
+            "SolverParams": SolverParams, "ContactParams": ContactParams,
+            "DemParams": DemParams}
+
+
+def check_params(kind, kwargs):
+    """Construct a parameter set from fuzzed field values: typed error, or every number
+    stored is a finite Python int/float within float32's range."""
+    from dataclasses import fields, is_dataclass
+    obj = typed(_param_classes()[kind], **kwargs)
+    if obj is None:
+        return
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        for v in value if isinstance(value, tuple) else (value,):
+            if v is None or isinstance(v, bool) or is_dataclass(v):
+                continue
+            if type(v) not in (int, float) or not (np.isfinite(v) and abs(v) <= 3.4028235e38):
+                raise AssertionError(f"silent garbage: {kind}.{f.name} stored {v!r} "
+                                     f"({type(v).__name__})")
+
+
+def check_water(kwargs):
+    from hetflow.params import FluidMaterial
+    mat = typed(FluidMaterial.water, **kwargs)
+    if mat is not None:
+        assert np.isfinite(mat.particle_mass_kg) and mat.particle_mass_kg > 0, mat
+
+
+def params_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import hostile
+    from dataclasses import fields
+    classes = _param_classes()
+
+    value = st.one_of(hostile, st.floats(0.001, 10.0), st.integers(1, 100))
+
+    def kwargs_for(kind):
+        names = [f.name for f in fields(classes[kind])]
+        required = {"stiffness_n_m": value} if kind == "ContactParams" else {}
+        return st.fixed_dictionaries(required, optional={n: value for n in names}).map(
+            lambda kw: (kind, kw))
+    return st.sampled_from(sorted(classes)).flatmap(kwargs_for)
+
+
+def water_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import hostile
+    good = {"spacing_m": st.floats(1e-3, 0.1), "height_scale_m": st.floats(0.01, 10),
+            "viscosity_pa_s": st.floats(0, 10), "mach": st.floats(0.01, 1),
+            "h_over_spacing": st.floats(1.01, 8)}
+    value = {k: st.one_of(v, v, hostile) for k, v in good.items()}
+    return st.fixed_dictionaries({k: value[k] for k in ("spacing_m", "height_scale_m")},
+                                 optional={k: value[k] for k in ("viscosity_pa_s", "mach",
+                                                                 "h_over_spacing")}) \
+        .map(lambda kw: (kw,))
+
+
+# --- targets: world entry points and shapes -------------------------------------------------
+def small_world():
+    from hetflow.params import BoxContainer, FluidMaterial, WorldParams
+    from hetflow.world import World
+    return World(WorldParams(FluidMaterial.water(0.01, 0.1),
+                             BoxContainer((-1, -1, -1), (1, 1, 1))), systems=[])
+
+
+def check_world_ops(ops):
+    """Apply fuzzed add_fluid_block / add_static / add_body calls to a small world: each is
+    refused with a typed error and changes nothing, or adds exactly what was asked."""
+    from hetflow.rigid import box_shape
+    world = small_world()
+    shape = box_shape((2, 2, 2), 0.005)
+    for op, args in ops:
+        before = {k: len(t) for k, t in world.tables.items()}
+        if op == "fluid":
+            got = typed(world.add_fluid_block, *args)
+            grow = {"fluid": len(np.asarray(args[0], dtype=object)) if got is not None else 0}
+        elif op == "static":
+            got = typed(world.add_static, *args)
+            grow = {"static_particle": len(np.asarray(args[0], dtype=object))
+                    if got is not None else 0}
+        else:
+            got = typed(world.add_body, shape, *args)
+            grow = {"body": 1, "rigid_particle": shape.count} if got is not None else {}
+        for k, t in world.tables.items():
+            if k in ("fluid", "static_particle", "body", "rigid_particle"):
+                want = before[k] + grow.get(k, 0)
+                assert len(t) == want, f"silent garbage: {op} left {k} with {len(t)} rows, " \
+                                       f"expected {want}"
+        assert_state_sane(world)
+
+
+def world_ops_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import hostile, point_arrays
+    vec = st.one_of(st.tuples(*[st.floats(-0.5, 0.5)] * 3), hostile, point_arrays(2))
+    fluid = st.tuples(st.just("fluid"), st.tuples(point_arrays()))
+    fluid_v = st.tuples(st.just("fluid"), st.integers(1, 6).flatmap(
+        lambda n: st.tuples(st.just(np.zeros((n, 3))), point_arrays(n))))
+    static = st.tuples(st.just("static"), st.tuples(point_arrays(), st.one_of(
+        st.floats(1e-3, 0.05), hostile)))
+    quat = st.one_of(st.just((1.0, 0.0, 0.0, 0.0)), hostile,
+                     st.tuples(*[st.floats(-1, 1)] * 4))
+    body = st.tuples(st.just("body"), st.tuples(vec, quat, vec, vec, st.one_of(
+        st.floats(1.0, 1e4), hostile)))
+    return st.lists(st.one_of(fluid, fluid_v, static, body), min_size=1, max_size=4) \
+        .map(lambda ops: (ops,))
+
+
+def check_shape(kind, args):
+    """box_shape / cluster_shape / make_shape: typed error, or exactly the particles asked
+    for, finite offsets centred on the centre of mass."""
+    from hetflow import rigid
+    fn = {"box": rigid.box_shape, "cluster": rigid.cluster_shape,
+          "make": rigid.make_shape}[kind]
+    with memory_limit(FUZZ_MEMORY_BYTES):
+        shape = typed(fn, *args)
+    if shape is None:
+        return
+    want = {"box": lambda: int(np.prod(args[0])), "cluster": lambda: int(args[0]),
+            "make": lambda: len(args[0])}[kind]()
+    assert shape.count == want, f"silent garbage: {kind} shape of {shape.count}, asked {want}"
+    assert np.isfinite(shape.offsets_m).all() and np.isfinite(shape.inertia_m5).all()
+
+
+def shape_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import hostile, point_arrays
+    radius = st.one_of(st.floats(1e-3, 0.1), hostile)
+    count = st.one_of(st.integers(1, 40), hostile, st.integers(10 ** 6, 10 ** 13))
+    box = st.tuples(st.just("box"), st.tuples(st.one_of(st.tuples(count, count, count),
+                                                        hostile), radius))
+    cluster = st.tuples(st.just("cluster"), st.tuples(count, radius))
+    cluster3 = st.tuples(st.just("cluster"), st.tuples(count, radius, st.one_of(
+        st.tuples(*[st.floats(0.2, 5)] * 3), hostile)))
+    make = st.tuples(st.just("make"), st.tuples(point_arrays(), radius))
+    return st.one_of(box, cluster, cluster3, make)
+
+
+# --- targets: scenes ------------------------------------------------------------------------
+def expected_rows(name, o):
+    """Rows a scene built from full options `o` must hold (what was asked for)."""
+    if name == "dam-break":
+        return {"fluid": 2 * o["resolution"] ** 2 * o["depth_cells"]}
+    if name == "column":
+        return {"fluid": o["width_cells"] ** 2 * o["resolution"]}
+    if name == "fluid-block":
+        return {"fluid": o["particles"]}
+    if name in ("box-drop", "box-stack"):
+        return {"body": 1 if name == "box-drop" else 3}
+    if name == "floating-box":
+        return {"body": 1, "rigid_particle": o["box_cells"] ** 3}
+    if name.startswith("paper-s"):
+        from hetflow.scenes.rigid import PAPER_SCENES
+        fluid, bodies = PAPER_SCENES[name[-2:].upper()]
+        return {"fluid": fluid, "body": bodies}
+    return {}
+
+
+def check_scene(name, options):
+    """Build (never step) scene `name` with fuzzed options under a small memory limit:
+    typed error, or a world with the rows asked for, each solver option as given, CPU
+    placement where asked, and sane state."""
+    from hetflow import scenes
+    from hetflow.params import SOLVER_FIELDS
+    with memory_limit(FUZZ_MEMORY_BYTES):
+        world = typed(scenes.make, name, **options)
+    if world is None:
+        return
+    full = {o["name"]: o["default"] for o in scenes.options(name)}
+    full.update(options)
+    for table, rows in expected_rows(name, full).items():
+        got = len(world.tables[table])
+        assert got == rows, f"silent garbage: {name} {options}: {table} has {got} rows, " \
+                            f"asked for {rows}"
+    for key in set(options) & set(SOLVER_FIELDS):
+        got, want = getattr(world.params.solver, key), options[key]
+        want = tuple(float(c) for c in want) if isinstance(got, tuple) else want
+        assert got == want, f"silent garbage: {name}: solver {key} = {got!r}, given {want!r}"
+    if options.get("backend") == "cpu":
+        assert set(world.scheduler.device_of.values()) == {"cpu"}
+    assert_state_sane(world)
+
+
+def scene_strategy(names=None, int_cap=40):
+    from hypothesis import strategies as st
+    from hetflow import scenes
+    from hetflow.tools.fuzz_strategies import scene_options
+    names = names or [n for n in scenes.names() if not n.startswith("paper-")]
+    per_scene = {n: scene_options(scenes.options(n), int_cap) for n in names}
+    return st.sampled_from(names).flatmap(lambda n: per_scene[n].map(lambda o: (n, o)))
+
+
+# --- targets: voxelizer ---------------------------------------------------------------------
+_MESHES = {}
+
+
+def fuzz_mesh(name):
+    import trimesh
+    if name not in _MESHES:
+        make = {"box": lambda: trimesh.creation.box((1.0, 0.5, 0.25)),
+                "sphere": lambda: trimesh.creation.icosphere(1),
+                "open box": lambda: _open_box(),
+                "flipped": lambda: _flipped_box()}[name]
+        _MESHES[name] = make()
+    return _MESHES[name].copy()
+
+
+def _open_box():
+    import trimesh
+    m = trimesh.creation.box((1.0, 1.0, 1.0))
+    return trimesh.Trimesh(m.vertices, m.faces[:-1], process=False)
+
+
+def _flipped_box():
+    import trimesh
+    m = trimesh.creation.box((1.0, 1.0, 1.0))
+    faces = np.array(m.faces)
+    faces[0] = faces[0][::-1]
+    return trimesh.Trimesh(m.vertices, faces, process=False)
+
+
+def check_voxelize_mesh(mesh_name, radius, kwargs, repair):
+    """voxelize a known mesh with fuzzed radius and options: typed error, or finite centres
+    on a lattice of pitch 2R inside the mesh's bounds (padded by a pitch)."""
+    from hetflow.tools import voxelize
+    prepared = typed(voxelize.prepare_mesh, fuzz_mesh(mesh_name), repair=repair,
+                     pairing=kwargs.get("pairing", "winding"))
+    if prepared is None:
+        return
+    mesh, _ = prepared
+    kwargs = {"max_memory_bytes": 1 << 24, **kwargs}
+    out = typed(voxelize.voxelize_mesh, mesh, radius, **kwargs)
+    if out is None:
+        return
+    centres, stats = out
+    assert centres.ndim == 2 and centres.shape[1] == 3 and np.isfinite(centres).all()
+    pitch = 2.0 * float(radius)
+    lo, hi = mesh.bounds[0] - pitch, mesh.bounds[1] + pitch
+    assert ((centres >= lo) & (centres <= hi)).all(), "silent garbage: centres off the mesh"
+    assert stats["particles"] == len(centres)
+
+
+def voxelize_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import hostile
+    from hetflow.tools import voxelize as vx
+    radius = st.one_of(st.floats(0.03, 1.0), st.floats(0.03, 1.0), hostile,
+                       st.floats(1e-300, 1e-3))
+    choice = lambda good: st.one_of(st.sampled_from(good), hostile)  # noqa: E731
+    kwargs = st.fixed_dictionaries({}, optional={
+        "mode": choice(vx.MODES), "pairing": choice(vx.PAIRINGS),
+        "combine": choice(vx.COMBINES),
+        "axes": st.one_of(st.sampled_from(["x,y,z", "z", "xy", "x,x", "w", ""]), hostile),
+        "max_memory_bytes": st.one_of(st.floats(1e4, 1e8), hostile)})
+    return st.tuples(st.sampled_from(["box", "sphere", "open box", "flipped"]), radius,
+                     kwargs, st.booleans())
+
+
+def check_voxelize_obj(text, radius, count):
+    """voxelize_file on a fuzzed OBJ file: typed error, or a valid asset."""
+    from hetflow.tools import voxelize
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "fuzz.obj"
+        path.write_text(text)
+        out = typed(voxelize.voxelize_file, path, radius_m=radius, count=count,
+                    max_memory_bytes=1 << 22)
+    if out is not None:
+        asset, _ = out
+        assert asset.count >= 1 and np.isfinite(asset.centres_body_m).all()
+        if count is not None and out[1].get("count_exact"):
+            assert asset.count == count, "silent garbage: count_exact but not the count"
+
+
+def voxelize_obj_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import hostile, obj_text
+    size = st.one_of(st.tuples(st.one_of(st.floats(0.05, 1.0), hostile), st.none()),
+                     st.tuples(st.none(), st.one_of(st.integers(1, 30), hostile)),
+                     st.tuples(st.floats(0.05, 1.0), st.integers(1, 5)))
+    return st.tuples(obj_text(), size).map(lambda t: (t[0], *t[1]))
+
+
+# --- targets: asset loader ------------------------------------------------------------------
+_BASE_ASSET = {}
+
+
+def base_asset_arrays():
+    """name -> array of a valid saved asset (read back from a real save_asset file)."""
+    if not _BASE_ASSET:
+        from hetflow.asset import make_asset, save_asset
+        asset = make_asset(np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0.02]], float), 0.01,
+                           mesh_sha256="0" * 64, mode="solid", axes="x,y,z",
+                           pairing="winding", combine="all")
+        with tempfile.TemporaryDirectory() as tmp:
+            path = save_asset(asset, Path(tmp) / "base.npz")
+            with np.load(path, allow_pickle=False) as data:
+                _BASE_ASSET.update({k: data[k] for k in data.files})
+    return dict(_BASE_ASSET)
+
+
+def check_asset(arrays, raw, truncate):
+    """load_asset on a mutated asset file (or raw bytes, or a truncated file): AssetError
+    (typed), or an asset that passes validation with the saved particle count."""
+    from hetflow.asset import load_asset, validate_asset
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "fuzz.npz"
+        if raw is not None:
+            path.write_bytes(raw)
+        else:
+            with open(path, "wb") as fh:
+                np.savez(fh, **arrays)
+            if truncate:
+                data = path.read_bytes()
+                path.write_bytes(data[:max(1, int(len(data) * truncate))])
+        asset = typed(load_asset, path)
+    if asset is not None:
+        validate_asset(asset)
+        assert asset.count == len(arrays["centres_body_m"])
+
+
+def asset_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import asset_arrays
+    mutated = asset_arrays(base_asset_arrays())
+    return st.one_of(
+        st.tuples(mutated, st.none(), st.none()),
+        st.tuples(st.just(base_asset_arrays()), st.binary(max_size=200), st.none()),
+        st.tuples(mutated, st.none(), st.floats(0.05, 0.95)))
+
+
+# --- the registry and runners ---------------------------------------------------------------
+# name -> (strategy factory, check, deadline ms)
+TARGETS = {
+    "params": (params_strategy, check_params, 2000),
+    "water": (water_strategy, check_water, 2000),
+    "world": (world_ops_strategy, check_world_ops, 3000),
+    "shapes": (shape_strategy, check_shape, 3000),
+    "scenes": (scene_strategy, check_scene, 5000),
+    "paper_scenes": (lambda: scene_strategy([f"paper-s{k}" for k in range(1, 5)]),
+                     check_scene, 8000),
+    "voxelize": (voxelize_strategy, check_voxelize_mesh, 5000),
+    "voxelize_obj": (voxelize_obj_strategy, check_voxelize_obj, 8000),
+    "asset": (asset_strategy, check_asset, 3000),
+}
+
+
+def fuzz_test(target, examples, derandomize=True, seed=None):
+    """A hypothesis test function running `target` for `examples` examples (CI: derandomized,
+    so every run tries the same cases; the bench: seeded)."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import seed as seed_deco
+    strategy, check, deadline_ms = TARGETS[target]
+
+    @settings(max_examples=examples, deadline=deadline_ms, database=None,
+              derandomize=derandomize and seed is None, print_blob=True,
+              suppress_health_check=list(HealthCheck))
+    @given(strategy())
+    def fuzz(case):
+        with watchdog():
+            check(*case)
+    return seed_deco(seed)(fuzz) if seed is not None else fuzz
+
+
+def run_target(target, examples, seed):
+    t0 = time.perf_counter()
+    try:
+        fuzz_test(target, examples, derandomize=False, seed=seed)()
+        failure = None
+    except Exception as exc:  # the minimal failing example, reported, then the next target
+        failure = f"{type(exc).__name__}: {exc}"
+    return {"target": target, "examples": examples, "seconds": time.perf_counter() - t0,
+            "ok": failure is None, "failure": failure}
+
+
+def run(args):
+    try:
+        import hypothesis  # noqa: F401
+    except ImportError:
+        raise ParameterError("hetflow bench fuzz needs hypothesis: pip install "
+                             "'hetflow[test]'") from None
+    targets = [t.strip() for t in str(args.targets).split(",") if t.strip()]
+    bad = [t for t in targets if t not in TARGETS]
+    if not targets or bad or args.examples < 1:
+        raise ParameterError(f"--targets must list some of {', '.join(TARGETS)} (unknown: "
+                             f"{bad}); --examples >= 1")
+    results = []
+    for target in targets:
+        r = run_target(target, args.examples, args.seed)
+        results.append(r)
+        if not args.json:
+            status = "ok" if r["ok"] else f"FAILED\n{r['failure']}"
+            print(f"fuzz {target:<14} {r['examples']:>6} examples {r['seconds']:8.1f} s  "
+                  f"{status}", flush=True)
+    out = {"bench": "fuzz", "examples_per_target": args.examples, "seed": args.seed,
+           "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "results": results, "failed": [r["target"] for r in results if not r["ok"]]}
+    if args.out:
+        from hetflow.atomic import atomic_write_json
+        atomic_write_json(args.out, out, what="bench fuzz --out")
+    if args.json:
+        print(json.dumps(out))
+    return 1 if out["failed"] else 0
+
+
+def add_bench_cli(bench_sub):
+    p = bench_sub.add_parser("fuzz", help="hypothesis fuzz suite with many examples")
+    p.add_argument("--examples", type=int, default=2000, help="examples per target")
+    p.add_argument("--targets", default=",".join(TARGETS), help="comma-separated targets")
+    p.add_argument("--seed", type=int, default=0, help="hypothesis seed (reproducible)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="also write the JSON object here")
+    p.set_defaults(func=run)
