@@ -33,6 +33,9 @@ def main(argv=None) -> int:
     except HetflowError as exc:
         print(f"hetflow: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: one line, recordings already closed by the command
+        print(f"hetflow: interrupted ({args.command})", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

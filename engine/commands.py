@@ -16,7 +16,9 @@ def add_cli(sub):
     for hook in RUN_HOOKS:
         hook.add_arguments(run)
     run.set_defaults(func=run_scene)
-    info = sub.add_parser("info", help="what hardware and scenes hetflow found")
+    info = sub.add_parser("info", help="what hardware and scenes hetflow found; with a scene "
+                          "name, that scene's options (defaults, ranges, units)")
+    info.add_argument("scene", nargs="?", help="list this scene's options")
     info.add_argument("--json", action="store_true")
     info.set_defaults(func=show_info)
 
@@ -49,6 +51,7 @@ def run_scene(args):
         raise ParameterError(f"--frames must be >= 1, got {args.frames}")
     world = scenes.make(args.scene, backend=args.backend, **parse_options(args.option))
     closers = [close for close in (hook.attach(world, args) for hook in RUN_HOOKS) if close]
+    bar = None
     try:
         t0 = time.perf_counter()
         world.step()  # first frame compiles the kernels
@@ -60,6 +63,12 @@ def run_scene(args):
             bar.update(k + 1)
         bar.close()
         run_s = time.perf_counter() - t1
+    except KeyboardInterrupt:  # Ctrl-C: recordings closed as they stand, cli.main says so
+        if bar is not None:
+            bar.close()
+        for close in closers:
+            close()
+        raise
     except Exception as exc:  # the recording keeps the error at the frame that broke
         for close in closers:
             close(error=exc)
@@ -67,7 +76,8 @@ def run_scene(args):
     for close in closers:
         close()
     stats = world_stats(world)
-    result = {"scene": args.scene, "frames": args.frames, "first_frame_s": compile_s,
+    result = {"scene": args.scene, "scene_info": world.scene_info,
+              "frames": args.frames, "first_frame_s": compile_s,
               "wall_s_after_first": run_s,
               "ms_per_frame": 1e3 * run_s / max(args.frames - 1, 1), "stats": stats,
               "systems": {n: {"device": t.device, "calls": t.calls, "ms_per_call": t.mean_ms}
@@ -90,9 +100,41 @@ def run_scene(args):
     return 0
 
 
+def show_scene_options(args):
+    from . import scenes
+    rows = scenes.options(args.scene)
+    if args.json:
+        print(json.dumps({"scene": args.scene, "options": rows}))
+        return 0
+    print(f"scene {args.scene}: options (-o NAME=VALUE); SolverParams fields and backend too")
+    table = [(r["name"], r["type"], str(_num(r["default"])), r["unit"] or "", _span(r), r["doc"])
+             for r in rows]
+    head = ("option", "type", "default", "unit", "range", "")
+    widths = [max(len(row[k]) for row in table + [head]) for k in range(5)]
+    for row in [head] + table:
+        print("  " + "  ".join(f"{cell:<{w}}" for cell, w in zip(row, widths)) + "  " + row[5])
+    return 0
+
+
+def _span(r):
+    if r["choices"]:
+        return "{" + ", ".join(r["choices"]) + "}"
+    if r["min"] is None and r["max"] is None:
+        return ""
+    return f"{'(' if r['min_exclusive'] else '['}{_num(r['min'])}, {_num(r['max'])}]"
+
+
+def _num(value):
+    if isinstance(value, (list, tuple)):
+        return "(" + ", ".join(str(_num(v)) for v in value) + ")"
+    return "-" if value is None else (f"{value:g}" if isinstance(value, float) else value)
+
+
 def show_info(args):
     import os
     from . import scenes
+    if args.scene is not None:
+        return show_scene_options(args)
     from .backend import ENV_VAR, cuda_available
     found = {"cpu_cores": os.cpu_count(), "cuda": cuda_available(),
              "backend_env": os.environ.get(ENV_VAR), "scenes": scenes.names()}

@@ -376,11 +376,13 @@ class Scheduler:
     def timing_table(self):
         rows = [(name, t.device, t.calls, t.mean_ms) for name, t in self.timings.items()]
         total = sum(r[3] for r in rows)
-        lines = [f"{'system':<22}{'device':<8}{'calls':>8}{'ms/call':>10}{'share':>8}"]
+        w = max([len("step total")] + [len(r[0]) for r in rows]) + 2  # the longest name
+        d = max([len("device")] + [len(r[1]) for r in rows]) + 2
+        lines = [f"{'system':<{w}}{'device':<{d}}{'calls':>8}{'ms/call':>10}{'share':>8}"]
         for name, device, calls, ms in rows:
             share = 100 * ms / total if total else 0.0
-            lines.append(f"{name:<22}{device:<8}{calls:>8}{ms:>10.3f}{share:>7.1f}%")
-        lines.append(f"{'step total':<22}{'':<8}{'':>8}{total:>10.3f}")
+            lines.append(f"{name:<{w}}{device:<{d}}{calls:>8}{ms:>10.3f}{share:>7.1f}%")
+        lines.append(f"{'step total':<{w}}{'':<{d}}{'':>8}{total:>10.3f}")
         return "\n".join(lines)
 
 

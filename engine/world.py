@@ -73,6 +73,7 @@ class World:
         if dem is not None and not isinstance(dem, DemParams):
             raise ParameterError(f"dem must be a DemParams, got {type(dem).__name__}")
         self.shapes = []           # Shape registry; body.shape indexes it
+        self.scene_info = {}       # what a scene factory says of itself (name, sizes, ...)
         self.rigid = RigidState(dem or DemParams(), 0.5 * self.params.fluid.particle_spacing_m)
         self._rigid_on = False
 

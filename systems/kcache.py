@@ -113,9 +113,11 @@ def _value_digest(value, h, seen):
 
 
 def function_digest(fn, h, seen):
-    """A function's identity (file, line, name), closure cells and the globals it names."""
+    """A function's identity (file name, line, name), closure cells and the globals it names.
+    The file's name, not its path: a wheel install and a source checkout of the same sources
+    (one source_digest) share their kernels."""
     code = fn.__code__
-    ident = (code.co_filename, code.co_firstlineno, fn.__qualname__)
+    ident = (Path(code.co_filename).name, code.co_firstlineno, fn.__qualname__)
     h.update(repr(ident).encode())
     if ident in seen:
         return

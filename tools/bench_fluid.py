@@ -32,7 +32,7 @@ def bench_size(n, steps, backend=None):
         cuda.synchronize()
     wall = time.perf_counter() - t1
     count = len(world.fluid)
-    return {"particles": count, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+    return {"requested": n, "particles": count, "steps": steps, "ms_per_step": 1e3 * wall / steps,
             "particle_steps_per_s": count * steps / wall, "compile_s": compile_s,
             "systems_ms": {k: t.mean_ms for k, t in world.scheduler.timings.items()},
             "devices": dict(world.scheduler.device_of)}
@@ -49,9 +49,11 @@ def run(args):
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"{'particles':>10}{'ms/step':>10}{'p-steps/s':>12}{'compile s':>11}  split (ms)")
+    print(f"{'requested':>10}{'particles':>10}{'ms/step':>10}{'p-steps/s':>12}{'compile s':>11}"
+          f"  split (ms)")
     for r in results:
         split = ", ".join(f"{k} {v:.2f}" for k, v in r["systems_ms"].items())
-        print(f"{r['particles']:>10}{r['ms_per_step']:>10.2f}{r['particle_steps_per_s']:>12.3e}"
+        print(f"{r['requested']:>10}{r['particles']:>10}{r['ms_per_step']:>10.2f}"
+              f"{r['particle_steps_per_s']:>12.3e}"
               f"{r['compile_s']:>11.2f}  {split}")
     return 0

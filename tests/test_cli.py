@@ -1,0 +1,102 @@
+"""The command line as a user meets it: version, scene options, Ctrl-C, tables, JSON output,
+output names, progress in a log."""
+import io
+import json
+
+import pytest
+
+import hetflow
+from hetflow import scenes
+from hetflow.cli import main
+from hetflow.progress import Progress
+from hetflow.scheduler import SystemTiming
+
+SMALL = ["-o", "resolution=4", "-o", "depth_cells=2"]
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    assert capsys.readouterr().out.strip() == f"hetflow {hetflow.__version__}"
+
+
+def test_public_api_names_resolve():
+    missing = [name for name in hetflow.__all__ if not hasattr(hetflow, name)]
+    assert not missing
+    from hetflow import BoxContainer, DemParams, FluidMaterial, Recorder, SolverParams, World
+    from hetflow import WorldParams, load_asset, scenes as s
+    assert World.__module__ == "hetflow.world" and s is scenes
+    assert all(callable(x) for x in (BoxContainer, DemParams, FluidMaterial, Recorder,
+                                     SolverParams, WorldParams, load_asset))
+
+
+def test_info_scene_lists_its_options_with_defaults_and_units(capsys):
+    assert main(["info", "dam-break"]) == 0
+    text = capsys.readouterr().out
+    line = next(ln for ln in text.splitlines() if ln.split()[:1] == ["L_m"])
+    assert "0.146" in line and " m " in line  # default and unit
+    assert main(["info", "dam-break", "--json"]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)["options"]}
+    assert rows["resolution"]["default"] == 16 and rows["resolution"]["type"] == "int"
+    assert main(["info", "no-such-scene"]) == 2
+
+
+def test_ctrl_c_ends_the_run_with_130_and_closes_the_recording(tmp_path, monkeypatch, capsys):
+    make = scenes.make
+
+    def interrupted_after_two_frames(*args, **kwargs):
+        world = make(*args, **kwargs)
+        step = world.step
+
+        def step_or_interrupt():
+            if world.frame >= 2:
+                raise KeyboardInterrupt
+            step()
+        world.step = step_or_interrupt
+        return world
+    monkeypatch.setattr(scenes, "make", interrupted_after_two_frames)
+    out = tmp_path / "cut.rrd"
+    rc = main(["run", "dam-break", *SMALL, "--frames", "50", "--record", str(out)])
+    assert rc == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == "hetflow: interrupted (run)"
+    rr = pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+    paths = {c.entity_path for c in RrdReader(out).stream().to_chunks()}
+    assert any("fluid" in p for p in paths)  # frames before the interrupt were written
+    assert rr is not None
+
+
+def test_timing_table_columns_align_for_long_names():
+    from hetflow.scheduler import Scheduler
+    table = Scheduler.timing_table(type("S", (), {"timings": {
+        "sort": SystemTiming("cpu"), "a_very_long_system_name_indeed": SystemTiming("cuda")}})())
+    lines = table.splitlines()
+    starts = {ln.index(dev) for ln, dev in zip(lines[1:3], ("cpu", "cuda"))}
+    assert len(starts) == 1 and lines[0].index("device") in starts
+
+
+def test_voxelize_json_and_output_suffix(tmp_path, capsys):
+    trimesh = pytest.importorskip("trimesh")
+    mesh = tmp_path / "cube.obj"
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(str(mesh))
+    assert main(["voxelize", str(mesh), "-o", str(tmp_path / "cube.npz"), "--radius", "0.1",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["particles"] == 125 and result["radius_m"] == 0.1
+    assert main(["voxelize", str(mesh), "-o", str(tmp_path / "cube.obj2"), "--radius",
+                 "0.1"]) == 2
+    assert "must end in .npz" in capsys.readouterr().err
+    assert not (tmp_path / "cube.obj2").exists()
+
+
+def test_progress_is_sparse_in_a_log():
+    log = io.StringIO()
+    bar = Progress(1000, "job", delay_s=0.0, stream=log, tty=False, log_every_s=0.0)
+    for k in range(1, 1001):
+        bar.update(k)
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 10 and "\r" not in log.getvalue()
+    assert lines[-1].startswith("job: 1000/1000 (100%)")
