@@ -252,3 +252,29 @@ def test_cfl_error_helper_frame():
     from hetflow.recording_events import error_text
     exc = CFLError("frame 4 needs 9 substeps")
     assert error_text(exc) == "CFLError: frame 4 needs 9 substeps"
+
+
+@pytest.mark.slow  # the rigid pipeline (compiled once per machine, then from the kernel cache)
+def test_real_body_contacts_and_forces(tmp_path):
+    """A box set on the floor plate: its bottom particles are contact points whose normals
+    point up (+y), and its contact force arrow holds it up against gravity."""
+    from hetflow import scenes
+    from hetflow.scenes.rigid import BOX_RADIUS_M
+    r = BOX_RADIUS_M
+    world = scenes.make("box-drop")
+    world.tables["body"].host("x")[0, 1] = 5 * r - 0.05 * r  # resting height: 5 r
+    out = tmp_path / "box.rrd"
+    frames = 6  # it bounces once (frames 1-3) and rests from frame 5
+    record(world, out, frames, detail="full")
+    data = read_rrd(out)
+    points = last(data, "/world/contacts", "Points3D:positions")
+    normals = last(data, "/world/contacts/normals", "Arrows3D:vectors")
+    assert len(points) >= 4 and len(normals) == len(points)
+    assert (normals[:, 1] > 0.9 * np.linalg.norm(normals, axis=1)).all()  # up, off the floor
+    assert points[:, 1].max() < world.tables["body"].host("x")[0, 1]  # the bottom layer
+    contact = last(data, "/world/forces/contact", "Arrows3D:vectors")[0]
+    assert contact[1] > 0 and abs(contact[1]) > 10 * abs(contact[[0, 2]]).max()
+    fluid = last(data, "/world/forces/fluid", "Arrows3D:vectors")[0]
+    np.testing.assert_allclose(fluid, 0.0, atol=1e-9)  # no fluid in this scene
+    labels = column(data["/world/labels"]["temporal"], "Points3D:labels")[-1]
+    assert labels[0].endswith(" S")  # the box touches static particles only
