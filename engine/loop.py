@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import FRAME_START, CFLError, NonFiniteStateError, ParameterError
+from .params import check_number
 
 
 @dataclass(frozen=True)
@@ -127,9 +128,7 @@ class FrameLoop:
         return self.last_report
 
     def tick(self, real_dt_s):
-        if not (isinstance(real_dt_s, (int, float)) and math.isfinite(real_dt_s)
-                and real_dt_s >= 0):
-            raise ParameterError(f"real_dt_s must be a finite number >= 0, got {real_dt_s!r}")
+        real_dt_s = check_number("real_dt_s", real_dt_s, 0.0, float32=False)  # numpy too
         s = self.world.params.solver
         self.accumulator_s += real_dt_s
         frames = 0

@@ -100,3 +100,13 @@ def test_progress_is_sparse_in_a_log():
     lines = log.getvalue().splitlines()
     assert len(lines) == 10 and "\r" not in log.getvalue()
     assert lines[-1].startswith("job: 1000/1000 (100%)")
+
+
+def test_tick_takes_numpy_scalars():
+    import numpy as np
+    from hetflow.errors import ParameterError
+    world = scenes.make("dam-break", resolution=4, depth_cells=2)
+    alpha = world.tick(np.float32(0.25 * world.params.solver.frame_dt_s))
+    assert alpha == pytest.approx(0.25, rel=1e-6) and world.frame == 0
+    with pytest.raises(ParameterError, match="real_dt_s"):
+        world.tick("0.01")
