@@ -152,9 +152,10 @@ class Recorder:
         """Bodies whose shape has a mesh are drawn as it; their particle layer is hidden by
         default. Returns True when that added bodies (the blueprint must be sent again)."""
         w, hidden = self.world, self._layout.hidden
-        if "body" not in w.tables or not len(w.tables["body"]):
+        if "body" not in w.tables or len(w.tables["body"]) == getattr(self, "_hidden_n", 0):
             return False
         b, shapes = w.tables["body"], getattr(w, "shapes", ())
+        self._hidden_n = len(b)  # looked at again only when bodies are added
         meshed = {k for k, s in enumerate(shapes) if L.shape_mesh(s) is not None}
         known = set(hidden)
         new = [f"{L.BODIES}/{e}/{L.BODY_PARTICLES}" for e, k in

@@ -32,7 +32,8 @@ def add_bench_cli(bench_sub):
     p.add_argument("--frames", type=int, default=20, help="timed frames (default 20)")
     p.add_argument("--warmup", type=int, default=2, help="untimed frames first (compile)")
     p.add_argument("--every", type=int, default=1, help="record every N-th frame (default 1)")
-    p.add_argument("--color-by", default="density", help="density, speed or none")
+    p.add_argument("--color-by", default="density", help="density, pressure, speed or none")
+    p.add_argument("--detail", default="light", help="light (default) or full (--record-detail)")
     p.add_argument("--backend", default=None, help="cpu or cuda (default cpu)")
     p.add_argument("--out", default=None, help="keep the .rrd here (default: a temp file)")
     p.add_argument("--null", action="store_true",
@@ -51,7 +52,7 @@ def default_scene():
 
 
 def bench(scene=None, options=None, frames=20, warmup=2, every=1, color_by="density",
-          backend=None, out=None, null=False):
+          backend=None, out=None, null=False, detail="light"):
     from hetflow import scenes
     from hetflow.errors import ParameterError
     from hetflow.recording import Recorder
@@ -67,7 +68,7 @@ def bench(scene=None, options=None, frames=20, warmup=2, every=1, color_by="dens
     if out is None:
         tmp = tempfile.TemporaryDirectory(prefix="hetflow-bench-record-")
         out = os.path.join(tmp.name, "bench.rrd")
-    rec = Recorder(recorded, path=out, every=every, color_by=color_by)
+    rec = Recorder(recorded, path=out, every=every, color_by=color_by, detail=detail)
     if null:
         rec.close()  # detached: both worlds run bare, the ratios show the machine's noise
     try:
@@ -105,7 +106,8 @@ def bench(scene=None, options=None, frames=20, warmup=2, every=1, color_by="dens
     bodies = len(bare.tables["body"]) if "body" in bare.tables else 0
     return {"bench": "record", "null": null, "scene": scene, "options": options,
             "fluid_particles": len(bare.fluid), "bodies": bodies, "frames": frames,
-            "every": every, "color_by": color_by, "substeps_per_frame": substeps / frames,
+            "every": every, "color_by": color_by, "detail": detail,
+            "substeps_per_frame": substeps / frames,
             "ms_per_frame_bare": 1e3 * bare_s / frames,
             "ms_per_frame_recorded": 1e3 * rec_s / frames,
             "ms_per_frame_recorder": 1e3 * logging_s / frames,
@@ -120,7 +122,7 @@ def bench(scene=None, options=None, frames=20, warmup=2, every=1, color_by="dens
 def run(args):
     from hetflow.commands import parse_options
     r = bench(args.scene, parse_options(args.option), args.frames, args.warmup, args.every,
-              args.color_by, args.backend, args.out, args.null)
+              args.color_by, args.backend, args.out, args.null, args.detail)
     if args.json:
         print(json.dumps(r))
         return 0
@@ -128,7 +130,7 @@ def run(args):
         print("A/A run (--null): neither world is recorded; the ratio is the noise floor")
     print(f"scene {r['scene']} {r['options']}: {r['fluid_particles']} fluid particles, "
           f"{r['bodies']} bodies, {r['substeps_per_frame']:.1f} substeps/frame, "
-          f"{r['frames']} frames, recording every {r['every']}")
+          f"{r['frames']} frames, recording every {r['every']} ({r['detail']} detail)")
     print(f"bare     {r['ms_per_frame_bare']:9.2f} ms/frame")
     print(f"recorded {r['ms_per_frame_recorded']:9.2f} ms/frame  ratio {r['ratio']:.3f} "
           f"(median of frames {r['ratio_median']:.3f})")
