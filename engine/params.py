@@ -78,9 +78,18 @@ def check_bool(name, value) -> bool:
 
 def check_vec3(name, value, lo=None, hi=None) -> tuple:
     """Three finite float32-representable numbers (a tuple, list or (3,) array)."""
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 3:
+    if not _is_triple(value):
         raise ParameterError(f"{name} must be three finite numbers, got {value!r}")
     return tuple(check_number(f"{name}[{k}]", c, lo, hi) for k, c in enumerate(value))
+
+
+def _is_triple(value):
+    if isinstance(value, (str, bytes, dict, set)):
+        return False
+    try:
+        return len(value) == 3
+    except TypeError:  # no length (a number, a 0-d array)
+        return False
 
 
 def check_points(name, value, *, allow_empty=False, limit=FLOAT32_MAX) -> np.ndarray:

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import NonFiniteStateError, ParameterError
-from .params import check_int, check_number, check_points, check_size, memory_limit_bytes
+from .params import (_is_triple, check_int, check_number, check_points, check_size,
+                     memory_limit_bytes)
 
 QUAT_UNIT_TOL = 1e-4  # |q| must be within this of 1 (float32 state is renormalised each step)
 
@@ -93,7 +94,7 @@ def shape_from_asset(asset, radius_m=None, name="asset") -> Shape:
 
 def box_shape(counts, radius_m, name="box") -> Shape:
     """A box of counts = (nx, ny, nz) particles on a cubic lattice of pitch 2R."""
-    if isinstance(counts, (str, bytes)) or not hasattr(counts, "__len__") or len(counts) != 3:
+    if not _is_triple(counts):
         raise ParameterError(f"box counts must be three integers >= 1, got {counts!r}")
     counts = tuple(check_int(f"box counts[{k}]", n, 1) for k, n in enumerate(counts))
     check_positive(f"shape {name!r} radius_m", radius_m)
@@ -108,7 +109,7 @@ def cluster_shape(count, radius_m, aspect=(1.0, 1.0, 1.0), name="cluster") -> Sh
     ratios `aspect`: a compact blob (ties broken by a fixed order, so it is deterministic)."""
     count = check_int("cluster count", count, 1)
     check_positive(f"shape {name!r} radius_m", radius_m)
-    if isinstance(aspect, (str, bytes)) or not hasattr(aspect, "__len__") or len(aspect) != 3:
+    if not _is_triple(aspect):
         raise ParameterError(f"cluster aspect must be three numbers > 0, got {aspect!r}")
     aspect = [check_number(f"cluster aspect[{k}]", a, 1e-3, 1e3) for k, a in enumerate(aspect)]
     n = int(math.ceil(count ** (1 / 3) * 2 * max(aspect) / min(aspect))) + 2

@@ -23,7 +23,7 @@ import numpy as np
 from hetflow.errors import HetflowError, ParameterError
 
 HANG_S = 20.0             # watchdog: one example past this is a hang
-FUZZ_MEMORY_BYTES = 8 << 20  # scenes fuzzed under this memory limit: refused or small
+FUZZ_MEMORY_BYTES = 24 << 20  # scenes fuzzed under this memory limit: refused or small
 
 
 class FuzzHang(AssertionError):
@@ -124,7 +124,8 @@ def params_strategy():
     def kwargs_for(kind):
         names = [f.name for f in fields(classes[kind])]
         required = {"stiffness_n_m": value} if kind == "ContactParams" else {}
-        return st.fixed_dictionaries(required, optional={n: value for n in names}).map(
+        return st.fixed_dictionaries(required, optional={n: value for n in names
+                                                         if n not in required}).map(
             lambda kw: (kind, kw))
     return st.sampled_from(sorted(classes)).flatmap(kwargs_for)
 
@@ -178,17 +179,19 @@ def check_world_ops(ops):
 
 def world_ops_strategy():
     from hypothesis import strategies as st
-    from hetflow.tools.fuzz_strategies import hostile, point_arrays
-    vec = st.one_of(st.tuples(*[st.floats(-0.5, 0.5)] * 3), hostile, point_arrays(2))
+    from hetflow.tools.fuzz_strategies import hostile, mostly, point_arrays
+    vec = mostly(st.tuples(*[st.floats(-0.5, 0.5)] * 3), st.one_of(hostile, point_arrays(2)),
+                 k=8)
     fluid = st.tuples(st.just("fluid"), st.tuples(point_arrays()))
     fluid_v = st.tuples(st.just("fluid"), st.integers(1, 6).flatmap(
         lambda n: st.tuples(st.just(np.zeros((n, 3))), point_arrays(n))))
-    static = st.tuples(st.just("static"), st.tuples(point_arrays(), st.one_of(
+    static = st.tuples(st.just("static"), st.tuples(point_arrays(), mostly(
         st.floats(1e-3, 0.05), hostile)))
-    quat = st.one_of(st.just((1.0, 0.0, 0.0, 0.0)), hostile,
-                     st.tuples(*[st.floats(-1, 1)] * 4))
-    body = st.tuples(st.just("body"), st.tuples(vec, quat, vec, vec, st.one_of(
-        st.floats(1.0, 1e4), hostile)))
+    quat = mostly(st.sampled_from([(1.0, 0.0, 0.0, 0.0), (0.5, 0.5, 0.5, 0.5),
+                                   np.array([0.0, 0.0, 1.0, 0.0], np.float32)]),
+                  st.one_of(hostile, st.tuples(*[st.floats(-1, 1)] * 4)), k=8)
+    body = st.tuples(st.just("body"), st.tuples(vec, quat, vec, vec, mostly(
+        st.floats(1.0, 1e4), hostile, k=8)))
     return st.lists(st.one_of(fluid, fluid_v, static, body), min_size=1, max_size=4) \
         .map(lambda ops: (ops,))
 
@@ -211,11 +214,11 @@ def check_shape(kind, args):
 
 def shape_strategy():
     from hypothesis import strategies as st
-    from hetflow.tools.fuzz_strategies import hostile, point_arrays
-    radius = st.one_of(st.floats(1e-3, 0.1), hostile)
-    count = st.one_of(st.integers(1, 40), hostile, st.integers(10 ** 6, 10 ** 13))
-    box = st.tuples(st.just("box"), st.tuples(st.one_of(st.tuples(count, count, count),
-                                                        hostile), radius))
+    from hetflow.tools.fuzz_strategies import hostile, mostly, point_arrays
+    radius = mostly(st.floats(1e-3, 0.1), hostile)
+    count = mostly(st.integers(1, 40), st.one_of(hostile, st.integers(10 ** 6, 10 ** 13)))
+    box = st.tuples(st.just("box"), st.tuples(mostly(st.tuples(count, count, count),
+                                                     hostile), radius))
     cluster = st.tuples(st.just("cluster"), st.tuples(count, radius))
     cluster3 = st.tuples(st.just("cluster"), st.tuples(count, radius, st.one_of(
         st.tuples(*[st.floats(0.2, 5)] * 3), hostile)))
@@ -329,16 +332,16 @@ def check_voxelize_mesh(mesh_name, radius, kwargs, repair):
 
 def voxelize_strategy():
     from hypothesis import strategies as st
-    from hetflow.tools.fuzz_strategies import hostile
+    from hetflow.tools.fuzz_strategies import hostile, mostly
     from hetflow.tools import voxelize as vx
-    radius = st.one_of(st.floats(0.03, 1.0), st.floats(0.03, 1.0), hostile,
-                       st.floats(1e-300, 1e-3))
-    choice = lambda good: st.one_of(st.sampled_from(good), hostile)  # noqa: E731
+    radius = mostly(st.floats(0.03, 1.0), st.one_of(hostile, st.floats(1e-300, 1e-3)))
+    choice = lambda good: mostly(st.sampled_from(good), hostile, k=6)  # noqa: E731
     kwargs = st.fixed_dictionaries({}, optional={
         "mode": choice(vx.MODES), "pairing": choice(vx.PAIRINGS),
         "combine": choice(vx.COMBINES),
-        "axes": st.one_of(st.sampled_from(["x,y,z", "z", "xy", "x,x", "w", ""]), hostile),
-        "max_memory_bytes": st.one_of(st.floats(1e4, 1e8), hostile)})
+        "axes": mostly(st.sampled_from(["x,y,z", "z", "xy", "y, x"]),
+                       st.one_of(st.sampled_from(["x,x", "w", ""]), hostile), k=6),
+        "max_memory_bytes": mostly(st.floats(1e4, 1e8), hostile, k=6)})
     return st.tuples(st.sampled_from(["box", "sphere", "open box", "flipped"]), radius,
                      kwargs, st.booleans())
 
@@ -360,10 +363,10 @@ def check_voxelize_obj(text, radius, count):
 
 def voxelize_obj_strategy():
     from hypothesis import strategies as st
-    from hetflow.tools.fuzz_strategies import hostile, obj_text
-    size = st.one_of(st.tuples(st.one_of(st.floats(0.05, 1.0), hostile), st.none()),
-                     st.tuples(st.none(), st.one_of(st.integers(1, 30), hostile)),
-                     st.tuples(st.floats(0.05, 1.0), st.integers(1, 5)))
+    from hetflow.tools.fuzz_strategies import hostile, mostly, obj_text
+    size = mostly(st.one_of(st.tuples(mostly(st.floats(0.05, 1.0), hostile), st.none()),
+                            st.tuples(st.none(), mostly(st.integers(1, 30), hostile))),
+                  st.tuples(st.floats(0.05, 1.0), st.integers(1, 5)))
     return st.tuples(obj_text(), size).map(lambda t: (t[0], *t[1]))
 
 

@@ -19,6 +19,12 @@ hostile = st.one_of(
 )
 
 
+def mostly(valid, odd, k=4):
+    """`valid` k times as often as `odd` (so multi-argument calls also succeed often);
+    st.one_of would not weight repeated branches."""
+    return st.sampled_from([True] * k + [False]).flatmap(lambda ok: valid if ok else odd)
+
+
 def number_in(lo, hi, lo_open=False):
     """Floats in [lo, hi] (open at lo if lo_open), ends and their neighbours included."""
     inner = st.floats(min_value=lo, max_value=hi, exclude_min=lo_open, allow_nan=False)
@@ -47,7 +53,7 @@ def option_value(opt, int_cap=64):
     else:  # str choices; the fuzz builds on the CPU only (no device here)
         valid = st.sampled_from([c for c in (opt["choices"] or ()) if c == "cpu"] + [None])
         edge = st.sampled_from(["CPU ", "gpu", "", "cuda:0"])
-    return st.one_of(valid, valid, valid, edge, hostile)
+    return mostly(valid, st.one_of(edge, hostile), k=6)
 
 
 def scene_options(options, int_cap=64, max_size=4):
@@ -60,7 +66,7 @@ def scene_options(options, int_cap=64, max_size=4):
         return st.fixed_dictionaries({k: option_value(by_name[k], int_cap) for k in keys})
     chosen = picked.flatmap(values)
     unknown = st.fixed_dictionaries({"no_such_option": hostile})
-    return st.one_of(chosen, chosen, chosen, chosen, unknown)
+    return mostly(chosen, unknown, k=6)
 
 
 @st.composite
@@ -68,8 +74,8 @@ def point_arrays(draw, max_rows=12):
     """Position arrays: good (N, 3) float arrays, with NaN/inf/huge entries, wrong shapes,
     other dtypes, nested lists (ragged, with strings or None)."""
     n = draw(st.integers(0, max_rows))
-    kind = draw(st.sampled_from(["good", "good", "odd floats", "shape", "dtype", "list",
-                                 "ragged", "scalar"]))
+    kind = draw(st.sampled_from(["good"] * 6 + ["odd floats", "shape", "dtype", "list",
+                                                "ragged", "scalar"]))
     if kind in ("good", "odd floats"):
         elements = (st.floats(-1.0, 1.0) if kind == "good" else
                     st.floats(allow_nan=True, allow_infinity=True))
@@ -91,8 +97,42 @@ def point_arrays(draw, max_rows=12):
     return draw(hostile)
 
 
+CUBE_V = [(x, y, z) for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+CUBE_F = [(1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2), (3, 4, 8),
+          (3, 8, 7), (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4)]  # outward, 1-based
+
+
 @st.composite
-def obj_text(draw):
+def cube_obj(draw):
+    """A closed cube as OBJ (scaled, moved), now and then spoilt: a face dropped, one
+    flipped, a vertex moved to NaN/inf or onto another, a face repeated."""
+    scale = draw(st.one_of(st.floats(0.05, 5.0), st.sampled_from([1e-12, 1e12, 0.0])))
+    shift = draw(st.floats(-10, 10))
+    vs = [tuple(shift + scale * c for c in v) for v in CUBE_V]
+    fs = list(CUBE_F)
+    spoil = draw(st.sampled_from(["none"] * 4 + ["drop", "flip", "nan", "weld", "repeat"]))
+    k = draw(st.integers(0, 7))
+    if spoil == "drop":
+        fs.pop(k)
+    elif spoil == "flip":
+        fs[k] = fs[k][::-1]
+    elif spoil == "nan":
+        vs[k] = (draw(st.sampled_from([float("nan"), float("inf")])), 0.0, 0.0)
+    elif spoil == "weld":
+        vs[k] = vs[(k + 1) % 8]
+    elif spoil == "repeat":
+        fs.append(fs[k])
+    return "\n".join([f"v {x!r} {y!r} {z!r}" for x, y, z in vs] +
+                     [f"f {a} {b} {c}" for a, b, c in fs]) + "\n"
+
+
+def obj_text():
+    """OBJ files: closed cubes (sometimes spoilt), or random vertices and faces."""
+    return st.one_of(cube_obj(), random_obj())
+
+
+@st.composite
+def random_obj(draw):
     """OBJ files: a few vertices (finite or not) and faces (indices in or out of range,
     degenerate, negative), now and then garbage lines."""
     nv = draw(st.integers(0, 10))

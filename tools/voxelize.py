@@ -48,7 +48,7 @@ def parse_axes(text: str) -> tuple:
 
 
 def check_choice(name: str, value: str, choices) -> str:
-    if value not in choices:
+    if not isinstance(value, str) or value not in choices:
         raise ParameterError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
     return value
 
