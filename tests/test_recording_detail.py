@@ -278,3 +278,22 @@ def test_real_body_contacts_and_forces(tmp_path):
     np.testing.assert_allclose(fluid, 0.0, atol=1e-9)  # no fluid in this scene
     labels = column(data["/world/labels"]["temporal"], "Points3D:labels")[-1]
     assert labels[0].endswith(" S")  # the box touches static particles only
+
+
+def test_body_error_marks_the_body(tmp_path):
+    world = fake_body_world(2)
+    out = tmp_path / "body_nan.rrd"
+    from hetflow.recording import Recorder
+    with pytest.raises(NonFiniteStateError) as info:
+        with Recorder(world, path=out):
+            world.step()
+            world.tables["body"].host("w")[1] = np.inf
+            world.step()
+    assert info.value.index == 1
+    data = read_rrd(out)
+    mark = data["/world/errors/body"]["temporal"]
+    assert frames_of(mark) == [2]
+    np.testing.assert_allclose(column(mark, "Points3D:positions")[0][0],
+                               world.tables["body"].host("x")[1], atol=1e-6)
+    text = column(data["/events/log"]["temporal"], "TextLog:text")[0][0]
+    assert "body row 1" in text and "entity 101" in text
