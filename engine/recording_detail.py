@@ -63,7 +63,8 @@ _KERNEL = []
 
 
 def _kernel():
-    """The neighbour count over the 27 cells of each particle, compiled once (numba)."""
+    """The neighbour count over the 27 cells of each particle (9 runs of sorted rows),
+    compiled once (numba, cached on disk)."""
     if not _KERNEL:
         import numba
 
@@ -75,17 +76,17 @@ def _kernel():
                 c = 0
                 for dx in range(-1, 2):
                     for dy in range(-1, 2):
-                        for dz in range(-1, 2):
-                            k = ((cells[i, 0] + dx) * dims[1] + cells[i, 1] + dy) * dims[2] \
-                                + cells[i, 2] + dz
-                            a = np.searchsorted(keys, k)
-                            b = np.searchsorted(keys, k, side="right")
-                            for j in range(a, b):
-                                d0 = xs[i, 0] - xs[j, 0]
-                                d1 = xs[i, 1] - xs[j, 1]
-                                d2 = xs[i, 2] - xs[j, 2]
-                                if j != i and d0 * d0 + d1 * d1 + d2 * d2 < h2:
-                                    c += 1
+                        # z is the fastest key: cells dz = -1..1 are one run of sorted rows
+                        k = ((cells[i, 0] + dx) * dims[1] + cells[i, 1] + dy) * dims[2] \
+                            + cells[i, 2]
+                        a = np.searchsorted(keys, k - 1)
+                        b = np.searchsorted(keys, k + 1, side="right")
+                        for j in range(a, b):
+                            d0 = xs[i, 0] - xs[j, 0]
+                            d1 = xs[i, 1] - xs[j, 1]
+                            d2 = xs[i, 2] - xs[j, 2]
+                            if j != i and d0 * d0 + d1 * d1 + d2 * d2 < h2:
+                                c += 1
                 out[i] = c
             return out
         _KERNEL.append(count_sorted)
