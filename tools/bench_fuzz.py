@@ -451,13 +451,22 @@ def fuzz_test(target, examples, derandomize=True, seed=None):
     return seed_deco(seed)(fuzz) if seed is not None else fuzz
 
 
+def describe_failure(exc, frames=4):
+    """The exception, where it was raised (last frames) and hypothesis' falsifying example."""
+    import traceback
+    tb = traceback.extract_tb(exc.__traceback__)[-frames:]
+    where = "".join(traceback.format_list(tb))
+    notes = "\n".join(getattr(exc, "__notes__", ()))
+    return f"{type(exc).__name__}: {exc}\n{where}{notes}"
+
+
 def run_target(target, examples, seed):
     t0 = time.perf_counter()
     try:
         fuzz_test(target, examples, derandomize=False, seed=seed)()
         failure = None
     except Exception as exc:  # the minimal failing example, reported, then the next target
-        failure = f"{type(exc).__name__}: {exc}"
+        failure = describe_failure(exc)
     return {"target": target, "examples": examples, "seconds": time.perf_counter() - t0,
             "ok": failure is None, "failure": failure}
 

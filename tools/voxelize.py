@@ -110,6 +110,9 @@ def prepare_mesh(mesh, repair: bool = False, pairing: str = "winding") -> tuple:
     are reported. Not watertight -> MeshError unless `repair`."""
     import trimesh
 
+    check_choice("pairing", pairing, PAIRINGS)
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise MeshError(f"prepare_mesh needs a trimesh.Trimesh, got {type(mesh).__name__}")
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
     if len(vertices) == 0 or len(faces) == 0:
