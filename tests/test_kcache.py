@@ -1,0 +1,125 @@
+"""The kernel cache on disk (systems/kcache.py): a second process loads what the first
+compiled, a source or compiler change compiles anew, two processes may start at once, and the
+first run says on stderr that it compiles.
+
+Each case runs hetflow in child processes over a copy of engine/ and systems/ (a plain source
+tree on PYTHONPATH) and its own NUMBA_CACHE_DIR, with a small serial kernel (the counting
+sort) so that a compile costs about a second."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numba
+import pytest
+
+from hetflow.systems import kcache
+
+ROOT = Path(__file__).resolve().parent.parent
+
+CHILD = """
+import json, numpy as np
+from hetflow.systems import grid, kcache
+cell_of = np.array([2, 0, 1, 2, 0], np.int32)
+start, order = np.zeros(4, np.int32), np.zeros(5, np.int32)
+grid.counting_sort_cpu(cell_of, start, order)
+hits = sum(grid.counting_sort_cpu.stats.cache_hits.values())
+print(json.dumps({"order": order.tolist(), "hits": hits, **kcache.compile_stats()}))
+"""
+
+
+@pytest.fixture()
+def tree(tmp_path):
+    """(PYTHONPATH entry, source copy) of a private hetflow source tree."""
+    src = tmp_path / "tree"
+    for name in ("engine", "systems"):
+        shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    (tmp_path / "pp").mkdir()
+    (tmp_path / "pp" / "hetflow").symlink_to(src / "engine")
+    return tmp_path / "pp", src
+
+
+def start(pythonpath, cache, wait=True):
+    env = dict(os.environ, PYTHONPATH=str(pythonpath), NUMBA_CACHE_DIR=str(cache))
+    env.pop("HETFLOW_QUIET_COMPILE", None)
+    env.pop("HETFLOW_KERNEL_CACHE", None)
+    proc = subprocess.Popen([sys.executable, "-c", CHILD], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    return finish(proc) if wait else proc
+
+
+def finish(proc):
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["order"] == [1, 4, 2, 0, 3]  # the kernel ran right, compiled or loaded
+    result["stderr"] = err
+    return result
+
+
+def test_second_process_loads_what_the_first_compiled(tree, tmp_path):
+    cold = start(tree[0], tmp_path / "cache")
+    assert cold["compiled"] >= 1 and cold["hits"] == 0
+    assert "compiling kernels for this machine, first run only" in cold["stderr"]
+    assert "counting_sort_cpu" in cold["stderr"]
+    warm = start(tree[0], tmp_path / "cache")
+    assert warm["compiled"] == 0 and warm["hits"] == 1
+    assert "compiling" not in warm["stderr"]
+    assert Path(warm["cache_dir"]).parent == tmp_path / "cache"
+
+
+def test_a_source_change_compiles_anew(tree, tmp_path):
+    first = start(tree[0], tmp_path / "cache")
+    grid_py = tree[1] / "systems" / "grid.py"
+    grid_py.write_text(grid_py.read_text() + "\n# an edit elsewhere in the kernel sources\n")
+    second = start(tree[0], tmp_path / "cache")
+    assert second["cache_dir"] != first["cache_dir"]
+    assert second["compiled"] >= 1 and second["hits"] == 0
+
+
+def test_two_processes_starting_at_once_share_the_cache(tree, tmp_path):
+    procs = [start(tree[0], tmp_path / "cache", wait=False) for _ in range(2)]
+    results = [finish(p) for p in procs]
+    assert all(r["compiled"] + r["hits"] >= 1 for r in results)
+    third = start(tree[0], tmp_path / "cache")
+    assert third["compiled"] == 0 and third["hits"] == 1
+    leftovers = [p.name for p in Path(third["cache_dir"]).iterdir() if ".tmp." in p.name]
+    assert not leftovers  # every write went through its temporary and a rename
+
+
+def test_key_is_stable_across_processes_and_tells_builds_apart():
+    """numba's own closure key pickles dispatchers with a per-process id: never a hit."""
+    probe = ("from hetflow.systems import dem, kcache; "
+             "print(kcache.closure_key(dem.rigid_contacts_cpu.py_func))")
+    keys = {subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                           check=True).stdout.strip() for _ in range(2)}
+    assert len(keys) == 1
+    from hetflow.systems import jit
+    from hetflow.systems.grid import build
+
+    def kernel_over(target):  # one source, two builds of the physics it calls
+        cell_coords = jit.for_target(build, target)[1]
+
+        def kernel(x, grid_f, grid_i):
+            return cell_coords(x[0], x[1], x[2], grid_f, grid_i)
+        return kernel
+    fast, exact = kernel_over("cpu"), kernel_over("cpu_exact")
+    assert kcache.closure_key(fast) != kcache.closure_key(exact)  # fastmath on / off
+    assert kcache.closure_key(fast) == kcache.closure_key(kernel_over("cpu"))
+
+
+def test_digest_follows_the_compiler_version(monkeypatch):
+    before = kcache.source_digest()
+    monkeypatch.setattr(kcache, "_digest", None)
+    monkeypatch.setattr(numba, "__version__", numba.__version__ + ".post-test")
+    assert kcache.source_digest() != before
+
+
+def test_cache_folder_from_numba_cache_dir_else_per_user(monkeypatch, tmp_path):
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path / "nb"))
+    assert kcache.cache_root() == tmp_path / "nb"
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert kcache.cache_root() == tmp_path / "xdg" / "hetflow" / "kernels"
