@@ -3,6 +3,7 @@
 # put hetflow on the path, then run what the arguments name:
 #   tools/gpu_check.sh tests          CUDA tests on the real GPU
 #   tools/gpu_check.sh bench ARGS...  hetflow bench gpu ARGS
+#   tools/gpu_check.sh startup ARGS.. hetflow bench startup --backend cuda ARGS (kernel cache)
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
 #                                      step under its own time limit (<= 9 min in all), logs
 #                                      and JSON in DIR (e.g. $OUT), most important first
@@ -13,6 +14,7 @@ what=$1; shift
 case "$what" in
   tests) python3 -m pytest -q -p no:cacheprovider tests/test_cuda_*.py "$@" ;;
   bench) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'gpu'] + sys.argv[1:]))" "$@" ;;
+  startup) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'startup', '--backend', 'cuda'] + sys.argv[1:]))" "$@" ;;
   all)
     out=${1:?usage: $0 all DIR}; mkdir -p "$out"; t0=$(date +%s)
     step() {  # step NAME SECONDS COMMAND...: run it, log to DIR/NAME.log, say how it went
@@ -33,5 +35,5 @@ case "$what" in
     done
     HETFLOW_CUDA_LANES=0 step s4_one_stream 40 $self bench --fluid 8 --paper --scenes S4 \
       --steps 200 --no-profile --json --out "$out/s4_one_stream.json" ;;
-  *) echo "usage: $0 tests|bench|all ..."; exit 2 ;;
+  *) echo "usage: $0 tests|bench|startup|all ..."; exit 2 ;;
 esac
