@@ -43,6 +43,7 @@ def parse_options(pairs):
 
 
 def run_scene(args):
+    from hetflow.systems import kcache
     from . import scenes
     from .errors import ParameterError
     from .progress import Progress
@@ -80,6 +81,7 @@ def run_scene(args):
               "frames": args.frames, "first_frame_s": compile_s,
               "wall_s_after_first": run_s,
               "ms_per_frame": 1e3 * run_s / max(args.frames - 1, 1), "stats": stats,
+              "kernels": kcache.compile_stats(),
               "systems": {n: {"device": t.device, "calls": t.calls, "ms_per_call": t.mean_ms}
                           for n, t in world.scheduler.timings.items()},
               "placement_log": [line for line in world.scheduler.log
@@ -89,7 +91,10 @@ def run_scene(args):
         return 0
     print(f"scene {args.scene}: {args.frames} frames, {world.substeps} substeps, "
           f"{stats['time_s']:.3f} s simulated")
-    print(f"first frame (includes compile) {compile_s:.2f} s; then "
+    compiled = result["kernels"]
+    cache_note = (f"compiled {compiled['compiled']} kernels in {compiled['compile_s']:.1f} s, "
+                  "cached for later runs" if compiled["compiled"] else "kernels from the cache")
+    print(f"first frame {compile_s:.2f} s ({cache_note}); then "
           f"{result['ms_per_frame']:.1f} ms/frame")
     print(world.scheduler.timing_table())
     for line in result["placement_log"]:

@@ -10,10 +10,12 @@ so two processes starting at once can both write) and replaces two things:
 - the key: the kernel's signature and target, plus a digest of its closure and of the global
   values it freezes, where a dispatcher counts as its name, options and own closure (stable
   across processes; two builds of one source differ by their options, e.g. fastmath);
-- the place and the freshness: one folder per digest of every kernel source file (systems/,
-  engine/schema.py, engine/cuda_graph.py), numba, numba-cuda and Python, under
-  $NUMBA_CACHE_DIR if set, else $XDG_CACHE_HOME/hetflow/kernels (~/.cache/hetflow/kernels).
-  Any change of that source or of those versions makes a new folder: nothing stale is read.
+- the freshness: the key also holds the bytes of every source file the kernel reaches (its
+  own, those of the physics functions in its closure and globals, the hetflow modules it
+  names), so an edit recompiles exactly the kernels that could see it;
+- the place: one folder per version of numba, numba-cuda, numpy, Python and of the compile
+  configuration (jit.py, this file), under $NUMBA_CACHE_DIR if set, else
+  $XDG_CACHE_HOME/hetflow/kernels (~/.cache/hetflow/kernels). Nothing stale is ever read.
 
 First-run compiles are announced on stderr (`announce`), one line per kernel.
 """
@@ -28,19 +30,10 @@ import numba
 import numpy as np
 
 SYSTEMS_DIR = Path(__file__).resolve().parent
-ENGINE_KERNEL_FILES = ("schema.py", "cuda_graph.py")  # engine modules kernels read or define
-_registered = []      # every cached dispatcher, for the compile count and `describe`
+# The compile configuration every kernel shares (decorator options, this key): in every key.
+CONFIG_FILES = ("jit.py", "kcache.py")
+_registered = []      # every cached dispatcher, for the compile count
 _compiled = {"count": 0, "seconds": 0.0, "announced": False}
-
-
-def engine_dir() -> Path:
-    import hetflow
-    return Path(hetflow.__file__).resolve().parent
-
-
-def kernel_sources():
-    files = sorted(SYSTEMS_DIR.glob("*.py"))
-    return files + [engine_dir() / name for name in ENGINE_KERNEL_FILES]
 
 
 def _numba_cuda_version():
@@ -51,18 +44,34 @@ def _numba_cuda_version():
         return "none"
 
 
+_file_digests = {}
+
+
+def file_digest(path) -> bytes:
+    """sha256 of a source file's bytes (read once per process)."""
+    path = str(path)
+    if path not in _file_digests:
+        try:
+            _file_digests[path] = hashlib.sha256(Path(path).read_bytes()).digest()
+        except OSError:  # no source file (frozen, interactive): never equal to a real one
+            _file_digests[path] = b"no source " + path.encode()
+    return _file_digests[path]
+
+
 _digest = None
 
 
 def source_digest() -> str:
-    """sha256 over the kernel source files and the compiler versions (hex, 16 chars)."""
+    """sha256 (hex, 16 chars) of what every kernel depends on: the compiler and library
+    versions and the compile configuration (CONFIG_FILES). Each kernel's key adds the source
+    files it reaches (function_digest)."""
     global _digest
     if _digest is None:
         h = hashlib.sha256()
-        for path in kernel_sources():
-            h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+        for name in CONFIG_FILES:
+            h.update(name.encode() + file_digest(SYSTEMS_DIR / name))
         h.update(f"numba {numba.__version__} numba-cuda {_numba_cuda_version()} "
-                 f"python {sys.version_info[:3]}".encode())
+                 f"numpy {np.__version__} python {sys.version_info[:3]}".encode())
         _digest = h.hexdigest()[:16]
     return _digest
 
@@ -96,6 +105,8 @@ def _value_digest(value, h, seen):
         h.update(b")")
     elif isinstance(value, types.ModuleType):
         h.update(f"module {value.__name__}".encode())
+        if _ours(value) and getattr(value, "__file__", None):
+            h.update(file_digest(value.__file__))
     elif isinstance(value, type):
         h.update(f"type {value.__module__}.{value.__qualname__}".encode())
     elif hasattr(value, "py_func"):  # a numba dispatcher (CPU or CUDA, device or kernel)
@@ -113,21 +124,35 @@ def _value_digest(value, h, seen):
 
 
 def function_digest(fn, h, seen):
-    """A function's identity (file name, line, name), closure cells and the globals it names.
-    The file's name, not its path: a wheel install and a source checkout of the same sources
-    (one source_digest) share their kernels."""
+    """A function's identity (file name, line, name), the bytes of its source file, its
+    closure cells and the globals it names (for a hetflow module named in it, the module's
+    file and the attributes the function names). The file's name, not its path: a wheel
+    install and a source checkout of the same sources share their kernels."""
     code = fn.__code__
     ident = (Path(code.co_filename).name, code.co_firstlineno, fn.__qualname__)
     h.update(repr(ident).encode())
     if ident in seen:
         return
     seen.add(ident)
+    h.update(file_digest(code.co_filename))
     for cell in fn.__closure__ or ():
         _value_digest(cell.cell_contents, h, seen)
-    for name in sorted(_names(code)):
+    names = sorted(_names(code))
+    for name in names:
         if name in fn.__globals__:
+            value = fn.__globals__[name]
             h.update(name.encode())
-            _value_digest(fn.__globals__[name], h, seen)
+            _value_digest(value, h, seen)
+            if _ours(value):  # e.g. `grid.linear_cell` or `sph.M_H` inside a kernel
+                for attr in names:
+                    if hasattr(value, attr):
+                        h.update(f"{name}.{attr}".encode())
+                        _value_digest(getattr(value, attr), h, seen)
+
+
+def _ours(value) -> bool:
+    """A hetflow module (its source can change under a kernel that names it)."""
+    return isinstance(value, types.ModuleType) and value.__name__.startswith("hetflow")
 
 
 def _names(code):
@@ -260,9 +285,8 @@ def announce_compile(name):
     if not _compiled["announced"]:
         _compiled["announced"] = True
         if not quiet():
-            print(f"hetflow: compiling kernels for this machine, first run only (up to "
-                  f"{len(_registered)} kernels; cached in {cache_dir()})",
-                  file=sys.stderr, flush=True)
+            print(f"hetflow: compiling kernels for this machine, first run only (later "
+                  f"starts load them from {cache_dir()})", file=sys.stderr, flush=True)
     if not quiet():
         print(f"hetflow:   [{_compiled['count'] + 1}] {name} ...", end="", file=sys.stderr,
               flush=True)

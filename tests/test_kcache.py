@@ -70,13 +70,30 @@ def test_second_process_loads_what_the_first_compiled(tree, tmp_path):
     assert Path(warm["cache_dir"]).parent == tmp_path / "cache"
 
 
-def test_a_source_change_compiles_anew(tree, tmp_path):
+def test_a_source_change_compiles_the_kernels_that_reach_it(tree, tmp_path):
     first = start(tree[0], tmp_path / "cache")
-    grid_py = tree[1] / "systems" / "grid.py"
-    grid_py.write_text(grid_py.read_text() + "\n# an edit elsewhere in the kernel sources\n")
+    sph_py = tree[1] / "systems" / "sph.py"  # the counting sort does not reach sph.py
+    sph_py.write_text(sph_py.read_text() + "\n# an edit in another kernel's source\n")
+    assert start(tree[0], tmp_path / "cache")["hits"] == 1
+    grid_py = tree[1] / "systems" / "grid.py"  # ... but lives in grid.py
+    grid_py.write_text(grid_py.read_text() + "\n# an edit in the kernel's own file\n")
     second = start(tree[0], tmp_path / "cache")
-    assert second["cache_dir"] != first["cache_dir"]
+    assert second["cache_dir"] == first["cache_dir"]
     assert second["compiled"] >= 1 and second["hits"] == 0
+    jit_py = tree[1] / "systems" / "jit.py"  # the compile options: every kernel, new folder
+    jit_py.write_text(jit_py.read_text() + "\n# an edit in the compile configuration\n")
+    third = start(tree[0], tmp_path / "cache")
+    assert third["cache_dir"] != first["cache_dir"] and third["compiled"] >= 1
+
+
+def test_key_covers_the_files_a_kernel_reaches():
+    """A boundary kernel inlines physics built in boundary.py from grid.py's and sph.py's
+    functions: every such file is in its key."""
+    import hashlib
+    from hetflow.systems import boundary
+    seen = set()
+    kcache.function_digest(_a_kernel_of(boundary).py_func, hashlib.sha256(), seen)
+    assert {"boundary.py", "grid.py"} <= {ident[0] for ident in seen}
 
 
 def test_two_processes_starting_at_once_share_the_cache(tree, tmp_path):
@@ -108,6 +125,11 @@ def test_key_is_stable_across_processes_and_tells_builds_apart():
     fast, exact = kernel_over("cpu"), kernel_over("cpu_exact")
     assert kcache.closure_key(fast) != kcache.closure_key(exact)  # fastmath on / off
     assert kcache.closure_key(fast) == kcache.closure_key(kernel_over("cpu"))
+
+
+def _a_kernel_of(module):
+    return next(v for v in vars(module).values()
+                if hasattr(v, "py_func") and v in kcache._registered)
 
 
 def test_digest_follows_the_compiler_version(monkeypatch):
