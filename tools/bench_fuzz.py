@@ -40,8 +40,11 @@ def typed(fn, *args, **kwargs):
 
 
 @contextlib.contextmanager
-def watchdog(seconds=HANG_S):
-    """Interrupt the example (FuzzHang) once it has run `seconds` (main thread, POSIX)."""
+def watchdog(seconds=None):
+    """Interrupt the example (FuzzHang) once it has run `seconds` (default HANG_S; main
+    thread, POSIX)."""
+    seconds = HANG_S if seconds is None else seconds
+
     def bite(signum, frame):
         raise FuzzHang(f"example still running after {seconds} s: a hang")
     if not hasattr(signal, "setitimer") or os.name != "posix":

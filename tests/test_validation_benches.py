@@ -1,0 +1,82 @@
+"""Issue 14: the fuzz runner catches what it must (untyped exceptions, hangs, silent
+garbage) and the soak loop reports memory and errors (tools/bench_fuzz.py, bench_soak.py)."""
+import argparse
+import json
+import time
+
+import numpy as np
+import pytest
+
+from hetflow.errors import ParameterError
+from hetflow.tools import bench_fuzz, bench_soak
+
+
+def fake_target(monkeypatch, check):
+    from hypothesis import strategies as st
+    monkeypatch.setitem(bench_fuzz.TARGETS, "fake", (lambda: st.tuples(st.integers(0, 9)),
+                                                      check, 5000))
+
+
+def test_untyped_exception_fails_the_target(monkeypatch):
+    def check(i):
+        bench_fuzz.typed(lambda: [][i])  # IndexError is not a HetflowError
+    fake_target(monkeypatch, check)
+    r = bench_fuzz.run_target("fake", 20, seed=1)
+    assert not r["ok"] and "IndexError" in r["failure"] and "fuzz(" in r["failure"]
+
+
+def test_typed_errors_pass(monkeypatch):
+    def check(i):
+        assert bench_fuzz.typed(lambda: (_ for _ in ()).throw(ParameterError("bad"))) is None
+    fake_target(monkeypatch, check)
+    assert bench_fuzz.run_target("fake", 20, seed=1)["ok"]
+
+
+def test_hang_is_interrupted(monkeypatch):
+    monkeypatch.setattr(bench_fuzz, "HANG_S", 0.2)
+    with pytest.raises(bench_fuzz.FuzzHang):
+        with bench_fuzz.watchdog():
+            time.sleep(2.0)
+
+
+def test_silent_garbage_is_caught():
+    world = bench_fuzz.small_world()
+    world.add_fluid_block(np.zeros((3, 3)))
+    world.fluid["x"].host[1, 0] = np.inf
+    with pytest.raises(AssertionError, match="silent garbage"):
+        bench_fuzz.assert_state_sane(world)
+
+
+def test_bench_fuzz_cli_writes_json(tmp_path, capsys):
+    out = tmp_path / "fuzz.json"
+    args = argparse.Namespace(examples=10, targets="params,water", seed=3, json=True,
+                              out=str(out))
+    assert bench_fuzz.run(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(out.read_text()) and printed["failed"] == []
+    with pytest.raises(ParameterError, match="targets"):
+        bench_fuzz.run(argparse.Namespace(examples=10, targets="nope", seed=0, json=True,
+                                          out=None))
+
+
+def soak_world():
+    from hetflow.params import BoxContainer, FluidMaterial, WorldParams
+    from hetflow.world import World
+    world = World(WorldParams(FluidMaterial.water(0.01, 0.1),
+                              BoxContainer((0, 0, 0), (0.2, 0.2, 0.2))), systems=[])
+    world.add_fluid_block(np.full((4, 3), 0.1))
+    return world
+
+
+def test_soak_samples_memory_and_reports_errors():
+    r = bench_soak.soak(soak_world(), 9, sample_every=4)
+    assert [s["frame"] for s in r["samples"]] == [4, 8, 9] and r["errors"] == []
+    assert all(s["rss_mib"] > 0 for s in r["samples"])
+
+    def spoil(world, frame):  # the spawn/despawn hook: here it plants a NaN at frame 5
+        if frame == 5:
+            world.fluid["x"].host[2] = np.nan
+    r = bench_soak.soak(soak_world(), 9, sample_every=4, on_frame=spoil)
+    assert r["frames_done"] == 5 and len(r["errors"]) == 1
+    assert r["errors"][0]["frame"] == 5 and "NonFiniteStateError" in r["errors"][0]["error"]
+    assert bench_soak.summarise(r)["rss_growth_mib"] is None  # too few samples to judge
