@@ -13,6 +13,7 @@ BENCH_MODULES = (
     "hetflow.tools.bench_startup",   # cold / warm time to the first frame (kernel cache)
     "hetflow.tools.bench_fuzz",      # hypothesis fuzz suite, many examples (issue 14)
     "hetflow.tools.bench_soak",      # busy scene for N frames: memory and errors (issue 14)
+    "hetflow.tools.bench_validate",  # dam-break convergence vs K&O, resting column (issue 14)
 )
 
 

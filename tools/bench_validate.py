@@ -1,0 +1,120 @@
+"""`hetflow bench validate`: the physics validation studies too long for `make test`
+(validation.md): the dam-break surge front against Koshizuka & Oka 1996 at several
+resolutions (convergence: the finest two within CONVERGED_REL of each other at T = 1..2.5,
+each within KO_REL of the experiment), and the resting column's hydrostatic gradient and
+residual speed. Prints one JSON object (--json) or a table; results go in docs/physics.md.
+
+    hetflow bench validate --resolutions 12,16,24 --json
+"""
+import json
+import math
+import time
+
+import numpy as np
+
+# Koshizuka & Oka 1996 experiment (validation.md): (T, Z/L), T = t sqrt(2 g / L)
+KOSHIZUKA_OKA = np.array([(0.0, 1.000), (0.381, 1.111), (0.769, 1.252), (1.153, 1.505),
+                          (1.537, 1.892), (1.935, 2.241), (2.323, 2.615), (2.719, 3.003),
+                          (3.096, 3.624)])
+FRONT_TIMES = (1.0, 1.5, 2.0, 2.5)
+KO_REL = 0.10          # validation.md: within ~10% of the experiment at T = 1..2.5
+CONVERGED_REL = 0.05   # issue 14: the finest two resolutions within 5% of each other
+GRADIENT_REL = 0.02    # issue 14: hydrostatic gradient within 2% of rho0 g
+RESIDUAL_RMS = 0.01    # issue 14: residual RMS speed under 1% of sqrt(g H)
+
+
+def add_bench_cli(bench_sub):
+    p = bench_sub.add_parser("validate", help="physics validation studies (dam-break "
+                             "convergence vs Koshizuka & Oka, resting column)")
+    p.add_argument("--resolutions", default="12,16,24",
+                   help="dam break: comma-separated particles across L (coarse to fine)")
+    p.add_argument("--wall-viscosity", type=float, default=None,
+                   help="dam break: tank faces' no-slip viscosity, Pa s (default: the fluid's)")
+    p.add_argument("--column-seconds", type=float, default=3.0,
+                   help="resting column: simulated seconds (0: skip)")
+    p.add_argument("--skip-dam-break", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def dam_break_front(resolution, wall_viscosity_pa_s=None, t_end=2.6, **options):
+    """Z/L of the surge front (max x of the fluid + half a spacing, over L) at FRONT_TIMES,
+    and whether it ever moved backwards."""
+    from hetflow.scenes.fluid import dam_break
+    world = dam_break(resolution=resolution, wall_viscosity_pa_s=wall_viscosity_pa_s,
+                      frame_dt_s=1 / 240, **options)
+    L, s = world.scene_info["L_m"], world.scene_info["spacing_m"]
+    to_T = math.sqrt(2 * 9.81 / L)
+    T, Z = [0.0], [1.0]
+    t0 = time.perf_counter()
+    while T[-1] < t_end:
+        world.step()
+        T.append(world.time_s * to_T)
+        Z.append((float(world.fluid.host("x")[:, 0].max()) + 0.5 * s) / L)
+    front = {t: float(np.interp(t, T, Z)) for t in FRONT_TIMES}
+    ko = {t: float(np.interp(t, *KOSHIZUKA_OKA.T)) for t in FRONT_TIMES}
+    return {"resolution": resolution, "particles": len(world.fluid),
+            "depth_m": world.scene_info["depth_m"], "front": front,
+            "vs_ko": {t: front[t] / ko[t] - 1 for t in FRONT_TIMES},
+            "monotone": bool(np.all(np.diff(Z) >= -1e-9)), "wall_s": time.perf_counter() - t0}
+
+
+def column_state(world):
+    """Hydrostatic gradient (fit of p over 0.2..0.8 H, / rho0 g), RMS speed / sqrt(g H),
+    bottom pressure / rho0 g (H - y) of the bottom layer."""
+    H, s = world.scene_info["height_m"], world.scene_info["spacing_m"]
+    x = world.fluid.host("x").astype(np.float64)
+    v = world.fluid.host("v").astype(np.float64)
+    p = world.fluid.host("p").astype(np.float64)
+    rho_g = world.params.fluid.rest_density_kg_m3 * 9.81
+    band = (x[:, 1] > 0.2 * H) & (x[:, 1] < 0.8 * H)
+    slope = np.polyfit(x[band, 1], p[band], 1)[0]
+    bottom = x[:, 1] < s
+    return {"t_s": world.time_s, "gradient": -slope / rho_g,
+            "rms_speed": math.sqrt((v * v).sum(1).mean()) / math.sqrt(9.81 * H),
+            "bottom_pressure": p[bottom].mean() / (rho_g * (H - x[bottom, 1].mean())),
+            "top_over_H": x[:, 1].max() / H}
+
+
+def resting_column(seconds, **options):
+    from hetflow import scenes
+    world = scenes.make("column", **options)
+    out = []
+    for f in range(int(round(seconds * 60))):
+        world.step()
+        if (f + 1) % 30 == 0:
+            out.append(column_state(world))
+    return out
+
+
+def run(args):
+    res = sorted(int(r) for r in args.resolutions.split(",") if r.strip())
+    out = {"dam_break": [], "column": []}
+    if not args.skip_dam_break:
+        for r in res:
+            out["dam_break"].append(dam_break_front(r, args.wall_viscosity))
+            if not args.json:
+                d = out["dam_break"][-1]
+                print(f"dam break {r:3d} across L ({d['particles']} particles, "
+                      f"{d['wall_s']:.0f} s): " + ", ".join(
+                          f"T={t}: {d['front'][t]:.3f} ({100 * d['vs_ko'][t]:+.1f}% K&O)"
+                          for t in FRONT_TIMES), flush=True)
+        if len(out["dam_break"]) >= 2:
+            a, b = out["dam_break"][-2:]
+            out["converged"] = {t: b["front"][t] / a["front"][t] - 1 for t in FRONT_TIMES}
+            out["converged_ok"] = all(abs(c) <= CONVERGED_REL for c in out["converged"].values())
+        if out["dam_break"]:
+            out["ko_ok"] = all(abs(c) <= KO_REL for c in out["dam_break"][-1]["vs_ko"].values())
+    if args.column_seconds > 0:
+        out["column"] = resting_column(args.column_seconds)
+        last = out["column"][-1]
+        out["column_ok"] = (abs(last["gradient"] - 1) <= GRADIENT_REL
+                            and last["rms_speed"] < RESIDUAL_RMS)
+        if not args.json:
+            for c in out["column"]:
+                print(f"column t={c['t_s']:.2f} s: gradient {c['gradient']:.4f} rho0 g, rms "
+                      f"{c['rms_speed']:.4f} sqrt(gH), bottom {c['bottom_pressure']:.3f}",
+                      flush=True)
+    if args.json:
+        print(json.dumps(out, default=float))
+    return 0
