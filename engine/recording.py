@@ -75,14 +75,7 @@ class Recorder:
         self._last_flush = time.perf_counter()
         self.frames_recorded = 0
         self.record_s = 0.0  # wall time spent in this recorder (logging), for the benchmark
-        p = world.params.fluid
-        rho0 = p.rest_density_kg_m3
-        self.density_range = tuple(density_range or (0.97 * rho0, 1.03 * rho0))
-        # Scenes put the flow speed near Mach 0.1 of the sound speed (FluidMaterial.water).
-        self.speed_range = tuple(speed_range_m_s or (0.0, 0.1 * p.sound_speed_m_s))
-        self._ranges = D.channel_ranges(world.params, self.density_range, self.speed_range)
-        self._velocity_scale = D.velocity_scale_s(world)
-        self._main_colors = None
+        self._init_ranges(density_range, speed_range_m_s)
         self._owns_stream = stream is None
         self.rec = rr.RecordingStream(application_id) if stream is None else stream
         if not self.rec.is_enabled():
@@ -98,6 +91,28 @@ class Recorder:
                 self.rec.send_recording_name(recording_name
                                              or world.scene_info.get("name", "world"))
         self._force_scale = force_scale_m_per_n
+        self._init_state(world)
+        t0 = time.perf_counter()
+        self._log_static()
+        if world.frame % every == 0:
+            self._log_frame(None)
+        self.record_s += time.perf_counter() - t0
+        world.loop.observers.append(self)
+        atexit.register(self.close)
+
+    def _init_ranges(self, density_range, speed_range_m_s):
+        """Fixed colour ranges (colours compare across frames) and the arrow scale."""
+        p = self.world.params.fluid
+        rho0 = p.rest_density_kg_m3
+        self.density_range = tuple(density_range or (0.97 * rho0, 1.03 * rho0))
+        # Scenes put the flow speed near Mach 0.1 of the sound speed (FluidMaterial.water).
+        self.speed_range = tuple(speed_range_m_s or (0.0, 0.1 * p.sound_speed_m_s))
+        self._ranges = D.channel_ranges(self.world.params, self.density_range,
+                                        self.speed_range)
+        self._velocity_scale = D.velocity_scale_s(self.world)
+        self._main_colors = None
+
+    def _init_state(self, world):
         self._log_count = 0          # scheduler log lines already sent
         self._prev_cum = {}          # system -> cumulative seconds at the last recorded frame
         self._prev_frame = world.frame
@@ -112,13 +127,6 @@ class Recorder:
         self._last_fluid = None      # (x, id) copies of the last recorded fluid (error marker)
         self.error_frame = None      # frame an error was logged at (close(error=...))
         self._closed = False
-        t0 = time.perf_counter()
-        self._log_static()
-        if world.frame % every == 0:
-            self._log_frame(None)
-        self.record_s += time.perf_counter() - t0
-        world.loop.observers.append(self)
-        atexit.register(self.close)
 
     # --- sinks ---------------------------------------------------------------------------
     def _open_sinks(self, path, spawn, connect, blueprint):

@@ -230,7 +230,7 @@ def fake_body_world(n_bodies=3):
     from hetflow.asset import load_asset
     from hetflow.pipeline import fluid_pipeline
     from hetflow.scheduler import System
-    from hetflow.table import ColumnSpec, Table
+    from hetflow.table import Table
     from hetflow.world import World
     F32, I32 = np.float32, np.int32
     body_schema = schema.BODY  # every column a real body has (the frame-start checks read them)
