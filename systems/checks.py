@@ -227,16 +227,26 @@ def check_columns_cuda(ctx, world, column_names, system_name):
     checked = []
     for name in column_names:
         col = world.column(name)
-        table = world.tables[name.split(".")[0]]
-        if np.dtype(col.spec.dtype).kind == "f" and "entity" in table.columns and len(col):
-            checked.append((name, col, table))
+        owner = _owner_column(world.tables[name.split(".")[0]])
+        if np.dtype(col.spec.dtype).kind == "f" and owner is not None and len(col):
+            checked.append((name, col, owner))
     slots = [ctx.check_slot(system_name, name) for name, _, _ in checked]  # before launching
-    for slot, (name, col, table) in zip(slots, checked):
+    for slot, (name, col, owner) in zip(slots, checked):
         arr = col.on("cuda")
         n = arr.shape[0]
         arr2 = arr.reshape(n, int(np.prod(arr.shape[1:], dtype=np.int64)))
-        ctx.launch(k, n, arr2, table["entity"].on("cuda"), limit2, name.endswith(".v"),
+        ctx.launch(k, n, arr2, owner.on("cuda"), limit2, name.endswith(".v"),
                    ctx.flags, np.int32(slot), block=BLOCK)
+
+
+def _owner_column(table):
+    """The int column a check launch records with a flagged row: the entity, or for rigid
+    particles their body row (the scheduler names entity and particle from the row on the
+    host, `describe_row`); None for tables of neither (grids, the narrow box)."""
+    for key in ("entity", "body"):
+        if key in table.columns:
+            return table[key]
+    return None
 
 
 def inline_check_args(world, system_name, column):

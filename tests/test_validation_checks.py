@@ -121,3 +121,20 @@ def test_nan_in_static_x_of_a_real_scene_is_reported():
         world.step()
     assert err.value.system == FRAME_START and err.value.table == "static_particle"
     assert err.value.entity is not None and err.value.particle is not None
+
+
+def test_device_check_of_rigid_particles_names_the_body_entity_and_particle():
+    """A check launch over rigid_particle.force (boundary_pressure_rigid on CUDA declares
+    it): the table has no entity column, the flag names the row and the scheduler names the
+    body's entity and the particle (under the CUDA simulator here)."""
+    from hetflow.cuda_graph import CudaContext
+    from hetflow.systems.checks import check_columns_cuda
+    world = world_with()
+    world.cuda = CudaContext()
+    world.tables["rigid_particle"]["force"].host[13] = (0.0, np.nan, 0.0)
+    check_columns_cuda(world.cuda, world, ("rigid_particle.force",), "boundary_pressure_rigid")
+    with pytest.raises(NonFiniteStateError) as err:
+        world.scheduler.end_frame(world)
+    e = err.value
+    assert (e.system, e.table, e.index, e.entity, e.particle) == \
+        ("boundary_pressure_rigid", "rigid_particle", 13, ENTITIES["body1"], 5)
