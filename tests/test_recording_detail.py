@@ -297,3 +297,16 @@ def test_body_error_marks_the_body(tmp_path):
                                world.tables["body"].host("x")[1], atol=1e-6)
     text = column(data["/events/log"]["temporal"], "TextLog:text")[0][0]
     assert "body row 1" in text and "entity 101" in text
+
+
+def test_cli_record_detail_full_and_flag_checks(tmp_path, capsys):
+    from hetflow.cli import main
+    out = tmp_path / "cli_full.rrd"
+    tiny = ["-o", "resolution=4", "-o", "depth_cells=2", "--frames", "2"]
+    assert main(["run", "dam-break", *tiny, "--record", str(out), "--record-detail", "full",
+                 "--color-by", "neighbours", "--json"]) == 0
+    data = read_rrd(out)
+    np.testing.assert_array_equal(last(data, "/world/fluid", "Points3D:colors"),
+                                  last(data, "/world/fluid", "FluidColors:neighbours"))
+    assert main(["run", "dam-break", *tiny, "--record-detail", "full"]) == 2  # no sink
+    assert "need --record" in capsys.readouterr().err
