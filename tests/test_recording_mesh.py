@@ -73,10 +73,12 @@ def test_voxelize_record_has_view_blueprint_and_peel_layers(tmp_path):
     mesh_path, out, rrd = tmp_path / "box.obj", tmp_path / "box.npz", tmp_path / "box.rrd"
     trimesh.creation.box((0.4, 0.2, 0.2)).export(str(mesh_path))
     assert main(["voxelize", str(mesh_path), "-o", str(out), "--radius", "0.05", "--axes",
-                 "x,z", "--record", str(rrd)]) == 0
+                 "x,z", "--record", str(rrd), "--record-up", "y"]) == 0
     asset = load_asset(out)
     data = read_rrd(rrd)
-    assert column(data["/"]["static"], "ViewCoordinates:xyz")  # view coordinates
+    import rerun as rr
+    up_y = rr.ViewCoordinates.RIGHT_HAND_Y_UP.as_arrow_array().to_pylist()[0]
+    assert column(data["/"]["static"], "ViewCoordinates:xyz") == [[up_y]]  # --record-up y
     assert len(column(data["/mesh"]["static"], "Mesh3D:triangle_indices")[0]) == 12
     assert len(column(data["/particles"]["static"], "Points3D:positions")[0]) == asset.count
     # a box: every ray enters once and leaves once, so two layers per axis

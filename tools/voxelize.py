@@ -444,7 +444,8 @@ def run_cli(args) -> int:
               f"{report['unbalanced_rays']}", file=sys.stderr)
     save_asset(asset, args.output)
     if args.record:
-        record_rerun(args.record, args.mesh, asset)
+        record_rerun(args.record, args.mesh, asset, repair=args.repair, up=args.record_up,
+                     notes=report["actions"])
     if args.json:
         print(json.dumps(summary(args, asset, report)))
         return 0
@@ -452,7 +453,8 @@ def run_cli(args) -> int:
           f"{asset.mode}, axes {asset.axes}, volume {asset.volume_m3:.6g}, "
           f"{report['triangles']} triangles, {report['seconds']:.3f} s")
     if args.record:
-        print(f"{args.record}: Rerun recording of the mesh and its particles")
+        print(f"{args.record}: Rerun recording of the mesh, its particles and the peeling "
+              "layers (timeline 'layer')")
     return 0
 
 
@@ -496,6 +498,9 @@ def add_cli(subparsers) -> None:
                    help="try to make a non-watertight mesh watertight (fill_holes, fix_normals)")
     p.add_argument("--max-memory-gb", type=float, default=DEFAULT_MAX_MEMORY_BYTES / 2 ** 30,
                    help="refuse jobs estimated to need more memory (default 2)")
-    p.add_argument("--record", metavar="FILE.rrd", help="write the mesh and particles to Rerun")
+    p.add_argument("--record", metavar="FILE.rrd",
+                   help="write the mesh, its particles and the peeling layers to Rerun")
+    p.add_argument("--record-up", choices=("x", "y", "z"), default="z",
+                   help="the mesh's up axis in the recording's view (default z, as the teapot)")
     p.add_argument("--json", action="store_true", help="print one JSON object of the result")
     p.set_defaults(func=run_cli)
