@@ -233,7 +233,10 @@ def shape_strategy():
 def expected_rows(name, o):
     """Rows a scene built from full options `o` must hold (what was asked for)."""
     if name == "dam-break":
-        return {"fluid": 2 * o["resolution"] ** 2 * o["depth_cells"]}
+        depth = o.get("depth_cells")
+        if depth is None:  # the depth in metres, round(depth_m / spacing) particles
+            depth = round(o["depth_m"] / (o["L_m"] / o["resolution"]))
+        return {"fluid": 2 * o["resolution"] ** 2 * depth}
     if name == "column":
         return {"fluid": o["width_cells"] ** 2 * o["resolution"]}
     if name == "fluid-block":
