@@ -222,9 +222,7 @@ class World:
 
     def body_state(self, entity):
         """(x, q, v, w) of a body entity, float64 copies."""
-        e = self.entities[entity]
-        if e.kind != "body":
-            raise ParameterError(f"entity {entity} is a {e.kind}, not a body")
+        e = self._entity(entity, "body")
         b = self.tables["body"]
         return tuple(b.host(k)[e.start].astype(np.float64) for k in ("x", "q", "v", "w"))
 
@@ -239,8 +237,20 @@ class World:
         x, v = self.fluid.host("x")[order], self.fluid.host("v")[order]
         if entity is None:
             return x, v
-        e = self.entities[entity]
+        e = self._entity(entity, "fluid")
         return x[e.start:e.start + e.count], v[e.start:e.start + e.count]
+
+    def _entity(self, entity, kind):
+        """The Entity of id `entity`, which must be of `kind`; ParameterError otherwise."""
+        e = None
+        if isinstance(entity, (int, np.integer)) and not isinstance(entity, (bool, np.bool_)):
+            e = self.entities.get(int(entity))
+        if e is None:
+            raise ParameterError(f"no entity {entity!r} in this world (ids 0.."
+                                 f"{len(self.entities) - 1})")
+        if e.kind != kind:
+            raise ParameterError(f"entity {entity} is a {e.kind}, not a {kind}")
+        return e
 
     # --- time -------------------------------------------------------------------------
     def gravity_m_s2(self):
