@@ -134,3 +134,116 @@ def compare_hook(world, args, backend, **kw):
     other = scenes.make(args.scene, backend=backend, **parse_options(args.option))
     names = (args.backend or "default", backend)
     return CompareRecorder(world, other, kw.pop("path"), names=names, **kw)
+
+
+# --- two recordings made apart (before / after a change) -----------------------------------
+def _rows(reader, entity, component):
+    """{frame: numpy array} of one component of one entity of a recording (last row wins)."""
+    out = {}
+    for chunk in reader.stream().to_chunks():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        if component not in batch.schema.names or "frame" not in batch.schema.names:
+            continue
+        frames = batch.column("frame").to_pylist()
+        col = batch.column(component)
+        for k, frame in enumerate(frames):
+            cell = col[k].values
+            if cell is None:
+                continue
+            flat = cell.flatten() if hasattr(cell, "flatten") else cell
+            out[frame] = np.asarray(flat.to_numpy(zero_copy_only=False))
+    return out
+
+
+def _body_paths(reader):
+    return sorted({c.entity_path for c in reader.stream().to_chunks()
+                   if c.entity_path.startswith(f"/{L.BODIES}/")
+                   and c.entity_path.count("/") == 3})
+
+
+def recorded_differences(reader_a, reader_b):
+    """{key: {frame: value}} of two recordings of the same scene, from what they hold: fluid
+    positions matched by FluidValues:id (full detail only: light recordings carry no ids, and
+    rows are re-sorted every step), body centres matched by entity (any detail)."""
+    out = {}
+    fluid = f"/{L.FLUID}"
+    ids = [_rows(r, fluid, f"{L.FLUID_VALUES}:id") for r in (reader_a, reader_b)]
+    if ids[0] and ids[1]:
+        xs = [_rows(r, fluid, "Points3D:positions") for r in (reader_a, reader_b)]
+        series = {}
+        for frame in sorted(set(ids[0]) & set(ids[1]) & set(xs[0]) & set(xs[1])):
+            xa, xb = (x[frame].reshape(-1, 3)[np.argsort(i[frame], kind="stable")]
+                      for x, i in zip(xs, ids))
+            if len(xa) == len(xb):
+                series[frame] = float(np.sqrt(((xa - xb) ** 2).sum(1)).max()) if len(xa) else 0.0
+        out["fluid_max_position_m"] = series
+    paths = _body_paths(reader_a)
+    if paths and paths == _body_paths(reader_b):
+        per_body = [[_rows(r, p, "Transform3D:translation") for p in paths]
+                    for r in (reader_a, reader_b)]
+        frames = set.intersection(*[set(t) for ts in per_body for t in ts])
+        out["body_max_position_m"] = {
+            f: max(float(np.linalg.norm(ta[f] - tb[f])) for ta, tb in zip(*per_body))
+            for f in sorted(frames)}
+    return out
+
+
+def merge_recordings(path_a, path_b, out, names=("a", "b")):
+    """Write two .rrd recordings of the same scene (made apart: before and after a change)
+    into one file under roots a/ and b/, with the diff series recorded_differences gives and
+    the side-by-side blueprint. Returns the differences."""
+    import rerun as rr
+    from rerun.chunk import RrdReader
+    from .recording_blueprint import Layout
+    readers = [RrdReader(p) for p in (path_a, path_b)]
+    diffs = recorded_differences(*readers)
+    layouts = []
+    for root, reader in zip(ROOTS, readers):
+        chunks = [c for c in reader.stream().to_chunks() if c.entity_path != "/__properties"]
+        meshed = any(c.entity_path.startswith(f"/{L.SHAPES}/") for c in chunks)
+        full = any(f"{L.FLUID_COLORS}:" in " ".join(c.to_record_batch().schema.names)
+                   for c in chunks if c.entity_path == f"/{L.FLUID}")
+        hidden = [p.lstrip("/") + f"/{L.BODY_PARTICLES}" for p in _body_paths(reader)] \
+            if meshed else []
+        layouts.append((Layout(root=root, detail="full" if full else "light", hidden=hidden),
+                        chunks))
+    L.check_writable(out)
+    rec = rr.RecordingStream("hetflow")
+    rec.set_sinks(rr.FileSink(str(out)),
+                  default_blueprint=compare_blueprint(names, [lay for lay, _ in layouts]))
+    rec.send_recording_name(f"{names[0]} vs {names[1]}")
+    for root, (_, chunks) in zip(ROOTS, layouts):
+        rec.send_chunks(c.with_entity_path(f"/{root}{c.entity_path}") for c in chunks)
+    for key, series in diffs.items():
+        if series:
+            rec.send_columns(f"{L.DIFF}/{key}",
+                             indexes=[rr.TimeColumn("frame", sequence=list(series))],
+                             columns=rr.Scalars.columns(scalars=list(series.values())))
+    if "fluid_max_position_m" not in diffs:
+        rec.log(f"{ROOTS[0]}/events/log", rr.TextLog(
+            "no fluid diff: a recording lacks particle ids (record both with "
+            "--record-detail full)", level="WARN"), static=True)
+    rec.flush()
+    rec.disconnect()
+    return diffs
+
+
+def main(argv=None):
+    """python -m hetflow.recording_compare A.rrd B.rrd -o AB.rrd [--names before after]"""
+    import argparse
+    p = argparse.ArgumentParser(description=merge_recordings.__doc__.split("\n")[0])
+    p.add_argument("a")
+    p.add_argument("b")
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--names", nargs=2, default=("a", "b"))
+    args = p.parse_args(argv)
+    diffs = merge_recordings(args.a, args.b, args.output, tuple(args.names))
+    for key, series in diffs.items():
+        print(f"{key}: max {max(series.values(), default=0.0):.6g} over {len(series)} frames")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

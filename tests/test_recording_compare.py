@@ -62,3 +62,52 @@ def test_compare_refuses_different_scenes(tmp_path):
     b = scenes.make("dam-break", resolution=5, depth_cells=2)
     with pytest.raises(ParameterError, match="same scene"):
         differences(a, b)
+
+
+def test_two_recordings_made_apart_merge_with_diffs(tmp_path):
+    """Before/after a change: each run recorded on its own, merged into one file afterwards."""
+    from hetflow.recording import Recorder
+    from hetflow.recording_compare import fluid_max_position_m, main
+    a, b = tiny_world(), tiny_world()
+    b.fluid.host("x")[3, 0] += 1e-3
+    expected = []
+    recs = [Recorder(w, path=tmp_path / f"{n}.rrd", detail="full") for w, n in
+            ((a, "before"), (b, "after"))]
+    expected.append(fluid_max_position_m(a, b))
+    for _ in range(2):
+        a.step()
+        b.step()
+        expected.append(fluid_max_position_m(a, b))
+    for rec in recs:
+        rec.close()
+    out = tmp_path / "merged.rrd"
+    assert main([str(tmp_path / "before.rrd"), str(tmp_path / "after.rrd"), "-o", str(out),
+                 "--names", "before", "after"]) == 0
+    data = read_rrd(out)
+    index, values = diff_series(data, "fluid_max_position_m")
+    assert index == [0, 1, 2]
+    np.testing.assert_allclose(values, expected, rtol=1e-6)
+    for root in ("a", "b"):
+        assert frames_of(data[f"/{root}/world/fluid"]["temporal"]) == [0, 1, 2]
+    assert {"before (world (fluid by density))", "after (world (fluid by density))"} <= set(
+        views(blueprint_rows(out)))
+
+
+def test_light_recordings_merge_bodies_and_say_why_no_fluid_diff(tmp_path):
+    from hetflow.recording import Recorder
+    from hetflow.recording_compare import merge_recordings
+    from test_recording import fake_body_world
+    a, b = fake_body_world(2), fake_body_world(2)
+    b.tables["body"].host("x")[1, 1] += 0.01
+    for w, name in ((a, "a"), (b, "b")):
+        with Recorder(w, path=tmp_path / f"{name}.rrd"):
+            w.step()
+    out = tmp_path / "ab.rrd"
+    diffs = merge_recordings(tmp_path / "a.rrd", tmp_path / "b.rrd", out)
+    assert "fluid_max_position_m" not in diffs
+    data = read_rrd(out)
+    index, values = diff_series(data, "body_max_position_m")
+    assert index == [0, 1]
+    np.testing.assert_allclose(values, 0.01, rtol=1e-4)
+    text = column(data["/a/events/log"]["static"], "TextLog:text")[0][0]
+    assert "--record-detail full" in text
