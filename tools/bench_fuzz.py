@@ -169,6 +169,9 @@ def check_world_ops(ops):
             got = typed(world.add_static, *args)
             grow = {"static_particle": len(np.asarray(args[0], dtype=object))
                     if got is not None else 0}
+        elif op == "read":
+            check_read(world, *args)
+            grow = {}
         else:
             got = typed(world.add_body, shape, *args)
             grow = {"body": 1, "rigid_particle": shape.count} if got is not None else {}
@@ -178,6 +181,17 @@ def check_world_ops(ops):
                 assert len(t) == want, f"silent garbage: {op} left {k} with {len(t)} rows, " \
                                        f"expected {want}"
         assert_state_sane(world)
+
+
+def check_read(world, entity, which):
+    """body_state / fluid_state of a fuzzed entity id: typed error, or the entity's rows."""
+    if which == "body":
+        got = typed(world.body_state, entity)
+        assert got is None or (len(got) == 4 and got[1].shape == (4,))
+    else:
+        got = typed(world.fluid_state, entity)
+        if got is not None and entity is not None:
+            assert len(got[0]) == world.entities[int(entity)].count
 
 
 def world_ops_strategy():
@@ -195,7 +209,9 @@ def world_ops_strategy():
                   st.one_of(hostile, st.tuples(*[st.floats(-1, 1)] * 4)), k=8)
     body = st.tuples(st.just("body"), st.tuples(vec, quat, vec, vec, mostly(
         st.floats(1.0, 1e4), hostile, k=8)))
-    return st.lists(st.one_of(fluid, fluid_v, static, body), min_size=1, max_size=4) \
+    read = st.tuples(st.just("read"), st.tuples(mostly(st.integers(-1, 5), hostile),
+                                                st.sampled_from(["body", "fluid"])))
+    return st.lists(st.one_of(fluid, fluid_v, static, body, read), min_size=1, max_size=5) \
         .map(lambda ops: (ops,))
 
 
