@@ -235,6 +235,40 @@ class DemParams:
     def kinds(self):
         return (self.rigid_rigid, self.rigid_static, self.fluid_rigid, self.fluid_static)
 
+    @classmethod
+    def for_scale(cls, fluid_particle_mass_kg, rigid_particle_mass_kg, dt_s, *,
+                  contact_steps=None, solid_zeta=0.3, fluid_zeta=0.2, friction=0.4,
+                  steps_per_contact=20.0):
+        """Contact laws scaled to the particles and the fluid's substep dt_s (the paper
+        scenes' recipe, the World's default when no DemParams is given). Each pair kind's
+        spring makes a contact of its effective mass m_eff last contact_steps substeps:
+            k = m_eff (pi / (contact_steps dt))^2      (half a period of sqrt(k / m_eff))
+            eta = 2 zeta sqrt(k m)                      (damping ratio zeta, eq. 13)
+        with m_eff = m_p / 2 (rigid-rigid), m_p (rigid-static), m_f m_p / (m_f + m_p)
+        (fluid-rigid), m_f (fluid-static); the fluid kinds' dashpots use m = m_f, the solid
+        kinds' tangential dashpots m = m_p. contact_steps defaults to steps_per_contact, so
+        the contact bound (contact_dt_bound) is no tighter than dt_s: a scene built with
+        defaults runs at the fluid's own substep."""
+        m_f = check_positive("fluid_particle_mass_kg", fluid_particle_mass_kg)
+        m_p = check_positive("rigid_particle_mass_kg", rigid_particle_mass_kg)
+        dt = check_positive("dt_s", dt_s)
+        steps = check_number("steps_per_contact", steps_per_contact, MIN_STEPS_PER_CONTACT,
+                             1.0e4)
+        span = steps if contact_steps is None else check_number(
+            "contact_steps", contact_steps, 1.0, 1.0e4)
+        zs = check_number("solid_zeta", solid_zeta, 0.0, 1.0, hi_open=True)
+        zf = check_number("fluid_zeta", fluid_zeta, 0.0, 1.0, hi_open=True)
+        mu = check_number("friction", friction, 0.0)
+        k = lambda m: m * (math.pi / (span * dt)) ** 2  # noqa: E731
+        eta = lambda kk, m, z: 2 * z * math.sqrt(kk * m)  # noqa: E731
+        k_rr, k_rs, k_fr, k_fs = k(0.5 * m_p), k(m_p), k(m_f * m_p / (m_f + m_p)), k(m_f)
+        return cls(rigid_rigid=ContactParams(k_rr, eta(k_rr, 0.5 * m_p, zs), mu,
+                                             eta(k_rr, m_p, zs)),
+                   rigid_static=ContactParams(k_rs, eta(k_rs, m_p, zs), mu, eta(k_rs, m_p, zs)),
+                   fluid_rigid=ContactParams(k_fr, eta(k_fr, m_f, zf)),
+                   fluid_static=ContactParams(k_fs, eta(k_fs, m_f, zf)),
+                   steps_per_contact=steps)
+
 
 def contact_dt_bound(k, eta, m_eff, steps):
     """Largest substep that resolves a contact of spring k, dashpot eta, mass m_eff in

@@ -43,6 +43,11 @@ BODY = {
     "force": ColumnSpec(F32, (3,), "N", "contact force (segmented reduction)", derived=True),
     "torque": ColumnSpec(F32, (3,), "N m", "contact torque about the com", derived=True),
     "entity": ColumnSpec(I32, (), "", "owning body entity"),
+    # game control (engine/game.py): host-driven bodies and the external accumulators the
+    # body integrator adds to the contact sums; cleared after every frame
+    "kinematic": ColumnSpec(I32, (), "", "1: moved by its own v, w only (host-driven)"),
+    "ext": ColumnSpec(F32, (6,), "N, N m", "external force (0:3) and torque about the com "
+                      "(3:6) for this frame (apply_force, apply_torque)"),
 }
 
 RIGID_PARTICLE = {

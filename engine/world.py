@@ -16,6 +16,8 @@ import numpy as np
 
 from . import schema
 from .errors import ParameterError, NonFiniteStateError
+from .game import GameMixin, GameState
+from .spawn import SpawnMixin
 from .loop import FrameLoop
 from .params import WorldParams, check_points
 from .placer import AutoParams
@@ -24,6 +26,22 @@ from .rigid import (DemParams, RigidState, Shape, check_positive, check_quaterni
                     contact_dt_bound, quat_matrix, rigid_stats)
 from .scheduler import Scheduler
 from .table import Table
+
+
+def contact_bound(world):
+    """The world's contact substep bound as (name, seconds, fix) (a dt_bounds entry)."""
+    return world.rigid.dt_bound_named[len(world.fluid) > 0]
+
+
+def contact_fix(kind, c, m_eff, steps):
+    """What makes a contact of kind `kind` allow a substep dt: (stiffness, damping) limits."""
+    def fix(dt_s):
+        k_max = m_eff * (math.pi / (steps * dt_s)) ** 2
+        text = f"DemParams.{kind}.stiffness_n_m <= {k_max:.4g} N/m (now {c.stiffness_n_m:.4g})"
+        if c.damping_n_s_m > m_eff / dt_s:
+            text += f" and damping_n_s_m <= {m_eff / dt_s:.4g} N s/m"
+        return text + " (or World(dem=None): derived from the particle scale)"
+    return fix
 
 
 @dataclass(frozen=True)
@@ -35,7 +53,7 @@ class Entity:
     count: int
 
 
-class World:
+class World(GameMixin, SpawnMixin):
     def __init__(self, params: WorldParams = None, *, backend=None, systems=None,
                  dem: DemParams = None, auto: AutoParams = None):
         from hetflow.systems.grid import GridSpec
@@ -59,6 +77,7 @@ class World:
             auto_params=auto)
         self._backend, self._custom_systems, self._auto = backend, systems is not None, auto
         self.loop = FrameLoop(self)
+        self.game = GameState()    # previous poses, kinematic targets (engine/game.py)
         self.dt_bounds = []        # callables world -> seconds (read by loop.stable_dt)
         self.stats_providers = []  # callables world -> dict (merged into world_stats)
         # rigid bodies: tables exist from the start (empty), systems join on the first body
@@ -74,8 +93,12 @@ class World:
             raise ParameterError(f"dem must be a DemParams, got {type(dem).__name__}")
         self.shapes = []           # Shape registry; body.shape indexes it
         self.scene_info = {}       # what a scene factory says of itself (name, sizes, ...)
+        # dem=None: contact laws derived from the particles and the fluid's substep
+        # (DemParams.for_scale, re-derived as bodies join: see _auto_dem)
+        self.dem_auto = dem is None
         self.rigid = RigidState(dem or DemParams(), 0.5 * self.params.fluid.particle_spacing_m)
         self._rigid_on = False
+        self.next_entity_id = 0    # entity ids are never reused (a despawned id stays gone)
 
     # --- components -------------------------------------------------------------------
     @property
@@ -98,7 +121,7 @@ class World:
                 row = int(np.argmax(~np.isfinite(arr).all(axis=1)))
                 raise NonFiniteStateError(f"{name} row {row} is not finite: {arr[row]}",
                                           index=row)
-        eid = len(self.entities)
+        eid = self._new_entity_id()
         first_id = len(self.fluid)
         ids = np.arange(first_id, first_id + len(x), dtype=np.int32)
         self.fluid.append(len(x), x=x, v=v, id=ids, entity=np.full(len(x), eid, np.int32))
@@ -141,7 +164,7 @@ class World:
             raise ParameterError(f"shape {shape.name!r} has a non-positive-definite inertia")
         body, rp = self.tables["body"], self.tables["rigid_particle"]
         row, first, n = len(body), len(rp), shape.count
-        eid = len(self.entities)
+        eid = self._new_entity_id()
         body.append(1, x=x, q=q, v=v, w=w, mass_kg=mass, inertia_body=inertia,
                     inv_inertia_body=np.linalg.inv(inertia), shape=sid, first_particle=first,
                     particle_count=n, radius_m=shape.radius_m, bound_m=shape.bound_m, entity=eid)
@@ -168,7 +191,7 @@ class World:
             raise NonFiniteStateError(f"static positions_m row {row} is not finite: {x[row]}",
                                       index=row)
         st = self.tables["static_particle"]
-        eid, first = len(self.entities), len(st)
+        eid, first = self._new_entity_id(), len(st)
         st.append(len(x), x=x, radius_m=np.full(len(x), radius), id=np.arange(first, first + len(x)),
                   entity=np.full(len(x), eid, np.int32))
         self.entities[eid] = Entity(eid, "static", "static_particle", first, len(x))
@@ -180,9 +203,27 @@ class World:
         self._rigid_changed()
         return eid
 
+    def _new_entity_id(self) -> int:
+        eid = max(self.next_entity_id, max(self.entities, default=-1) + 1)
+        self.next_entity_id = eid + 1
+        return eid
+
+    def _auto_dem(self):
+        """dem=None: DemParams.for_scale from the fluid particle mass, the lightest body
+        particle (m / N; the fluid particle's mass while there is no body) and the fluid's
+        own substep bound at rest (loop.fluid_bounds). Re-derived whenever a body joins or
+        leaves, so a lighter body never makes the contacts bind the substep."""
+        body, m_f = self.tables["body"], self.params.fluid.particle_mass_kg
+        m_p = float((body.host("mass_kg") / body.host("particle_count")).min()) if len(body) \
+            else m_f
+        dt = min(b[1] for b in self.loop.fluid_bounds(0.0))
+        self.rigid.dem = DemParams.for_scale(m_f, m_p, dt)
+
     def _rigid_changed(self):
         from hetflow.systems.dem import pack_dem
         r, f = self.rigid, self.params.fluid
+        if self.dem_auto:
+            self._auto_dem()
         # static grid cell: twice the largest query distance into it, so that a query
         # visits at most 2 x 2 x 2 cells (static particles never move: one sort, ever)
         reach = r.static_radius_max_m + max(r.fluid_radius_m, r.rigid_radius_max_m)
@@ -190,17 +231,19 @@ class World:
             r.static_cell_m, r.static_dirty = 2.0 * reach, True
         r.packed = pack_dem(r.dem, r.fluid_radius_m, f.particle_mass_kg,
                             r.rigid_radius_max_m, r.static_radius_max_m, self.params.container)
-        r.dt_bound_s = (self._contact_dt_bound(False), self._contact_dt_bound(True))
+        r.dt_bound_named = (self._contact_dt_bound(False), self._contact_dt_bound(True))
+        r.dt_bound_s = tuple(b[1] for b in r.dt_bound_named)
         if not self._rigid_on:
             self._rigid_on = True
             if not self._custom_systems:
                 self.scheduler = Scheduler(rigid_pipeline(), placement=self._backend,
                                            auto_params=self._auto)
-            self.dt_bounds.append(lambda world: world.rigid.dt_bound_s[len(world.fluid) > 0])
+            self.dt_bounds.append(contact_bound)
             self.stats_providers.append(rigid_stats)
 
     def _contact_dt_bound(self, with_fluid):
-        """Substep bound that resolves every contact kind in dem.steps_per_contact steps.
+        """Substep bound that resolves every contact kind in dem.steps_per_contact steps,
+        as (name, seconds, fix) of the kind that binds (loop.stable_dt names it).
         A body's per-particle mass m/N stands for its contact mass (conservative: a face of
         n contacts carries more than m/N each)."""
         r, body = self.rigid, self.tables["body"]
@@ -210,15 +253,20 @@ class World:
         if len(body):
             m_p = float((body.host("mass_kg") / body.host("particle_count")).min())
             if len(body) > 1:
-                bounds.append((d.rigid_rigid, 0.5 * m_p))
+                bounds.append(("rigid_rigid", 0.5 * m_p))
             if len(self.tables["static_particle"]) or self.params.container.rigid_walls:
-                bounds.append((d.rigid_static, m_p))  # static particles or the faces
+                bounds.append(("rigid_static", m_p))  # static particles or the faces
             if with_fluid:
-                bounds.append((d.fluid_rigid, m_f * m_p / (m_f + m_p)))
+                bounds.append(("fluid_rigid", m_f * m_p / (m_f + m_p)))
         if with_fluid and len(self.tables["static_particle"]):
-            bounds.append((d.fluid_static, m_f))
-        return min([contact_dt_bound(c.stiffness_n_m, c.damping_n_s_m, m, steps)
-                    for c, m in bounds] + [math.inf])
+            bounds.append(("fluid_static", m_f))
+        named = [("contact (no contacts)", math.inf, None)]
+        for kind, m in bounds:
+            c = getattr(d, kind)
+            named.append((f"contact {kind.replace('_', '-')}",
+                          contact_dt_bound(c.stiffness_n_m, c.damping_n_s_m, m, steps),
+                          contact_fix(kind, c, m, steps)))
+        return min(named, key=lambda b: b[1])
 
     def body_state(self, entity):
         """(x, q, v, w) of a body entity, float64 copies."""
@@ -252,6 +300,22 @@ class World:
             raise ParameterError(f"entity {entity} is a {e.kind}, not a {kind}")
         return e
 
+    # --- snapshots (engine/snapshot.py) -------------------------------------------------
+    def save(self, path):
+        """The whole state as one .npz (atomic); World.load(path) continues it."""
+        from .snapshot import save
+        return save(self, path)
+
+    @classmethod
+    def load(cls, path, backend=None):
+        from .snapshot import load
+        return load(path, backend=backend)
+
+    def __reduce__(self):
+        """pickle goes through the snapshot format (observers and timings are left out)."""
+        from .snapshot import from_bytes, to_bytes
+        return from_bytes, (to_bytes(self),)
+
     # --- time -------------------------------------------------------------------------
     def gravity_m_s2(self):
         s = self.params.solver
@@ -262,9 +326,33 @@ class World:
         """Advance one fixed frame; returns the FrameReport (substeps, dt)."""
         return self.loop.step()
 
-    def tick(self, real_dt_s):
-        """Feed real elapsed time; runs whole frames and returns the render alpha in [0, 1)."""
-        return self.loop.tick(real_dt_s)
+    def tick(self, real_dt_s, budget_ms=None):
+        """Feed real elapsed time; runs whole frames (at most max_catch_up_frames, and with
+        budget_ms at most that much wall time) and returns the render alpha in [0, 1).
+        world.loop.last_tick says what it did (frames, dropped, why it stopped)."""
+        return self.loop.tick(real_dt_s, budget_ms)
+
+    @property
+    def paused(self):
+        """While paused, tick ignores real time (nothing is dropped); step() still runs."""
+        return self.loop.paused
+
+    @paused.setter
+    def paused(self, value):
+        if not isinstance(value, (bool, np.bool_)):
+            raise ParameterError(f"paused must be True or False, got {value!r}")
+        self.loop.paused = bool(value)
+
+    @property
+    def time_scale(self):
+        """Simulated seconds per real second fed to tick (slow motion < 1 < fast)."""
+        return self.loop.time_scale
+
+    @time_scale.setter
+    def time_scale(self, value):
+        from .params import check_number
+        self.loop.time_scale = check_number("time_scale", value, 0.0, 100.0, lo_open=True,
+                                            float32=False)
 
     def substep(self, dt_s):
         """Advance exactly dt_s (CFLError if dt_s exceeds the stability bound)."""

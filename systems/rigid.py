@@ -4,11 +4,14 @@ transform_bodies: for the flagged bodies only (the broad phase's compacted list)
 particle's world position x = x_com + R(q) offset and velocity v = v_com + w x (R offset).
 
 integrate_bodies: semi-implicit Euler for every body, flagged or not:
+    F = F_contact + F_ext, tau = tau_contact + tau_ext  (ext: the host's apply_force/torque)
     v += dt (F / m + g);  x += dt v
     L = I_w w + dt tau                 with I_w = R I_body R^T
     q += dt/2 (0, I_w^-1 L) q;  q /= |q|
     w = I_w'^-1 L                      with the new orientation: a torque-free body keeps L
                                        exactly and precesses
+A kinematic body (body.kinematic = 1, host-driven) keeps its v and w: x += dt v and q
+steps by w; forces and gravity do not act on it.
 Per-step constants travel as one float32 array [dt, gx, gy, gz].
 """
 import math
@@ -71,19 +74,26 @@ def build(jit):
                 bv[b, 2] + (wx * ry - wy * rx))
 
     @jit
-    def integrate_body_at(b, x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
-        """Body b one step on: new x (3), q (4), v (3), w (3) as 13 values."""
+    def integrate_body_at(b, x, q, v, w, mass, inertia, inv_inertia, force, torque, ext,
+                          kinematic, s):
+        """Body b one step on: new x (3), q (4), v (3), w (3) as 13 values. ext[b] holds
+        the external force (0:3) and torque (3:6) of the frame."""
         dt = s[0]
-        inv_m = one / mass[b]
-        v0 = v[b, 0] + dt * (force[b, 0] * inv_m + s[1])
-        v1 = v[b, 1] + dt * (force[b, 1] * inv_m + s[2])
-        v2 = v[b, 2] + dt * (force[b, 2] * inv_m + s[3])
-        x0, x1, x2 = x[b, 0] + dt * v0, x[b, 1] + dt * v1, x[b, 2] + dt * v2
         q0, q1, q2, q3 = q[b, 0], q[b, 1], q[b, 2], q[b, 3]
+        if kinematic[b] != 0:  # host-driven: its own v and w, no force, no gravity
+            q0, q1, q2, q3 = quat_step(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2], dt)
+            return (x[b, 0] + dt * v[b, 0], x[b, 1] + dt * v[b, 1], x[b, 2] + dt * v[b, 2],
+                    q0, q1, q2, q3, v[b, 0], v[b, 1], v[b, 2], w[b, 0], w[b, 1], w[b, 2])
+        inv_m = one / mass[b]
+        v0 = v[b, 0] + dt * ((force[b, 0] + ext[b, 0]) * inv_m + s[1])
+        v1 = v[b, 1] + dt * ((force[b, 1] + ext[b, 1]) * inv_m + s[2])
+        v2 = v[b, 2] + dt * ((force[b, 2] + ext[b, 2]) * inv_m + s[3])
+        x0, x1, x2 = x[b, 0] + dt * v0, x[b, 1] + dt * v1, x[b, 2] + dt * v2
         # angular momentum, body frame of the old orientation: R^T L = I R^T w + dt R^T tau
         ax, ay, az = quat_unrotate(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2])
         lx, ly, lz = mat3_vec(inertia, b, ax, ay, az)
-        tx, ty, tz = quat_unrotate(q0, q1, q2, q3, torque[b, 0], torque[b, 1], torque[b, 2])
+        tx, ty, tz = quat_unrotate(q0, q1, q2, q3, torque[b, 0] + ext[b, 3],
+                                   torque[b, 1] + ext[b, 4], torque[b, 2] + ext[b, 5])
         lx, ly, lz = quat_rotate(q0, q1, q2, q3, lx + dt * tx, ly + dt * ty, lz + dt * tz)
         # w from L at the old orientation drives the quaternion step
         ax, ay, az = quat_unrotate(q0, q1, q2, q3, lx, ly, lz)
@@ -115,11 +125,12 @@ def transform_cpu(active_body, bx, bq, bv, bw, first, count, offset,
 
 
 @CPU_KERNEL
-def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, s):
+def integrate_bodies_cpu(x, q, v, w, mass, inertia, inv_inertia, force, torque, ext,
+                         kinematic, s):
     for b in prange(x.shape[0]):
         (x[b, 0], x[b, 1], x[b, 2], q[b, 0], q[b, 1], q[b, 2], q[b, 3], v[b, 0], v[b, 1],
          v[b, 2], w[b, 0], w[b, 1], w[b, 2]) = integrate_body_at(
-            b, x, q, v, w, mass, inertia, inv_inertia, force, torque, s)
+            b, x, q, v, w, mass, inertia, inv_inertia, force, torque, ext, kinematic, s)
 
 
 transform_serial = CPU_SERIAL(transform_cpu.py_func)
@@ -140,8 +151,8 @@ def integrate_bodies_system_cpu(world, dt_s):
     s = np.array([dt_s, *world.gravity_m_s2()], np.float32)
     kernel = integrate_bodies_cpu if 16 * len(b) >= SERIAL_BELOW else integrate_bodies_serial
     kernel(b["x"].host, b["q"].host, b["v"].host, b["w"].host, b["mass_kg"].host,
-                         b["inertia_body"].host, b["inv_inertia_body"].host, b["force"].host,
-                         b["torque"].host, s)
+           b["inertia_body"].host, b["inv_inertia_body"].host, b["force"].host,
+           b["torque"].host, b["ext"].host, b["kinematic"].host, s)
 
 
 def _systems():
@@ -152,7 +163,8 @@ def _systems():
                    writes=("rigid_particle.x", "rigid_particle.v"), cpu=transform_bodies_cpu,
                    doc="body space to world space for flagged bodies (section 5.3)"),
             System("integrate_bodies",
-                   reads=pose + ("body.force", "body.torque", "body.mass_kg"),
+                   reads=pose + ("body.force", "body.torque", "body.mass_kg", "body.ext",
+                                 "body.kinematic"),
                    writes=pose, cpu=integrate_bodies_system_cpu,
                    doc="semi-implicit Euler, quaternion update + renormalisation (5.5)"))
 

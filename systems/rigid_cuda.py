@@ -3,7 +3,8 @@
 
 transform: one thread per rigid particle; particles of unflagged bodies are skipped (their
 x, v are only current for flagged bodies, as on the CPU). integrate_bodies: one thread per
-body; dt and gravity are the first four entries of ctx.step (integrate.pack_step's layout:
+body (external force/torque body.ext and the kinematic flag as on the CPU); dt and
+gravity are the first four entries of ctx.step (integrate.pack_step's layout:
 [dt, gx, gy, gz, ...]), so the launch is the same every substep.
 """
 import dataclasses
@@ -35,14 +36,14 @@ def cuda_kernels():
             p, pbody[p], bx, bq, bv, bw, offset)
 
     @cuda_kernel  # no fastmath: it checks the velocities it writes
-    def integrate_bodies_cuda(x, q, v, w, mass, inertia, inv_inertia, force, torque, s,
-                              limit2, ent, flags, slot):
+    def integrate_bodies_cuda(x, q, v, w, mass, inertia, inv_inertia, force, torque, ext,
+                              kinematic, s, limit2, ent, flags, slot):
         b = cuda.grid(1)
         if b >= x.shape[0]:
             return
         (x[b, 0], x[b, 1], x[b, 2], q[b, 0], q[b, 1], q[b, 2], q[b, 3], v[b, 0], v[b, 1],
          v[b, 2], w[b, 0], w[b, 1], w[b, 2]) = integrate_body_at(
-            b, x, q, v, w, mass, inertia, inv_inertia, force, torque, s)
+            b, x, q, v, w, mass, inertia, inv_inertia, force, torque, ext, kinematic, s)
         check_speed3(flags, slot, b, ent[b], v[b, 0], v[b, 1], v[b, 2], limit2)
 
     _cuda.update(transform=transform_cuda, integrate_bodies=integrate_bodies_cuda)
@@ -67,7 +68,8 @@ def integrate_bodies_system_cuda(world, dt_s):
                       b["q"].on("cuda"), b["v"].on("cuda"), b["w"].on("cuda"),
                       b["mass_kg"].on("cuda"), b["inertia_body"].on("cuda"),
                       b["inv_inertia_body"].on("cuda"), b["force"].on("cuda"),
-                      b["torque"].on("cuda"), world.cuda.step, checks.speed_limit2(world),
+                      b["torque"].on("cuda"), b["ext"].on("cuda"), b["kinematic"].on("cuda"),
+                      world.cuda.step, checks.speed_limit2(world),
                       *checks.inline_check_args(world, "integrate_bodies", "body.v"), block=128)
 
 
