@@ -111,12 +111,16 @@ def velocity_scale_s(world):
     return p.smoothing_length_m / (0.1 * p.sound_speed_m_s)
 
 
+# The systems that add to each rigid particle's fluid share (world.rigid.force_from_fluid).
+FLUID_SHARE_WRITERS = ("dem_rigid", "boundary_pressure_rigid")
+
+
 def fluid_share_available(world):
-    """The fluid's share of each rigid particle's force is kept on the host only when the
-    DEM runs on the CPU (on CUDA it lives in device scratch)."""
-    sched = world.scheduler
+    """The fluid's share of each rigid particle's force is on the host only when every
+    system that adds to it runs on the CPU (on CUDA it lives in device scratch)."""
+    devices = world.scheduler.device_of
     rp = world.tables["rigid_particle"]
-    return (sched.device_of.get("dem_rigid", "cpu") == "cpu"
+    return (all(devices.get(name, "cpu") == "cpu" for name in FLUID_SHARE_WRITERS)
             and len(world.rigid.force_from_fluid) == len(rp))
 
 
