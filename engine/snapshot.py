@@ -1,0 +1,194 @@
+"""Snapshots (issue 15): `world.save(path)` / `World.load(path)`, one .npz of plain arrays
+(no pickles inside) written atomically (engine/atomic.py).
+
+What it holds: every column of every table (host copies, rows in their current order, so
+the next sort sees the same input), the rigid state the systems keep between steps
+(static bounds, grid and hash constants, compacted lists, counters), the shapes, the entity
+registry and the next entity id, time, frame, substeps, the tick accumulator and its
+drop counters, pause and time scale, the parameters (WorldParams, DemParams or "derived"),
+the placement asked for (backend), the scene info (which holds a scene's seed) and the
+kinematic targets. A JSON document (key "meta") says what the arrays are. The kernels'
+scratch (neighbour lists, CUDA buffers, graphs) is rebuilt; the CPU run restored from a
+snapshot continues bit-identically.
+
+Not saved: frame observers (a recorder), custom system lists (World(systems=...): such a
+world cannot be saved), the scheduler's timings and the auto placer's measurements.
+`pickle.dumps(world)` goes through the same format (World.__reduce__).
+"""
+import dataclasses
+import io
+import json
+
+import numpy as np
+
+from .atomic import atomic_write
+from .errors import HetflowError
+from .table import CPU
+
+FORMAT = "hetflow-snapshot"
+VERSION = 1
+# RigidState attributes rebuilt from the rest (closures, packed constants): never saved
+RIGID_DERIVED = ("dem", "packed", "dt_bound_named", "dt_bound_s")
+
+
+class SnapshotError(HetflowError, ValueError):
+    """A snapshot cannot be written (a world with custom systems) or read (not a hetflow
+    snapshot, another format version, missing or inconsistent arrays)."""
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def to_bytes(world) -> bytes:
+    if world._custom_systems:
+        raise SnapshotError("a world built with World(systems=...) cannot be saved: its "
+                            "systems are code, not state; rebuild it and load its tables")
+    arrays, meta = {}, {"format": FORMAT, "version": VERSION}
+    for tname, table in world.tables.items():
+        for cname, col in table.columns.items():
+            arrays[f"table/{tname}/{cname}"] = col.on(CPU)
+    rigid = {}
+    for key, value in vars(world.rigid).items():
+        if key in RIGID_DERIVED:
+            continue
+        if isinstance(value, np.ndarray):
+            arrays[f"rigid/{key}"] = value
+        else:
+            rigid[key] = _jsonable(value)
+    shapes = []
+    for k, sh in enumerate(world.shapes):
+        arrays[f"shape/{k}/offsets_m"] = sh.offsets_m
+        arrays[f"shape/{k}/inertia_m5"] = sh.inertia_m5
+        if sh.mesh_vertices_m is not None:
+            arrays[f"shape/{k}/mesh_vertices_m"] = sh.mesh_vertices_m
+            arrays[f"shape/{k}/mesh_faces"] = sh.mesh_faces
+        shapes.append({"name": sh.name, "radius_m": sh.radius_m, "volume_m3": sh.volume_m3})
+    loop, g = world.loop, world.game
+    meta.update(
+        params=_jsonable(dataclasses.asdict(world.params)),
+        dem=None if world.dem_auto else _jsonable(dataclasses.asdict(world.rigid.dem)),
+        backend=_jsonable(world._backend), rigid_on=world._rigid_on, rigid=rigid,
+        shapes=shapes, scene_info=_jsonable(world.scene_info),
+        entities=[dataclasses.astuple(e) for e in world.entities.values()],
+        next_entity_id=world.next_entity_id, time_s=world.time_s, frame=world.frame,
+        substeps=world.substeps,
+        loop={k: getattr(loop, k) for k in ("accumulator_s", "dropped_s", "dropped_budget_s",
+                                            "dropped_frames", "paused", "time_scale")},
+        targets=[[eid, _jsonable(x), _jsonable(q)] for eid, (x, q) in g.targets.items()],
+        forces_dirty=g.forces_dirty)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def save(world, path):
+    """Write the world's whole state to `path` (.npz) atomically; returns the path."""
+    data = to_bytes(world)
+    return atomic_write(path, lambda fh: fh.write(data), what="snapshot")
+
+
+def load(path, backend=None):
+    """A World from a snapshot file; `backend` overrides the saved placement."""
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise SnapshotError(f"cannot read snapshot {path}: {exc.strerror or exc}") from None
+    return from_bytes(data, backend=backend, source=str(path))
+
+
+def _params(d):
+    from .params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+    c = dict(d["container"])
+    c["min_m"], c["max_m"] = tuple(c["min_m"]), tuple(c["max_m"])
+    s = dict(d["solver"])
+    s["gravity_m_s2"] = tuple(s["gravity_m_s2"])
+    return WorldParams(FluidMaterial(**d["fluid"]), BoxContainer(**c), SolverParams(**s))
+
+
+def _dem(d):
+    from .rigid import ContactParams, DemParams
+    if d is None:
+        return None
+    kinds = {k: ContactParams(**v) for k, v in d.items() if isinstance(v, dict)}
+    return DemParams(**kinds, steps_per_contact=d["steps_per_contact"])
+
+
+def from_bytes(data, backend=None, source="snapshot"):
+    from .rigid import Shape
+    from .world import Entity, World
+    try:
+        npz = np.load(io.BytesIO(data), allow_pickle=False)
+        meta = json.loads(bytes(npz["meta"]).decode())
+    except Exception as exc:  # not an npz, no meta, bad JSON: all one answer
+        raise SnapshotError(f"{source} is not a hetflow snapshot ({type(exc).__name__}: "
+                            f"{exc})") from None
+    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
+        raise SnapshotError(f"{source}: format {meta.get('format')!r} version "
+                            f"{meta.get('version')!r}, expected {FORMAT!r} version {VERSION}")
+    try:
+        saved_backend = meta["backend"]
+        world = World(_params(meta["params"]), dem=_dem(meta["dem"]),
+                      backend=backend if backend is not None else saved_backend)
+        world._backend = saved_backend if backend is None else backend
+        for k, sd in enumerate(meta["shapes"]):
+            get = lambda key: npz[f"shape/{k}/{key}"] if f"shape/{k}/{key}" in npz else None  # noqa: E731,B023
+            world.shapes.append(Shape(sd["name"], _frozen(get("offsets_m")), sd["radius_m"],
+                                      sd["volume_m3"], _frozen(get("inertia_m5")),
+                                      mesh_vertices_m=_frozen(get("mesh_vertices_m")),
+                                      mesh_faces=_frozen(get("mesh_faces"))))
+        for tname, table in world.tables.items():
+            for cname, col in table.columns.items():
+                col.replace(np.array(npz[f"table/{tname}/{cname}"]))
+        world.entities = {int(t[0]): Entity(int(t[0]), t[1], t[2], int(t[3]), int(t[4]))
+                          for t in meta["entities"]}
+        world.next_entity_id = meta["next_entity_id"]
+        _restore_rigid(world, meta, npz)
+        world.time_s, world.frame, world.substeps = meta["time_s"], meta["frame"], \
+            meta["substeps"]
+        for k, v in meta["loop"].items():
+            setattr(world.loop, k, v)
+        world.game.targets = {int(eid): (np.array(x), None if q is None else np.array(q))
+                              for eid, x, q in meta["targets"]}
+        world.game.forces_dirty = meta["forces_dirty"]
+        world.scene_info = meta["scene_info"]
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, HetflowError):
+            raise
+        raise SnapshotError(f"{source}: inconsistent snapshot ({type(exc).__name__}: {exc})") \
+            from None
+    return world
+
+
+def _restore_rigid(world, meta, npz):
+    r = world.rigid
+    saved = dict(meta["rigid"])
+    for key in npz.files:
+        if key.startswith("rigid/"):
+            saved[key[6:]] = np.array(npz[key])
+    for key, value in saved.items():
+        setattr(r, key, tuple(value) if isinstance(value, list) and key == "flag_counts"
+                else value)
+    if meta["rigid_on"]:
+        keep = {k: getattr(r, k) for k in ("static_cell_m", "static_dirty", "dyn_cell_m")}
+        world._rigid_changed()  # the rigid pipeline, packed constants, contact bounds
+        for k, v in keep.items():
+            setattr(r, k, v)
+
+
+def _frozen(a):
+    if a is None:
+        return None
+    a = np.array(a)
+    a.setflags(write=False)
+    return a
