@@ -308,3 +308,32 @@ def test_add_bodies_equals_one_by_one():
     for name in ("body", "rigid_particle"):
         for key, col in one.tables[name].columns.items():
             np.testing.assert_array_equal(col.host, many.tables[name][key].host, err_msg=key)
+
+
+# --- CUDA (numba's simulator in CI) -------------------------------------------------------
+def controlled(backend):
+    """A pushed body (force + torque), a spun kinematic body and a free one, no gravity."""
+    params = empty_world().params
+    world = World(WorldParams(params.fluid, params.container,
+                              SolverParams(gravity_m_s2=(0, 0, 0))), backend=backend)
+    shape = box_shape((2, 1, 1), R_M)
+    pushed = world.add_body(shape, (0.1, 0.1, 0.1))
+    kin = world.add_body(shape, (0.2, 0.1, 0.1))
+    world.add_body(shape, (0.1, 0.2, 0.2), velocity_m_s=(0.0, -0.1, 0.0))
+    world.set_kinematic(kin)
+    world.set_body_velocity(kin, (0.0, 0.2, 0.0), (0.0, 0.0, 3.0))
+    world.apply_force(pushed, (1e-3, 0.0, 0.0), point_m=(0.1, 0.11, 0.1))
+    dt = world.loop.stable_dt(0.0)
+    for _ in range(3):
+        world.substep(dt)
+    return world
+
+
+def test_external_forces_and_kinematic_bodies_match_on_cuda():
+    cpu, gpu = controlled("cpu"), controlled("cuda")
+    for key in ("x", "q", "v", "w"):
+        np.testing.assert_allclose(gpu.tables["body"].host(key), cpu.tables["body"].host(key),
+                                   rtol=1e-5, atol=1e-7, err_msg=key)
+    v = cpu.tables["body"].host("v")
+    assert v[0, 0] > 0 and v[1].tolist() == pytest.approx([0.0, 0.2, 0.0])
+    assert cpu.tables["body"].host("w")[0, 2] < 0  # r = +y, F = +x: torque about -z
