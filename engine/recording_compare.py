@@ -137,13 +137,19 @@ def compare_hook(world, args, backend, **kw):
 
 
 # --- two recordings made apart (before / after a change) -----------------------------------
-def _rows(reader, entity, component):
-    """{frame: numpy array} of one component of one entity of a recording (last row wins)."""
+def _by_entity(reader):
+    """{entity path: [temporal record batches]} of a recording (read once)."""
     out = {}
     for chunk in reader.stream().to_chunks():
-        if chunk.entity_path != entity or chunk.is_static:
-            continue
-        batch = chunk.to_record_batch()
+        if not chunk.is_static:
+            out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out
+
+
+def _rows(index, entity, component):
+    """{frame: numpy array} of one component of one entity of a recording (last row wins)."""
+    out = {}
+    for batch in index.get(entity, ()):
         if component not in batch.schema.names or "frame" not in batch.schema.names:
             continue
         frames = batch.column("frame").to_pylist()
@@ -157,10 +163,8 @@ def _rows(reader, entity, component):
     return out
 
 
-def _body_paths(reader):
-    return sorted({c.entity_path for c in reader.stream().to_chunks()
-                   if c.entity_path.startswith(f"/{L.BODIES}/")
-                   and c.entity_path.count("/") == 3})
+def _body_paths(index):
+    return sorted(p for p in index if p.startswith(f"/{L.BODIES}/") and p.count("/") == 3)
 
 
 def recorded_differences(reader_a, reader_b):
@@ -169,9 +173,10 @@ def recorded_differences(reader_a, reader_b):
     rows are re-sorted every step), body centres matched by entity (any detail)."""
     out = {}
     fluid = f"/{L.FLUID}"
-    ids = [_rows(r, fluid, f"{L.FLUID_VALUES}:id") for r in (reader_a, reader_b)]
+    indexes = [_by_entity(r) for r in (reader_a, reader_b)]
+    ids = [_rows(r, fluid, f"{L.FLUID_VALUES}:id") for r in indexes]
     if ids[0] and ids[1]:
-        xs = [_rows(r, fluid, "Points3D:positions") for r in (reader_a, reader_b)]
+        xs = [_rows(r, fluid, "Points3D:positions") for r in indexes]
         series = {}
         for frame in sorted(set(ids[0]) & set(ids[1]) & set(xs[0]) & set(xs[1])):
             xa, xb = (x[frame].reshape(-1, 3)[np.argsort(i[frame], kind="stable")]
@@ -179,10 +184,9 @@ def recorded_differences(reader_a, reader_b):
             if len(xa) == len(xb):
                 series[frame] = float(np.sqrt(((xa - xb) ** 2).sum(1)).max()) if len(xa) else 0.0
         out["fluid_max_position_m"] = series
-    paths = _body_paths(reader_a)
-    if paths and paths == _body_paths(reader_b):
-        per_body = [[_rows(r, p, "Transform3D:translation") for p in paths]
-                    for r in (reader_a, reader_b)]
+    paths = _body_paths(indexes[0])
+    if paths and paths == _body_paths(indexes[1]):
+        per_body = [[_rows(r, p, "Transform3D:translation") for p in paths] for r in indexes]
         frames = set.intersection(*[set(t) for ts in per_body for t in ts])
         out["body_max_position_m"] = {
             f: max(float(np.linalg.norm(ta[f] - tb[f])) for ta, tb in zip(*per_body))
@@ -205,7 +209,8 @@ def merge_recordings(path_a, path_b, out, names=("a", "b")):
         meshed = any(c.entity_path.startswith(f"/{L.SHAPES}/") for c in chunks)
         full = any(f"{L.FLUID_COLORS}:" in " ".join(c.to_record_batch().schema.names)
                    for c in chunks if c.entity_path == f"/{L.FLUID}")
-        hidden = [p.lstrip("/") + f"/{L.BODY_PARTICLES}" for p in _body_paths(reader)] \
+        paths = {c.entity_path for c in chunks}
+        hidden = [p.lstrip("/") + f"/{L.BODY_PARTICLES}" for p in _body_paths(paths)] \
             if meshed else []
         layouts.append((Layout(root=root, detail="full" if full else "light", hidden=hidden),
                         chunks))
