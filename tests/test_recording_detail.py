@@ -321,3 +321,12 @@ def test_force_split_needs_the_fluid_share_on_the_host():
     assert fluid is None and contact is None and total.shape == (2, 3)
     points, normals, entity = D.contact_points(world)
     assert points.shape == (0, 3) and normals.shape == (0, 3) and entity.shape == (0,)
+
+
+def test_bench_record_states_the_detail_and_its_cost():
+    from hetflow.tools.bench_record import bench
+    r = bench("dam-break", {"resolution": 4, "depth_cells": 2}, frames=2, warmup=1,
+              detail="full")
+    assert r["detail"] == "full" and r["ms_per_frame_recorder"] > 0
+    assert r["recorder_ratio"] == pytest.approx(
+        (r["ms_per_frame_bare"] + r["ms_per_frame_recorder"]) / r["ms_per_frame_bare"])
