@@ -42,7 +42,8 @@ def channel_colors(values, ranges):
 
 
 def neighbour_counts(x_m, h_m):
-    """(N,) int32: how many other particles lie within h of each (|x_i - x_j| < h)."""
+    """(N,) int32: how many other particles lie within h of each (|x_i - x_j| < h); all -1
+    when a position is not finite (a broken state logged at its error: no grid to count on)."""
     x = np.asarray(x_m, np.float64)
     out = np.zeros(len(x), np.int32)
     if len(x) == 0 or not np.isfinite(x).all():
