@@ -46,15 +46,22 @@ STATE_COLUMNS = {
 }
 
 
+# Per-row constants the step divides by: a value <= 0 there is as bad as NaN.
+STATE_POSITIVE = ("body.mass_kg", "static_particle.radius_m")
+
+
 # --- host side -------------------------------------------------------------------------------
-def first_bad_row(arr, speed_limit=None):
+def first_bad_row(arr, speed_limit=None, positive=False):
     """(row, what) of the first row of `arr` holding NaN/inf (or, with speed_limit, a 3-vector
-    faster than it), or None. Rows are arr's first axis."""
+    faster than it; with positive, a value <= 0), or None. Rows are arr's first axis."""
     if arr.dtype.kind != "f" or arr.size == 0:
         return None
     rows = arr.reshape(len(arr), -1)
     bad = ~np.isfinite(rows).all(axis=1)
     what = "non-finite"
+    if positive and not bad.any():
+        bad = (rows <= 0).any(axis=1)
+        what = "non-positive"
     if speed_limit is not None and not bad.any():
         bad = np.einsum("ij,ij->i", rows, rows) > speed_limit * speed_limit
         what = f"over-speed (above the speed limit {speed_limit:g} m/s)"
@@ -127,7 +134,8 @@ def check_state(world, since_frame=None):
             col = t[key]
             if "cpu" not in col.current:
                 continue
-            bad = first_bad_row(col.host, _limit_for(world, col.name))
+            bad = first_bad_row(col.host, _limit_for(world, col.name),
+                                positive=col.name in STATE_POSITIVE)
             if bad is not None:
                 raise non_finite_error(world, FRAME_START, col.name, bad[0], bad[1], where)
 

@@ -138,3 +138,15 @@ def test_device_check_of_rigid_particles_names_the_body_entity_and_particle():
     e = err.value
     assert (e.system, e.table, e.index, e.entity, e.particle) == \
         ("boundary_pressure_rigid", "rigid_particle", 13, ENTITIES["body1"], 5)
+
+
+@pytest.mark.parametrize("table,column,value", [("body", "mass_kg", 0.0),
+                                                ("body", "mass_kg", -2.0),
+                                                ("static_particle", "radius_m", 0.0)])
+def test_non_positive_mass_or_radius_planted_is_named(table, column, value):
+    world = world_with()
+    world.step()
+    world.tables[table][column].host[1] = value
+    with pytest.raises(NonFiniteStateError, match="non-positive") as err:
+        world.step()
+    assert (err.value.system, err.value.table, err.value.index) == (FRAME_START, table, 1)

@@ -440,6 +440,83 @@ def asset_strategy():
         st.tuples(mutated, st.none(), st.floats(0.05, 0.95)))
 
 
+# --- targets: stepping (bench only: the first example compiles the kernels) -----------------
+def check_step(points, velocities, plant):
+    """A small fluid world from fuzzed particles, then two frames, the second after a value
+    is planted in its state: every failure typed (a CFLError, a NonFiniteStateError naming
+    where), else finite state."""
+    from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+    from hetflow.world import World
+    world = World(WorldParams(FluidMaterial.water(0.01, 0.1),
+                              BoxContainer((0, 0, 0), (0.2, 0.2, 0.2)),
+                              SolverParams(max_substeps=200)))
+    if typed(world.add_fluid_block, points, velocities) is None:
+        return
+    if typed(world.step) is None:
+        return
+    column, row, value = plant
+    if column is not None:
+        arr = world.fluid[column].host
+        arr.reshape(len(arr), -1)[row % len(arr), 0] = value
+    if typed(world.step) is not None:
+        assert_state_sane(world)
+
+
+def step_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import mostly
+    n = st.integers(1, 40)
+    inside = st.floats(0.01, 0.19)
+    slow, fast = st.floats(-2, 2), st.floats(-1e4, 1e4)
+    plant = mostly(st.tuples(st.none(), st.just(0), st.just(0.0)), st.tuples(
+        st.sampled_from(["x", "v", "rho", "a"]), st.integers(0, 100),
+        st.sampled_from([np.nan, np.inf, -np.inf, 1e30, -5.0, 0.0])), k=2)
+    return n.flatmap(lambda k: st.tuples(
+        st.lists(st.tuples(inside, inside, inside), min_size=k, max_size=k),
+        mostly(*[st.lists(st.tuples(v, v, v), min_size=k, max_size=k) for v in (slow, fast)]),
+        plant))
+
+
+RIGID_PLANTS = (("body", "x"), ("body", "q"), ("body", "v"), ("body", "w"), ("body", "mass_kg"),
+                ("body", "inv_inertia_body"), ("rigid_particle", "offset"),
+                ("static_particle", "x"), ("static_particle", "radius_m"))
+
+
+def check_step_rigid(table, column, row, value, spin):
+    """Fluid, two bodies and a floor plate; a value planted in a body, rigid-particle or
+    static column between two frames: a typed error naming where, or finite state."""
+    from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+    from hetflow.rigid import box_shape
+    from hetflow.world import World
+    world = World(WorldParams(FluidMaterial.water(0.01, 0.1),
+                              BoxContainer((0, 0, 0), (0.3, 0.3, 0.3)),
+                              SolverParams(max_substeps=400, frame_dt_s=0.004)))
+    grid = np.stack(np.meshgrid(*[np.arange(2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    world.add_fluid_block(0.05 + 0.01 * grid)
+    shape = box_shape((2, 2, 2), 0.005)
+    world.add_body(shape, (0.15, 0.06, 0.15), angular_velocity_rad_s=(0.0, spin, 0.0))
+    world.add_body(shape, (0.15, 0.08, 0.15))
+    world.add_static(0.01 * grid + [0.145, 0.03, 0.145], 0.005)
+    if typed(world.step) is None:
+        return
+    arr = world.tables[table][column].host
+    arr.reshape(len(arr), -1)[row % len(arr), 0] = value
+    must_report = not np.isfinite(value) or (
+        column in ("mass_kg", "radius_m") and value <= 0) or (
+        column == "v" and abs(value) > world.params.solver.speed_limit_m_s)
+    if typed(world.step) is not None:
+        assert not must_report, f"silent garbage: {value} planted in {table}.{column} " \
+                                "was not reported"
+        assert_state_sane(world)
+
+
+def step_rigid_strategy():
+    from hypothesis import strategies as st
+    return st.tuples(st.sampled_from(RIGID_PLANTS), st.integers(0, 20), st.sampled_from(
+        [np.nan, np.inf, -np.inf, 0.0, -1.0, 1e30, 1e-30, 2.0]), st.floats(-10, 10)).map(
+        lambda t: (*t[0], *t[1:]))
+
+
 # --- the registry and runners ---------------------------------------------------------------
 # name -> (strategy factory, check, deadline ms)
 TARGETS = {
@@ -453,6 +530,8 @@ TARGETS = {
     "voxelize": (voxelize_strategy, check_voxelize_mesh, 5000),
     "voxelize_obj": (voxelize_obj_strategy, check_voxelize_obj, 8000),
     "asset": (asset_strategy, check_asset, 3000),
+    "step": (step_strategy, check_step, None),  # the first example compiles: no deadline
+    "step_rigid": (step_rigid_strategy, check_step_rigid, None),
 }
 
 
