@@ -17,6 +17,7 @@ import numpy as np
 from . import schema
 from .errors import ParameterError, NonFiniteStateError
 from .game import GameMixin, GameState
+from .events import EventsMixin
 from .spawn import SpawnMixin
 from .loop import FrameLoop
 from .params import WorldParams, check_points
@@ -53,7 +54,7 @@ class Entity:
     count: int
 
 
-class World(GameMixin, SpawnMixin):
+class World(GameMixin, SpawnMixin, EventsMixin):
     def __init__(self, params: WorldParams = None, *, backend=None, systems=None,
                  dem: DemParams = None, auto: AutoParams = None):
         from hetflow.systems.grid import GridSpec

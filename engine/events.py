@@ -1,0 +1,148 @@
+"""Events polled per frame (issue 15): `world.events()` returns what happened since the
+last call, oldest first.
+
+What each event means, judged at the end of every frame (after its last substep) from the
+bodies' poses, the same state the next frame's contacts start from:
+- "contact_began" / "contact_ended" (a = body entity, b = the other body's entity or the
+  static entity): some particle of a and some particle of b are closer than the sum of
+  their radii, i.e. their DEM spring (eq. 12) acts, where at the end of the last frame none
+  was (began), or none is any more (ended). point_m is the midpoint of the closest pair.
+- "entered_fluid" / "left_fluid" (a = body entity, b = the fluid entity of the closest
+  fluid particle, or None on leaving): some body particle is within its radius plus the
+  fluid particle radius (the fluid-rigid DEM reach) of a fluid particle.
+Each fires once per crossing: a state that holds for many frames fires nothing more. A
+despawned entity's contacts end (an ended event with the gone entity). Tracking starts at
+the first world.events() call (that call returns []), or with world.track_events().
+The test runs on the host (a bounding-sphere cull, then particle pairs): its cost is that of
+the bodies near something, not of the fluid.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Event:
+    kind: str      # contact_began, contact_ended, entered_fluid, left_fluid
+    frame: int     # the frame at whose end it was seen (world.frame then)
+    time_s: float
+    a: int         # body entity
+    b: object      # other body / static / fluid entity (None: left_fluid)
+    point_m: tuple = None
+
+
+def quat_rotate_rows(q, v):
+    """R(q_i) v_i for rows of unit quaternions (w, x, y, z) and vectors (float64)."""
+    w, qv = q[:, :1], q[:, 1:]
+    t = 2.0 * np.cross(qv, v)
+    return v + w * t + np.cross(qv, t)
+
+
+def particle_world_positions(world):
+    """World positions of every rigid particle from the bodies' current poses."""
+    b, rp = world.tables["body"], world.tables["rigid_particle"]
+    rows = rp.host("body")
+    q = b.host("q").astype(np.float64)[rows]
+    return b.host("x").astype(np.float64)[rows] + quat_rotate_rows(
+        q, rp.host("offset").astype(np.float64))
+
+
+def _closest(pa, ra, pb, rb):
+    """(touching, midpoint of the closest pair) of particle sets a and b."""
+    d = np.sqrt(((pa[:, None, :] - pb[None, :, :]) ** 2).sum(-1))
+    gap = d - (ra[:, None] + rb[None, :])
+    k = int(np.argmin(gap))
+    i, j = divmod(k, gap.shape[1])
+    return gap.flat[k] < 0, tuple(0.5 * (pa[i] + pb[j])), j
+
+
+def _near(centre, reach, pts):
+    """Rows of pts within reach of centre."""
+    return np.flatnonzero(((pts - centre) ** 2).sum(1) < reach * reach)
+
+
+def frame_state(world):
+    """{(a, b): point} of touching pairs and {a: (fluid entity, point)} of wet bodies."""
+    b, rp = world.tables["body"], world.tables["rigid_particle"]
+    touching, wet = {}, {}
+    if len(b) == 0:
+        return touching, wet
+    px = particle_world_positions(world)
+    rad = b.host("radius_m").astype(np.float64)
+    ent, first, count = b.host("entity"), b.host("first_particle"), b.host("particle_count")
+    x, bound = b.host("x").astype(np.float64), b.host("bound_m").astype(np.float64)
+    parts = [slice(int(f), int(f) + int(c)) for f, c in zip(first, count)]
+    d = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
+    for i, j in zip(*np.nonzero(np.triu(d < bound[:, None] + bound[None, :], 1))):
+        pi, pj = px[parts[i]], px[parts[j]]
+        hit, point, _ = _closest(pi, np.full(len(pi), rad[i]), pj, np.full(len(pj), rad[j]))
+        if hit:
+            touching[(int(ent[i]), int(ent[j]))] = point
+    st = world.tables["static_particle"]
+    if len(st):
+        sx, sr, se = (st.host("x").astype(np.float64), st.host("radius_m").astype(np.float64),
+                      st.host("entity"))
+        for i in range(len(b)):
+            near = _near(x[i], bound[i] + sr.max(), sx)
+            for s_ent in np.unique(se[near]):
+                rows = near[se[near] == s_ent]
+                pi = px[parts[i]]
+                hit, point, _ = _closest(pi, np.full(len(pi), rad[i]), sx[rows], sr[rows])
+                if hit:
+                    touching[(int(ent[i]), int(s_ent))] = point
+    f = world.fluid
+    if len(f):
+        fx, fe = f.host("x").astype(np.float64), f.host("entity")
+        r_f = world.rigid.fluid_radius_m
+        for i in range(len(b)):
+            near = _near(x[i], bound[i] + r_f, fx)
+            if len(near) == 0:
+                continue
+            pi = px[parts[i]]
+            hit, point, j = _closest(pi, np.full(len(pi), rad[i]), fx[near],
+                                     np.full(len(near), r_f))
+            if hit:
+                wet[int(ent[i])] = (int(fe[near[j]]), point)
+    return touching, wet
+
+
+class EventTracker:
+    """A frame observer (world.loop.observers) that turns state changes into events."""
+
+    def __init__(self, world):
+        self.touching, self.wet = frame_state(world)
+        self.queue = []
+
+    def __call__(self, world, report):
+        touching, wet = frame_state(world)
+        out = []
+        for pair in sorted(set(touching) - set(self.touching)):
+            out.append(("contact_began", pair[0], pair[1], touching[pair]))
+        for pair in sorted(set(self.touching) - set(touching)):
+            out.append(("contact_ended", pair[0], pair[1], self.touching[pair]))
+        for a in sorted(set(wet) - set(self.wet)):
+            out.append(("entered_fluid", a, wet[a][0], wet[a][1]))
+        for a in sorted(set(self.wet) - set(wet)):
+            out.append(("left_fluid", a, None, self.wet[a][1]))
+        self.queue.extend(Event(kind, world.frame, world.time_s, a, b, p)
+                          for kind, a, b, p in out)
+        self.touching, self.wet = touching, wet
+
+    def drain(self):
+        out, self.queue = self.queue, []
+        return out
+
+
+class EventsMixin:
+    def track_events(self):
+        """Start tracking contact and fluid events (idempotent); returns the tracker."""
+        tracker = getattr(self, "_event_tracker", None)
+        if tracker is None:
+            tracker = self._event_tracker = EventTracker(self)
+            self.loop.observers.append(tracker)
+        return tracker
+
+    def events(self):
+        """Events since the last call, oldest first (see engine/events.py for what each
+        means). The first call starts tracking and returns []."""
+        return self.track_events().drain()
