@@ -161,13 +161,8 @@ def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, i
     m_p = shape.volume_m3 * density / shape.count
     m_f = mat.particle_mass_kg
     dt = 0.4 * mat.smoothing_length_m / mat.sound_speed_m_s  # the fluid's CFL substep
-    k = lambda m: m * (math.pi / (10.5 * dt)) ** 2  # noqa: E731  contact spans >= 10 substeps
-    eta = lambda kk, m, z: 2 * z * math.sqrt(kk * m)  # noqa: E731
-    k_rr, k_rs, k_fr, k_fs = k(0.5 * m_p), k(m_p), k(m_f * m_p / (m_f + m_p)), k(m_f)
-    dem = DemParams(rigid_rigid=ContactParams(k_rr, eta(k_rr, 0.5 * m_p, 0.3), 0.4, eta(k_rr, m_p, 0.3)),
-                    rigid_static=ContactParams(k_rs, eta(k_rs, m_p, 0.3), 0.4, eta(k_rs, m_p, 0.3)),
-                    fluid_rigid=ContactParams(k_fr, eta(k_fr, m_f, 0.2)),
-                    fluid_static=ContactParams(k_fs, eta(k_fs, m_f, 0.2)))
+    # contacts span >= 10 substeps (the recipe DemParams.for_scale generalises)
+    dem = DemParams.for_scale(m_f, m_p, dt, contact_steps=10.5)
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend, dem=dem)
     world.add_fluid_block(lattice_block(lo + [0.25 * size[0], rs + 0.5 * s, 0.25 * size[0]],
                                         counts, s))
