@@ -263,7 +263,7 @@ def fake_body_world(n_bodies=3):
     x = np.column_stack([np.linspace(0.1, 0.4, n_bodies), np.full(n_bodies, 0.3),
                          np.full(n_bodies, 0.01)]).astype(F32)
     world.tables["body"].append(n_bodies, x=x, q=q, entity=100 + np.arange(n_bodies),
-                                shape=np.zeros(n_bodies, I32))
+                                shape=np.zeros(n_bodies, I32), mass_kg=np.ones(n_bodies, F32))
     return world
 
 
