@@ -278,6 +278,10 @@ def asset_from_mesh(mesh_path, radius=None, count=None, *, mode="solid", axes="x
     `count` (particles wanted)."""
     from hetflow.tools import voxelize  # lazy: trimesh is heavy
 
+    if not isinstance(mesh_path, (str, os.PathLike)):
+        from .errors import MeshError
+        raise MeshError(f"the mesh must be a file path, got {type(mesh_path).__name__} "
+                        f"{mesh_path!r}")
     mesh_path = Path(mesh_path)
     if not mesh_path.is_file():
         from .errors import MeshError

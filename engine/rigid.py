@@ -77,6 +77,10 @@ def shape_from_asset(asset, radius_m=None, name="asset") -> Shape:
     """A shape from a voxelized ParticleAsset (hetflow.asset), optionally rescaled so that
     its particle radius is `radius_m` (volume scales as s^3, inertia as s^5). The asset's
     source mesh, if it keeps one, comes along in body space (mesh - com, scaled by s)."""
+    from .asset import ParticleAsset
+    if not isinstance(asset, ParticleAsset):
+        raise ParameterError(f"shape_from_asset needs a ParticleAsset (hetflow.asset), got "
+                             f"{type(asset).__name__}")
     s = 1.0 if radius_m is None else check_positive("radius_m", radius_m) / asset.radius_m
     offsets = (asset.centres_body_m.astype(np.float64) * s).astype(np.float32)
     inertia = np.array(asset.inertia_com_m5, np.float64) * s ** 5
@@ -168,9 +172,13 @@ def check_quaternion(q):
 
 
 def quat_about(axis, angle_rad):
-    """Unit quaternion (w, x, y, z) of a rotation by angle_rad about axis."""
-    axis = np.asarray(axis, np.float64)
-    axis = axis / np.linalg.norm(axis)
+    """Unit quaternion (w, x, y, z) of a rotation by angle_rad about axis (non-zero)."""
+    axis = check_vec3("axis", axis)
+    angle_rad = check_number("angle_rad", angle_rad, float32=False)
+    norm = float(np.linalg.norm(axis))
+    if not norm > 0 or not math.isfinite(norm):
+        raise ParameterError(f"axis must be a non-zero vector, got {axis}")
+    axis = axis / norm
     return np.array([math.cos(angle_rad / 2), *(math.sin(angle_rad / 2) * axis)])
 
 

@@ -114,7 +114,15 @@ class Scheduler:
     debug_checks: bool = None
 
     def __post_init__(self):
-        self.systems = list(self.systems)
+        try:
+            self.systems = list(self.systems)
+        except TypeError:
+            raise ParameterError(f"systems must be a list of System, got "
+                                 f"{type(self.systems).__name__}") from None
+        odd = [s for s in self.systems if not isinstance(s, System)]
+        if odd:
+            raise ParameterError(f"systems must be System objects (hetflow.scheduler), got "
+                                 f"{type(odd[0]).__name__} {odd[0]!r}")
         names = [s.name for s in self.systems]
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate system names in {names}")

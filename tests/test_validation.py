@@ -206,3 +206,28 @@ def test_all_these_errors_are_hetflow_errors():
     for kind in (ParameterError, SceneError, SizeLimitError, NonFiniteStateError,
                  CudaUnavailableError):
         assert issubclass(kind, HetflowError)
+
+
+def test_more_entry_points_reject_bad_input():
+    from hetflow.asset import asset_from_mesh
+    from hetflow.errors import MeshError
+    from hetflow.rigid import quat_about, shape_from_asset
+    from hetflow.scheduler import Scheduler
+    with pytest.raises(ParameterError, match="non-zero"):
+        quat_about((0, 0, 0), 1.0)  # was a NaN quaternion
+    with pytest.raises(ParameterError, match="axis"):
+        quat_about("z", 1.0)
+    with pytest.raises(ParameterError, match="ParticleAsset"):
+        shape_from_asset({"radius_m": 0.1})
+    with pytest.raises(ParameterError, match="System"):
+        Scheduler([lambda w, dt: None])
+    with pytest.raises(MeshError, match="file path"):
+        asset_from_mesh(None, radius=0.1)
+    world = small_world()
+    eid = world.add_fluid_block(np.zeros((2, 3)) + 0.1)
+    for bad in (99, -1, "0", None, 1.0, True):
+        with pytest.raises(ParameterError, match="entity"):
+            world.body_state(bad)
+    with pytest.raises(ParameterError, match="not a body"):
+        world.body_state(eid)
+    assert len(world.fluid_state(eid)[0]) == 2
