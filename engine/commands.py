@@ -5,7 +5,8 @@ import time
 
 def add_cli(sub):
     run = sub.add_parser("run", help="run a named scene and print timings and physics stats")
-    run.add_argument("scene", help="scene name (hetflow info lists them)")
+    run.add_argument("scene", help="scene name (hetflow info lists them) or a TOML scene "
+                     "file (NAME.toml: a path or a packaged scene file)")
     run.add_argument("--frames", type=int, default=200, help="frames to run (default 200)")
     run.add_argument("--backend", default=None,
                      help="cpu, cuda or auto (measure both, run the faster; default: "
@@ -42,6 +43,20 @@ def parse_options(pairs):
     return options
 
 
+def make_world(args):
+    """A named scene, or a TOML scene file (a name ending in .toml: a path, or one of the
+    scene files shipped in hetflow.scenes; engine/scenefile.py)."""
+    from . import scenes
+    if args.scene.endswith(".toml"):
+        from .errors import SceneError
+        from .scenefile import load_scene, resolve
+        if args.option:
+            raise SceneError(f"{args.scene}: -o options apply to named scenes; a scene file "
+                             "holds its own values (edit the file)")
+        return load_scene(resolve(args.scene), backend=args.backend)
+    return scenes.make(args.scene, backend=args.backend, **parse_options(args.option))
+
+
 def run_scene(args):
     from hetflow.systems import kcache
     from . import scenes
@@ -50,7 +65,7 @@ def run_scene(args):
     from .stats import world_stats
     if args.frames < 1:
         raise ParameterError(f"--frames must be >= 1, got {args.frames}")
-    world = scenes.make(args.scene, backend=args.backend, **parse_options(args.option))
+    world = make_world(args)
     closers = [close for close in (hook.attach(world, args) for hook in RUN_HOOKS) if close]
     bar = None
     try:
