@@ -59,6 +59,7 @@ class FrameLoop:
         self.dropped_s = 0.0
         self.last_report = None
         self.observers = []  # callables(world, report) run after every frame (recording)
+        self.pre_frame = []  # callables(world) run before every frame (emitters)
         # game loop (engine/game.py): pause, time scale, budget accounting
         self.paused = False
         self.time_scale = 1.0
@@ -173,6 +174,8 @@ class FrameLoop:
     def step(self):
         w = self.world
         frame_dt = w.params.solver.frame_dt_s
+        for hook in list(self.pre_frame):
+            hook(w)
         w.scheduler.begin_frame(w)  # checks the starting state if due (check_finite_every)
         vmax = self.max_speed()
         name, bound, fix = self.binding_bound(vmax)

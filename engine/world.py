@@ -17,6 +17,7 @@ import numpy as np
 from . import schema
 from .errors import ParameterError, NonFiniteStateError
 from .game import GameMixin, GameState
+from .emitter import EmitterMixin
 from .events import EventsMixin
 from .spawn import SpawnMixin
 from .loop import FrameLoop
@@ -54,7 +55,7 @@ class Entity:
     count: int
 
 
-class World(GameMixin, SpawnMixin, EventsMixin):
+class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
     def __init__(self, params: WorldParams = None, *, backend=None, systems=None,
                  dem: DemParams = None, auto: AutoParams = None):
         from hetflow.systems.grid import GridSpec

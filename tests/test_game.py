@@ -337,3 +337,50 @@ def test_external_forces_and_kinematic_bodies_match_on_cuda():
     v = cpu.tables["body"].host("v")
     assert v[0, 0] > 0 and v[1].tolist() == pytest.approx([0.0, 0.2, 0.0])
     assert cpu.tables["body"].host("w")[0, 2] < 0  # r = +y, F = +x: torque about -z
+
+
+# --- emitters and fluid -------------------------------------------------------------------
+def water_world(**solver):
+    mat = FluidMaterial.water(0.02, 0.1)
+    return World(WorldParams(mat, BoxContainer((0, 0, 0), (0.3, 0.4, 0.3)),
+                             SolverParams(**solver)))
+
+
+def test_emitter_emits_at_its_rate_and_is_exhausted_once():
+    world = water_world(gravity_m_s2=(0, 0, 0))
+    events_on = world.events()
+    nozzle = world.add_emitter((0.15, 0.3, 0.15), direction=(0, -1, 0), radius_m=0.03,
+                               speed_m_s=0.6, max_particles=100)
+    per_layer = len(nozzle.layer)
+    assert per_layer == 9  # 3 x 3 lattice points within 3 cm at 2 cm spacing... minus corners
+    world.step()  # front 1 cm: no layer yet
+    assert len(world.fluid) == 0
+    world.step()  # front 2 cm: one layer
+    assert len(world.fluid) == per_layer
+    v = world.fluid_state()[1]
+    assert v[:, 1].max() < 0  # moving down, out of the nozzle
+    for _ in range(40):
+        world.step()
+    assert len(world.fluid) == 100 and nozzle.emitted == 100 and not nozzle.active
+    kinds = [e.kind for e in world.events()]
+    assert events_on == [] and kinds.count("emitter_exhausted") == 1
+
+
+def paddle_in_water(speed_m_s):
+    world = water_world(gravity_m_s2=(0, 0, 0))
+    world.add_fluid_block(lattice_block((0.1, 0.0, 0.1), (5, 3, 5), 0.02))
+    paddle = world.add_body(box_shape((1, 3, 3), 0.01), (0.08, 0.03, 0.15))
+    world.set_kinematic(paddle)
+    world.set_body_velocity(paddle, (speed_m_s, 0.0, 0.0))
+    for _ in range(10):
+        world.step()
+    return world, paddle
+
+
+def test_kinematic_body_pushes_fluid():
+    moving, paddle = paddle_in_water(0.3)
+    still, _ = paddle_in_water(0.0)
+    push = moving.fluid_state()[1][:, 0].mean() - still.fluid_state()[1][:, 0].mean()
+    assert push > 0.01  # m/s of the whole block, along the paddle's motion
+    assert moving.body_state(paddle)[2][0] == pytest.approx(0.3)
+    assert moving.body_state(paddle)[0][0] == pytest.approx(0.08 + 0.3 * 10 / 60, rel=1e-5)
