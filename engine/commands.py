@@ -59,7 +59,6 @@ def make_world(args):
 
 def run_scene(args):
     from hetflow.systems import kcache
-    from . import scenes
     from .errors import ParameterError
     from .progress import Progress
     from .stats import world_stats
@@ -163,14 +162,15 @@ def show_info(args):
         from numba import cuda
         from .cuda_graph import simulator_enabled
         found["cuda_simulator"] = simulator_enabled()
+    if found["cuda"] and found["cuda_simulator"]:
+        found["cuda_device"] = "numba CUDA simulator (NUMBA_ENABLE_CUDASIM=1)"
+    elif found["cuda"]:
         dev = cuda.get_current_device()
-        name = getattr(dev, "name", "numba CUDA simulator")
-        found["cuda_device"] = name.decode() if isinstance(name, bytes) else name
-        found["compute_capability"] = list(getattr(dev, "compute_capability", ()))
-        if not found["cuda_simulator"]:
-            free, total = cuda.current_context().get_memory_info()
-            found["cuda_memory_gib"] = round(total / 2 ** 30, 1)
-            found["cuda_driver"] = ".".join(map(str, cuda.cudadrv.driver.driver.get_version()))
+        found["cuda_device"] = dev.name.decode() if isinstance(dev.name, bytes) else dev.name
+        found["compute_capability"] = list(dev.compute_capability)
+        free, total = cuda.current_context().get_memory_info()
+        found["cuda_memory_gib"] = round(total / 2 ** 30, 1)
+        found["cuda_driver"] = ".".join(map(str, cuda.cudadrv.driver.driver.get_version()))
     try:
         from importlib.metadata import version
         found["numba_cuda"] = version("numba-cuda")

@@ -31,6 +31,13 @@ def test_public_api_names_resolve():
                                      SolverParams, WorldParams, load_asset))
 
 
+def test_info_under_the_cuda_simulator(capsys):
+    assert main(["info", "--json"]) == 0  # the suite runs with NUMBA_ENABLE_CUDASIM=1
+    found = json.loads(capsys.readouterr().out)
+    assert found["cuda"] and found["cuda_simulator"] and "simulator" in found["cuda_device"]
+    assert found["cpu_cores"] >= 1 and "paper-s1" in found["scenes"]
+
+
 def test_info_scene_lists_its_options_with_defaults_and_units(capsys):
     assert main(["info", "dam-break"]) == 0
     text = capsys.readouterr().out

@@ -176,11 +176,14 @@ def test_cli_shell_record_and_progress(tmp_path, unit_cube, monkeypatch, capsys)
     mesh_path, out, rrd = tmp_path / "cube.stl", tmp_path / "cube.npz", tmp_path / "cube.rrd"
     unit_cube.export(str(mesh_path))
     monkeypatch.setattr(vz, "PROGRESS_MIN_CANDIDATES", 0)
+    monkeypatch.setattr(vz, "PROGRESS_DELAY_S", 0.0)
     code = main(["voxelize", str(mesh_path), "-o", str(out), "--radius", "0.05", "--shell",
                  "--axes", "x,y", "--record", str(rrd)])
     assert code == 0
     err = capsys.readouterr().err
-    assert "voxelize: axis y: 100.0%" in err and "merged" in err
+    last_y = [ln for ln in err.splitlines() if ln.startswith("voxelize: axis y: ")][-1]
+    assert last_y.endswith(" s") and "(100%)" in last_y and "merged" in err
+    assert "\r" not in err  # not a terminal: plain lines
     assert load_asset(out).mode == "shell" and load_asset(out).axes == "x,y"
     assert rrd.stat().st_size > 1000 and rrd.read_bytes()[:4] == b"RRF2"  # Rerun file magic
 

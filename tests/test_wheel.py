@@ -53,7 +53,8 @@ def installed(tmp_path_factory):
     (purelib / "_outer_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     run([sys.executable, "-m", "pip", "--python", python, "install", "-q", "--no-deps",
          "--no-index", wheel], cwd=tmp)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env = {k: v for k, v in os.environ.items()  # as a user runs it: no source tree, no
+           if k not in ("PYTHONPATH", "NUMBA_ENABLE_CUDASIM")}  # simulator
     work = tmp / "work"
     work.mkdir()
     return python, venv / "bin" / "hetflow", env, work, wheel

@@ -300,6 +300,9 @@ def voxelize_mesh(mesh, radius_m, mode="solid", axes=DEFAULT_AXES, pairing="wind
     return centres_m, stats
 
 
+PROGRESS_DELAY_S = 0.5  # a job shorter than this shows no progress
+
+
 def _progress_printer():
     """progress(axis, done, total) for depth_peel.cast_layers: one hetflow Progress per axis
     (a bar on a terminal, sparse lines in a log), for meshes big enough to take a while."""
@@ -310,8 +313,8 @@ def _progress_printer():
         if total < PROGRESS_MIN_CANDIDATES:
             return
         if axis_name not in bars:
-            bars[axis_name] = Progress(total, f"voxelize: axis {axis_name}", delay_s=0.5,
-                                       unit=" ray/triangle tests")
+            bars[axis_name] = Progress(total, f"voxelize: axis {axis_name}",
+                                       delay_s=PROGRESS_DELAY_S, unit=" ray/triangle tests")
         bars[axis_name].update(done)
         if done >= total:
             bars[axis_name].close()
