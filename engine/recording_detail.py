@@ -65,11 +65,11 @@ _KERNEL = []
 
 def _kernel():
     """The neighbour count over the 27 cells of each particle (9 runs of sorted rows),
-    compiled once (numba, cached on disk)."""
+    compiled once (numba, in hetflow's kernel cache)."""
     if not _KERNEL:
-        import numba
+        from hetflow.systems.jit import cpu_kernel
 
-        @numba.njit(cache=True)
+        @cpu_kernel()
         def count_sorted(xs, keys, cells, dims, h2):
             n = len(xs)
             out = np.zeros(n, np.int32)
