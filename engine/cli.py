@@ -11,6 +11,7 @@ COMMAND_MODULES = (
     "hetflow.commands",        # run, info
     "hetflow.tools.bench",     # bench fluid | paper | gpu ...
     "hetflow.tools.voxelize",  # voxelize MESH -o assets/NAME.npz
+    "hetflow.recording_compare",  # compare A.rrd B.rrd -o AB.rrd
 )
 
 

@@ -235,19 +235,35 @@ def merge_recordings(path_a, path_b, out, names=("a", "b")):
     return diffs
 
 
-def main(argv=None):
-    """python -m hetflow.recording_compare A.rrd B.rrd -o AB.rrd [--names before after]"""
-    import argparse
-    p = argparse.ArgumentParser(description=merge_recordings.__doc__.split("\n")[0])
-    p.add_argument("a")
-    p.add_argument("b")
-    p.add_argument("-o", "--output", required=True)
-    p.add_argument("--names", nargs=2, default=("a", "b"))
-    args = p.parse_args(argv)
+def add_arguments(p):
+    p.add_argument("a", help="first recording (.rrd)")
+    p.add_argument("b", help="second recording of the same scene (.rrd)")
+    p.add_argument("-o", "--output", required=True, help="the merged recording (.rrd)")
+    p.add_argument("--names", nargs=2, default=("a", "b"), metavar=("A", "B"),
+                   help="entity roots of the two runs (default a b)")
+
+
+def add_cli(sub):
+    """`hetflow compare A.rrd B.rrd -o AB.rrd`."""
+    p = sub.add_parser("compare", help="merge two recordings of one scene into one file with "
+                       "per-frame difference series", description=merge_recordings.__doc__)
+    add_arguments(p)
+    p.set_defaults(func=run_compare)
+
+
+def run_compare(args):
     diffs = merge_recordings(args.a, args.b, args.output, tuple(args.names))
     for key, series in diffs.items():
         print(f"{key}: max {max(series.values(), default=0.0):.6g} over {len(series)} frames")
     return 0
+
+
+def main(argv=None):
+    """python -m hetflow.recording_compare A.rrd B.rrd -o AB.rrd [--names before after]"""
+    import argparse
+    p = argparse.ArgumentParser(description=merge_recordings.__doc__.split("\n")[0])
+    add_arguments(p)
+    return run_compare(p.parse_args(argv))
 
 
 if __name__ == "__main__":

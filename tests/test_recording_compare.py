@@ -67,7 +67,8 @@ def test_compare_refuses_different_scenes(tmp_path):
 def test_two_recordings_made_apart_merge_with_diffs(tmp_path):
     """Before/after a change: each run recorded on its own, merged into one file afterwards."""
     from hetflow.recording import Recorder
-    from hetflow.recording_compare import fluid_max_position_m, main
+    from hetflow.cli import main
+    from hetflow.recording_compare import fluid_max_position_m
     a, b = tiny_world(), tiny_world()
     b.fluid.host("x")[3, 0] += 1e-3
     expected = []
@@ -81,8 +82,8 @@ def test_two_recordings_made_apart_merge_with_diffs(tmp_path):
     for rec in recs:
         rec.close()
     out = tmp_path / "merged.rrd"
-    assert main([str(tmp_path / "before.rrd"), str(tmp_path / "after.rrd"), "-o", str(out),
-                 "--names", "before", "after"]) == 0
+    assert main(["compare", str(tmp_path / "before.rrd"), str(tmp_path / "after.rrd"), "-o",
+                 str(out), "--names", "before", "after"]) == 0  # hetflow compare
     data = read_rrd(out)
     index, values = diff_series(data, "fluid_max_position_m")
     assert index == [0, 1, 2]
