@@ -18,7 +18,8 @@ import math
 import numpy as np
 from numba import prange
 
-from . import coop_cuda, grid
+from . import coop_cuda, grid, integrate
+from .integrate import S_GX, S_GY, S_GZ
 from .jit import CPU_KERNEL, cuda_kernel, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
@@ -156,27 +157,66 @@ def build(jit):
         return vol, flux, lap
 
     @jit
+    def wall_moments(d, h):
+        """(alpha, beta): the normal and tangential parts of the tensor
+        T = int_beyond C (h - r)^2 r (x) r / r dV of the spiky gradient (the SPH gradient of
+        a linear field, I over all space) over the half-space beyond a face at distance d:
+        T = alpha n n + beta (I - n n). A face's virtual fluid at the hydrostatic pressure
+        p_k = p_i + rho_i g . (x_k - x_i) (as boundary.boundary_pressure) pushes with the
+        extra force density -rho_i T g; alpha = 30 A(u), beta = 45 B(u), u = d / h."""
+        u = d / h
+        flip = u < zero  # beyond the face: T(d) = I - T(-d)
+        if flip:
+            u = -u
+        if u >= one:
+            a = zero
+            b = zero
+        else:
+            w = one - u
+            u3 = u * u * u
+            # P(r) = r^4/4 - 2 r^5/5 + r^6/6, Q(r) = r^3/3 - r^4/2 + r^5/5 (P(1) = 1/60,
+            # Q(1) = 1/30): A = P(1) - P(u) - u^3 w^3 / 3,
+            # B = 2/3 (P(1) - P(u)) - u (Q(1) - Q(u)) + u^3 w^3 / 9
+            pu = u3 * u * (np.float32(0.25) + u * (np.float32(-0.4) + u * np.float32(1.0 / 6.0)))
+            qu = u3 * (np.float32(1.0 / 3.0) + u * (np.float32(-0.5) + u * np.float32(0.2)))
+            dp = np.float32(1.0 / 60.0) - pu
+            uw3 = u3 * w * w * w
+            a = np.float32(30.0) * (dp - uw3 * np.float32(1.0 / 3.0))
+            b = np.float32(45.0) * (np.float32(2.0 / 3.0) * dp - u * (np.float32(1.0 / 30.0) - qu)
+                                    + uw3 * np.float32(1.0 / 9.0))
+        if flip:
+            a = one - a
+            b = one - b
+        return a, b
+
+    @jit
     def wall_terms(px, py, pz, mat):
         """Sum of wall_face over the six container faces: (V, G_x, G_y, G_z, L), with G as a
-        vector pointing into the fluid."""
+        vector pointing into the fluid, and the diagonal of the faces' summed gradient
+        tensor T (wall_moments: T_xx, T_yy, T_zz)."""
         h = mat[M_H]
         vol = gx = gy = gz = lap = zero
+        txx = tyy = tzz = zero
         for axis in range(3):
             c = px if axis == 0 else (py if axis == 1 else pz)
             for side in range(2):
                 d = c - mat[M_WALL_LO + axis] if side == 0 else mat[M_WALL_HI + axis] - c
                 fv, fg, fl = wall_face(d + mat[M_WALL_SHIFT], h)
+                ta, tb = wall_moments(d + mat[M_WALL_SHIFT], h)
                 vol += fv
                 lap += fl
                 if side == 1:
                     fg = -fg
                 if axis == 0:
                     gx += fg
+                    txx, tyy, tzz = txx + ta, tyy + tb, tzz + tb
                 elif axis == 1:
                     gy += fg
+                    txx, tyy, tzz = txx + tb, tyy + ta, tzz + tb
                 else:
                     gz += fg
-        return vol, gx, gy, gz, lap
+                    txx, tyy, tzz = txx + tb, tyy + tb, tzz + ta
+        return vol, gx, gy, gz, lap, txx, tyy, tzz
 
     @jit
     def density_from_sum(poly6_sum, xi, yi, zi, mat):
@@ -186,17 +226,20 @@ def build(jit):
         return rho, pressure(rho, mat)
 
     @jit
-    def accel_from_sum(fx, fy, fz, xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, mat):
+    def accel_from_sum(fx, fy, fz, xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, mat, step):
         """Add the container faces to the pair force density sum, then eq. 10. The faces are
-        fluid at rest beyond them, at the particle's own pressure (eq. 7 with p_j = p_i,
-        integrated over the half-space) and velocity zero (eq. 8 with the wall's viscosity:
-        no slip)."""
-        _, gx, gy, gz, lap = wall_terms(xi, yi, zi, mat)
+        fluid at rest beyond them, at the particle's own pressure carried along the
+        hydrostatic gradient (eq. 7 with p_j = p_i + rho_i g . (x_j - x_i), integrated over
+        the half-space: p_i G and -rho_i T g, wall_moments) and velocity zero (eq. 8 with the
+        wall's viscosity: no slip). g is step[S_G*] (integrate.pack_step: the ramped
+        gravity)."""
+        _, gx, gy, gz, lap, txx, tyy, tzz = wall_terms(xi, yi, zi, mat)
         visc = -mat[M_WALL_MU] * lap
         pw = p_i * mat[M_PGRAD]
         inv_rho = one / rho_i
-        return ((fx + pw * gx + visc * vxi) * inv_rho, (fy + pw * gy + visc * vyi) * inv_rho,
-                (fz + pw * gz + visc * vzi) * inv_rho)
+        return ((fx + pw * gx + visc * vxi) * inv_rho - txx * step[S_GX],
+                (fy + pw * gy + visc * vyi) * inv_rho - tyy * step[S_GY],
+                (fz + pw * gz + visc * vzi) * inv_rho - tzz * step[S_GZ])
 
     @jit
     def pair_at(i, j, x, v, p, rho, mat):
@@ -255,18 +298,19 @@ def build(jit):
         return fx, fy, fz
 
     @jit
-    def accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat):
+    def accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, step):
         """Acceleration of particle i (eq. 7, 8, 10) from the 27 neighbouring cells."""
         fx, fy, fz = force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, 0, 1)
         return accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2],
-                              p[i], rho[i], mat)
+                              p[i], rho[i], mat, step)
 
     return (poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
-            density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at)
+            density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at, wall_moments)
 
 
 (poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
- density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at) = for_target(build, "cpu")
+ density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at,
+ wall_moments) = for_target(build, "cpu")
 cell_coords, row_range = grid.cell_coords, grid.row_range
 
 
@@ -277,9 +321,10 @@ def density_cpu(x, cell_start, grid_f, grid_i, mat, rho, p):
 
 
 @CPU_KERNEL
-def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, a):
+def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a):
     for i in prange(x.shape[0]):
-        a[i, 0], a[i, 1], a[i, 2] = accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat)
+        a[i, 0], a[i, 1], a[i, 2] = accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat,
+                                             step)
 
 
 # On the CPU the density pass also records each particle's neighbours (r < h), so the force
@@ -312,7 +357,7 @@ def density_list_cpu(x, cell_start, grid_f, grid_i, mat, rho, p, nbr, nbr_count)
 
 
 @CPU_KERNEL
-def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, a):
+def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, step, a):
     for i in prange(x.shape[0]):
         fx = fy = fz = np.float32(0.0)
         for k in range(nbr_count[i]):
@@ -321,7 +366,8 @@ def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, a):
             fy += gy
             fz += gz
         a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2],
-                                                   v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat)
+                                                   v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat,
+                                                   step)
 
 
 class NeighbourList:
@@ -368,11 +414,12 @@ def forces_system_cpu(world, dt_s):
     f = world.fluid
     x, v, rho, p, a = f["x"].host, f["v"].host, f["rho"].host, f["p"].host, f["a"].host
     nl = _neighbours(world)
+    step = integrate.step_constants(world, dt_s)
     if nl.stamp == (world.substeps, len(x)):  # the density pass of this substep ran here
-        forces_list_cpu(x, v, rho, p, nl.nbr, nl.count, world.material, a)
+        forces_list_cpu(x, v, rho, p, nl.nbr, nl.count, world.material, step, a)
     else:
         cell_start, grid_f, grid_i = _grid_args(world)
-        forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, world.material, a)
+        forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, world.material, step, a)
 
 
 # --- CUDA ------------------------------------------------------------------------------
@@ -404,7 +451,7 @@ def cuda_kernels():
             rho[i], p[i] = density_from_sum(sh[0, t], x[i, 0], x[i, 1], x[i, 2], mat)
 
     @cuda_kernel(fastmath=True)
-    def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, a, group):
+    def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         i, lane, t = group_thread(sh, 3, group)
         live = i < x.shape[0]
@@ -415,7 +462,7 @@ def cuda_kernels():
         if live and lane == 0:
             a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(
                 sh[0, t], sh[1, t], sh[2, t], x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1],
-                v[i, 2], p[i], rho[i], mat)
+                v[i, 2], p[i], rho[i], mat, step)
 
     _cuda.update(density=density_cuda, forces=forces_cuda)
     return _cuda
@@ -443,7 +490,7 @@ def forces_system_cuda(world, dt_s):
     n = x.shape[0]
     coop_cuda.launch(world.cuda, cuda_kernels()["forces"], n, x, f["v"].on("cuda"),
                      f["rho"].on("cuda"), f["p"].on("cuda"), *_grid_args_cuda(world),
-                     f["a"].device_out((n, 3)))
+                     world.cuda.step, f["a"].device_out((n, 3)))
 
 
 def _systems():

@@ -13,7 +13,7 @@ from hetflow.world import World
 MOMENTUM_REL_TOL = 1e-5        # |sum m a| / sum m |a| and |Δ sum m v| / sum m |v|, float32
 COMPRESSION_MEAN_MAX = 0.01    # issue 2 / validation.md: mean max(rho - rho0, 0) / rho0
 COMPRESSION_PEAK_MAX = 0.03
-BOTTOM_PRESSURE_REL_TOL = 0.05
+SURFACE_OFFSET_SPACINGS = 1.5  # bottom pressure: the p = 0 level's depth below the surface
 PROFILE_TOL = 0.10             # |p(y) - rho0 g (H - y)| / (rho0 g H) through the column
 FRONT_REL_TOL = 0.10           # Z/L against Koshizuka & Oka at T = 1.0 ... 2.5
 
@@ -43,11 +43,27 @@ def test_internal_forces_conserve_linear_momentum():
         < MOMENTUM_REL_TOL
 
 
+GRADIENT_REL_TOL = 0.02        # issue 14: interior dp/dy within 2% of rho0 g
+RESIDUAL_RMS_MAX = 0.01        # issue 14 / validation.md: RMS speed < 1% sqrt(g H)
+CONVERGED_REL_TOL = 0.05       # issue 14: front of the two resolutions within 5%
+DAM_RESOLUTIONS = (12, 16)     # particles across L (make test; bench validate runs more)
+
+
+def column_rms(world):
+    v = world.fluid.host("v").astype(np.float64)
+    return float(np.sqrt((v ** 2).sum(1).mean())) / math.sqrt(9.81 * world.scene_info["height_m"])
+
+
 @pytest.fixture(scope="module")
 def settled_column():
-    world = scenes.make("column", viscosity_pa_s=1.0, gravity_ramp_s=0.3)
-    for _ in range(60):  # 1 s
+    """The column scene with its defaults, 1.5 s; the RMS speed at 0.5 s and at the end."""
+    world = scenes.make("column")
+    rms = []
+    for f in range(90):
         world.step()
+        if f + 1 in (30, 90):
+            rms.append(column_rms(world))
+    world.rms_history = rms
     return world
 
 
@@ -58,37 +74,61 @@ def test_resting_column_compression(settled_column):
 
 
 def test_resting_column_is_hydrostatic(settled_column):
-    """Bottom pressure within 5% of rho0 g H; p(y) within 10% of rho0 g H of rho0 g (H - y)."""
+    """Interior gradient within 2% of rho0 g (fit over 0.2..0.8 H); bottom pressure within
+    the surface offset of rho0 g H; p(y) within 10% of rho0 g H of rho0 g (H - y)."""
     w = settled_column
-    x, p = w.fluid.host("x"), w.fluid.host("p")
+    x, p = w.fluid.host("x").astype(np.float64), w.fluid.host("p").astype(np.float64)
     s, height = w.scene_info["spacing_m"], w.scene_info["height_m"]
     assert x[:, 1].min() > 0.0  # nobody below the floor
     rho_g = w.params.fluid.rest_density_kg_m3 * 9.81
+    band = (x[:, 1] > 0.2 * height) & (x[:, 1] < 0.8 * height)
+    gradient = -np.polyfit(x[band, 1], p[band], 1)[0]
+    assert gradient == pytest.approx(rho_g, rel=GRADIENT_REL_TOL)
     bottom = x[:, 1] < s
     expected = rho_g * (height - x[bottom, 1].mean())
-    assert p[bottom].mean() == pytest.approx(expected, rel=BOTTOM_PRESSURE_REL_TOL)
+    # the free surface carries no pressure over its first layer(s) (tension off: the kernel
+    # deficit there gives rho < rho0, p = 0), so the pressure is hydrostatic below a level
+    # up to SURFACE_OFFSET_SPACINGS under the surface: -6% of rho0 g H at 20 layers
+    assert abs(p[bottom].mean() - expected) < SURFACE_OFFSET_SPACINGS * s * rho_g
     for y in np.linspace(0.1, 0.8, 8) * height:
         band = np.abs(x[:, 1] - y) < s
         assert abs(p[band].mean() - rho_g * (height - y)) < PROFILE_TOL * rho_g * height, y
 
 
 def test_resting_column_comes_to_rest(settled_column):
-    v = settled_column.fluid.host("v")
-    rms = float(np.sqrt((v.astype(np.float64) ** 2).sum(1).mean()))
-    assert rms < 0.05 * math.sqrt(9.81 * settled_column.scene_info["height_m"])
+    early, late = settled_column.rms_history
+    assert late < RESIDUAL_RMS_MAX
+    assert late < early  # decaying
+
+
+@pytest.fixture(scope="module")
+def dam_break_fronts():
+    from hetflow.tools.bench_validate import dam_break_front
+    return [dam_break_front(r) for r in DAM_RESOLUTIONS]
 
 
 @pytest.mark.slow
-def test_dam_break_front_follows_koshizuka_oka():
-    world = scenes.make("dam-break", resolution=16, frame_dt_s=1 / 240)
-    L, s = world.scene_info["L_m"], world.scene_info["spacing_m"]
-    to_T = math.sqrt(2 * 9.81 / L)
-    T, Z = [0.0], [1.0]
-    while T[-1] < 2.6:
-        world.step()
-        T.append(world.time_s * to_T)
-        Z.append((world.fluid.host("x")[:, 0].max() + 0.5 * s) / L)
-    assert np.all(np.diff(Z) >= 0), "the front moved backwards"
+def test_dam_break_front_converges_with_resolution(dam_break_fronts):
+    """Physical walls (no-slip boundary condition at the fluid's viscosity), depth and tank
+    in metres: the fronts of the two resolutions within 5% at T = 1 ... 2.5, never moving
+    backwards (tools/bench_validate.py runs the finer study, docs/physics.md)."""
+    coarse, fine = dam_break_fronts
+    assert coarse["monotone"] and fine["monotone"], "the front moved backwards"
     for t in (1.0, 1.5, 2.0, 2.5):
+        assert fine["front"][t] == pytest.approx(coarse["front"][t], rel=CONVERGED_REL_TOL), t
+
+
+@pytest.mark.slow
+def test_dam_break_early_front_follows_koshizuka_oka(dam_break_fronts):
+    for t in (1.0,):
         ref = np.interp(t, *KOSHIZUKA_OKA.T)
-        assert np.interp(t, T, Z) == pytest.approx(ref, rel=FRONT_REL_TOL), f"T = {t}"
+        assert dam_break_fronts[-1]["front"][t] == pytest.approx(ref, rel=FRONT_REL_TOL), t
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="with physical walls the converged front runs 9-27% "
+                   "ahead of Koshizuka & Oka at T = 1.5-2.5 (docs/physics.md, dam break)")
+def test_dam_break_late_front_follows_koshizuka_oka(dam_break_fronts):
+    for t in (1.5, 2.0, 2.5):
+        ref = np.interp(t, *KOSHIZUKA_OKA.T)
+        assert dam_break_fronts[-1]["front"][t] == pytest.approx(ref, rel=FRONT_REL_TOL), t

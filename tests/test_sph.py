@@ -1,9 +1,10 @@
 """The CPU neighbour-list passes equal the cell-scan passes (the CUDA path's), including when
 a particle has more neighbours than the list holds (the list widens, nothing is dropped)."""
 import numpy as np
+import pytest
 
 from hetflow import scenes
-from hetflow.systems import sph
+from hetflow.systems import integrate, sph
 
 LIST_VS_SCAN_REL_TOL = 1e-5  # float32, different summation order
 # p = k (rho - rho0) turns density round-off of 1e-7 into pressure differences ~1e-4
@@ -17,7 +18,7 @@ def scan_reference(world, density=True):
     if density:
         sph.density_cpu(f.host("x"), cell_start, grid_f, grid_i, world.material, rho, p)
     sph.forces_cpu(f.host("x"), f.host("v"), rho, p, cell_start, grid_f, grid_i,
-                   world.material, a)
+                   world.material, integrate.step_constants(world, 0.0), a)
     return rho, a
 
 
@@ -61,3 +62,22 @@ def test_coincident_fluid_particles_push_apart_oppositely():
     assert f01[1] > 0 and f01[0] == 0 and f01[2] == 0
     np.testing.assert_array_equal(f01, -f10)
     assert sph.pair_at(0, 0, x, v, p, rho, mat) == (0, 0, 0)
+
+
+WALL_MOMENT_ATOL = 2e-3  # closed-form face moments vs a midpoint-rule integral
+
+
+@pytest.mark.parametrize("u", [0.0, 0.3, 0.7, -0.4])
+def test_wall_moments_match_the_integral(u):
+    """alpha, beta of sph.wall_moments against int_beyond C (h - r)^2 r_a r_b / r dV."""
+    h = 1.0
+    n = 120
+    g = (np.arange(n) + 0.5) / n * 2 - 1  # cell centres of [-1, 1]^3
+    x, y, z = np.meshgrid(g, g, g, indexing="ij")
+    r = np.sqrt(x * x + y * y + z * z)
+    w = np.where((r < h) & (z > u * h), 45 / np.pi * (h - r) ** 2 / np.maximum(r, 1e-12), 0)
+    dv = (2 / n) ** 3
+    alpha, beta = (w * z * z).sum() * dv, (w * x * x).sum() * dv
+    a, b = sph.build(lambda f: f)[-1](np.float32(u * h), np.float32(h))
+    assert a == pytest.approx(alpha, abs=WALL_MOMENT_ATOL)
+    assert b == pytest.approx(beta, abs=WALL_MOMENT_ATOL)

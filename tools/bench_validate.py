@@ -21,6 +21,7 @@ KO_REL = 0.10          # validation.md: within ~10% of the experiment at T = 1..
 CONVERGED_REL = 0.05   # issue 14: the finest two resolutions within 5% of each other
 GRADIENT_REL = 0.02    # issue 14: hydrostatic gradient within 2% of rho0 g
 RESIDUAL_RMS = 0.01    # issue 14: residual RMS speed under 1% of sqrt(g H)
+CONTINUOUS_RHO = 0.5   # front_x: a particle with less SPH density is spray, not surge
 
 
 def add_bench_cli(bench_sub):
@@ -37,24 +38,39 @@ def add_bench_cli(bench_sub):
     p.set_defaults(func=run)
 
 
+def front_x(world, spacing_m):
+    """The surge front: max x of the particles that belong to the continuous fluid (SPH
+    density above CONTINUOUS_RHO of rest: a particle alone, spray thrown ahead of the surge,
+    has little more than its own kernel's share), plus half a spacing; and the max x of all
+    particles (spray included) plus half a spacing."""
+    x = world.fluid.host("x")[:, 0]
+    rho = world.fluid.host("rho")
+    body = rho > CONTINUOUS_RHO * world.params.fluid.rest_density_kg_m3
+    edge = float(x[body].max()) if body.any() else float(x.max())
+    return edge + 0.5 * spacing_m, float(x.max()) + 0.5 * spacing_m
+
+
 def dam_break_front(resolution, wall_viscosity_pa_s=None, t_end=2.6, **options):
-    """Z/L of the surge front (max x of the fluid + half a spacing, over L) at FRONT_TIMES,
-    and whether it ever moved backwards."""
+    """Z/L of the surge front (front_x over L) at FRONT_TIMES, that of the furthest particle
+    (spray included), and whether the front ever moved backwards."""
     from hetflow.scenes.fluid import dam_break
     world = dam_break(resolution=resolution, wall_viscosity_pa_s=wall_viscosity_pa_s,
                       frame_dt_s=1 / 240, **options)
     L, s = world.scene_info["L_m"], world.scene_info["spacing_m"]
     to_T = math.sqrt(2 * 9.81 / L)
-    T, Z = [0.0], [1.0]
+    T, Z, Zmax = [0.0], [1.0], [1.0]
     t0 = time.perf_counter()
     while T[-1] < t_end:
         world.step()
         T.append(world.time_s * to_T)
-        Z.append((float(world.fluid.host("x")[:, 0].max()) + 0.5 * s) / L)
+        edge, furthest = front_x(world, s)
+        Z.append(edge / L)
+        Zmax.append(furthest / L)
     front = {t: float(np.interp(t, T, Z)) for t in FRONT_TIMES}
+    spray = {t: float(np.interp(t, T, Zmax)) for t in FRONT_TIMES}
     ko = {t: float(np.interp(t, *KOSHIZUKA_OKA.T)) for t in FRONT_TIMES}
     return {"resolution": resolution, "particles": len(world.fluid),
-            "depth_m": world.scene_info["depth_m"], "front": front,
+            "depth_m": world.scene_info["depth_m"], "front": front, "furthest": spray,
             "vs_ko": {t: front[t] / ko[t] - 1 for t in FRONT_TIMES},
             "monotone": bool(np.all(np.diff(Z) >= -1e-9)), "wall_s": time.perf_counter() - t0}
 

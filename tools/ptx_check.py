@@ -25,7 +25,7 @@ def signatures():
         "density": (s["density"], f"void({F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, {F32}, "
                                   f"{GROUP})"),
         "forces": (s["forces"], f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
-                                f"{F32}, {F32_2D}, {GROUP})"),
+                                f"{F32}, {F32}, {F32_2D}, {GROUP})"),  # ..., material, step, a
         "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32}, float32, "
                                       f"{I32}, {I32}, int32, int32)"),
         "check_rows": (c["check"], f"void({F32_2D}, {I32}, float32, boolean, {I32}, int32)"),
@@ -80,12 +80,12 @@ def rigid_signatures():
                                     f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {F32}, {F32_2D}, "
                                     f"{F32_2D}, {I32}, {I32}, {F32}, {I32}, {F32}, {I64}, "
                                     f"{F32_2D}, {F32}, {I32}, {F32}, {I64}, {U8}, {F32}, "
-                                    f"{I32}, {F32}, {F32}, {I32}, {I32}, int32, {F32_2D}, "
-                                    f"{F32_2D}, {GROUP})"),
+                                    f"{I32}, {F32}, {F32}, {F32}, {I32}, {I32}, int32, "
+                                    f"{F32_2D}, {F32_2D}, {GROUP})"),  # material, bnd, step
         "boundary_pressure_rigid": (k["pressure_rigid"],
                                     f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, "
                                     f"{F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
-                                    f"{F32}, {F32}, {F32_2D}, {F32_2D}, {GROUP})"),
+                                    f"{F32}, {F32}, {F32}, {F32_2D}, {F32_2D}, {GROUP})"),
         "integrate_bodies": (t["integrate_bodies"],
                              f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32_2D}, {F32}, {F32_3D}, "
                              f"{F32_3D}, {F32_2D}, {F32_2D}, {F32}, float32, {I32}, {I32}, "

@@ -25,30 +25,45 @@ def _wall_params(spacing_m, sound_speed_m_s):
 
 
 @scene("dam-break")
-def dam_break(L_m=KO_L_M, resolution=16, depth_cells=8, backend=None, viscosity_pa_s=0.05,
-              wall_viscosity_pa_s=5.0, **solver):
-    """Water column L wide and 2L high against the left wall of a 4L x 3L tank.
-    wall_viscosity_pa_s is the no-slip friction of the tank walls (see docs/physics.md: with
-    free-slip walls the surge front runs 10-28% ahead of Koshizuka & Oka at T = 1..2.5)."""
-    if resolution < 4 or depth_cells < 2:
-        raise SceneError("dam-break needs resolution >= 4 and depth_cells >= 2")
+def dam_break(L_m=KO_L_M, resolution=16, depth_m=0.5 * KO_L_M, tank_length_m=4 * KO_L_M,
+              depth_cells=None, backend=None, viscosity_pa_s=0.05, wall_viscosity_pa_s=None,
+              **solver):
+    """Water column L wide and 2L high against the left wall of a tank tank_length_m long
+    (Koshizuka & Oka: 4 L, the front reaches its end at T ~ 3.4), 3 L high and depth_m deep
+    (round(depth_m / spacing) particles across it, so the depth stays in metres as the
+    resolution changes). The tank faces are a no-slip boundary condition (sph.wall_terms:
+    virtual fluid at rest beyond each face) with wall_viscosity_pa_s, by default the fluid's
+    own viscosity (docs/physics.md, dam break). depth_cells, where given, sets the depth in
+    particles instead (tiny test worlds)."""
+    if resolution < 4:
+        raise SceneError("dam-break needs resolution >= 4")
     s = L_m / resolution
+    depth_cells = round(depth_m / s) if depth_cells is None else depth_cells
+    if depth_cells < 2 or tank_length_m < 2 * L_m:
+        raise SceneError(f"dam-break needs depth_m >= 2 spacings ({2 * s:.4g} m) and "
+                         f"tank_length_m >= 2 L ({2 * L_m:.4g} m)")
     mat = FluidMaterial.water(s, 2 * L_m, viscosity_pa_s=viscosity_pa_s)
-    depth = depth_cells * s
-    box = BoxContainer((0.0, 0.0, 0.0), (4 * L_m, 3 * L_m, depth),
+    box = BoxContainer((0.0, 0.0, 0.0), (tank_length_m, 3 * L_m, depth_cells * s),
                        wall_viscosity_pa_s=wall_viscosity_pa_s,
                        **_wall_params(s, mat.sound_speed_m_s))
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend)
     world.add_fluid_block(lattice_block((0.0, 0.0, 0.0), (resolution, 2 * resolution,
                                                           depth_cells), s))
-    world.scene_info = {"name": "dam-break", "L_m": L_m, "spacing_m": s}
+    world.scene_info = {"name": "dam-break", "L_m": L_m, "spacing_m": s,
+                        "depth_m": depth_cells * s, "tank_length_m": tank_length_m}
     return world
 
 
 @scene("column")
 def resting_column(height_m=0.1, resolution=20, width_cells=8, backend=None,
-                   viscosity_pa_s=0.2, gravity_ramp_s=0.2, **solver):
-    """A column of water at rest filling a narrow tank (hydrostatic case of validation.md)."""
+                   viscosity_pa_s=1.0, gravity_ramp_s=0.3, **solver):
+    """A column of water at rest filling a narrow tank (hydrostatic case of validation.md).
+    Gravity ramps in over gravity_ramp_s (validation.md: else the column rings). The
+    viscosity damps the seeded cubic lattice's rearrangement under load, the start-up motion
+    of this numerical state, not of water: 1 Pa s is Monaghan's artificial viscosity
+    nu = alpha h c / 10 at alpha ~ 0.07 (the usual 0.01..0.1) for the defaults' h and c;
+    with 0.2 Pa s the rearrangement churns the column (RMS 0.4-0.8 sqrt(g H) for seconds,
+    docs/physics.md)."""
     s = height_m / resolution
     mat = FluidMaterial.water(s, height_m, viscosity_pa_s=viscosity_pa_s)
     w = width_cells * s

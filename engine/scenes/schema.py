@@ -7,6 +7,7 @@ schema as data (what `hetflow info SCENE` prints).
 Every scene also takes the SolverParams fields (SOLVER, from params.SOLVER_FIELDS) and
 `backend`; a scene option of the same name (column's gravity_ramp_s) takes precedence.
 """
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,8 +104,11 @@ SCENE_OPTIONS = {
     "dam-break": _opts(
         Option("L_m", "float", 0.01, 10.0, "m", "column width (height 2 L)"),
         Option("resolution", "int", 4, 256, "particles", "particles across L"),
-        Option("depth_cells", "int", 2, 256, "particles", "particles across the tank depth"),
-        VISCOSITY, WALL_VISCOSITY),
+        Option("depth_m", "float", 1.0e-3, 10.0, "m", "tank depth"),
+        Option("tank_length_m", "float", 0.02, 100.0, "m", "tank length (>= 2 L)"),
+        Option("depth_cells", "int", 2, 256, "particles",
+               "particles across the tank depth (instead of depth_m)", none_ok=True),
+        VISCOSITY, dataclasses.replace(WALL_VISCOSITY, none_ok=True)),
     "column": _opts(
         Option("height_m", "float", 0.01, 10.0, "m", "height of the column"),
         Option("resolution", "int", 2, 512, "particles", "particles over the height"),
@@ -135,7 +139,8 @@ def _paper_sizes(fluid, bodies):
 
 # Rows each scene will hold, from its (validated, defaulted) options: planned before building.
 SIZES = {
-    "dam-break": lambda o: {"fluid": 2 * o["resolution"] ** 2 * o["depth_cells"]},
+    "dam-break": lambda o: {"fluid": 2 * o["resolution"] ** 2 * (
+        o["depth_cells"] or max(2, round(o["depth_m"] * o["resolution"] / o["L_m"])))},
     "column": lambda o: {"fluid": o["width_cells"] ** 2 * o["resolution"]},
     "fluid-block": lambda o: {"fluid": o["particles"]},
     "box-drop": lambda o: {"rigid": 64, "bodies": 1, "static": 256},
