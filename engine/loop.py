@@ -67,6 +67,7 @@ class FrameLoop:
         self.dropped_frames = 0       # whole frames dropped (budget or cap)
         self.frame_cost_s = 0.0       # wall time of the last frame tick ran (its prediction)
         self.last_tick = None
+        self._warned = set()  # drop reasons warned about (once each)
         self.clock = time.perf_counter  # what tick's budget is measured with (tests replace)
 
     def max_speed(self):
@@ -201,16 +202,21 @@ class FrameLoop:
             observer(w, self.last_report)
         return self.last_report
 
-    def tick(self, real_dt_s, budget_ms=None):
+    def tick(self, real_dt_s, budget_ms=None, min_frames=0):
         """Feed real elapsed time (scaled by time_scale; ignored while paused) and run the
         whole frames due, at most max_catch_up_frames, and with budget_ms at most that much
         wall time: a frame starts only if the time spent so far plus the last frame's wall
-        time (frame_cost_s, the prediction) fits in the budget. Due time that could not run
-        is dropped and counted (dropped_s, dropped_budget_s, dropped_frames), with a
-        RuntimeWarning. Returns alpha = leftover / frame_dt_s in [0, 1)."""
+        time (frame_cost_s, the prediction; the world's first, compiling frame does not set
+        it) fits in the budget. min_frames (0 or 1) frames run whatever the budget, so a
+        scene whose frame costs more than the budget still advances (then the tick runs
+        past the budget by that frame). Due time that could not run is dropped and counted
+        (dropped_s, dropped_budget_s, dropped_frames; a RuntimeWarning the first time for
+        each reason). Returns alpha = leftover / frame_dt_s in [0, 1)."""
         real_dt_s = check_number("real_dt_s", real_dt_s, 0.0, float32=False)  # numpy too
         if budget_ms is not None:
             budget_ms = check_number("budget_ms", budget_ms, 0.0, lo_open=True, float32=False)
+        if min_frames not in (0, 1) or isinstance(min_frames, bool):
+            raise ParameterError(f"min_frames must be 0 or 1, got {min_frames!r}")
         s = self.world.params.solver
         frame_dt = s.frame_dt_s
         t0 = self.clock()
@@ -222,13 +228,14 @@ class FrameLoop:
             if frames >= s.max_catch_up_frames:
                 stopped_by = "catch-up cap"
                 break
-            if budget_ms is not None and \
+            if budget_ms is not None and frames >= min_frames and \
                     (self.clock() - t0 + self.frame_cost_s) * 1e3 > budget_ms:
                 stopped_by = "budget"
                 break
-            t_frame = self.clock()
+            t_frame, first = self.clock(), self.world.frame == 0
             self.step()
-            self.frame_cost_s = self.clock() - t_frame
+            if not first:  # the first frame compiles: not a prediction of the next
+                self.frame_cost_s = self.clock() - t_frame
             self.accumulator_s -= frame_dt
             frames += 1
         drop = 0.0
@@ -240,10 +247,14 @@ class FrameLoop:
             if stopped_by == "budget":
                 self.dropped_budget_s += drop
             self.accumulator_s -= drop
-            warnings.warn(f"tick: fell behind, dropped {drop:.4f} s of simulation time after "
-                          f"{frames} frames ({stopped_by}: "
-                          f"{'budget_ms ' + format(budget_ms, 'g') if stopped_by == 'budget' else 'max_catch_up_frames ' + str(s.max_catch_up_frames)}; "
-                          f"total dropped {self.dropped_s:.4f} s)", RuntimeWarning, stacklevel=3)
+            if stopped_by not in self._warned:
+                self._warned.add(stopped_by)
+                warnings.warn(f"tick: fell behind, dropped {drop:.4f} s of simulation time after "
+                              f"{frames} frames ({stopped_by}: "
+                              f"{'budget_ms ' + format(budget_ms, 'g') if stopped_by == 'budget' else 'max_catch_up_frames ' + str(s.max_catch_up_frames)}; "
+                              f"total dropped {self.dropped_s:.4f} s; later drops for this reason "
+                              "are counted in loop.dropped_s without a warning)",
+                              RuntimeWarning, stacklevel=3)
         return self._tick_done(frames, drop, stopped_by, t0)
 
     def alpha(self):

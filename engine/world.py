@@ -328,11 +328,11 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
         """Advance one fixed frame; returns the FrameReport (substeps, dt)."""
         return self.loop.step()
 
-    def tick(self, real_dt_s, budget_ms=None):
+    def tick(self, real_dt_s, budget_ms=None, min_frames=0):
         """Feed real elapsed time; runs whole frames (at most max_catch_up_frames, and with
-        budget_ms at most that much wall time) and returns the render alpha in [0, 1).
-        world.loop.last_tick says what it did (frames, dropped, why it stopped)."""
-        return self.loop.tick(real_dt_s, budget_ms)
+        budget_ms at most that much wall time, min_frames whatever it costs) and returns
+        the render alpha in [0, 1). world.loop.last_tick says what it did."""
+        return self.loop.tick(real_dt_s, budget_ms, min_frames)
 
     @property
     def paused(self):

@@ -144,6 +144,19 @@ class _maybe_warn:
         return self._ctx.__exit__(*exc)
 
 
+def test_min_frames_keeps_a_scene_slower_than_its_budget_moving():
+    world, clock = ticking_world(0.004, frame_dt_s=0.01, max_catch_up_frames=10)
+    with _maybe_warn():
+        for _ in range(5):
+            world.tick(0.02, budget_ms=1.0, min_frames=1)
+            assert world.loop.last_tick.frames == 1
+    assert world.frame == 5 and world.loop.dropped_frames == 5
+    world.tick(0.0, budget_ms=1.0, min_frames=1)  # nothing due: nothing runs
+    assert world.loop.last_tick.frames == 0
+    with pytest.raises(ParameterError, match="min_frames"):
+        world.tick(0.01, min_frames=2)
+
+
 def test_tick_never_runs_past_the_catch_up_cap_and_alpha_stays_below_one():
     world, _ = ticking_world(0.0, frame_dt_s=0.01, max_catch_up_frames=3)
     rng = np.random.default_rng(1)
