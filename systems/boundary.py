@@ -41,8 +41,11 @@ from numba import prange
 from hetflow.schema import BODY_F
 
 from . import grid, rigidgrid, sph
+from .integrate import step_constants
 from .jit import CPU_DEVICE_EXACT, CPU_KERNEL_EXACT, for_target
-from .sph import M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_VISC, M_WALL_MU
+from .integrate import S_GX, S_GY, S_GZ
+from .sph import (M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_TENSION, M_VISC,
+                  M_WALL_MU)
 
 B_PSI = 0
 BOUNDARY_SIZE = 1
@@ -57,7 +60,7 @@ def pack_boundary(material) -> np.ndarray:
 
 
 def build(jit):
-    zero, one, eight = np.float32(0.0), np.float32(1.0), np.float32(8.0)
+    zero, one, eight, half = np.float32(0.0), np.float32(1.0), np.float32(8.0), np.float32(0.5)
     sph_fns = sph.build(jit)
     poly6_sum_term, pressure = sph_fns[0], sph_fns[1]
     _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
@@ -74,18 +77,30 @@ def build(jit):
         return psi * poly6_sum_term(dx * dx + dy * dy + dz * dz, mat[M_H2])
 
     @jit
-    def boundary_force(dx, dy, dz, dvx, dvy, dvz, p_i, rho_i, psi, mat):
+    def boundary_pressure(dx, dy, dz, p_i, rho_i, gx, gy, gz, mat):
+        """p_k of boundary particle k seen from fluid particle i (d = x_i - x_k): p_i carried
+        along the hydrostatic gradient, p_k = p_i + rho_i g . (x_k - x_i) (Adami et al. 2012,
+        the body's own acceleration left out), with eq. 9's tension scaling below zero."""
+        pk = p_i - rho_i * (gx * dx + gy * dy + gz * dz)
+        if pk < zero:
+            pk = pk * mat[M_TENSION]
+        return pk
+
+    @jit
+    def boundary_force(dx, dy, dz, dvx, dvy, dvz, p_i, rho_i, psi, gx, gy, gz, mat):
         """Force on fluid particle i from boundary particle k, d = x_i - x_k, dv = v_k - v_i:
-        pressure -m_i Psi_k (p_i / rho_i^2) M_PGRAD grad W_spiky(d), grad W = -C (h - r)^2 d/r,
-        and no-slip viscosity (m_i / rho_i) mu_wall (Psi_k / rho0) dv lap W_visc(d) (eq. 8
-        with the boundary particle's velocity and the container walls' viscosity)."""
+        pressure -m_i Psi_k ((p_i + p_k) / (2 rho_i^2)) M_PGRAD grad W_spiky(d) (eq. 7 with
+        p_k = boundary_pressure), grad W = -C (h - r)^2 d/r, and no-slip viscosity
+        (m_i / rho_i) mu_wall (Psi_k / rho0) dv lap W_visc(d) (eq. 8 with the boundary
+        particle's velocity and the container walls' viscosity)."""
         r2 = dx * dx + dy * dy + dz * dz
         if r2 >= mat[M_H2] or r2 <= zero:
             return zero, zero, zero
         r = math.sqrt(r2)
         q = mat[M_H] - r
         m_over_rho = mat[M_MASS] / rho_i
-        sp = m_over_rho * psi * (p_i / rho_i) * (mat[M_SPIKY] * mat[M_PGRAD]) * q * q / r
+        p_mid = half * (p_i + boundary_pressure(dx, dy, dz, p_i, rho_i, gx, gy, gz, mat))
+        sp = m_over_rho * psi * (p_mid / rho_i) * (mat[M_SPIKY] * mat[M_PGRAD]) * q * q / r
         sv = m_over_rho * mat[M_WALL_MU] * (psi / mat[M_RHO0]) * mat[M_VISC] * q
         return sp * dx + sv * dvx, sp * dy + sv * dvy, sp * dz + sv * dvz
 
@@ -137,7 +152,7 @@ def build(jit):
 
     @jit
     def dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, sx, sv, sbody, bflags,
-                             bradius, dyn_start, dyn_f, dyn_i, bnd, mat, lane, lanes):
+                             bradius, dyn_start, dyn_f, dyn_i, bnd, step, mat, lane, lanes):
         """Boundary force on fluid particle i from the F bodies' particles within h, over
         rows lane, lane + lanes, ... of the cells."""
         ux = uy = uz = zero
@@ -155,13 +170,14 @@ def build(jit):
                     gx, gy, gz = boundary_force(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
                                                 sv[j, 0] - vxi, sv[j, 1] - vyi,
                                                 sv[j, 2] - vzi, p_i, rho_i,
-                                                boundary_psi(bradius[bj], bnd), mat)
+                                                boundary_psi(bradius[bj], bnd), step[S_GX],
+                                                step[S_GY], step[S_GZ], mat)
                     ux, uy, uz = ux + gx, uy + gy, uz + gz
         return ux, uy, uz
 
     @jit
     def static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, stx, strad, st_start,
-                            st_f, st_i, bnd, mat, lane, lanes):
+                            st_f, st_i, bnd, step, mat, lane, lanes):
         """Boundary force on fluid particle i from the static particles within h, over rows
         lane, lane + lanes, ... of the cells."""
         tx = ty = tz = zero
@@ -176,13 +192,14 @@ def build(jit):
                         continue
                     gx, gy, gz = boundary_force(xi - stx[j, 0], yi - stx[j, 1],
                                                 zi - stx[j, 2], -vxi, -vyi, -vzi, p_i,
-                                                rho_i, boundary_psi(strad[j], bnd), mat)
+                                                rho_i, boundary_psi(strad[j], bnd),
+                                                step[S_GX], step[S_GY], step[S_GZ], mat)
                     tx, ty, tz = tx + gx, ty + gy, tz + gz
         return tx, ty, tz
 
     @jit
     def rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i,
-                          mat, bnd, lane, lanes):
+                          mat, bnd, step, lane, lanes):
         """Force on sorted rigid particle k (of F body b) from the fluid within h: the
         opposite of each pair's boundary_force, gathered from the fluid grid (cell h), cell
         rows lane, lane + lanes, ... (grid.grid_rows)."""
@@ -196,7 +213,8 @@ def build(jit):
             for j in range(f_start[base + x0], f_start[base + x1 + 1]):
                 gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
                                             vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2],
-                                            p[j], rho[j], psi, mat)
+                                            p[j], rho[j], psi, step[S_GX], step[S_GY],
+                                            step[S_GZ], mat)
                 ux, uy, uz = ux - gx, uy - gy, uz - gz
         return ux, uy, uz
 
@@ -229,7 +247,7 @@ def build(jit):
     @jit
     def fluid_pressure_share(i, near_dynamic, near_static, fx, fv, p, rho, sx, sv, sbody,
                              bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
-                             st_f, st_i, bnd, mat, lane, lanes):
+                             st_f, st_i, bnd, step, mat, lane, lanes):
         """Boundary pressure force on fluid particle i from the dynamic (u) and the static
         (t) particles, as the caller's gate says, over rows lane, lane + lanes, ..."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
@@ -238,10 +256,10 @@ def build(jit):
         if near_dynamic:
             ux, uy, uz = dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], sx, sv,
                                               sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                                              bnd, mat, lane, lanes)
+                                              bnd, step, mat, lane, lanes)
         if near_static:
             tx, ty, tz = static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], stx,
-                                             strad, st_start, st_f, st_i, bnd, mat, lane,
+                                             strad, st_start, st_f, st_i, bnd, step, mat, lane,
                                              lanes)
         return ux, uy, uz, tx, ty, tz
 
@@ -296,7 +314,7 @@ def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, dy
 @BOUNDARY_KERNEL
 def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags, bradius,
                                 dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
-                                near_h, fgrid_f, fgrid_i, mat, bnd,
+                                near_h, fgrid_f, fgrid_i, mat, bnd, step,
                                 # in/out
                                 a, f_rigid):
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
@@ -306,14 +324,14 @@ def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags,
         if near_dyn[cell] or near_h[cell]:
             ux, uy, uz, tx, ty, tz = fluid_pressure_share(
                 i, near_dyn[cell], near_h[cell], fx, fv, p, rho, sx, sv, sbody, bflags,
-                bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, mat,
-                0, 1)
+                bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, step,
+                mat, 0, 1)
             add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid)
 
 
 @BOUNDARY_KERNEL
 def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
-                                fgrid_f, fgrid_i, mat, bnd,
+                                fgrid_f, fgrid_i, mat, bnd, step,
                                 # in/out
                                 pforce, pforce_fluid):
     """The opposite of boundary_force on each F-flagged body's particles, gathered from the
@@ -322,7 +340,7 @@ def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p
         b = sbody[k]
         if bflags[b] & BODY_F:
             ux, uy, uz = rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start,
-                                           fgrid_f, fgrid_i, mat, bnd, 0, 1)
+                                           fgrid_f, fgrid_i, mat, bnd, step, 0, 1)
             add_rigid_pressure(spart[k], ux, uy, uz, pforce, pforce_fluid)
 
 
@@ -399,7 +417,7 @@ def boundary_pressure_rigid_system_cpu(world, dt_s):
                                 srt["particle"].host, body["flags"].host, body["radius_m"].host,
                                 f["x"].host, f["v"].host, f["p"].host, f["rho"].host,
                                 world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
-                                world.material, packed(world),
+                                world.material, packed(world), step_constants(world, dt_s),
                                 world.tables["rigid_particle"]["force"].host, r.force_from_fluid)
 
 
@@ -412,7 +430,7 @@ def boundary_pressure_fluid_system_cpu(world, dt_s):
     c = _common(world)
     boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, c[0],
                                 c[1], world.tables["rigid_sorted"]["v"].host, *c[2:],
-                                f["a"].host, r.fluid_force_from_rigid)
+                                step_constants(world, dt_s), f["a"].host, r.fluid_force_from_rigid)
 
 
 def _systems():

@@ -63,8 +63,8 @@ def cuda_kernels():
     @cuda_kernel
     def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
                                      dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
-                                     near_h, fgrid_f, fgrid_i, mat, bnd, ent, flags, slot, a,
-                                     f_rigid, group):
+                                     near_h, fgrid_f, fgrid_i, mat, bnd, step, ent, flags, slot,
+                                     a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t = group_thread(sh, 6, group)
         live = i < fx.shape[0]
@@ -73,7 +73,7 @@ def cuda_kernels():
              sh[5, t]) = fluid_pressure_share(
                 i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, fv,
                 p, rho, sx, sv, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
-                st_start, st_f, st_i, bnd, mat, lane, group)
+                st_start, st_f, st_i, bnd, step, mat, lane, group)
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,
@@ -82,15 +82,15 @@ def cuda_kernels():
 
     @cuda_kernel
     def boundary_pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho,
-                                     f_start, fgrid_f, fgrid_i, mat, bnd, pforce, pforce_fluid,
-                                     group):
+                                     f_start, fgrid_f, fgrid_i, mat, bnd, step, pforce,
+                                     pforce_fluid, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         k, lane, t = group_thread(sh, 3, group)
         active = k < sx.shape[0] and (bflags[sbody[k]] & BODY_F) != 0  # F bodies only
         if active:
             sh[0, t], sh[1, t], sh[2, t] = rigid_pressure_at(
                 k, sx, sv, sbody[k], bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i, mat,
-                bnd, lane, group)
+                bnd, step, lane, group)
         group_sum(sh, 3, t, group)
         if active and lane == 0:
             add_rigid_pressure(spart[k], sh[0, t], sh[1, t], sh[2, t], pforce, pforce_fluid)
@@ -148,7 +148,8 @@ def boundary_pressure_rigid_cuda(world, dt_s):
                      f["rho"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
                      ctx.const("fluid.material", world.material),
-                     ctx.const("boundary", boundary.packed(world)), rp["force"].on("cuda"),
+                     ctx.const("boundary", boundary.packed(world)), ctx.step,
+                     rp["force"].on("cuda"),
                      ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32))
 
 
@@ -162,7 +163,7 @@ def boundary_pressure_fluid_cuda(world, dt_s):
                      f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"), g["box"],
                      g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
                      g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
-                     g["mat"], g["bnd"],
+                     g["mat"], g["bnd"], ctx.step,
                      *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),
                      f["a"].on("cuda"),
                      ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32))

@@ -29,7 +29,7 @@ def tiny_world(backend):
     mat = FluidMaterial.water(s, 0.1, viscosity_pa_s=0.1)
     w = cells[0] * s
     box = BoxContainer((0, 0, 0), (3 * w, 8 * cells[1] * s, 3 * w), wall_stiffness_1_s2=4e6,
-                       wall_damping_1_s=2e3)
+                       wall_damping_1_s=2e3, rigid_walls=False)  # the plate reaches past x
     r = s
     m_p = 500.0 * (2 * r) ** 3
     k = 1e4
