@@ -99,8 +99,13 @@ def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cell
     r = 0.5 * s  # body particles at the fluid's spacing: no gap a fluid particle fits through
     m_p = density_kg_m3 * (2 * r) ** 3
     k_rf = 400.0 * mat.particle_mass_kg / 1e-3  # ~400 N/m for 1 g fluid particles
+    # the tank faces hold the box (rigid_walls): a contact of >= 10 of the fluid's CFL
+    # substeps (as the paper scenes'), so the faces do not shorten the substep (a 1e4 N/m
+    # face needed ~10x more substeps than the fluid)
+    dt = 0.4 * mat.smoothing_length_m / mat.sound_speed_m_s
+    k_rs = m_p * (math.pi / (10.5 * dt)) ** 2
     dem = DemParams(fluid_rigid=ContactParams(k_rf, 2 * 0.5 * math.sqrt(k_rf * mat.particle_mass_kg)),
-                    rigid_static=ContactParams(1e4, 2 * 0.5 * math.sqrt(1e4 * m_p)))
+                    rigid_static=ContactParams(k_rs, 2 * 0.5 * math.sqrt(k_rs * m_p)))
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend, dem=dem)
     shape = box_shape((box_cells,) * 3, r)
     half = box_cells * r
