@@ -397,3 +397,17 @@ def test_kinematic_body_pushes_fluid():
     assert push > 0.01  # m/s of the whole block, along the paddle's motion
     assert moving.body_state(paddle)[2][0] == pytest.approx(0.3)
     assert moving.body_state(paddle)[0][0] == pytest.approx(0.08 + 0.3 * 10 / 60, rel=1e-5)
+
+
+def test_the_readme_game_loop_runs_with_default_parameters():
+    """The README's 'Game loop' example, run for two rendered frames of 1/30 s."""
+    from pathlib import Path
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    code = text.split("## Game loop", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+    code = code.replace("while running:", "for _ in range(2):")
+    scope = {"real_dt_s": 1 / 30, "target_m": (0.12, 0.15, 0.1)}
+    with _maybe_warn():
+        exec(compile(code, "README.md", "exec"), scope)
+    world = scope["world"]
+    assert world.frame >= 2 and world.loop.last_tick.frames >= 1
+    assert world.rigid.dt_bound_s[1] >= 0.99 * world.loop.stable_dt(0.0)
