@@ -142,6 +142,13 @@ class EventsMixin:
             self.loop.observers.append(tracker)
         return tracker
 
+    def contact_state(self):
+        """What the event tracker saw at the end of the last frame: ({(a, b): point_m} of
+        touching pairs, {body: (fluid entity, point_m)} of bodies in the fluid). Starts
+        tracking if needed (then it is the state now)."""
+        t = self.track_events()
+        return dict(t.touching), dict(t.wet)
+
     def events(self):
         """Events since the last call, oldest first (see engine/events.py for what each
         means). The first call starts tracking and returns []."""

@@ -92,3 +92,12 @@ def test_despawn_ends_its_contacts():
     world.step()
     ended = [(e.kind, e.a, e.b) for e in world.events()]
     assert ended == [("contact_ended", a, plate_id)]
+
+
+def test_contact_state_reads_the_tracked_state():
+    world, plate_id, a, b = world_with_plate_and_water()
+    world.move_kinematic(a, (0.06, 0.03, 0.06))
+    world.move_kinematic(b, (0.23, 0.03, 0.23))
+    world.step()
+    touching, wet = world.contact_state()
+    assert (a, plate_id) in touching and b in wet and wet[b][0] == 0

@@ -101,3 +101,22 @@ def test_bad_snapshots_are_refused(tmp_path):
         custom.save(tmp_path / "custom.npz")
     with pytest.raises(SnapshotError):
         pickle.dumps(custom)
+
+
+def test_cuda_snapshot_continues_within_tolerance(tmp_path):
+    """A world run on CUDA (the simulator in CI) saved and loaded continues as the run that
+    was not interrupted, within the CUDA tolerance; backend= overrides the saved one."""
+    from test_game import controlled
+    ref = controlled("cuda")
+    path = ref.save(tmp_path / "cuda.npz")
+    loaded = World.load(path)
+    assert loaded.scheduler.device_of["integrate_bodies"] == "cuda"
+    on_cpu = World.load(path, backend="cpu")
+    dt = ref.loop.stable_dt(0.0)
+    for w in (ref, loaded, on_cpu):
+        w.substep(dt)
+    for key in ("x", "q", "v", "w"):
+        want = ref.tables["body"].host(key)
+        np.testing.assert_array_equal(loaded.tables["body"].host(key), want, err_msg=key)
+        np.testing.assert_allclose(on_cpu.tables["body"].host(key), want, rtol=1e-5,
+                                   atol=1e-7, err_msg=key)
