@@ -80,3 +80,22 @@ def test_soak_samples_memory_and_reports_errors():
     assert r["frames_done"] == 5 and len(r["errors"]) == 1
     assert r["errors"][0]["frame"] == 5 and "NonFiniteStateError" in r["errors"][0]["error"]
     assert bench_soak.summarise(r)["rss_growth_mib"] is None  # too few samples to judge
+
+
+def test_bench_gpu_without_a_device_is_cuda_unavailable(monkeypatch):
+    from hetflow import backend
+    from hetflow.errors import CudaUnavailableError
+    from hetflow.tools import bench_gpu
+    monkeypatch.setattr(backend, "cuda_available", lambda: False)
+    args = argparse.Namespace(fluid="64", teapots="0", paper=False, scenes="1", steps=1,
+                              graphs="on", no_profile=True, checks="on", json=True, out=None)
+    with pytest.raises(CudaUnavailableError):
+        bench_gpu.run(args)
+
+
+def test_bench_outputs_refuse_device_nodes():
+    from hetflow.errors import OutputError
+    args = argparse.Namespace(frames=1, sample_every=1, bodies=1, fluid=8, backend=None,
+                              json=True, out="/dev/full")
+    with pytest.raises(OutputError):
+        bench_soak.run(args)
