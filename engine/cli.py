@@ -3,6 +3,7 @@
 Modules keep heavy imports (numba, trimesh, rerun) inside `func`, so `hetflow --help` is fast."""
 import argparse
 import importlib
+import os
 import sys
 
 from .errors import HetflowError
@@ -37,6 +38,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:  # Ctrl-C: one line, recordings already closed by the command
         print(f"hetflow: interrupted ({args.command})", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `hetflow info | head`: the reader left early; not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

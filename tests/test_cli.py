@@ -47,6 +47,9 @@ def test_info_scene_lists_its_options_with_defaults_and_units(capsys):
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)["options"]}
     assert rows["resolution"]["default"] == 16 and rows["resolution"]["type"] == "int"
     assert main(["info", "no-such-scene"]) == 2
+    assert main(["info", "paper-s1", "--json"]) == 0  # a registered wrapper shows its defaults
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)["options"]}
+    assert rows["into_fluid"]["default"] == 0.1 and rows["seed"]["default"] == 0
 
 
 def test_ctrl_c_ends_the_run_with_130_and_closes_the_recording(tmp_path, monkeypatch, capsys):

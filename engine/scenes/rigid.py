@@ -1,6 +1,7 @@
 """Rigid-body scenes: a box dropped on a floor, a stack of three boxes, a floating box, and
 the paper's benchmark scenes S1-S4 (Tables 1-3: 4096/8192 fluid particles, 200/400
 teapots of 76 particles)."""
+import inspect
 import math
 
 import numpy as np
@@ -212,6 +213,9 @@ def _register_paper(tag, fluid_particles, bodies):
     def make(backend=None, **options):
         return paper_scene(fluid_particles, bodies, backend=backend, **options)
     make.__doc__ = f"Paper scene {tag}: {fluid_particles} fluid + {bodies} teapots."
+    full = inspect.signature(paper_scene)  # the options and defaults `hetflow info` shows
+    make.__signature__ = full.replace(parameters=[
+        p for name, p in full.parameters.items() if name not in ("fluid_particles", "bodies")])
     return make
 
 
