@@ -21,6 +21,11 @@ def add_cli(sub):
                           "name, that scene's options (defaults, ranges, units)")
     info.add_argument("scene", nargs="?", help="list this scene's options")
     info.add_argument("--json", action="store_true")
+    cache = sub.add_parser("cache", help="the kernel cache on disk: where it is, its size; "
+                           "--clear empties it (the next start compiles again)")
+    cache.add_argument("--clear", action="store_true", help="remove hetflow's kernel folders")
+    cache.add_argument("--json", action="store_true")
+    cache.set_defaults(func=kernel_cache)
     info.set_defaults(func=show_info)
 
 
@@ -116,6 +121,23 @@ def run_scene(args):
     print("physics:")
     for key, value in stats.items():
         print(f"  {key:<22} {value:.6g}" if isinstance(value, float) else f"  {key:<22} {value}")
+    return 0
+
+
+def kernel_cache(args):
+    from hetflow.systems import kcache
+    found = kcache.describe()
+    if args.clear:
+        found["removed_folders"] = kcache.clear()
+    if args.json:
+        print(json.dumps(found))
+        return 0
+    print(f"kernel cache {'on' if found['enabled'] else 'off (HETFLOW_KERNEL_CACHE=0)'}; "
+          f"this version's folder: {found['in_use']}")
+    for f in found["folders"]:
+        print(f"  {f['path']}: {f['files']} files, {f['bytes'] / 2 ** 20:.1f} MiB")
+    if args.clear:
+        print(f"removed {found['removed_folders']} folder(s)")
     return 0
 
 

@@ -14,7 +14,7 @@ so two processes starting at once can both write) and replaces two things:
   own, those of the physics functions in its closure and globals, the hetflow modules it
   names), so an edit recompiles exactly the kernels that could see it;
 - the place: one folder per version of numba, numba-cuda, numpy, Python and of the compile
-  configuration (jit.py, this file), under $NUMBA_CACHE_DIR if set, else
+  configuration (jit.py, KEY_SCHEME), under $NUMBA_CACHE_DIR if set, else
   $XDG_CACHE_HOME/hetflow/kernels (~/.cache/hetflow/kernels). Nothing stale is ever read.
 
 First-run compiles are announced on stderr (`announce`), one line per kernel.
@@ -30,8 +30,9 @@ import numba
 import numpy as np
 
 SYSTEMS_DIR = Path(__file__).resolve().parent
-# The compile configuration every kernel shares (decorator options, this key): in every key.
-CONFIG_FILES = ("jit.py", "kcache.py")
+# The compile configuration every kernel shares (the decorators' options): in every key.
+CONFIG_FILES = ("jit.py",)
+KEY_SCHEME = 2  # bump when the key below changes meaning
 _registered = []      # every cached dispatcher, for the compile count
 _compiled = {"count": 0, "seconds": 0.0, "announced": False}
 
@@ -70,8 +71,9 @@ def source_digest() -> str:
         h = hashlib.sha256()
         for name in CONFIG_FILES:
             h.update(name.encode() + file_digest(SYSTEMS_DIR / name))
-        h.update(f"numba {numba.__version__} numba-cuda {_numba_cuda_version()} "
-                 f"numpy {np.__version__} python {sys.version_info[:3]}".encode())
+        h.update(f"key {KEY_SCHEME} numba {numba.__version__} numba-cuda "
+                 f"{_numba_cuda_version()} numpy {np.__version__} "
+                 f"python {sys.version_info[:3]}".encode())
         _digest = h.hexdigest()[:16]
     return _digest
 
@@ -297,6 +299,33 @@ def finish_compile(name, seconds):
     _compiled["seconds"] += seconds
     if not quiet():
         print(f" {seconds:.1f} s", file=sys.stderr, flush=True)
+
+
+def folders() -> list:
+    """Every hetflow kernel folder under cache_root() (this version's and older ones)."""
+    root = cache_root()
+    return sorted(root.glob("hetflow-*")) if root.is_dir() else []
+
+
+def describe() -> dict:
+    """What is cached: the folder in use, and files and bytes per hetflow kernel folder."""
+    out = {"root": str(cache_root()), "in_use": str(cache_dir()), "enabled": enabled(),
+           "folders": []}
+    for folder in folders():
+        files = [f for f in folder.iterdir() if f.is_file()]
+        out["folders"].append({"path": str(folder), "files": len(files),
+                               "bytes": sum(f.stat().st_size for f in files)})
+    return out
+
+
+def clear() -> int:
+    """Remove every hetflow kernel folder (numba's own caches under NUMBA_CACHE_DIR stay);
+    the next start compiles again. Returns the number of folders removed."""
+    import shutil
+    removed = folders()
+    for folder in removed:
+        shutil.rmtree(folder)
+    return len(removed)
 
 
 def compile_stats() -> dict:

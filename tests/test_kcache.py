@@ -145,3 +145,18 @@ def test_cache_folder_from_numba_cache_dir_else_per_user(monkeypatch, tmp_path):
     monkeypatch.setattr(numba.config, "CACHE_DIR", "")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert kcache.cache_root() == tmp_path / "xdg" / "hetflow" / "kernels"
+
+
+def test_cache_command_lists_and_clears(monkeypatch, tmp_path, capsys):
+    from hetflow.cli import main
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path / "nb"))
+    folder = kcache.cache_dir()
+    folder.mkdir(parents=True)
+    (folder / "k.nbi").write_bytes(b"x" * 100)
+    (tmp_path / "nb" / "numba_own").mkdir()  # numba's own caches there are not ours
+    assert main(["cache", "--json"]) == 0
+    found = json.loads(capsys.readouterr().out)
+    assert found["folders"] == [{"path": str(folder), "files": 1, "bytes": 100}]
+    assert main(["cache", "--clear"]) == 0
+    assert "removed 1 folder" in capsys.readouterr().out
+    assert not folder.exists() and (tmp_path / "nb" / "numba_own").is_dir()
