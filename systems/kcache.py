@@ -5,7 +5,7 @@ numba's own `cache=True` cannot serve hetflow as it is: the physics is made by f
 closure by pickling its cells, which holds a per-process id for each dispatcher (so it never
 hits); it also watches only the kernel's own file, though a kernel inlines physics from other
 files. This module keeps numba's cache files (index + data, written by temp file and rename,
-so two processes starting at once can both write) and replaces two things:
+so two processes starting at once can both write) and replaces three things:
 
 - the key: the kernel's signature and target, plus a digest of its closure and of the global
   values it freezes, where a dispatcher counts as its name, options and own closure (stable
@@ -174,7 +174,8 @@ def closure_key(py_func) -> str:
 # --- the cache classes ---------------------------------------------------------------------
 def _locator_class(base):
     class HetflowLocator(base):
-        """Every kernel in cache_dir(); fresh while the kernel sources are unchanged."""
+        """Every kernel in cache_dir(); the index is fresh while the versions are the same
+        (each entry's key carries its own sources)."""
         def __init__(self, py_func, py_file):
             self._py_file = py_file
             self._lineno = py_func.__code__.co_firstlineno
