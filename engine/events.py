@@ -63,7 +63,7 @@ def _near(centre, reach, pts):
 
 def frame_state(world):
     """{(a, b): point} of touching pairs and {a: (fluid entity, point)} of wet bodies."""
-    b, rp = world.tables["body"], world.tables["rigid_particle"]
+    b = world.tables["body"]
     touching, wet = {}, {}
     if len(b) == 0:
         return touching, wet
