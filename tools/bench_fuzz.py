@@ -73,13 +73,14 @@ def memory_limit(nbytes):
 
 
 def assert_state_sane(world):
-    """Every float column of every table finite (float32 columns: within float32's range)."""
+    """Every float column of every table finite, derived ones (recomputed each step before
+    they are read: grids, AABBs, forces) aside."""
     for tname, table in world.tables.items():
         for key, col in table.columns.items():
             arr = col.host
-            if arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
-                if (tname, key) == ("narrow", "box"):
-                    continue
+            if col.spec.derived or arr.dtype.kind != "f" or not arr.size:
+                continue
+            if not np.isfinite(arr).all():
                 raise AssertionError(f"silent garbage: {tname}.{key} holds non-finite values")
 
 
@@ -517,6 +518,120 @@ def step_rigid_strategy():
         lambda t: (*t[0], *t[1:]))
 
 
+# --- targets: scene files and snapshots (issue 15's loaders) --------------------------------
+_DOCS = {}
+
+
+def base_scene_docs():
+    """The packaged TOML scene files, parsed (name -> dict)."""
+    if not _DOCS:
+        import tomllib
+        from hetflow.scenefile import builtin_scene_files, resolve
+        for name in builtin_scene_files():
+            _DOCS[name] = tomllib.loads(resolve(name).read_text())
+    return _DOCS
+
+
+def check_scenefile(doc):
+    """build_scene on a mutated scene document: typed error, or a world with finite state."""
+    from hetflow.scenefile import build_scene
+    with memory_limit(FUZZ_MEMORY_BYTES):
+        world = typed(build_scene, doc, "<fuzz>", "cpu")
+    if world is not None:
+        assert_state_sane(world)
+
+
+def scenefile_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import hostile, mostly
+
+    def mutate(doc, path, value, drop):
+        doc = _copy_doc(doc)
+        node = doc
+        for key in path[:-1]:
+            node = node[key]
+        if drop:
+            node.pop(path[-1], None) if isinstance(node, dict) else None
+        else:
+            node[path[-1]] = value
+        return doc
+
+    def paths_of(doc):
+        return st.sampled_from(_leaf_paths(doc) or [("name",)])
+    docs = st.sampled_from(sorted(base_scene_docs())).map(lambda n: base_scene_docs()[n])
+    value = mostly(st.one_of(st.floats(-10, 10), st.integers(-5, 100)), st.one_of(
+        hostile.filter(lambda v: isinstance(v, (int, float, str, bool, list))),
+        st.text(max_size=6), st.lists(st.floats(allow_nan=True), max_size=4)), k=2)
+    return docs.flatmap(lambda d: st.lists(st.tuples(paths_of(d), value, st.booleans()),
+                                           max_size=3).map(lambda ms: (_apply(d, ms, mutate),)))
+
+
+def _apply(doc, mutations, mutate):
+    for path, value, drop in mutations:
+        doc = mutate(doc, path, value, drop)
+    return doc
+
+
+def _copy_doc(doc):
+    import copy
+    return copy.deepcopy(doc)
+
+
+def _leaf_paths(node, prefix=()):
+    out = []
+    items = node.items() if isinstance(node, dict) else enumerate(node) \
+        if isinstance(node, list) else ()
+    for key, value in items:
+        if isinstance(value, (dict, list)) and value and not all(
+                isinstance(v, (int, float)) for v in value):
+            out += _leaf_paths(value, prefix + (key,))
+        else:
+            out.append(prefix + (key,))
+    return out
+
+
+_SNAPSHOT = {}
+
+
+def base_snapshot_bytes():
+    if not _SNAPSHOT:
+        from hetflow import scenes
+        from hetflow.snapshot import to_bytes
+        _SNAPSHOT["box-drop"] = to_bytes(scenes.make("box-drop"))
+    return _SNAPSHOT["box-drop"]
+
+
+def check_snapshot(data):
+    """snapshot.from_bytes on mutated, truncated or random bytes: typed error, or a world
+    with finite state."""
+    from hetflow.snapshot import from_bytes
+    world = typed(from_bytes, data, "cpu", "<fuzz>")
+    if world is not None:
+        assert_state_sane(world)
+
+
+def snapshot_strategy():
+    from hypothesis import strategies as st
+    from hetflow.tools.fuzz_strategies import asset_arrays
+
+    def arrays_of(data):
+        import io
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    def pack(arrays):
+        import io
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+    base = base_snapshot_bytes()
+    mutated = asset_arrays(arrays_of(base)).map(pack)
+    cut = st.floats(0.01, 0.99).map(lambda f: base[:max(1, int(len(base) * f))])
+    flipped = st.tuples(st.integers(0, len(base) - 1), st.integers(1, 255)).map(
+        lambda t: base[:t[0]] + bytes([base[t[0]] ^ t[1]]) + base[t[0] + 1:])
+    return st.one_of(mutated, cut, flipped, st.binary(max_size=300)).map(lambda b: (b,))
+
+
 # --- the registry and runners ---------------------------------------------------------------
 # name -> (strategy factory, check, deadline ms)
 TARGETS = {
@@ -532,6 +647,8 @@ TARGETS = {
     "asset": (asset_strategy, check_asset, 3000),
     "step": (step_strategy, check_step, None),  # the first example compiles: no deadline
     "step_rigid": (step_rigid_strategy, check_step_rigid, None),
+    "scenefile": (scenefile_strategy, check_scenefile, 5000),
+    "snapshot": (snapshot_strategy, check_snapshot, 5000),
 }
 
 
@@ -555,6 +672,9 @@ def fuzz_test(target, examples, derandomize=True, seed=None):
 def describe_failure(exc, frames=4):
     """The exception, where it was raised (last frames) and hypothesis' falsifying example."""
     import traceback
+    if isinstance(exc, BaseExceptionGroup):  # hypothesis found several distinct failures
+        return "\n".join([f"{len(exc.exceptions)} distinct failures:"] + [
+            f"[{k}] " + describe_failure(e, frames) for k, e in enumerate(exc.exceptions)])
     tb = traceback.extract_tb(exc.__traceback__)[-frames:]
     where = "".join(traceback.format_list(tb))
     notes = "\n".join(getattr(exc, "__notes__", ()))
