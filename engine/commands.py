@@ -59,7 +59,7 @@ def make_world(args):
             raise SceneError(f"{args.scene}: -o options apply to named scenes; a scene file "
                              "holds its own values (edit the file)")
         return load_scene(resolve(args.scene), backend=args.backend)
-    return scenes.make(args.scene, backend=args.backend, **parse_options(args.option))
+    return scenes.make_with_backend(args.scene, args.backend, parse_options(args.option))
 
 
 def run_scene(args):

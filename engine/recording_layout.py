@@ -113,8 +113,15 @@ def check_listening(url, timeout_s=2.0):
 
 
 def check_writable(path):
-    """Raise RecordingError now if an .rrd cannot be created at `path` (not after the run)."""
+    """Raise RecordingError now if an .rrd cannot be created at `path` (not after the run):
+    a name not ending in .rrd, a directory, a device node or other non-regular file, a
+    missing folder, no permission."""
     p = Path(path)
+    if p.suffix.lower() != ".rrd":
+        raise RecordingError(f"recording path {str(p)!r} must end in .rrd")
+    if p.exists() and not p.is_dir() and not p.is_file():
+        raise RecordingError(f"recording path {str(p)!r} is not a regular file (a device or "
+                             "pipe); give a file name such as out.rrd")
     if p.is_dir():
         raise RecordingError(f"recording path {str(p)!r} is a directory; give a file name such "
                              "as out.rrd")

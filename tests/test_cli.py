@@ -120,3 +120,16 @@ def test_tick_takes_numpy_scalars():
     assert alpha == pytest.approx(0.25, rel=1e-6) and world.frame == 0
     with pytest.raises(ParameterError, match="real_dt_s"):
         world.tick("0.01")
+
+
+def test_backend_as_a_scene_option_and_record_names(tmp_path, capsys):
+    assert main(["run", "dam-break", *SMALL, "--frames", "1", "-o", "backend=cpu",
+                 "--backend", "cuda"]) == 2
+    assert "backend given twice" in capsys.readouterr().err
+    assert main(["run", "dam-break", *SMALL, "--frames", "1", "--record",
+                 str(tmp_path / "out.txt")]) == 2
+    assert "must end in .rrd" in capsys.readouterr().err
+    device = tmp_path / "dev.rrd"
+    device.symlink_to("/dev/null")  # an .rrd name that is a character device
+    assert main(["run", "dam-break", *SMALL, "--frames", "1", "--record", str(device)]) == 2
+    assert "not a regular file" in capsys.readouterr().err
