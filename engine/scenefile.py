@@ -246,8 +246,10 @@ def _statics(ctx, world, statics):
             y = _need(ctx, key, s, "y_m")
             if not isinstance(y, (int, float)) or isinstance(y, bool):
                 raise ctx.fail(f"{key}.y_m", f"must be a number, got {y!r}")
-            if not all(h > l for l, h in zip(lo, hi)):
-                raise ctx.fail(key, "min_m must be below max_m (x and z)")
+            n = math.prod((h - l) / pitch + 1 for l, h in zip(lo, hi))
+            if not all(h > l for l, h in zip(lo, hi)) or n > 1e8:
+                raise ctx.fail(key, "min_m must be below max_m (x and z) (and the plate not "
+                               "too fine for its pitch_m)")
             pts = plate(lo, hi, pitch, y)
         else:
             raise ctx.fail(f"{key}.kind", f"must be 'tank' or 'plate', got {kind!r}")
@@ -258,11 +260,13 @@ def _shape(ctx, key, b, path, cache):
     from .asset import load_asset
     from .rigid import box_shape, shape_from_asset, teapot_shape
     kind = _need(ctx, key, b, "shape")
+    if kind not in ("teapot", "box", "asset"):
+        raise ctx.fail(f"{key}.shape", f"must be 'teapot', 'box' or 'asset', got {kind!r}")
     radius = b.get("radius_m")
     if radius is not None and (not isinstance(radius, (int, float)) or isinstance(radius, bool)
                                or not 0 < radius < 1e3):
         raise ctx.fail(f"{key}.radius_m", f"must be a number > 0 (metres), got {radius!r}")
-    sig = (kind, repr(b.get("counts")), b.get("asset"), radius)
+    sig = (kind, repr(b.get("counts")), repr(b.get("asset")), radius)
     if sig in cache:
         return cache[sig]
     if kind == "teapot":

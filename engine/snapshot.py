@@ -127,13 +127,16 @@ def _dem(d):
 def from_bytes(data, backend=None, source="snapshot"):
     from .rigid import Shape
     from .world import Entity, World
-    try:
-        npz = np.load(io.BytesIO(data), allow_pickle=False)
+    try:  # every member read now: a damaged zip fails here, not halfway through building
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            npz = {key: z[key] for key in z.files}
         meta = json.loads(bytes(npz["meta"]).decode())
-    except Exception as exc:  # not an npz, no meta, bad JSON: all one answer
+    except Exception as exc:  # not an npz, a damaged member, no meta, bad JSON: one answer
         raise SnapshotError(f"{source} is not a hetflow snapshot ({type(exc).__name__}: "
                             f"{exc})") from None
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or \
+            meta.get("version") != VERSION:
+        meta = meta if isinstance(meta, dict) else {}
         raise SnapshotError(f"{source}: format {meta.get('format')!r} version "
                             f"{meta.get('version')!r}, expected {FORMAT!r} version {VERSION}")
     try:
@@ -153,6 +156,7 @@ def from_bytes(data, backend=None, source="snapshot"):
         world.entities = {int(t[0]): Entity(int(t[0]), t[1], t[2], int(t[3]), int(t[4]))
                           for t in meta["entities"]}
         world.next_entity_id = meta["next_entity_id"]
+        check_loaded(world, source)
         _restore_rigid(world, meta, npz)
         world.time_s, world.frame, world.substeps = meta["time_s"], meta["frame"], \
             meta["substeps"]
@@ -162,7 +166,7 @@ def from_bytes(data, backend=None, source="snapshot"):
                               for eid, x, q in meta["targets"]}
         world.game.forces_dirty = meta["forces_dirty"]
         world.scene_info = meta["scene_info"]
-    except (KeyError, TypeError, ValueError) as exc:
+    except Exception as exc:  # a damaged document: any member or meta field may be wrong
         if isinstance(exc, HetflowError):
             raise
         raise SnapshotError(f"{source}: inconsistent snapshot ({type(exc).__name__}: {exc})") \
@@ -170,10 +174,46 @@ def from_bytes(data, backend=None, source="snapshot"):
     return world
 
 
+def check_loaded(world, source):
+    """A loaded state is whole: columns of their schema's dtype and row shape, one length
+    per table, finite floats in the state columns, body and particle indices in range,
+    positive masses, fluid ids a permutation. Else SnapshotError (never silent garbage)."""
+    def bad(what):
+        return SnapshotError(f"{source}: {what}; the snapshot is damaged")
+    for tname, table in world.tables.items():
+        lengths = set()
+        for cname, col in table.columns.items():
+            a, spec = col.host, col.spec
+            if a.dtype != np.dtype(spec.dtype) or a.shape[1:] != tuple(spec.row_shape):
+                raise bad(f"{tname}.{cname} is {a.dtype} {a.shape}, expected "
+                          f"{np.dtype(spec.dtype)} (n, {spec.row_shape})")
+            lengths.add(len(a))
+            if not spec.derived and a.dtype.kind == "f" and not np.isfinite(a).all():
+                raise bad(f"{tname}.{cname} holds non-finite values")
+        if len(lengths) > 1:
+            raise bad(f"table {tname} has columns of different lengths {sorted(lengths)}")
+    body, rp, f = world.tables["body"], world.tables["rigid_particle"], world.fluid
+    first, count = body.host("first_particle"), body.host("particle_count")
+    if len(body) and ((first < 0).any() or (count < 1).any() or
+                      (first + count > len(rp)).any()):
+        raise bad("body particle ranges reach outside rigid_particle")
+    if len(rp) and ((rp.host("body") < 0) | (rp.host("body") >= len(body))).any():
+        raise bad("rigid_particle.body names a body row that does not exist")
+    if len(body) and ((body.host("shape") < 0) | (body.host("shape") >= len(world.shapes))).any():
+        raise bad("body.shape names a shape that does not exist")
+    if len(body) and not (body.host("mass_kg") > 0).all():
+        raise bad("a body has a non-positive mass")
+    if not np.array_equal(np.sort(f.host("id")), np.arange(len(f))):
+        raise bad("fluid ids are not 0..n-1")
+    for sh in world.shapes:
+        if not (np.isfinite(sh.offsets_m).all() and np.isfinite(sh.inertia_m5).all()):
+            raise bad(f"shape {sh.name!r} holds non-finite values")
+
+
 def _restore_rigid(world, meta, npz):
     r = world.rigid
     saved = dict(meta["rigid"])
-    for key in npz.files:
+    for key in npz:
         if key.startswith("rigid/"):
             saved[key[6:]] = np.array(npz[key])
     for key, value in saved.items():

@@ -120,3 +120,25 @@ def test_cuda_snapshot_continues_within_tolerance(tmp_path):
         np.testing.assert_array_equal(loaded.tables["body"].host(key), want, err_msg=key)
         np.testing.assert_allclose(on_cpu.tables["body"].host(key), want, rtol=1e-5,
                                    atol=1e-7, err_msg=key)
+
+
+def test_a_damaged_snapshot_is_refused_not_loaded(tmp_path):
+    """A flipped value (a NaN inertia) or a wrong dtype is named, never run."""
+    import io
+    import json as js
+    from hetflow.snapshot import to_bytes
+    data = np.load(io.BytesIO(to_bytes(small_world())))
+    arrays = {k: data[k] for k in data.files}
+    for key, value, match in (("table/body/inertia_body", np.full((3, 3, 3), np.nan,
+                                                                  np.float32), "non-finite"),
+                              ("table/body/mass_kg", np.ones(3, np.complex64), "complex"),
+                              ("table/rigid_particle/body", np.full(24, 9, np.int32),
+                               "does not exist")):
+        broken = dict(arrays, **{key: value})
+        buf = io.BytesIO()
+        np.savez(buf, **broken)
+        path = tmp_path / "broken.npz"
+        path.write_bytes(buf.getvalue())
+        with pytest.raises(SnapshotError, match=match):
+            World.load(path)
+    assert js.loads(bytes(arrays["meta"]).decode())["format"] == "hetflow-snapshot"
