@@ -32,6 +32,8 @@ def before_frame(world):
         g.prev = None
         return
     g.prev = (body.host("entity").copy(), body.host("x").copy(), body.host("q").copy())
+    if g.growing:
+        grow_step(world)
     if g.targets:
         frame_dt = world.params.solver.frame_dt_s
         x, q, v, w = (_edit(body, k) for k in ("x", "q", "v", "w"))
@@ -56,6 +58,22 @@ def after_frame(world):
     if g.forces_dirty:
         _edit(body, "ext")[:] = 0.0
         g.forces_dirty = False
+
+
+def grow_step(world):
+    """Growing bodies (grow_body): frame k of N has the radius (k / N) R of the shape."""
+    g, body = world.game, world.tables["body"]
+    radius = _edit(body, "radius_m")
+    for eid in list(g.growing):
+        done, total = g.growing[eid]
+        done += 1
+        row = world.entities[eid].start
+        full = world.shapes[int(body.host("shape")[row])].radius_m
+        radius[row] = full * done / total
+        if done >= total:
+            del g.growing[eid]
+        else:
+            g.growing[eid] = (done, total)
 
 
 def quat_angular_velocity(q0, q1, dt_s):
@@ -88,6 +106,7 @@ class GameState:
         self.prev = None          # (entity, x, q) at the start of the last frame
         self.targets = {}         # kinematic body entity -> (x target, q target or None)
         self.forces_dirty = False
+        self.growing = {}         # body entity -> (frames done, frames in all): grow_body
 
 
 class GameMixin:
@@ -167,6 +186,18 @@ class GameMixin:
             _edit(b, "v")[row] = check_vec3("velocity_m_s", velocity_m_s)
         if angular_velocity_rad_s is not None:
             _edit(b, "w")[row] = check_vec3("angular_velocity_rad_s", angular_velocity_rad_s)
+
+    def grow_body(self, entity, frames):
+        """Grow the body's particle contact radius (DEM and boundary share) from 1/frames
+        of its shape's to all of it over the next `frames` frames: a body spawned inside
+        fluid or overlapping another body then pushes it aside gently instead of at once
+        (the overlap, and with it the spring force, rises frame by frame)."""
+        from .params import check_int
+        row = self._body_row(entity)
+        frames = check_int("grow_frames", frames, 1, 10_000)
+        full = self.shapes[int(self.tables["body"].host("shape")[row])].radius_m
+        _edit(self.tables["body"], "radius_m")[row] = full / frames
+        self.game.growing[entity] = (0, frames)
 
     def set_kinematic(self, entity, kinematic=True):
         """A kinematic body is driven by the host: the integrator moves it by its own v and

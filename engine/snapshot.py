@@ -84,7 +84,8 @@ def to_bytes(world) -> bytes:
         loop={k: getattr(loop, k) for k in ("accumulator_s", "dropped_s", "dropped_budget_s",
                                             "dropped_frames", "paused", "time_scale")},
         targets=[[eid, _jsonable(x), _jsonable(q)] for eid, (x, q) in g.targets.items()],
-        forces_dirty=g.forces_dirty)
+        forces_dirty=g.forces_dirty,
+        growing=[[eid, done, total] for eid, (done, total) in g.growing.items()])
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -165,6 +166,7 @@ def from_bytes(data, backend=None, source="snapshot"):
         world.game.targets = {int(eid): (np.array(x), None if q is None else np.array(q))
                               for eid, x, q in meta["targets"]}
         world.game.forces_dirty = meta["forces_dirty"]
+        world.game.growing = {int(e): (int(d), int(t)) for e, d, t in meta.get("growing", [])}
         world.scene_info = meta["scene_info"]
     except Exception as exc:  # a damaged document: any member or meta field may be wrong
         if isinstance(exc, HetflowError):

@@ -79,6 +79,7 @@ class SpawnMixin:
          "static": self._despawn_static}[e.kind](e)
         del self.entities[e.id]
         self.game.targets.pop(e.id, None)
+        self.game.growing.pop(e.id, None)
 
     def _shift_entities(self, kind, after, by):
         from dataclasses import replace

@@ -145,10 +145,12 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
 
     def add_body(self, shape, position_m, orientation=(1.0, 0.0, 0.0, 0.0),
                  velocity_m_s=(0.0, 0.0, 0.0), angular_velocity_rad_s=(0.0, 0.0, 0.0),
-                 density_kg_m3=1000.0) -> int:
+                 density_kg_m3=1000.0, grow_frames=0) -> int:
         """A dynamic rigid body of `shape` (a Shape or an index into world.shapes) with its
         centre of mass at position_m; mass and inertia from the shape's particles at
-        density_kg_m3. Returns the entity id."""
+        density_kg_m3. grow_frames > 0: its particles' contact radius grows from 1/N of the
+        shape's to all of it over the next N frames (engine/game.py), so a body spawned
+        inside fluid or another body pushes it aside gently. Returns the entity id."""
         if isinstance(shape, (int, np.integer)) and not isinstance(shape, (bool, np.bool_)):
             if not 0 <= shape < len(self.shapes):
                 raise ParameterError(f"shape index {shape} is not in world.shapes "
@@ -175,6 +177,8 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
         rp.append(n, offset=shape.offsets_m, body=np.full(n, row, np.int32), x=x + arm,
                   v=v + np.cross(w, arm))
         self.entities[eid] = Entity(eid, "body", "body", row, 1)
+        if grow_frames:
+            self.grow_body(eid, grow_frames)
         r = self.rigid
         r.narrow_steps = np.concatenate([r.narrow_steps, np.zeros(1, np.int64)])
         r.force_from_fluid = np.zeros((len(rp), 3), np.float32)

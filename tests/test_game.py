@@ -411,3 +411,25 @@ def test_the_readme_game_loop_runs_with_default_parameters():
     world = scope["world"]
     assert world.frame >= 2 and world.loop.last_tick.frames >= 1
     assert world.rigid.dt_bound_s[1] >= 0.99 * world.loop.stable_dt(0.0)
+
+
+def spawn_into_water(grow_frames):
+    world = water_world()
+    world.add_fluid_block(lattice_block((0.0, 0.0, 0.0), (10, 4, 10), 0.02))
+    world.step()
+    body = world.add_body(box_shape((3, 3, 3), 0.01), (0.1, 0.04, 0.1), density_kg_m3=800.0,
+                          grow_frames=grow_frames)
+    peak = 0.0
+    for _ in range(6):
+        peak = max(peak, float(np.linalg.norm(world.fluid_state()[1], axis=1).max()))
+        world.step()
+    return world, body, peak
+
+
+def test_a_body_grown_into_the_fluid_pushes_it_aside_gently():
+    _, _, at_once = spawn_into_water(0)
+    world, body, grown = spawn_into_water(5)
+    assert grown < 0.6 * at_once
+    row = world.entities[body].start
+    assert world.tables["body"].host("radius_m")[row] == np.float32(0.01)  # full size
+    assert not world.game.growing
