@@ -25,7 +25,7 @@ Compiled without fastmath on both targets (`for_target(build, "cpu_exact")`), so
 sides of a pair round alike.
 
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
-four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle radius), C_INV_MF
+four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle contact radius, FLUID_CONTACT_SCALE x its radius), C_INV_MF
 (1 / fluid particle mass), C_RMAX (largest rigid particle radius), C_SMAX (largest static
 particle radius), C_HALF_DT (dt / 2, set each step), C_WALLS (1: the container faces hold
 bodies), C_WALL_LO / C_WALL_HI (the faces, 3 values each).
@@ -46,6 +46,14 @@ C_WALLS, C_WALL_LO, C_WALL_HI = 21, 22, 25  # BoxContainer.rigid_walls (1/0), fa
 DEM_SIZE = 28
 # The contact normal of a coincident pair (r = 0), for particle a of its canonical order.
 COINCIDENT_NORMAL = (0.0, 1.0, 0.0)
+# The contact radius of a fluid particle (C_RF) as a fraction of its radius (half the
+# spacing). Rigid and static particles are SPH boundary particles (systems/boundary.py): their
+# pressure keeps the fluid at its own spacing from them, so the DEM contact is only a guard
+# against penetration. At the full radius, t_rad = R + s/2 equals the rest distance and the
+# spring pushes on every slightly compressed neighbour, on top of the boundary pressure (~3%
+# more lift under a floating box: it sat ~0.15-0.2 spacing higher). A modelling choice, not a
+# derived value: the contact now engages only past a quarter spacing of penetration.
+FLUID_CONTACT_SCALE = 0.5
 
 # No fastmath here (nor in the "cpu_exact" helpers): the two sides of a pair must round
 # identically (no FMA contraction that could differ between the rigid and the fluid kernel).
@@ -58,7 +66,7 @@ def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,
     for kind, c in enumerate(dem_params.kinds()):
         out[kind * 4:kind * 4 + 4] = (c.stiffness_n_m, c.damping_n_s_m, c.friction,
                                       c.tangential_damping_n_s_m)
-    out[C_RF], out[C_INV_MF] = fluid_radius_m, 1.0 / fluid_mass_kg
+    out[C_RF], out[C_INV_MF] = FLUID_CONTACT_SCALE * fluid_radius_m, 1.0 / fluid_mass_kg
     out[C_RMAX], out[C_SMAX] = rigid_radius_max_m, static_radius_max_m
     if container is not None and container.rigid_walls:
         out[C_WALLS] = 1.0
