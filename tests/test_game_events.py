@@ -54,11 +54,12 @@ def test_each_event_fires_once_per_crossing():
     # b sideways into a and away; a down onto the plate, held, up again; b into the water
     # and out above it
     xa, xb = world.body_state(a)[0], world.body_state(b)[0]
-    path_a = [0.1] * 10 + [0.08, 0.06, 0.04, 0.03, 0.03, 0.03, 0.05, 0.07] + [0.1] * 6
+    path_a = [0.1] * 10 + [0.08, 0.06, 0.04, 0.03, 0.03, 0.03, 0.05, 0.07] + [0.1] * 10
     path_b = [(xb[0] - 0.002 * k, xb[1], xb[2]) for k in range(6)] + \
         [(xb[0] - 0.002 * (8 - k), xb[1], xb[2]) for k in range(4)] + [xb] * 8 + \
-        [(0.23, 0.08, 0.23), (0.23, 0.03, 0.23), (0.23, 0.03, 0.23), (0.23, 0.08, 0.23),
-         (0.23, 0.15, 0.23), (0.23, 0.2, 0.23)]
+        [(0.23, 0.08, 0.23), (0.23, 0.05, 0.23), (0.23, 0.03, 0.23), (0.23, 0.03, 0.23),
+         (0.23, 0.06, 0.23), (0.2, 0.1, 0.23), (0.16, 0.14, 0.23), (0.12, 0.18, 0.23),
+         (0.1, 0.2, 0.23), (0.1, 0.2, 0.23)]  # into the water, then up and away sideways
     log, prev = [], reference_state(world)
     for ya, pb in zip(path_a, path_b):
         world.move_kinematic(a, (xa[0], ya, xa[2]))
