@@ -97,9 +97,10 @@ def test_in_kernel_check_names_the_system_and_fluid_particle(system):
     w = tiny_world("cuda")
     dt = w.loop.stable_dt(0.2) * 0.5
     w.substep(dt)
-    body_x = w.tables["body"].host("x")[0]
+    rp = w.tables["rigid_particle"].host("x")[:8]  # the F body's particles
     x = w.fluid.host("x")
-    row = int(np.argmin(np.linalg.norm(x - body_x, axis=1)))
+    # the fluid particle closest to one of them (within the DEM contact's reach)
+    row = int(np.argmin(np.linalg.norm(x[:, None] - rp[None], axis=2).min(1)))
     v = w.fluid.host("v")
     v[row] = np.nan
     w.fluid["v"].written("cpu")
