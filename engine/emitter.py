@@ -82,6 +82,21 @@ class Emitter:
                 self.stop()
                 self._exhausted(world)
 
+    def state(self) -> dict:
+        """What a snapshot keeps (engine/snapshot.py)."""
+        return {"position_m": self.position_m.tolist(), "direction": self.direction.tolist(),
+                "radius_m": self.radius_m, "speed_m_s": self.speed_m_s,
+                "max_particles": self.max_particles, "front_m": self.front_m,
+                "emitted": self.emitted, "entities": list(self.entities)}
+
+    @classmethod
+    def from_state(cls, world, d):
+        em = cls(world, d["position_m"], d["direction"], d["radius_m"], d["speed_m_s"],
+                 d["max_particles"])
+        em.front_m, em.emitted, em.entities = float(d["front_m"]), int(d["emitted"]), \
+            [int(e) for e in d["entities"]]
+        return em
+
     def _exhausted(self, world):
         from .events import Event
         tracker = getattr(world, "_event_tracker", None)

@@ -6,12 +6,13 @@ the next sort sees the same input), the rigid state the systems keep between ste
 (static bounds, grid and hash constants, compacted lists, counters), the shapes, the entity
 registry and the next entity id, time, frame, substeps, the tick accumulator and its
 drop counters, pause and time scale, the parameters (WorldParams, DemParams or "derived"),
-the placement asked for (backend), the scene info (which holds a scene's seed) and the
-kinematic targets. A JSON document (key "meta") says what the arrays are. The kernels'
+the placement asked for (backend), the scene info (which holds a scene's seed), the
+kinematic targets, growing bodies and the active fluid emitters. A JSON document (key "meta") says what the arrays are. The kernels'
 scratch (neighbour lists, CUDA buffers, graphs) is rebuilt; the CPU run restored from a
 snapshot continues bit-identically.
 
-Not saved: frame observers (a recorder), custom system lists (World(systems=...): such a
+Not saved: frame observers (a recorder, the event tracker), other pre-frame hooks, custom
+system lists (World(systems=...): such a
 world cannot be saved), the scheduler's timings and the auto placer's measurements.
 `pickle.dumps(world)` goes through the same format (World.__reduce__).
 """
@@ -22,6 +23,7 @@ import json
 import numpy as np
 
 from .atomic import atomic_write
+from .emitter import Emitter
 from .errors import HetflowError
 from .table import CPU
 
@@ -85,7 +87,8 @@ def to_bytes(world) -> bytes:
                                             "dropped_frames", "paused", "time_scale")},
         targets=[[eid, _jsonable(x), _jsonable(q)] for eid, (x, q) in g.targets.items()],
         forces_dirty=g.forces_dirty,
-        growing=[[eid, done, total] for eid, (done, total) in g.growing.items()])
+        growing=[[eid, done, total] for eid, (done, total) in g.growing.items()],
+        emitters=[hook.state() for hook in loop.pre_frame if isinstance(hook, Emitter)])
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -167,6 +170,8 @@ def from_bytes(data, backend=None, source="snapshot"):
                               for eid, x, q in meta["targets"]}
         world.game.forces_dirty = meta["forces_dirty"]
         world.game.growing = {int(e): (int(d), int(t)) for e, d, t in meta.get("growing", [])}
+        for d in meta.get("emitters", []):
+            world.loop.pre_frame.append(Emitter.from_state(world, d))
         world.scene_info = meta["scene_info"]
     except Exception as exc:  # a damaged document: any member or meta field may be wrong
         if isinstance(exc, HetflowError):

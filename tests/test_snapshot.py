@@ -142,3 +142,17 @@ def test_a_damaged_snapshot_is_refused_not_loaded(tmp_path):
         with pytest.raises(SnapshotError, match=match):
             World.load(path)
     assert js.loads(bytes(arrays["meta"]).decode())["format"] == "hetflow-snapshot"
+
+
+def test_an_emitter_continues_after_a_snapshot(tmp_path):
+    from test_game import water_world
+    ref = water_world(gravity_m_s2=(0, 0, 0))
+    ref.add_emitter((0.15, 0.3, 0.15), radius_m=0.03, speed_m_s=0.7, max_particles=60)
+    for _ in range(3):
+        ref.step()
+    loaded = World.load(ref.save(tmp_path / "em.npz"))
+    for _ in range(10):
+        ref.step()
+        loaded.step()
+    assert len(loaded.fluid) == len(ref.fluid) == 60  # capped by max_particles
+    assert state_hash(loaded) == state_hash(ref)
