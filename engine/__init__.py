@@ -35,7 +35,8 @@ _EXPORTS = {
     "CFLError": "errors", "NonFiniteStateError": "errors", "BackendError": "errors",
     "PlacementError": "errors", "CudaUnavailableError": "errors", "MeshError": "errors",
     "AssetError": "errors", "OutputError": "errors", "RecordingError": "errors",
-    "SceneError": "errors",
+    "SceneError": "errors", "SnapshotError": "errors",
+    "load_scene": "scenefile", "Event": "events", "Emitter": "emitter", "TickReport": "loop",
     "cuda_available": "backend",
 }
 _SUBMODULES = ("scenes",)

@@ -124,6 +124,11 @@ def run_scene(args):
     return 0
 
 
+def _kernel_cache_dir():
+    from hetflow.systems import kcache
+    return str(kcache.cache_dir()) if kcache.enabled() else None
+
+
 def kernel_cache(args):
     from hetflow.systems import kcache
     found = kcache.describe()
@@ -179,6 +184,9 @@ def show_info(args):
     from .backend import ENV_VAR, cuda_available
     found = {"cpu_cores": os.cpu_count(), "cuda": cuda_available(),
              "backend_env": os.environ.get(ENV_VAR), "scenes": scenes.names()}
+    from .scenefile import builtin_scene_files
+    found["scene_files"] = builtin_scene_files()  # hetflow run NAME.toml
+    found["kernel_cache"] = _kernel_cache_dir()
     found["cuda_graphs_env"] = os.environ.get("HETFLOW_CUDA_GRAPHS")
     if found["cuda"]:
         from numba import cuda

@@ -73,3 +73,8 @@ class RecordingError(HetflowError, OSError):
 
 class SceneError(HetflowError, ValueError):
     """An unknown scene name or invalid scene arguments."""
+
+
+class SnapshotError(HetflowError, ValueError):
+    """A snapshot cannot be written (a world with custom systems) or read (not a hetflow
+    snapshot, another format version, missing or inconsistent arrays)."""

@@ -24,18 +24,13 @@ import numpy as np
 
 from .atomic import atomic_write
 from .emitter import Emitter
-from .errors import HetflowError
+from .errors import HetflowError, SnapshotError
 from .table import CPU
 
 FORMAT = "hetflow-snapshot"
 VERSION = 1
 # RigidState attributes rebuilt from the rest (closures, packed constants): never saved
 RIGID_DERIVED = ("dem", "packed", "dt_bound_named", "dt_bound_s")
-
-
-class SnapshotError(HetflowError, ValueError):
-    """A snapshot cannot be written (a world with custom systems) or read (not a hetflow
-    snapshot, another format version, missing or inconsistent arrays)."""
 
 
 def _jsonable(value):

@@ -36,6 +36,7 @@ def test_info_under_the_cuda_simulator(capsys):
     found = json.loads(capsys.readouterr().out)
     assert found["cuda"] and found["cuda_simulator"] and "simulator" in found["cuda_device"]
     assert found["cpu_cores"] >= 1 and "paper-s1" in found["scenes"]
+    assert "box-drop.toml" in found["scene_files"] and "hetflow-" in found["kernel_cache"]
 
 
 def test_info_scene_lists_its_options_with_defaults_and_units(capsys):
