@@ -88,8 +88,8 @@ def rigid_signatures():
                                     f"{F32}, {F32}, {F32}, {F32_2D}, {F32_2D}, {GROUP})"),
         "integrate_bodies": (t["integrate_bodies"],
                              f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32_2D}, {F32}, {F32_3D}, "
-                             f"{F32_3D}, {F32_2D}, {F32_2D}, {F32}, float32, {I32}, {I32}, "
-                             "int32)"),
+                             f"{F32_3D}, {F32_2D}, {F32_2D}, {F32_2D}, {I32}, {F32}, float32, "
+                             f"{I32}, {I32}, int32)"),  # ..., force, torque, ext, kinematic
     }
 
 
