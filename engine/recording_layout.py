@@ -117,7 +117,7 @@ def check_writable(path):
     a name not ending in .rrd, a directory, a device node or other non-regular file, a
     missing folder, no permission."""
     p = Path(path)
-    if p.suffix.lower() != ".rrd":
+    if p.suffix.lower() != ".rrd" and not p.is_dir():
         raise RecordingError(f"recording path {str(p)!r} must end in .rrd")
     if p.exists() and not p.is_dir() and not p.is_file():
         raise RecordingError(f"recording path {str(p)!r} is not a regular file (a device or "

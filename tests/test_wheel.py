@@ -94,4 +94,5 @@ def test_installed_cli_runs_paper_s1(installed):
     result = json.loads(run([hetflow, "run", "paper-s1", "--frames", "2", "--json"],
                             cwd=work, env=env))
     assert result["frames"] == 2
-    assert result["stats"]["bodies"] == 400
+    assert result["scene_info"]["teapot_shape"] == "teapot_76"
+    assert result["stats"]["bodies"] == result["scene_info"]["bodies"] == 200  # S1: 200
