@@ -25,7 +25,7 @@ demo: $(STAMP)
 	$(VENV)/bin/hetflow run dam-break --frames 200
 
 test: $(TEST_STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 bench: $(STAMP)
 	$(VENV)/bin/hetflow bench fluid --particles 8192,65536
