@@ -25,5 +25,5 @@ def test_recording_tests_pass_at_the_rerun_floor():
                           cwd=ROOT, capture_output=True, text=True, timeout=1200)
     tail = (done.stdout + done.stderr)[-3000:]
     assert done.returncode == 0, tail
-    assert f"rerun-sdk {version} from" in done.stdout
+    assert re.search(rf"rerun-sdk {re.escape(version)}(\.0)* from", done.stdout), done.stdout
     assert re.search(r"\d+ passed", done.stdout) and "failed" not in done.stdout
