@@ -52,7 +52,7 @@ def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL, **scene):
 
 @pytest.mark.slow
 # The two ends of the range (about 60 s each on the 2-core machine); 650 kg/m^3 sits between
-# them (-0.26 spacing, docs/physics.md) and stays out of make test to keep it under 15 min.
+# them (-0.26 spacing, docs/rigid.md) and stays out of make test to keep it under 15 min.
 @pytest.mark.parametrize("density_kg_m3", [500.0, 800.0])
 def test_lighter_box_floats_at_archimedes_draft(density_kg_m3):
     world, info, draft, speed, lift, mg, x = run_floating(density_kg_m3)
