@@ -273,19 +273,12 @@ def shell_points(ray, start_m, end_m, lattice: Lattice, axis: int, radius_m: flo
     """Particles at the ends of each interval, one radius in (so each sphere touches the
     surface from inside along the ray); an interval shorter than a diameter gets one particle
     at its middle. Every centre is within one radius of the surface. Returns (M,3) float64."""
-    u, v, w = axis_frame(axis)
     keep = end_m > start_m
     ray, start_m, end_m = ray[keep], start_m[keep], end_m[keep]
     short = end_m - start_m <= 2.0 * radius_m
     depth = np.concatenate([np.where(short, 0.5 * (start_m + end_m), start_m + radius_m),
                             (end_m - radius_m)[~short]])
-    rays = np.concatenate([ray, ray[~short]])
-    i, j = ray_index(rays, lattice, axis)
-    points = np.empty((len(rays), 3))
-    points[:, u] = lattice.origin_m[u] + (i + 0.5) * lattice.pitch_m
-    points[:, v] = lattice.origin_m[v] + (j + 0.5) * lattice.pitch_m
-    points[:, w] = depth
-    return points
+    return hit_points(np.concatenate([ray, ray[~short]]), depth, lattice, axis)
 
 
 def combine_axes(keys_per_axis: list, combine: str) -> np.ndarray:
