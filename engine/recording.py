@@ -87,7 +87,7 @@ class Recorder:
         self._note_hidden_bodies()
         if self._owns_stream:
             self._open_sinks(path, spawn, connect, blueprint)
-            if recording_name or getattr(world, "scene_info", None):
+            if recording_name or world.scene_info:
                 self.rec.send_recording_name(recording_name
                                              or world.scene_info.get("name", "world"))
         self._force_scale = force_scale_m_per_n
