@@ -60,6 +60,9 @@ class FrameLoop:
         self.last_report = None
         self.observers = []  # callables(world, report) run after every frame (recording)
         self.pre_frame = []  # callables(world) run before every frame (emitters)
+        # callables(world) around every substep, outside the systems: Model upkeep before
+        # (systems/rigidgrid.py refresh_model), diagnostics after (RigidCounters.count)
+        self.pre_substep, self.post_substep = [], []
         # game loop (engine/game.py): pause, time scale, budget accounting
         self.paused = False
         self.time_scale = 1.0
@@ -168,7 +171,11 @@ class FrameLoop:
 
     def _advance(self, dt_s):
         w = self.world
+        for hook in self.pre_substep:
+            hook(w)
         w.scheduler.run(w, dt_s)
+        for hook in self.post_substep:
+            hook(w)
         w.time_s += dt_s
         w.substeps += 1
 

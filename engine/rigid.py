@@ -15,6 +15,7 @@ import numpy as np
 from .errors import NonFiniteStateError, ParameterError
 from .params import (_is_triple, check_int, check_number, check_points, check_size,
                      memory_limit_bytes)
+from .schema import BODY_F, BODY_R, BODY_S
 
 QUAT_UNIT_TOL = 1e-4  # |q| must be within this of 1 (float32 state is renormalised each step)
 
@@ -292,11 +293,11 @@ def contact_dt_bound(k, eta, m_eff, steps):
 
 # --- world-level rigid state ---------------------------------------------------------------
 class RigidState:
-    """What the rigid systems keep between steps that is not a table column: contact
-    constants, grid parameters, the broad phase's compacted particle list and pair list, and
-    the per-stage counters reported in world stats."""
-
-    STAGES = ("broad_phase", "narrow_phase")
+    """The rigid Model: what the rigid systems read and never write (contact constants,
+    grid cells and hash constants, the static bodies' bounds and near-cell masks). The world
+    rebuilds it when bodies or static bodies change (World._rigid_changed) and between
+    substeps (systems/rigidgrid.py refresh_model); every per-step product of a system is a
+    declared table column (active_particle, body_pair, rigid_sorted, ...)."""
 
     def __init__(self, dem: DemParams, fluid_radius_m: float):
         self.dem = dem
@@ -312,26 +313,55 @@ class RigidState:
         self.packed = None
         self.dyn_hash_f = self.static_hash_f = np.array([1.0], np.float32)
         self.dyn_hash_i = self.static_hash_i = np.array([63], np.int64)
-        self.active_particles = np.zeros(0, np.int32)
-        self.pairs = np.zeros((0, 2), np.int32)
-        self.narrow_steps = np.zeros(0, np.int64)
+        self.dyn_hash_for = None  # (rigid particles, cell) the dynamic hash was made for
+        self.near_static = np.zeros(1, np.uint8)  # fluid-grid cells within reach of static
+        self.near_static_h = np.zeros(1, np.uint8)  # ... within h (boundary particles)
+        self.dt_bound_s = (math.inf, math.inf)  # (without fluid, with fluid)
+        # TODO(issue 13): DEM scratch still kept here, to become rigid_particle / fluid columns
         self.force_from_fluid = np.zeros((0, 3), np.float32)
         self.fluid_force_from_rigid = np.zeros((0, 3), np.float32)
-        self.near_static = np.zeros(1, np.uint8)  # fluid-grid cells within reach of static
-        self.flag_counts = (0, 0, 0)
-        self.dt_bound_s = (math.inf, math.inf)  # (without fluid, with fluid)
-        self.reset_counters()
 
-    def reset_counters(self):
+
+class RigidCounters:
+    """Per-stage body and particle counts, kept by a diagnostics pass after each substep
+    (`count`, a loop.post_substep hook) from the broad phase's declared products, when the
+    broad phase ran on the CPU (on CUDA they would cost a copy per step: rigid_stats reads
+    the last step's flags instead)."""
+
+    STAGES = ("broad_phase", "narrow_phase")
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self):
         # stage -> [calls, bodies last, particles last, bodies total, particles total]
-        self.counters = {s: [0, 0, 0, 0, 0] for s in self.STAGES}
+        self.stages = {s: [0, 0, 0, 0, 0] for s in self.STAGES}
+        self.narrow_steps = np.zeros(0, np.int64)  # per body row: substeps narrow-phased
+        self.flag_counts = (0, 0, 0)
+        self.pairs = 0
 
     def count_stage(self, stage, bodies, particles):
-        c = self.counters[stage]
+        c = self.stages[stage]
         c[0] += 1
         c[1], c[2] = bodies, particles
         c[3] += bodies
         c[4] += particles
+
+    def count(self, world):
+        sched = world.scheduler
+        if sched.device_of.get("broad_phase") != "cpu":
+            return
+        body, flags = world.tables["body"], world.tables["body"].host("flags")
+        npart = len(world.tables["active_particle"])
+        self.count_stage("broad_phase", len(body), len(world.tables["rigid_particle"]))
+        self.count_stage("narrow_phase", len(world.tables["active_body"]), npart)
+        if len(self.narrow_steps) != len(body):  # bodies joined or left: counted anew
+            self.narrow_steps = np.zeros(len(body), np.int64)
+        self.narrow_steps[flags != 0] += 1
+        self.flag_counts = (int(np.count_nonzero(flags & BODY_F)),
+                            int(np.count_nonzero(flags & BODY_R)),
+                            int(np.count_nonzero(flags & BODY_S)))
+        self.pairs = len(world.tables["body_pair"])
 
 
 def rigid_stats(world) -> dict:
@@ -339,17 +369,16 @@ def rigid_stats(world) -> dict:
     With the broad phase on CUDA the counters are not kept per step (that would cost a copy
     per step): the last step's flags are read back here (one column, on request) and the
     means and the R pair count are NaN."""
-    r = world.rigid
-    sched = getattr(world, "scheduler", None)
-    if sched is not None and sched.device_of.get("broad_phase") == "cuda":
+    r, counters = world.rigid, world.rigid_counters
+    if world.scheduler.device_of.get("broad_phase") == "cuda":
         return _rigid_stats_from_flags(world)
     out = {"bodies": len(world.tables["body"]),
            "rigid_particles": len(world.tables["rigid_particle"]),
            "static_particles": len(world.tables["static_particle"]),
-           "culling": r.culling, "broad_phase_pairs": len(r.pairs),
-           "flagged_fluid": r.flag_counts[0], "flagged_body": r.flag_counts[1],
-           "flagged_static": r.flag_counts[2]}
-    for stage, (calls, nb, npart, tb, tp) in r.counters.items():
+           "culling": r.culling, "broad_phase_pairs": counters.pairs,
+           "flagged_fluid": counters.flag_counts[0], "flagged_body": counters.flag_counts[1],
+           "flagged_static": counters.flag_counts[2]}
+    for stage, (calls, nb, npart, tb, tp) in counters.stages.items():
         out[f"{stage}_bodies"] = nb
         out[f"{stage}_particles"] = npart
         out[f"{stage}_bodies_mean"] = tb / calls if calls else 0.0
@@ -360,7 +389,6 @@ def rigid_stats(world) -> dict:
 
 
 def _rigid_stats_from_flags(world):
-    from hetflow.schema import BODY_F, BODY_R, BODY_S
     body, nan = world.tables["body"], float("nan")
     flags = body.host("flags") if len(body) else np.zeros(0, np.int32)
     counts = body.host("particle_count") if len(body) else np.zeros(0, np.int32)
@@ -373,7 +401,7 @@ def _rigid_stats_from_flags(world):
            "flagged_static": int(np.count_nonzero(flags & BODY_S))}
     last = {"broad_phase": (len(body), out["rigid_particles"]),
             "narrow_phase": (int(active.sum()), int(counts[active].sum()))}
-    for stage in world.rigid.STAGES:
+    for stage in RigidCounters.STAGES:
         nb, npart = last.get(stage, (nan, nan))
         out[f"{stage}_bodies"], out[f"{stage}_particles"] = nb, npart
         out[f"{stage}_bodies_mean"] = out[f"{stage}_particles_mean"] = nan

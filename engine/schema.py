@@ -73,6 +73,16 @@ ACTIVE_BODY = {
     "count": ColumnSpec(I32, (), "", "particle count of the body"),
 }
 
+# The broad phase's other products (CPU path): the rigid_particle rows of the flagged
+# bodies, in body order (active_body.offset / count index into it), and the overlapping
+# body pairs (i < j, sorted) it found by sweep and prune.
+ACTIVE_PARTICLE = {
+    "row": ColumnSpec(I32, (), "", "rigid_particle row of a flagged body's particle"),
+}
+BODY_PAIR = {
+    "bodies": ColumnSpec(I32, (2,), "", "body rows (i < j) whose AABBs overlap"),
+}
+
 # Particles of flagged bodies, sorted by dynamic-grid hash cell (the narrow phase's input).
 RIGID_SORTED = {
     "x": ColumnSpec(F32, (3,), "m", "world position"),

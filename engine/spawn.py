@@ -62,7 +62,6 @@ class SpawnMixin:
         for k, eid in enumerate(eids):
             self.entities[eid] = Entity(eid, "body", "body", row0 + k, 1)
         r = self.rigid
-        r.narrow_steps = np.concatenate([r.narrow_steps, np.zeros(n, np.int64)])
         r.force_from_fluid = np.zeros((len(rp), 3), np.float32)
         r.rigid_radius_max_m = max(r.rigid_radius_max_m, shape.radius_m)
         r.dyn_cell_m = 2.0 * r.rigid_radius_max_m
@@ -101,8 +100,6 @@ class SpawnMixin:
         fp[fp > first] -= count
         pb = rp.host("body")
         pb[pb > row] -= 1
-        if len(r.narrow_steps) == len(keep_b):
-            r.narrow_steps = r.narrow_steps[keep_b]
         if len(r.force_from_fluid) == len(keep_p):
             r.force_from_fluid = np.ascontiguousarray(r.force_from_fluid[keep_p])
         self._shift_entities("body", row, 1)

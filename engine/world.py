@@ -24,10 +24,11 @@ from .loop import FrameLoop
 from .params import WorldParams, check_points
 from .placer import AutoParams
 from .pipeline import fluid_pipeline, rigid_pipeline, rigid_system_names
-from .rigid import (DemParams, RigidState, Shape, check_positive, check_quaternion, check_vec3,
-                    contact_dt_bound, quat_matrix, rigid_stats)
+from .rigid import (DemParams, RigidCounters, RigidState, Shape, check_positive,
+                    check_quaternion, check_vec3, contact_dt_bound, quat_matrix, rigid_stats)
 from .scheduler import Scheduler
 from .table import Table
+from hetflow.systems.rigidgrid import refresh_model
 
 
 def contact_bound(world):
@@ -86,6 +87,8 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
         for name, spec in (("body", schema.BODY), ("rigid_particle", schema.RIGID_PARTICLE),
                            ("static_particle", schema.STATIC_PARTICLE),
                            ("active_body", schema.ACTIVE_BODY),
+                           ("active_particle", schema.ACTIVE_PARTICLE),
+                           ("body_pair", schema.BODY_PAIR),
                            ("rigid_sorted", schema.RIGID_SORTED),
                            ("rigid_grid", schema.GRID), ("static_grid", schema.GRID),
                            ("narrow", schema.NARROW)):
@@ -99,6 +102,7 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
         # (DemParams.for_scale, re-derived as bodies join: see _auto_dem)
         self.dem_auto = dem is None
         self.rigid = RigidState(dem or DemParams(), 0.5 * self.params.fluid.particle_spacing_m)
+        self.rigid_counters = RigidCounters()  # diagnostics (loop.post_substep), not Model
         self._rigid_on = False
         self.next_entity_id = 0    # entity ids are never reused (a despawned id stays gone)
 
@@ -180,7 +184,6 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
         if grow_frames:
             self.grow_body(eid, grow_frames)
         r = self.rigid
-        r.narrow_steps = np.concatenate([r.narrow_steps, np.zeros(1, np.int64)])
         r.force_from_fluid = np.zeros((len(rp), 3), np.float32)
         r.rigid_radius_max_m = max(r.rigid_radius_max_m, shape.radius_m)
         r.dyn_cell_m = 2.0 * r.rigid_radius_max_m
@@ -246,6 +249,8 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
                                            auto_params=self._auto)
             self.dt_bounds.append(contact_bound)
             self.stats_providers.append(rigid_stats)
+            self.loop.pre_substep.append(refresh_model)  # rigid Model upkeep (static grid)
+            self.loop.post_substep.append(self.rigid_counters.count)
 
     def _contact_dt_bound(self, with_fluid):
         """Substep bound that resolves every contact kind in dem.steps_per_contact steps,

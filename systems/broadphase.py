@@ -185,7 +185,7 @@ def sweep_and_prune(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, f
 
 @CPU_SERIAL
 def compact_cpu(flags, first, count, active_body, active_offset, active_count,
-                active_particles, narrow_steps):
+                active_particles):
     """Compacted arrays of the flagged bodies (paper Fig. 7); returns (bodies, particles)."""
     nb = 0
     npart = 0
@@ -197,7 +197,6 @@ def compact_cpu(flags, first, count, active_body, active_offset, active_count,
             for k in range(count[b]):
                 active_particles[npart + k] = first[b] + k
             npart += count[b]
-            narrow_steps[b] += 1
             nb += 1
     return nb, npart
 
@@ -257,21 +256,18 @@ def broad_phase_cpu(world, dt_s):
     body_aabb_cpu(body["x"].host, body["bound_m"].host, lo, hi)
     flo, fhi = fluid_aabb(world, r.fluid_radius_m)
     flags = body["flags"].host
-    r.pairs = sweep_and_prune(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags,
-                              container_walls(world))
+    pairs = sweep_and_prune(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags,
+                            container_walls(world))
+    world.tables["body_pair"]["bodies"].replace(pairs)
     narrow_box_cpu(world, flags, lo, hi)
     act = world.tables["active_body"]
     act.resize(n)
     particles = np.empty(len(world.tables["rigid_particle"]), np.int32)
     nb, npart = compact_cpu(flags, body["first_particle"].host, body["particle_count"].host,
                             act["body"].host, act["offset"].host, act["count"].host,
-                            particles, r.narrow_steps)
+                            particles)
     _truncate(act, nb)
-    r.active_particles = particles[:npart]
-    r.count_stage("broad_phase", n, len(world.tables["rigid_particle"]))
-    r.count_stage("narrow_phase", nb, npart)
-    r.flag_counts = (int(np.count_nonzero(flags & BODY_F)), int(np.count_nonzero(flags & BODY_R)),
-                     int(np.count_nonzero(flags & BODY_S)))
+    world.tables["active_particle"]["row"].replace(particles[:npart])
 
 
 def _truncate(table, n):
@@ -289,10 +285,11 @@ def brute_force_pairs(lo, hi):
 
 def _system():
     from hetflow.scheduler import System
-    return System("broad_phase", reads=("body.x", "body.bound_m", "fluid.x"),
+    return System("broad_phase", reads=("body.x", "body.bound_m", "body.first_particle",
+                                        "body.particle_count", "fluid.x"),
                   writes=("body.flags", "body.aabb_min", "body.aabb_max", "narrow.box",
-                          "active_body.body",
-                          "active_body.offset", "active_body.count"),
+                          "active_body.body", "active_body.offset", "active_body.count",
+                          "active_particle.row", "body_pair.bodies"),
                   cpu=broad_phase_cpu, own_group=True,
                   doc="AABB culling on all CPU cores; flags F/R/S and compacted arrays "
                       "(section 5.2, Fig. 6-7)")

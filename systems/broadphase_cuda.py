@@ -196,9 +196,11 @@ def broad_phase_cuda(world, dt_s):
 
 
 def system():
-    """broadphase.BROAD_PHASE with this CUDA path (active_body is a CPU-path product)."""
+    """broadphase.BROAD_PHASE with this CUDA path (the compacted lists and the pair list
+    are CPU-path products)."""
     s = broadphase.BROAD_PHASE
-    omitted = tuple(w for w in s.writes if w.startswith("active_body."))
+    omitted = tuple(w for w in s.writes
+                    if w.split(".")[0] in ("active_body", "active_particle", "body_pair"))
     return dataclasses.replace(
         s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted,
         writes=tuple(w for w in s.writes if w not in omitted))

@@ -67,7 +67,7 @@ reduce_bodies_serial = CPU_SERIAL(reduce_bodies_cpu.py_func)
 
 def reduce_bodies_system_cpu(world, dt_s):
     b, rp = world.tables["body"], world.tables["rigid_particle"]
-    kernel = reduce_bodies_cpu if len(world.rigid.active_particles) >= SERIAL_BELOW \
+    kernel = reduce_bodies_cpu if len(world.tables["active_particle"]) >= SERIAL_BELOW \
         else reduce_bodies_serial
     kernel(b["flags"].host, b["first_particle"].host, b["particle_count"].host,
                       b["x"].host, rp["x"].host, rp["force"].host, b["force"].host,
@@ -77,7 +77,8 @@ def reduce_bodies_system_cpu(world, dt_s):
 def _system():
     from hetflow.scheduler import System
     return System("reduce_bodies",
-                  reads=("body.flags", "body.x", "rigid_particle.x", "rigid_particle.force"),
+                  reads=("body.flags", "body.first_particle", "body.particle_count", "body.x",
+                         "active_particle.row", "rigid_particle.x", "rigid_particle.force"),
                   writes=("body.force", "body.torque"), cpu=reduce_bodies_system_cpu,
                   doc="segmented reduction of particle forces into body force and torque "
                       "(section 5.5)")

@@ -78,5 +78,4 @@ def reduce_bodies_system_cuda(world, dt_s):
 def system():
     s = reduce.REDUCE_BODIES
     return dataclasses.replace(s, cuda=reduce_bodies_system_cuda, checks=(),  # in-kernel
-                               reads=s.reads + ("body.first_particle", "body.particle_count",
-                                                "body.entity"))
+                               reads=s.reads + ("body.entity",))

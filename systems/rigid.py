@@ -139,7 +139,7 @@ integrate_bodies_serial = CPU_SERIAL(integrate_bodies_cpu.py_func)
 
 def transform_bodies_cpu(world, dt_s):
     b, rp = world.tables["body"], world.tables["rigid_particle"]
-    kernel = transform_cpu if len(world.rigid.active_particles) >= SERIAL_BELOW \
+    kernel = transform_cpu if len(world.tables["active_particle"]) >= SERIAL_BELOW \
         else transform_serial
     kernel(world.tables["active_body"]["body"].host, b["x"].host, b["q"].host,
                   b["v"].host, b["w"].host, b["first_particle"].host, b["particle_count"].host,
@@ -159,11 +159,14 @@ def _systems():
     from hetflow.scheduler import System
     pose = ("body.x", "body.q", "body.v", "body.w")
     return (System("transform_bodies",
-                   reads=pose + ("active_body.body", "rigid_particle.offset"),
+                   reads=pose + ("active_body.body", "active_particle.row",
+                                 "body.first_particle", "body.particle_count",
+                                 "rigid_particle.offset"),
                    writes=("rigid_particle.x", "rigid_particle.v"), cpu=transform_bodies_cpu,
                    doc="body space to world space for flagged bodies (section 5.3)"),
             System("integrate_bodies",
-                   reads=pose + ("body.force", "body.torque", "body.mass_kg", "body.ext",
+                   reads=pose + ("body.force", "body.torque", "body.mass_kg",
+                                 "body.inertia_body", "body.inv_inertia_body", "body.ext",
                                  "body.kinematic"),
                    writes=pose, cpu=integrate_bodies_system_cpu,
                    doc="semi-implicit Euler, quaternion update + renormalisation (5.5)"))

@@ -78,5 +78,4 @@ def systems():
     return (dataclasses.replace(t, cuda=transform_bodies_cuda, checks=(),
                                 reads=t.reads + ("body.flags", "rigid_particle.body")),
             dataclasses.replace(i, cuda=integrate_bodies_system_cuda, checks=(),  # in-kernel
-                                reads=i.reads + ("body.inertia_body", "body.inv_inertia_body",
-                                                 "body.entity")))
+                                reads=i.reads + ("body.entity",)))

@@ -8,7 +8,9 @@ sphere of the contact distance d can touch, so the cell size (the rigid particle
 independent of h and of the querying particle's radius; a candidate is accepted only if its
 own cell is the visited cell, so two cells sharing a bucket never count a particle twice.
 
-Hash parameters travel as grid_f = [1/cell] (float32) and grid_i = [mask] (int64).
+Hash parameters travel as grid_f = [1/cell] (float32) and grid_i = [mask] (int64); both
+grids' are Model (refresh_model, between substeps): bucket_count of all rigid particles for
+the dynamic grid on both devices, of the static particles for the static grid.
 """
 import math
 
@@ -84,19 +86,29 @@ hash_keys_serial = CPU_SERIAL(hash_keys_cpu.py_func)
 gather_sorted_serial = CPU_SERIAL(gather_sorted_cpu.py_func)
 
 
-def sort_into_hash(x, rows, cell_m, grid_table):
-    """Counting-sort particles x[rows] by hash bucket; fills grid_table.cell_start and
-    returns (order, hash_f, hash_i): sorted slot k holds rows[order[k]]."""
+def sort_into_hash(x, rows, hash_f, hash_i, grid_table):
+    """Counting-sort particles x[rows] by hash bucket (hash_i[0] + 1 buckets); fills
+    grid_table.cell_start and returns `order`: sorted slot k holds rows[order[k]]."""
     n = len(rows)
-    nb = bucket_count(n)
-    hash_f, hash_i = pack_hash(cell_m, nb)
     key = np.empty(n, np.int32)
     (hash_keys_cpu if n >= SERIAL_BELOW else hash_keys_serial)(x, rows, hash_f, hash_i, key)
-    grid_table.resize(nb + 1)
+    grid_table.resize(int(hash_i[0]) + 2)
     order = np.empty(n, np.int32)
     counting_sort_cpu(key, grid_table["cell_start"].host, order)
     grid_table["cell_start"].written("cpu")
-    return order, hash_f, hash_i
+    return order
+
+
+def refresh_model(world):
+    """Model upkeep between substeps (what the systems read and never write): the dynamic
+    grid's hash constants for the current rigid particle count (bucket_count of all of
+    them on both devices), and the static grid when static bodies or its cell changed."""
+    r, n = world.rigid, len(world.tables["rigid_particle"])
+    if (n, r.dyn_cell_m) != r.dyn_hash_for:
+        r.dyn_hash_f, r.dyn_hash_i = pack_hash(r.dyn_cell_m, bucket_count(n))
+        r.dyn_hash_for = (n, r.dyn_cell_m)
+    if r.static_dirty:
+        build_static_grid(world)
 
 
 @CPU_SERIAL
@@ -113,51 +125,55 @@ def mark_near_static_cpu(sx, reach, grid_f, grid_i, near):
 
 
 def build_static_grid(world):
-    """Sort the static particle rows by hash bucket (only when static bodies changed)."""
+    """Sort the static particle rows by hash bucket (only when static bodies changed) and
+    mark the fluid-grid cells within reach of them (the DEM's and the boundary's gates)."""
     r = world.rigid
     st = world.tables["static_particle"]
-    rows = np.arange(len(st), dtype=np.int32)
-    order, r.static_hash_f, r.static_hash_i = sort_into_hash(
-        st.host("x"), rows, r.static_cell_m, world.tables["static_grid"])
+    r.static_hash_f, r.static_hash_i = pack_hash(r.static_cell_m, bucket_count(len(st)))
+    order = sort_into_hash(st.host("x"), np.arange(len(st), dtype=np.int32), r.static_hash_f,
+                           r.static_hash_i, world.tables["static_grid"])
     for col in st.columns.values():
         src = col.on("cpu")
         dst = np.empty_like(src)
         gather_rows_cpu(order, src, dst)
         col.replace(dst)
+    r.near_static = near_cells(world, r.fluid_radius_m + r.static_radius_max_m)
+    # cells within h of a static particle: the boundary density/pressure (systems/boundary.py)
+    r.near_static_h = near_cells(world, world.params.fluid.smoothing_length_m)
+    r.static_dirty = False
+
+
+def near_cells(world, reach_m):
+    """uint8 per fluid-grid cell: 1 where a point within reach_m of a static particle is."""
     spec = world.fluid_grid_spec
     grid_f, grid_i = spec.packed()
-    r.near_static = np.zeros(spec.ncells, np.uint8)
-    mark_near_static_cpu(st.host("x"), r.fluid_radius_m + r.static_radius_max_m, grid_f,
-                         grid_i, r.near_static)
-    # cells within h of a static particle: the boundary density/pressure (systems/boundary.py)
-    r.near_static_h = np.zeros(spec.ncells, np.uint8)
-    mark_near_static_cpu(st.host("x"), world.params.fluid.smoothing_length_m, grid_f, grid_i,
-                         r.near_static_h)
-    r.static_dirty = False
+    near = np.zeros(spec.ncells, np.uint8)
+    mark_near_static_cpu(world.tables["static_particle"].host("x"), reach_m, grid_f, grid_i,
+                         near)
+    return near
 
 
 def sort_rigid_cpu(world, dt_s):
     r = world.rigid
-    if r.static_dirty:
-        build_static_grid(world)
     rp, srt = world.tables["rigid_particle"], world.tables["rigid_sorted"]
-    rows = r.active_particles  # the broad phase's compacted slots (active_body.offset/count)
-    order, r.dyn_hash_f, r.dyn_hash_i = sort_into_hash(rp["x"].host, rows, r.dyn_cell_m,
-                                                       world.tables["rigid_grid"])
+    rows = world.tables["active_particle"]["row"].host  # the broad phase's compacted slots
+    order = sort_into_hash(rp["x"].host, rows, r.dyn_hash_f, r.dyn_hash_i,
+                           world.tables["rigid_grid"])
     srt.resize(len(rows))
-    (gather_sorted_cpu if len(rows) >= SERIAL_BELOW else gather_sorted_serial)(order, rows, rp["x"].host, rp["v"].host, rp["body"].host,
-                      srt["x"].host, srt["v"].host, srt["particle"].host, srt["body"].host)
+    gather = gather_sorted_cpu if len(rows) >= SERIAL_BELOW else gather_sorted_serial
+    gather(order, rows, rp["x"].host, rp["v"].host, rp["body"].host,
+           srt["x"].host, srt["v"].host, srt["particle"].host, srt["body"].host)
 
 
 def _system():
     from hetflow.scheduler import System
     return System("sort_rigid", reads=("rigid_particle.x", "rigid_particle.v",
-                                       "rigid_particle.body", "active_body.offset"),
+                                       "rigid_particle.body", "active_particle.row"),
                   writes=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.particle",
                           "rigid_sorted.body", "rigid_grid.cell_start"),
                   cpu=sort_rigid_cpu,
                   doc="dynamic rigid grid: hash counting sort of flagged bodies' particles "
-                      "(section 4); static grid rebuilt when static bodies change")
+                      "(section 4); the static grid is Model (refresh_model)")
 
 
 SORT_RIGID = _system()

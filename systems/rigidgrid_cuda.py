@@ -7,7 +7,8 @@ the sentinel bucket after the last, which no query visits. Then the same countin
 the fluid (count with atomic ranks, tile sums, scan, scatter, stable gather): rigid_sorted
 holds every particle, flagged ones first by bucket, in row order inside a bucket (the
 physics never depends on the culled ones' order, so they keep the scatter's).
-The static grid is still built on the host when static bodies change (rare) and uploaded.
+The static grid is built on the host when static bodies change (rare; Model, see
+rigidgrid.refresh_model) and uploaded.
 """
 import dataclasses
 
@@ -79,15 +80,12 @@ def cuda_kernels():
 
 def sort_rigid_cuda(world, dt_s):
     ctx, r = world.cuda, world.rigid
-    if r.static_dirty:
-        rigidgrid.build_static_grid(world)  # host, only when static bodies changed
     rp, srt, body = world.tables["rigid_particle"], world.tables["rigid_sorted"], \
         world.tables["body"]
     n = len(rp)
     if n == 0:
         return
-    nb = rigidgrid.bucket_count(n)
-    r.dyn_hash_f, r.dyn_hash_i = rigidgrid.pack_hash(r.dyn_cell_m, nb)
+    nb = int(r.dyn_hash_i[0]) + 1  # bucket_count(n): Model (rigidgrid.refresh_model)
     hf = ctx.const("dyn_hash_f", r.dyn_hash_f)
     hi = ctx.const("dyn_hash_i", r.dyn_hash_i)
     k = cuda_kernels()

@@ -102,12 +102,12 @@ def test_far_bodies_are_never_narrow_phased():
         active = world.tables["active_body"].host("body")
         assert flags[3] == 0 and flags[4] == 0
         assert 3 not in active and 4 not in active
-        assert sorted(world.rigid.active_particles.tolist()) == \
-            world.rigid.active_particles.tolist()
-    steps = world.rigid.narrow_steps
+        rows = world.tables["active_particle"].host("row").tolist()
+        assert sorted(rows) == rows
+    steps = world.rigid_counters.narrow_steps
     assert steps[3] == 0 and steps[4] == 0
     assert steps[0] == steps[1] == 30 and steps[2] == 30
-    stats = world.rigid.counters["narrow_phase"]
+    stats = world.rigid_counters.stages["narrow_phase"]
     assert stats[1] == 3 and stats[2] == 3 * 8  # bodies, particles in the last step
 
 
@@ -121,7 +121,7 @@ def test_compacted_arrays_follow_fig7():
     assert act.host("count").tolist() == [8, 8, 8]
     first = body.host("first_particle")
     expect = np.concatenate([np.arange(first[b], first[b] + 8) for b in (0, 1, 2)])
-    np.testing.assert_array_equal(world.rigid.active_particles, expect)
+    np.testing.assert_array_equal(world.tables["active_particle"].host("row"), expect)
     flags = body.host("flags")
     assert flags[0] == BODY_R and flags[1] == BODY_R and flags[2] == BODY_S
 
@@ -130,7 +130,7 @@ def test_culling_off_narrow_phases_every_particle():
     world, ids = scattered_world()
     world.rigid.culling = False
     world.substep(world.loop.stable_dt(0.0))
-    assert len(world.rigid.active_particles) == len(world.tables["rigid_particle"])
+    assert len(world.tables["active_particle"]) == len(world.tables["rigid_particle"])
     assert (world.tables["body"].host("flags") == BODY_F | BODY_R | BODY_S).all()
 
 

@@ -41,7 +41,7 @@ def bench_scene(tag, culling, steps, warmup, backend=None):
         world.loop._advance(dt)
     for t in world.scheduler.timings.values():
         t.reset()
-    world.rigid.reset_counters()
+    world.rigid_counters.reset()
     t1 = time.perf_counter()
     for _ in range(steps):
         world.loop._advance(dt)
