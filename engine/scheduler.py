@@ -49,6 +49,11 @@ class System:
     # exchanges little with them (the broad phase: flags and compacted lists). Others are
     # judged with their contiguous neighbours as one group (engine/placer.py).
     own_group: bool = False
+    # The Model resources the system reads (frozen between steps, never written by a
+    # system): "params" (WorldParams, gravity), "material" (sph.pack_material),
+    # "fluid_grid_spec" (grid.GridSpec), "rigid" (engine/rigid.py RigidState). Checked with
+    # reads and writes by tests/test_access.py.
+    model: tuple = ()
 
     def must_follow(self, earlier):
         """True if this system may start only after `earlier` (before it in the step) has
@@ -57,6 +62,13 @@ class System:
         mine = set(self.writes)
         return bool(set(self.reads) & set(earlier.writes) or mine & set(earlier.writes)
                     or (mine - set(self.renames)) & set(earlier.reads))
+
+    def written_on(self, device):
+        """The columns this system's `device` implementation writes (on CUDA, less the
+        CPU-path products in cuda_omits)."""
+        if device == CUDA and self.cuda_omits:
+            return tuple(c for c in self.writes if c not in self.cuda_omits)
+        return self.writes
 
     @property
     def checked(self):
@@ -242,7 +254,7 @@ class Scheduler:
         if device == CUDA:
             world.cuda.synchronize()
         self.timings[system.name].add(time.perf_counter() - t0)
-        for name in system.writes:
+        for name in system.written_on(device):
             world.column(name).written(device)
         if self.checks_now and device == CPU:
             check_finite(world, system)
@@ -260,7 +272,7 @@ class Scheduler:
     def _segment_columns(self, world, group):
         tables = []
         for system in group:
-            for name in system.reads + system.writes:
+            for name in system.reads + system.written_on(CUDA):
                 t = name.split(".")[0]
                 if t not in tables:
                     tables.append(t)
@@ -276,12 +288,13 @@ class Scheduler:
             self._step_consts[id(ctx)] = consts
         cached = self._columns_of.get(seg_name)
         if cached is None or cached[0] and cached[0][0] is not world.column(cached[0][0].name):
-            writes = [world.column(n) for sys_ in group for n in sys_.writes]
+            writes = [world.column(n) for sys_ in group for n in sys_.written_on(CUDA)]
             cached = self._columns_of[seg_name] = (self._segment_columns(world, group), writes)
         cols, written = cached
         for col in cols:
             if CUDA not in col.current:
                 col.on(CUDA)
+        ctx.checks_on, ctx.deferred_checks = self.checks_now, self.deferred_checks
         if self.profile_cuda:
             for system in group:
                 self._run_one(world, dt_s, system, CUDA)

@@ -262,7 +262,7 @@ def broad_phase_cpu(world, dt_s):
     narrow_box_cpu(world, flags, lo, hi)
     act = world.tables["active_body"]
     act.resize(n)
-    particles = np.empty(len(world.tables["rigid_particle"]), np.int32)
+    particles = np.empty(int(body["particle_count"].host.sum()), np.int32)
     nb, npart = compact_cpu(flags, body["first_particle"].host, body["particle_count"].host,
                             act["body"].host, act["offset"].host, act["count"].host,
                             particles)
@@ -291,6 +291,7 @@ def _system():
                           "active_body.body", "active_body.offset", "active_body.count",
                           "active_particle.row", "body_pair.bodies"),
                   cpu=broad_phase_cpu, own_group=True,
+                  model=("rigid", "params"),
                   doc="AABB culling on all CPU cores; flags F/R/S and compacted arrays "
                       "(section 5.2, Fig. 6-7)")
 

@@ -202,5 +202,4 @@ def system():
     omitted = tuple(w for w in s.writes
                     if w.split(".")[0] in ("active_body", "active_particle", "body_pair"))
     return dataclasses.replace(
-        s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted,
-        writes=tuple(w for w in s.writes if w not in omitted))
+        s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted)

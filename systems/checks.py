@@ -263,8 +263,7 @@ def inline_check_args(world, system_name, column):
     when the scheduler's checks are off."""
     ctx = world.cuda
     table = world.tables[column.split(".")[0]]
-    on = getattr(getattr(world, "scheduler", None), "checks_now", True)
-    slot = ctx.check_slot(system_name, column) if on else -1
+    slot = ctx.check_slot(system_name, column) if ctx.checks_on else -1
     flags = ctx.flags if ctx.flags is not None else ctx.const("no_flags", np.zeros(3, np.int32))
     return table["entity"].on("cuda"), flags, np.int32(slot)
 
@@ -274,9 +273,8 @@ def incoming_slot(world, system_name, column):
     writer whose check launch the scheduler deferred to this system (System.checks_incoming,
     scheduler.defer_checks), so a bad row is named by the system that produced it; -1 (no
     check) when nothing was deferred here or checks are off."""
-    sched = getattr(world, "scheduler", None)
-    writer = getattr(sched, "deferred_checks", {}).get((system_name, column))
-    if writer is None or not sched.checks_now:
+    writer = world.cuda.deferred_checks.get((system_name, column))
+    if writer is None or not world.cuda.checks_on:
         return np.int32(-1)
     return np.int32(world.cuda.check_slot(writer, column))
 

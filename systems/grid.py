@@ -176,7 +176,8 @@ def _system():
                   # the CUDA sort gathers into the spare buffers and swaps them in, so the
                   # broad phase may still read the unsorted x while it runs
                   renames=("fluid.x", "fluid.v", "fluid.id", "fluid.entity"),
-                  doc="counting sort of fluid particles by cell (section 4)")
+                  doc="counting sort of fluid particles by cell (section 4)",
+                  model=("fluid_grid_spec",))
 
 
 # --- CUDA ------------------------------------------------------------------------------

@@ -108,7 +108,8 @@ def _system():
                   writes=("fluid.x", "fluid.v"), cpu=integrate_system_cpu,
                   cuda=integrate_system_cuda, checks=(),  # v checked in integrate_cuda
                   checks_incoming=("fluid.a",),  # for SPH forces in the fluid-only step
-                  doc="semi-implicit Euler with gravity and penalty walls (section 5.5)")
+                  doc="semi-implicit Euler with gravity and penalty walls (section 5.5)",
+                  model=("params",))
 
 
 INTEGRATE_FLUID = _system()

@@ -169,6 +169,7 @@ def _systems():
                                  "body.inertia_body", "body.inv_inertia_body", "body.ext",
                                  "body.kinematic"),
                    writes=pose, cpu=integrate_bodies_system_cpu,
+                   model=("params",),
                    doc="semi-implicit Euler, quaternion update + renormalisation (5.5)"))
 
 

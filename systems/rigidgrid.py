@@ -172,6 +172,7 @@ def _system():
                   writes=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.particle",
                           "rigid_sorted.body", "rigid_grid.cell_start"),
                   cpu=sort_rigid_cpu,
+                  model=("rigid",),
                   doc="dynamic rigid grid: hash counting sort of flagged bodies' particles "
                       "(section 4); the static grid is Model (refresh_model)")
 
