@@ -24,6 +24,9 @@ sph_forces and before integrate_fluid). The kernels only pick the particle and s
 Compiled without fastmath on both targets (`for_target(build, "cpu_exact")`), so the two
 sides of a pair round alike.
 
+The kernels' `bmass` is `damper_mass_kg` (body.mass_kg, inf for a kinematic body), read
+only by the damper's h_over_m: a kinematic body is infinite mass to its contacts.
+
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
 four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle contact radius, FLUID_CONTACT_SCALE x its radius), C_INV_MF
 (1 / fluid particle mass), C_RMAX (largest rigid particle radius), C_SMAX (largest static
@@ -358,6 +361,17 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
         a[i, 2] += (uz + tz) * inv_m
 
 
+def damper_mass_kg(body):
+    """The per-body mass the DEM damper's half-step prediction divides by (h_over_m =
+    dt/2 (1/m_a + 1/m_b), 1/m_b = 0 for static matter): body.mass_kg, and inf for a
+    kinematic body (body.kinematic = 1: host-driven, contacts do not move it, so 1/m = 0 and
+    a pair with it damps as m_eff = the other body's mass). Only the damper reads it."""
+    mass, kinematic = body["mass_kg"].host, body["kinematic"].host
+    if not kinematic.any():
+        return mass
+    return np.where(kinematic != 0, np.float32(np.inf), mass).astype(np.float32)
+
+
 def _packed(world, dt_s):
     dem = world.rigid.packed
     dem[C_HALF_DT] = 0.5 * dt_s
@@ -373,7 +387,7 @@ def dem_rigid_cpu(world, dt_s):
     rigid_contacts_cpu(srt["x"].host, srt["v"].host, srt["body"].host, srt["particle"].host,
                        world.tables["rigid_grid"]["cell_start"].host, r.dyn_hash_f,
                        r.dyn_hash_i, body["flags"].host, body["radius_m"].host,
-                       body["mass_kg"].host, st["x"].host, st["radius_m"].host,
+                       damper_mass_kg(body), st["x"].host, st["radius_m"].host,
                        world.tables["static_grid"]["cell_start"].host, r.static_hash_f,
                        r.static_hash_i, f["x"].host, f["v"].host,
                        world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
@@ -393,7 +407,7 @@ def dem_fluid_cpu(world, dt_s):
         r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
     fluid_contacts_cpu(f["x"].host, f["v"].host, broadphase.narrow_box(world, "cpu"),
                        srt["x"].host, srt["v"].host, srt["body"].host, body["flags"].host,
-                       body["radius_m"].host, body["mass_kg"].host,
+                       body["radius_m"].host, damper_mass_kg(body),
                        world.tables["rigid_grid"]["cell_start"].host, r.dyn_hash_f,
                        r.dyn_hash_i, st["x"].host, st["radius_m"].host,
                        world.tables["static_grid"]["cell_start"].host, r.static_hash_f,
@@ -404,7 +418,7 @@ def dem_fluid_cpu(world, dt_s):
 def _systems():
     from hetflow.scheduler import System
     grids = ("rigid_grid.cell_start", "static_grid.cell_start", "fluid_grid.cell_start")
-    bodies = ("body.flags", "body.radius_m", "body.mass_kg")
+    bodies = ("body.flags", "body.radius_m", "body.mass_kg", "body.kinematic")
     statics = ("static_particle.x", "static_particle.radius_m")
     return (System("dem_rigid",
                    reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",

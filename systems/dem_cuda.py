@@ -17,6 +17,7 @@ from .dem import C_HALF_DT, C_INV_MF
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
+INF32 = np.float32(np.inf)  # a kinematic body's damper mass (dem.damper_mass_kg)
 
 
 def cuda_kernels():
@@ -78,12 +79,31 @@ def cuda_kernels():
         a[i, 2] = a2 + (uz + tz) * inv_m
         check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
+    @cuda_kernel
+    def damper_mass_cuda(mass, kinematic,
+                         # outputs
+                         out):
+        """dem.damper_mass_kg on the device: body.mass_kg, inf for a kinematic body."""
+        b = cuda.grid(1)
+        if b < out.shape[0]:
+            out[b] = INF32 if kinematic[b] != 0 else mass[b]
+
     _cuda.update(rigid_contacts=rigid_contacts_cuda,
-                 fluid_contacts=fluid_contacts_cuda)
+                 fluid_contacts=fluid_contacts_cuda, damper_mass=damper_mass_cuda)
     return _cuda
 
 
-def _common(world):
+def _damper_mass(world, system):
+    """dem.damper_mass_kg into a scratch of this system's own (the two DEM systems may run
+    on separate lanes): one small launch, so a graph replay sees body.kinematic as it is."""
+    ctx, body = world.cuda, world.tables["body"]
+    out = ctx.scratch_array(f"{system}.damper_mass_kg", (len(body),), np.float32)
+    ctx.launch(cuda_kernels()["damper_mass"], len(body), body["mass_kg"].on("cuda"),
+               body["kinematic"].on("cuda"), out)
+    return out
+
+
+def _common(world, system):
     ctx, r = world.cuda, world.rigid
     body, st = world.tables["body"], world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
@@ -93,7 +113,7 @@ def _common(world):
         dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
              ctx.const("dyn_hash_f", r.dyn_hash_f), ctx.const("dyn_hash_i", r.dyn_hash_i)),
         bodies=(body["flags"].on("cuda"), body["radius_m"].on("cuda"),
-                body["mass_kg"].on("cuda")),
+                _damper_mass(world, system)),
         st=(st["x"].on("cuda"), st["radius_m"].on("cuda"),
             world.tables["static_grid"]["cell_start"].on("cuda"),
             ctx.const("static_hash_f", r.static_hash_f),
@@ -107,7 +127,7 @@ def dem_rigid_cuda(world, dt_s):
     f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
     if len(rp) == 0:
         return
-    c = _common(world)
+    c = _common(world, "dem_rigid")
     (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
     coop_cuda.launch(ctx, cuda_kernels()["rigid_contacts"], len(srt), srt["x"].on("cuda"),
                      srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
@@ -123,7 +143,7 @@ def dem_fluid_cuda(world, dt_s):
     nf = len(f)
     if nf == 0:
         return
-    c = _common(world)
+    c = _common(world, "dem_fluid")
     (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
     coop_cuda.launch(ctx, cuda_kernels()["fluid_contacts"], nf, f["x"].on("cuda"),
                      f["v"].on("cuda"), broadphase.narrow_box(world, "cuda"),

@@ -64,6 +64,7 @@ def rigid_signatures():
                            f"{I32}, {F32}, {F32}, {I32}, {F32}, {I64}, {F32_2D}, {F32}, "
                            f"{I32}, {F32}, {I64}, {U8}, {F32}, {I32}, {F32}, {F32}, "
                            f"{I32}, {I32}, int32, int32, {F32_2D}, {F32_2D}, {GROUP})"),
+        "damper_mass": (d["damper_mass"], f"void({F32}, {I32}, {F32})"),  # mass, kinematic
         "reduce_bodies": (r["reduce_bodies"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
                                               f"{F32_2D}, {I32}, {I32}, int32, {F32_2D}, "
                                               f"{F32_2D})"),
