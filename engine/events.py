@@ -10,6 +10,12 @@ bodies' poses, the same state the next frame's contacts start from:
 - "entered_fluid" / "left_fluid" (a = body entity, b = the fluid entity of the closest
   fluid particle, or None on leaving): some body particle is within its radius plus the
   fluid particle radius (the fluid-rigid DEM reach) of a fluid particle.
+- impulse_n_s of a contact event: the impulse on a from b (N s, a 3-vector) over the frame
+  the event closes, summed per substep from the DEM pair law (engine/contact_impulse.py);
+  the impulse on b is its negative. It may be (0, 0, 0) on a "began": the pair touches at
+  the frame's end pose, whose first force acts in the next frame's first substep. Every
+  frame's impulses (touching or not, e.g. a bounce within one frame that fires no event):
+  world.contact_impulses(). Fluid and container-face forces are not in it.
 Each fires once per crossing: a state that holds for many frames fires nothing more. A
 despawned entity's contacts end (an ended event with the gone entity). Tracking starts at
 the first world.events() call (that call returns []), or with world.track_events().
@@ -20,6 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .contact_impulse import ImpulseMeter
+from .errors import ParameterError
+
 
 @dataclass(frozen=True)
 class Event:
@@ -29,6 +38,7 @@ class Event:
     a: int         # body entity
     b: object      # other body / static / fluid entity (None: left_fluid)
     point_m: tuple = None
+    impulse_n_s: tuple = None  # contact events: on a from b over the frame (N s)
 
 
 def quat_rotate_rows(q, v):
@@ -107,26 +117,37 @@ def frame_state(world):
 
 
 class EventTracker:
-    """A frame observer (world.loop.observers) that turns state changes into events."""
+    """A frame observer (world.loop.observers) that turns state changes into events; with
+    impulses, its ImpulseMeter (world.loop.post_substep) sums the contact impulses."""
 
-    def __init__(self, world):
+    def __init__(self, world, impulses=True):
         self.touching, self.wet = frame_state(world)
         self.queue = []
+        self.meter = ImpulseMeter() if impulses else None
+        self.impulses = {}  # the last frame's {(a, b): impulse on a (N s)}
 
     def __call__(self, world, report):
         touching, wet = frame_state(world)
+        if self.meter is not None:
+            self.impulses = {k: tuple(float(c) for c in v)
+                             for k, v in sorted(self.meter.close_frame().items())}
         out = []
         for pair in sorted(set(touching) - set(self.touching)):
-            out.append(("contact_began", pair[0], pair[1], touching[pair]))
+            out.append(("contact_began", pair[0], pair[1], touching[pair], self._j(pair)))
         for pair in sorted(set(self.touching) - set(touching)):
-            out.append(("contact_ended", pair[0], pair[1], self.touching[pair]))
+            out.append(("contact_ended", pair[0], pair[1], self.touching[pair], self._j(pair)))
         for a in sorted(set(wet) - set(self.wet)):
-            out.append(("entered_fluid", a, wet[a][0], wet[a][1]))
+            out.append(("entered_fluid", a, wet[a][0], wet[a][1], None))
         for a in sorted(set(self.wet) - set(wet)):
-            out.append(("left_fluid", a, None, self.wet[a][1]))
-        self.queue.extend(Event(kind, world.frame, world.time_s, a, b, p)
-                          for kind, a, b, p in out)
+            out.append(("left_fluid", a, None, self.wet[a][1], None))
+        self.queue.extend(Event(kind, world.frame, world.time_s, a, b, p, j)
+                          for kind, a, b, p, j in out)
         self.touching, self.wet = touching, wet
+
+    def _j(self, pair):
+        if self.meter is None:
+            return None
+        return self.impulses.get(pair, (0.0, 0.0, 0.0))
 
     def drain(self):
         out, self.queue = self.queue, []
@@ -134,13 +155,33 @@ class EventTracker:
 
 
 class EventsMixin:
-    def track_events(self):
-        """Start tracking contact and fluid events (idempotent); returns the tracker."""
+    def track_events(self, impulses=True):
+        """Start tracking contact and fluid events (idempotent); returns the tracker.
+        impulses=False: contact events carry no impulse (None) and no substep pays for it
+        (on CUDA the meter copies rigid_sorted to the host each substep with a body near
+        another or near static matter). Asking again with another `impulses` is a
+        ParameterError (the frames already run cannot be measured afterwards)."""
+        if not isinstance(impulses, bool):
+            raise ParameterError(f"impulses must be True or False, got {impulses!r}")
         tracker = getattr(self, "_event_tracker", None)
         if tracker is None:
-            tracker = self._event_tracker = EventTracker(self)
+            tracker = self._event_tracker = EventTracker(self, impulses)
             self.loop.observers.append(tracker)
+            if tracker.meter is not None:
+                self.loop.post_substep.append(tracker.meter)
+        elif (tracker.meter is not None) != impulses:
+            raise ParameterError(f"events are tracked already with impulses="
+                                 f"{tracker.meter is not None}")
         return tracker
+
+    def contact_impulses(self):
+        """{(a, b): impulse on a from b (N s, 3-tuple)} of the last frame, every body-body
+        and body-static pair whose DEM force acted in it (key order as in the events; the
+        impulse on b is the negative). Starts tracking if needed (then it is {})."""
+        t = self.track_events()
+        if t.meter is None:
+            raise ParameterError("events are tracked with impulses=False: no impulses")
+        return dict(t.impulses)
 
     def contact_state(self):
         """What the event tracker saw at the end of the last frame: ({(a, b): point_m} of

@@ -60,6 +60,7 @@ class FrameLoop:
         self.last_report = None
         self.observers = []  # callables(world, report) run after every frame (recording)
         self.pre_frame = []  # callables(world) run before every frame (emitters)
+        self.post_substep = []  # callables(world, dt_s) run after every substep (impulses)
         # game loop (engine/game.py): pause, time scale, budget accounting
         self.paused = False
         self.time_scale = 1.0
@@ -171,6 +172,8 @@ class FrameLoop:
         w.scheduler.run(w, dt_s)
         w.time_s += dt_s
         w.substeps += 1
+        for hook in self.post_substep:
+            hook(w, dt_s)
 
     def step(self):
         w = self.world
