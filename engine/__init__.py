@@ -35,7 +35,7 @@ _EXPORTS = {
     "CFLError": "errors", "NonFiniteStateError": "errors", "BackendError": "errors",
     "PlacementError": "errors", "CudaUnavailableError": "errors", "MeshError": "errors",
     "AssetError": "errors", "OutputError": "errors", "RecordingError": "errors",
-    "SceneError": "errors", "SnapshotError": "errors",
+    "SceneError": "errors", "SnapshotError": "errors", "SnapshotWarning": "errors",
     "load_scene": "scenefile", "Event": "events", "Emitter": "emitter", "TickReport": "loop",
     "cuda_available": "backend",
 }

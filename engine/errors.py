@@ -78,3 +78,10 @@ class SceneError(HetflowError, ValueError):
 class SnapshotError(HetflowError, ValueError):
     """A snapshot cannot be written (a world with custom systems) or read (not a hetflow
     snapshot, another format version, missing or inconsistent arrays)."""
+
+
+class SnapshotWarning(UserWarning):
+    """world.save (or pickle) left out hooks that are code, not state: frame observers
+    other than the event tracker (a Recorder, a callable), pre-frame hooks other than
+    emitters, post-substep hooks other than the impulse meter. Attach them again after
+    World.load."""

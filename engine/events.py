@@ -116,6 +116,16 @@ def frame_state(world):
     return touching, wet
 
 
+def _floats(v):
+    return [float(c) for c in v]
+
+
+def _event_state(e):
+    d = {k: getattr(e, k) for k in Event.__dataclass_fields__}
+    return {k: _floats(v) if isinstance(v, (tuple, list)) else
+            (v.item() if isinstance(v, np.generic) else v) for k, v in d.items()}
+
+
 class EventTracker:
     """A frame observer (world.loop.observers) that turns state changes into events; with
     impulses, its ImpulseMeter (world.loop.post_substep) sums the contact impulses."""
@@ -144,6 +154,30 @@ class EventTracker:
                           for kind, a, b, p, j in out)
         self.touching, self.wet = touching, wet
 
+    def state(self):
+        """What a snapshot keeps (engine/snapshot.py): plain lists, JSON-ready."""
+        def pairs(d):
+            return [[a, b, _floats(v)] for (a, b), v in sorted(d.items())]
+        return {"impulses": self.meter is not None, "touching": pairs(self.touching),
+                "wet": [[a, b, _floats(p)] for a, (b, p) in sorted(self.wet.items())],
+                "queue": [_event_state(e) for e in self.queue],
+                "last_impulses": pairs(self.impulses),
+                "frame_impulses": pairs(self.meter.frame) if self.meter else []}
+
+    @classmethod
+    def from_state(cls, d):
+        t = cls.__new__(cls)
+        t.touching = {(int(a), int(b)): tuple(p) for a, b, p in d["touching"]}
+        t.wet = {int(a): (int(b), tuple(p)) for a, b, p in d["wet"]}
+        t.queue = [Event(**{k: tuple(v) if isinstance(v, list) else v for k, v in e.items()})
+                   for e in d["queue"]]
+        t.impulses = {(int(a), int(b)): tuple(j) for a, b, j in d["last_impulses"]}
+        t.meter = ImpulseMeter() if d["impulses"] else None
+        if t.meter is not None:
+            t.meter.frame = {(int(a), int(b)): np.array(j, np.float64)
+                             for a, b, j in d["frame_impulses"]}
+        return t
+
     def _j(self, pair):
         if self.meter is None:
             return None
@@ -165,13 +199,18 @@ class EventsMixin:
             raise ParameterError(f"impulses must be True or False, got {impulses!r}")
         tracker = getattr(self, "_event_tracker", None)
         if tracker is None:
-            tracker = self._event_tracker = EventTracker(self, impulses)
-            self.loop.observers.append(tracker)
-            if tracker.meter is not None:
-                self.loop.post_substep.append(tracker.meter)
+            tracker = self._attach_tracker(EventTracker(self, impulses))
         elif (tracker.meter is not None) != impulses:
             raise ParameterError(f"events are tracked already with impulses="
                                  f"{tracker.meter is not None}")
+        return tracker
+
+    def _attach_tracker(self, tracker):
+        """Make `tracker` this world's event tracker (a new one, or one a snapshot kept)."""
+        self._event_tracker = tracker
+        self.loop.observers.append(tracker)
+        if tracker.meter is not None:
+            self.loop.post_substep.append(tracker.meter)
         return tracker
 
     def contact_impulses(self):

@@ -11,9 +11,16 @@ kinematic targets, growing bodies and the active fluid emitters. A JSON document
 scratch (neighbour lists, CUDA buffers, graphs) is rebuilt; the CPU run restored from a
 snapshot continues bit-identically.
 
-Not saved: frame observers (a recorder, the event tracker), other pre-frame hooks, custom
-system lists (World(systems=...): such a
-world cannot be saved), the scheduler's timings and the auto placer's measurements.
+The event tracker (world.events(), engine/events.py) is saved as data when tracking is on:
+the touching pairs and wet bodies seen at the last frame's end (so a contact in progress does
+not fire "began" again after a load), the events queued and not yet drained, the last
+frame's impulses and the impulse meter's sums of a frame in progress; the loaded world
+tracks as the saved one did (impulses on or off).
+
+Not saved (code, not state): other frame observers (a Recorder, any callable), other
+pre-frame and post-substep hooks; save warns with a SnapshotWarning naming each, so attach
+them again after World.load. Custom system lists (World(systems=...)): such a world cannot
+be saved (SnapshotError). The scheduler's timings and the auto placer's measurements.
 `pickle.dumps(world)` goes through the same format (World.__reduce__).
 """
 import dataclasses
@@ -24,7 +31,9 @@ import numpy as np
 
 from .atomic import atomic_write
 from .emitter import Emitter
-from .errors import HetflowError, SnapshotError
+import warnings
+
+from .errors import HetflowError, SnapshotError, SnapshotWarning
 from .table import CPU
 
 FORMAT = "hetflow-snapshot"
@@ -83,11 +92,31 @@ def to_bytes(world) -> bytes:
         targets=[[eid, _jsonable(x), _jsonable(q)] for eid, (x, q) in g.targets.items()],
         forces_dirty=g.forces_dirty,
         growing=[[eid, done, total] for eid, (done, total) in g.growing.items()],
-        emitters=[hook.state() for hook in loop.pre_frame if isinstance(hook, Emitter)])
+        emitters=[hook.state() for hook in loop.pre_frame if isinstance(hook, Emitter)],
+        events=None if _tracker(world) is None else _tracker(world).state())
+    _warn_unsaved(world)
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
+
+
+def _tracker(world):
+    return getattr(world, "_event_tracker", None)
+
+
+def _warn_unsaved(world):
+    """A SnapshotWarning naming every hook the snapshot cannot keep (see module doc)."""
+    loop, tracker = world.loop, _tracker(world)
+    meter = tracker.meter if tracker is not None else None
+    left = ([("frame observer", h) for h in loop.observers if h is not tracker]
+            + [("pre-frame hook", h) for h in loop.pre_frame if not isinstance(h, Emitter)]
+            + [("post-substep hook", h) for h in loop.post_substep if h is not meter])
+    if left:
+        names = "; ".join(f"{kind} {getattr(h, '__qualname__', type(h).__qualname__)}"
+                          for kind, h in left)
+        warnings.warn(f"snapshot: not saved (code, not state): {names}; attach them again "
+                      "after World.load", SnapshotWarning, stacklevel=3)
 
 
 def save(world, path):
@@ -168,6 +197,9 @@ def from_bytes(data, backend=None, source="snapshot"):
         for d in meta.get("emitters", []):
             world.loop.pre_frame.append(Emitter.from_state(world, d))
         world.scene_info = meta["scene_info"]
+        if meta.get("events") is not None:  # snapshots before the tracker was kept: none
+            from .events import EventTracker
+            world._attach_tracker(EventTracker.from_state(meta["events"]))
     except Exception as exc:  # a damaged document: any member or meta field may be wrong
         if isinstance(exc, HetflowError):
             raise
