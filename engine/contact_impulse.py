@@ -16,7 +16,8 @@ What is covered: body-body pairs (both broad-phase R) and body-static-entity pai
 S-flagged), i.e. exactly the pairs the events report. Not covered: the container faces that
 hold bodies (BoxContainer.rigid_walls, dem.wall_at: no entity to name) and the fluid.
 Cost: per substep, a bounding-box cull of the flagged bodies and every particle pair of the
-candidate body pairs; nothing at all while no body is R- or S-flagged. On CUDA it copies
+candidate body pairs; nothing at all while no body is R- or S-flagged. Substeps run by
+loop.substep() outside a frame count toward the next frame's sums. On CUDA it copies
 rigid_sorted and the body flags to the host each substep while a body is flagged (a
 synchronisation: track_events(impulses=False) turns the meter off).
 """

@@ -51,7 +51,9 @@ def main(argv=None):
         ids, x, q = world.interpolated_poses(alpha)  # what a renderer would draw
         for e in world.events():
             other = "" if e.b is None else f" {e.b}"
-            print(f"t={t:5.2f}s frame {e.frame:4d}: {e.kind:<17} body {e.a}{other}")
+            j = "" if e.impulse_n_s is None else \
+                f" impulse {sum(c * c for c in e.impulse_n_s) ** 0.5:.3g} N s"
+            print(f"t={t:5.2f}s frame {e.frame:4d}: {e.kind:<17} body {e.a}{other}{j}")
     if recorder is not None:
         recorder.close()
     loop = world.loop

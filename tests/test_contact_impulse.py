@@ -101,3 +101,34 @@ def test_impulses_off_and_a_changed_mind_are_explicit():
         w.track_events(impulses=True)
     with pytest.raises(ParameterError, match="True or False"):
         w.track_events(impulses="yes")
+
+
+FORCE_RTOL = 1e-5  # meter vs DEM per body: float32 particle sums in the DEM (~1e-7 each)
+
+
+@pytest.mark.parametrize("backend", ["cpu", "cuda"])
+def test_meter_forces_are_the_dem_forces_on_each_body(backend):
+    """One substep with two overlapping boxes, one of them also on a static plate: per body,
+    the meter's pair forces add up to the DEM's rigid_particle.force sum (CPU and CUDA)."""
+    from hetflow.contact_impulse import substep_forces
+    params = WorldParams(FluidMaterial(smoothing_length_m=0.05, particle_spacing_m=0.025),
+                         BoxContainer((0, 0, 0), (0.4, 0.4, 0.4)),
+                         SolverParams(gravity_m_s2=(0, 0, 0), frame_dt_s=1 / 120))
+    w = World(params, backend=backend)
+    floor = w.add_static(plate((0.1, 0.1), (0.3, 0.3), 2 * R_M, 0.05), R_M)
+    shape = box_shape((2, 2, 2), R_M)
+    a = w.add_body(shape, (0.2, 0.05 + 1.8 * R_M, 0.2), velocity_m_s=(0.1, -0.2, 0))
+    b = w.add_body(shape, (0.2 + 3.6 * R_M, 0.05 + 3.2 * R_M, 0.2), velocity_m_s=(-0.2, 0, 0))
+    dt = w.loop.stable_dt(0.0)
+    w.substep(dt)
+    pairs = substep_forces(w, dt)
+    assert set(pairs) == {(a, floor), (a, b)}
+    rp = w.tables["rigid_particle"]
+    force, owner = rp["force"].on("cpu").astype(np.float64), rp["body"].on("cpu")
+    ents = w.tables["body"].host("entity")
+    for e in (a, b):
+        dem_sum = force[ents[owner] == e].sum(0)
+        meter = sum((f if p[0] == e else -f) for p, f in pairs.items() if e in p)
+        scale = np.linalg.norm(dem_sum)
+        assert scale > 0 and np.linalg.norm(meter - dem_sum) <= FORCE_RTOL * scale, \
+            (e, meter, dem_sum)
