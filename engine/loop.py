@@ -60,8 +60,9 @@ class FrameLoop:
         self.last_report = None
         self.observers = []  # callables(world, report) run after every frame (recording)
         self.pre_frame = []  # callables(world) run before every frame (emitters)
-        # callables(world) around every substep, outside the systems: Model upkeep before
-        # (systems/rigidgrid.py refresh_model), diagnostics after (RigidCounters.count)
+        # around every substep, outside the systems: callables(world) before (Model upkeep:
+        # systems/rigidgrid.py refresh_model), callables(world, dt_s) after (diagnostics:
+        # RigidCounters.count; contact impulses)
         self.pre_substep, self.post_substep = [], []
         # game loop (engine/game.py): pause, time scale, budget accounting
         self.paused = False
@@ -174,10 +175,10 @@ class FrameLoop:
         for hook in self.pre_substep:
             hook(w)
         w.scheduler.run(w, dt_s)
-        for hook in self.post_substep:
-            hook(w)
         w.time_s += dt_s
         w.substeps += 1
+        for hook in self.post_substep:
+            hook(w, dt_s)
 
     def step(self):
         w = self.world

@@ -347,7 +347,7 @@ class RigidCounters:
         c[3] += bodies
         c[4] += particles
 
-    def count(self, world):
+    def count(self, world, dt_s=None):
         sched = world.scheduler
         if sched.device_of.get("broad_phase") != "cpu":
             return

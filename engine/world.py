@@ -252,6 +252,10 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
             self.loop.pre_substep.append(refresh_model)  # rigid Model upkeep (static grid)
             self.loop.post_substep.append(self.rigid_counters.count)
 
+    def own_hooks(self):
+        """The loop hooks the world attaches itself (a loaded world attaches them again)."""
+        return [refresh_model, self.rigid_counters.count]
+
     def _contact_dt_bound(self, with_fluid):
         """Substep bound that resolves every contact kind in dem.steps_per_contact steps,
         as (name, seconds, fix) of the kind that binds (loop.stable_dt names it).
