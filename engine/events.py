@@ -56,9 +56,18 @@ def _closest(pa, ra, pb, rb):
     return gap.flat[k] < 0, tuple(0.5 * (pa[i] + pb[j])), j
 
 
-def _near(centre, reach, pts):
-    """Rows of pts within reach of centre."""
-    return np.flatnonzero(((pts - centre) ** 2).sum(1) < reach * reach)
+def _near_finder(pts):
+    """near(centre, reach): the rows of pts within reach of centre, ascending. pts are
+    sorted by x once, so each query reads only the slab |x - centre_x| < reach (a floor of
+    many static particles costs the bodies' slabs, not every particle per body)."""
+    order = np.argsort(pts[:, 0], kind="stable")
+    xs = pts[order, 0]
+
+    def near(centre, reach):
+        a, b = np.searchsorted(xs, (centre[0] - reach, centre[0] + reach))
+        rows = order[a:b]
+        return np.sort(rows[((pts[rows] - centre) ** 2).sum(1) < reach * reach])
+    return near
 
 
 def frame_state(world):
@@ -82,8 +91,9 @@ def frame_state(world):
     if len(st):
         sx, sr, se = (st.host("x").astype(np.float64), st.host("radius_m").astype(np.float64),
                       st.host("entity"))
+        near_static = _near_finder(sx)
         for i in range(len(b)):
-            near = _near(x[i], bound[i] + sr.max(), sx)
+            near = near_static(x[i], bound[i] + sr.max())
             for s_ent in np.unique(se[near]):
                 rows = near[se[near] == s_ent]
                 pi = px[parts[i]]
@@ -94,8 +104,9 @@ def frame_state(world):
     if len(f):
         fx, fe = f.host("x").astype(np.float64), f.host("entity")
         r_f = world.rigid.fluid_radius_m
+        near_fluid = _near_finder(fx)
         for i in range(len(b)):
-            near = _near(x[i], bound[i] + r_f, fx)
+            near = near_fluid(x[i], bound[i] + r_f)
             if len(near) == 0:
                 continue
             pi = px[parts[i]]
