@@ -41,6 +41,19 @@ class NonFiniteStateError(HetflowError, FloatingPointError):
         self.particle = particle
 
 
+class EntityLeftWorldError(HetflowError):
+    """A body or fluid particle left the world's bounds (BoxContainer.world_min_m/max_m)
+    while BoxContainer.on_leave_world is "error" (engine/bounds.py); names the entity, the
+    fluid particle (None for a body), where it was and the frame."""
+
+    def __init__(self, message, *, entity=None, particle=None, position_m=None, frame=None):
+        super().__init__(message)
+        self.entity = entity
+        self.particle = particle
+        self.position_m = position_m
+        self.frame = frame
+
+
 class BackendError(HetflowError, RuntimeError):
     """A backend was asked for that this machine cannot run (e.g. CUDA without a device)."""
 

@@ -10,6 +10,8 @@ bodies' poses, the same state the next frame's contacts start from:
 - "entered_fluid" / "left_fluid" (a = body entity, b = the fluid entity of the closest
   fluid particle, or None on leaving): some body particle is within its radius plus the
   fluid particle radius (the fluid-rigid DEM reach) of a fluid particle.
+- "left_world" (a = body or fluid entity, b = None or the fluid particle's id): it got
+  outside the world's bounds (engine/bounds.py, BoxContainer.world_min_m/max_m).
 Each fires once per crossing: a state that holds for many frames fires nothing more. A
 despawned entity's contacts end (an ended event with the gone entity). Tracking starts at
 the first world.events() call (that call returns []), or with world.track_events().
@@ -23,7 +25,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Event:
-    kind: str      # contact_began, contact_ended, entered_fluid, left_fluid
+    kind: str      # contact_began, contact_ended, entered_fluid, left_fluid, left_world
     frame: int     # the frame at whose end it was seen (world.frame then)
     time_s: float
     a: int         # body entity

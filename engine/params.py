@@ -246,13 +246,20 @@ class BoxContainer:
     rigid_walls=True: the six faces hold the rigid bodies too (each body particle meets a
     face plane as a DEM rigid-static contact, systems/dem.py wall_at). On by default, so a
     body cannot leave the world through a face; a scene whose bodies live outside the fluid's
-    box (the paper scenes stack them around the tank) turns it off and holds them itself."""
+    box (the paper scenes stack them around the tank) turns it off and holds them itself.
+    world_min_m / world_max_m: the world's bounds (both or neither; default the container's
+    faces pushed out by the smoothing length). A body whose centre, or a fluid particle
+    that gets outside them is reported (engine/bounds.py): on_leave_world "event" (a
+    left_world event) or "error" (EntityLeftWorldError)."""
     min_m: tuple = (0.0, 0.0, 0.0)
     max_m: tuple = (1.0, 1.0, 1.0)
     wall_stiffness_1_s2: float = 2.0e5
     wall_damping_1_s: float = 200.0
     wall_viscosity_pa_s: float = None
     rigid_walls: bool = True
+    world_min_m: tuple = None
+    world_max_m: tuple = None
+    on_leave_world: str = "event"
 
     def __post_init__(self):
         own = "BoxContainer"
@@ -267,6 +274,24 @@ class BoxContainer:
             _store(self, own, "wall_viscosity_pa_s", 0.0)
         object.__setattr__(self, "rigid_walls", check_bool(f"{own}.rigid_walls",
                                                            self.rigid_walls))
+        self._world_bounds(own)
+
+    def _world_bounds(self, own):
+        if (self.world_min_m is None) != (self.world_max_m is None):
+            raise ParameterError(f"{own}.world_min_m and world_max_m are set together "
+                                 f"(got {self.world_min_m!r} and {self.world_max_m!r})")
+        if self.world_min_m is not None:
+            lo = _vec3(own, "world_min_m", self.world_min_m)
+            hi = _vec3(own, "world_max_m", self.world_max_m)
+            if not all(h > l for l, h in zip(lo, hi)):
+                raise ParameterError(f"{own}.world_max_m {hi} must exceed world_min_m {lo} "
+                                     "on every axis")
+            object.__setattr__(self, "world_min_m", lo)
+            object.__setattr__(self, "world_max_m", hi)
+        if not (isinstance(self.on_leave_world, str) and
+                self.on_leave_world in ("event", "error")):
+            raise ParameterError(f"{own}.on_leave_world must be 'event' or 'error', got "
+                                 f"{self.on_leave_world!r}")
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from . import schema
 from .errors import ParameterError, NonFiniteStateError
 from .game import GameMixin, GameState
 from .emitter import EmitterMixin
+from .bounds import BoundsMixin, BoundsWatch
 from .events import EventsMixin
 from .spawn import SpawnMixin
 from .loop import FrameLoop
@@ -55,7 +56,7 @@ class Entity:
     count: int
 
 
-class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
+class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
     def __init__(self, params: WorldParams = None, *, backend=None, systems=None,
                  dem: DemParams = None, auto: AutoParams = None):
         from hetflow.systems.grid import GridSpec
@@ -79,6 +80,8 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin):
             auto_params=auto)
         self._backend, self._custom_systems, self._auto = backend, systems is not None, auto
         self.loop = FrameLoop(self)
+        self.bounds_watch = BoundsWatch(self)  # bodies/fluid leaving the world (bounds.py)
+        self.loop.observers.append(self.bounds_watch)
         self.game = GameState()    # previous poses, kinematic targets (engine/game.py)
         self.dt_bounds = []        # callables world -> seconds (read by loop.stable_dt)
         self.stats_providers = []  # callables world -> dict (merged into world_stats)

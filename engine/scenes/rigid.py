@@ -134,6 +134,9 @@ TEAPOT_RADIUS_M = 0.006
 FLOOR_RIM_M = 0.1  # static rim around the paper scenes' floor: bodies cannot roll off it
 
 
+WORLD_TOP_M = 10.0  # the paper scenes' world ends this high above the floor
+
+
 def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, into_fluid=0.1,
                 **solver):
     """Fluid (a block of fluid_particles at spacing_m) in a tank of static particles that
@@ -160,8 +163,12 @@ def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, i
     # The container is the fluid's box (its grid is dense: cell h over the container), so it
     # does not hold the bodies, which stand around the tank: the world's floor plate and a rim
     # of static particles around it do (rigid_walls off; the layout is the paper's).
+    floor_y = -rs - 0.02
+    # the world is the floor plate's column (the bodies live there): leaving it is reported
     box = BoxContainer(tuple(lo - 2 * s), tuple(hi + [2 * s, 4 * size[1], 2 * s]),
-                       rigid_walls=False, **_wall_params(s, mat.sound_speed_m_s))
+                       rigid_walls=False, world_min_m=(-0.1, floor_y - 0.1, -0.1),
+                       world_max_m=(world_w + 0.1, WORLD_TOP_M, world_w + 0.1),
+                       **_wall_params(s, mat.sound_speed_m_s))
     shape = teapot_shape(TEAPOT_RADIUS_M)
     density = 700.0
     m_p = shape.volume_m3 * density / shape.count
@@ -173,7 +180,6 @@ def paper_scene(fluid_particles, bodies, backend=None, spacing_m=0.01, seed=0, i
     world.add_fluid_block(lattice_block(lo + [0.25 * size[0], rs + 0.5 * s, 0.25 * size[0]],
                                         counts, s))
     world.add_static(tank(lo - [rs, 0, rs], hi + [rs, 0, rs], 2 * rs), rs)
-    floor_y = -rs - 0.02
     world.add_static(tank((0.0, floor_y, 0.0), (world_w, floor_y + FLOOR_RIM_M, world_w),
                           2 * TEAPOT_RADIUS_M), TEAPOT_RADIUS_M)  # floor plate and its rim
     n_in = int(round(into_fluid * bodies))
