@@ -9,7 +9,7 @@ from hetflow.scenes.fluid import lattice_block
 from hetflow.world import World
 
 S_M = 0.02
-TOP_M = 0.09  # the world's bounds end below the container's top (0.2 m): no wall in the way
+TOP_M = 0.1  # the world's bounds end below the container's top (0.2 m): no wall in the way
 
 
 def rising_world(backend):
@@ -18,7 +18,7 @@ def rising_world(backend):
     world = World(WorldParams(FluidMaterial.water(S_M, 0.1), box,
                               SolverParams(gravity_m_s2=(0, 0, 0))), backend=backend)
     v = np.zeros((8, 3))
-    v[7] = (0, 2.0, 0)  # particle 7 (top, y 0.07 m) rises through y = TOP_M in frame 1
+    v[7] = (0, 1.0, 0)  # particle 7 (y 0.08 m) rises through y = TOP_M in frame 2
     world.add_fluid_block(lattice_block((0.08, 0.05, 0.08), (2, 2, 2), S_M), velocities_m_s=v)
     return world
 
@@ -40,8 +40,10 @@ def test_cuda_left_world_equals_cpu_and_moves_a_count(monkeypatch):
         calls.append(real(world, x_dev, lo, hi))
         return calls[-1]
     monkeypatch.setattr(bounds, "count_outside_cuda", spy)
-    cpu = events_by_frame(rising_world("cpu"), 2)
+    cpu = events_by_frame(rising_world("cpu"), 3)
     assert calls == []  # the CPU world reads its host positions
-    gpu = events_by_frame(rising_world("cuda"), 2)
-    assert cpu == gpu and len(cpu) == 1 and cpu[0][3] == 7
-    assert calls and calls[0] == 0 and 1 in calls  # the device count saw it leave
+    gpu = events_by_frame(rising_world("cuda"), 3)
+    assert cpu == gpu and [(f, b) for f, _, _, b in cpu] == [(2, 7)]
+    # frame 1: nothing out (4 bytes crossed, no positions); frame 2: the count saw it
+    # leave; frame 3: something is outside, so the host positions are read
+    assert calls == [0, 1]

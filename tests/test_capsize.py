@@ -1,0 +1,84 @@
+"""A floating body that capsizes comes to rest in its stable orientation (issue 14,
+validation.md buoyancy). A plank of 4 x 6 x 2 particles (width B, length L, thickness T =
+4, 6, 2 spacings) at density ratio s = 0.5, released on end (long axis off the vertical by
+15 degrees about a diagonal) at its upright draft. For a box floating with side H vertical
+and side B across the tilt axis, upright is stable iff the metacentric height
+BM - BG = B^2 / (12 s H) - H (1 - s) / 2 > 0, i.e. B / H > sqrt(6 s (1 - s)) = 1.22 at
+s = 0.5. On end (H = L = 6, B <= 4): unstable. On its edge (H = B = 4, T = 2 across): 0.5,
+unstable. Flat (H = T = 2, B = 4 or 6 across): 2 and 3, stable. So it comes to rest flat:
+thin axis vertical, long axis horizontal (a square section, B = T, would roll on to a
+diagonal-down pose instead: the classic floating log)."""
+import math
+
+import numpy as np
+
+from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+from hetflow.rigid import ContactParams, DemParams, box_shape, quat_matrix
+from hetflow.scenes.fluid import _wall_params, lattice_block
+from hetflow.world import World
+
+STABLE_ANGLE_TOL_DEG = 5.0  # thin axis vs the vertical (and long axis vs horizontal),
+#                             mean over the tail frames
+REST_TURN_DEG = 5.0         # rotation of the body from the tail's first to its last frame
+REST_SPEED_M_S = 0.02       # mean |v| over the tail (the fluid's own noise is ~1 cm/s)
+TILT_DEG = 15.0             # start: long axis this far off the vertical
+FRAMES, TAIL = 40, 10       # it lies down in ~0.4 s (20-25 frames)
+SPACING_M = 0.01
+DIMS = (4, 6, 2)            # particles along body x (width), y (length), z (thickness)
+
+
+def plank_world(density_kg_m3=500.0, width_cells=10, depth_cells=7):
+    """The floating-box scene's tank and contact recipe (engine/scenes/rigid.py) with a
+    plank placed on end at its upright draft, the fluid it displaces removed."""
+    s, d = SPACING_M, depth_cells * SPACING_M
+    mat = FluidMaterial.water(s, 2 * d, viscosity_pa_s=0.5)
+    w = width_cells * s
+    box = BoxContainer((0, 0, 0), (w, 4 * d, w), wall_viscosity_pa_s=5.0,
+                       **_wall_params(s, mat.sound_speed_m_s))
+    r = 0.5 * s
+    m_p = density_kg_m3 * s ** 3
+    k_rf = 400.0 * mat.particle_mass_kg / 1e-3
+    dt = 0.4 * mat.smoothing_length_m / mat.sound_speed_m_s
+    k_rs = m_p * (math.pi / (10.5 * dt)) ** 2
+    dem = DemParams(fluid_rigid=ContactParams(k_rf, math.sqrt(k_rf * mat.particle_mass_kg)),
+                    rigid_static=ContactParams(k_rs, math.sqrt(k_rs * m_p)))
+    world = World(WorldParams(mat, box, SolverParams(gravity_ramp_s=0.1)), dem=dem)
+    a, n = math.radians(TILT_DEG), math.sin(math.radians(TILT_DEG) / 2) / math.sqrt(2)
+    q = np.array([math.cos(a / 2), n, 0.0, n])  # about (1, 0, 1) / sqrt 2
+    half = np.array(DIMS) * r
+    draft = density_kg_m3 / mat.rest_density_kg_m3 * 2 * half[1]
+    centre = np.array([0.5 * w, d - draft + half[1], 0.5 * w])
+    fluid = lattice_block((0, 0, 0), (width_cells, depth_cells, width_cells), s)
+    inside = np.all(np.abs((fluid - centre) @ quat_matrix(q)) < half + 0.25 * s, axis=1)
+    world.add_fluid_block(fluid[~inside])
+    return world, world.add_body(box_shape(DIMS, r), centre, orientation=q,
+                                 density_kg_m3=density_kg_m3)
+
+
+def axis_tilt_deg(q, body_axis):
+    """Angle of a body axis from the vertical (0: along it, 90: horizontal)."""
+    axis = quat_matrix(q) @ np.asarray(body_axis, float)
+    return math.degrees(math.acos(min(1.0, abs(axis[1]))))
+
+
+def turn_deg(q0, q1):
+    """The angle of the rotation that takes orientation q0 to q1."""
+    return math.degrees(2 * math.acos(min(1.0, abs(float(np.dot(q0, q1))))))
+
+
+def test_plank_on_end_capsizes_and_rests_lying_flat():
+    world, eid = plank_world()
+    tilts, thin, speeds, poses = [], [], [], []
+    for f in range(FRAMES):
+        world.step()
+        x, q, v, w = world.body_state(eid)
+        if f >= FRAMES - TAIL:
+            tilts.append(axis_tilt_deg(q, (0, 1, 0)))
+            thin.append(axis_tilt_deg(q, (0, 0, 1)))
+            speeds.append(np.linalg.norm(v))
+            poses.append(q / np.linalg.norm(q))
+    assert abs(np.mean(tilts) - 90.0) <= STABLE_ANGLE_TOL_DEG, tilts
+    assert np.mean(thin) <= STABLE_ANGLE_TOL_DEG, thin
+    assert turn_deg(poses[0], poses[-1]) <= REST_TURN_DEG
+    assert np.mean(speeds) <= REST_SPEED_M_S, speeds
+    assert world.outside_world() == []
