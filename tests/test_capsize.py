@@ -7,7 +7,10 @@ BM - BG = B^2 / (12 s H) - H (1 - s) / 2 > 0, i.e. B / H > sqrt(6 s (1 - s)) = 1
 s = 0.5. On end (H = L = 6, B <= 4): unstable. On its edge (H = B = 4, T = 2 across): 0.5,
 unstable. Flat (H = T = 2, B = 4 or 6 across): 2 and 3, stable. So it comes to rest flat:
 thin axis vertical, long axis horizontal (a square section, B = T, would roll on to a
-diagonal-down pose instead: the classic floating log)."""
+diagonal-down pose instead: the classic floating log).
+Measured (684 fluid particles, spacing 1 cm, CPU): long axis 85 deg from the vertical at
+frame 30, thin axis 5.0 deg off the vertical at frame 30, 2.6-3.8 deg from frame 40 to 75
+(a +-0.5 deg rock, period ~15 frames); mean |v| 2-8 mm/s from frame 35 on."""
 import math
 
 import numpy as np
@@ -22,7 +25,7 @@ STABLE_ANGLE_TOL_DEG = 5.0  # thin axis vs the vertical (and long axis vs horizo
 REST_TURN_DEG = 5.0         # rotation of the body from the tail's first to its last frame
 REST_SPEED_M_S = 0.02       # mean |v| over the tail (the fluid's own noise is ~1 cm/s)
 TILT_DEG = 15.0             # start: long axis this far off the vertical
-FRAMES, TAIL = 40, 10       # it lies down in ~0.4 s (20-25 frames)
+FRAMES, TAIL = 50, 10       # it lies down in ~0.4 s (20-25 frames), settles by frame 40
 SPACING_M = 0.01
 DIMS = (4, 6, 2)            # particles along body x (width), y (length), z (thickness)
 

@@ -99,3 +99,28 @@ def test_bench_outputs_refuse_device_nodes():
                               json=True, out="/dev/full")
     with pytest.raises(OutputError):
         bench_soak.run(args)
+
+
+def test_soak_churn_spawns_and_despawns_through_the_game_api():
+    from hetflow.params import BoxContainer, FluidMaterial, WorldParams
+    from hetflow.rigid import box_shape
+    from hetflow.scenes.fluid import lattice_block
+    from hetflow.scenes.rigid import plate
+    from hetflow.world import World
+    s = 0.02
+    world = World(WorldParams(FluidMaterial.water(s, 0.1), BoxContainer((0, 0, 0), (0.4, 0.4, 0.4))))
+    world.add_fluid_block(lattice_block((0.15, 0.0, 0.15), (3, 2, 3), s))
+    world.add_static(plate((0.02, 0.02), (0.38, 0.38), 0.02, 0.005), 0.01)
+    shape = box_shape((2, 2, 2), 0.01)
+    first = world.add_bodies(shape, [(0.1, 0.2, 0.1), (0.3, 0.2, 0.3), (0.1, 0.2, 0.3)])
+    churn = bench_soak.Churn(world, every=2, k=1, fluid_every=1, fluid_n=8)
+    r = bench_soak.soak(world, 5, sample_every=5, on_frame=churn)
+    assert r["errors"] == [] and r["frames_done"] == 5
+    ids = world.body_poses()[0].tolist()
+    assert len(ids) == 3 and ids[:1] == first[2:] and min(ids[1:]) > max(first)  # 2 rounds
+    rep = churn.report()["churn"]
+    assert rep == {"spawned_bodies": 2, "despawned_bodies": 2, "spawned_fluid": 2,
+                   "despawned_fluid": 1}
+    fluid_entities = sorted({int(e) for e in world.fluid.host("entity")})
+    assert len(fluid_entities) == 2 and churn.fluid_block == fluid_entities[-1]
+    assert len(world.fluid) == 18 + 8

@@ -93,6 +93,10 @@ def _param_classes():
             "DemParams": DemParams}
 
 
+# string fields that take one of a declared set of words (any other value: ParameterError)
+CHOICE_FIELDS = {("BoxContainer", "on_leave_world"): ("event", "error")}
+
+
 def check_params(kind, kwargs):
     """Construct a parameter set from fuzzed field values: typed error, or every number
     stored is a finite Python int/float within float32's range."""
@@ -104,6 +108,8 @@ def check_params(kind, kwargs):
         value = getattr(obj, f.name)
         for v in value if isinstance(value, tuple) else (value,):
             if v is None or isinstance(v, bool) or is_dataclass(v):
+                continue
+            if type(v) is str and v in CHOICE_FIELDS.get((kind, f.name), ()):
                 continue
             if type(v) not in (int, float) or not (np.isfinite(v) and abs(v) <= 3.4028235e38):
                 raise AssertionError(f"silent garbage: {kind}.{f.name} stored {v!r} "

@@ -120,9 +120,11 @@ class Churn:
         return {"churn": dict(self.counts), "events": dict(sorted(self.events.items()))}
 
 
-def soak(world, frames, sample_every=100, on_frame=None, clock=time.perf_counter):
+def soak(world, frames, sample_every=100, on_frame=None, clock=time.perf_counter,
+         progress=None):
     """Run `frames` frames; returns {samples: [{frame, rss_mib, s, ms_per_frame}], errors,
-    frames_done}. A HetflowError ends the run (the world is broken) and is reported."""
+    frames_done}. A HetflowError ends the run (the world is broken) and is reported.
+    progress(sample) is called with each sample as it is taken (a long run shows itself)."""
     samples, errors = [], []
     t0 = last_t = clock()
     last_frame = 0
@@ -141,6 +143,8 @@ def soak(world, frames, sample_every=100, on_frame=None, clock=time.perf_counter
             samples.append({"frame": done, "rss_mib": rss_bytes() / 2 ** 20, "s": now - t0,
                             "ms_per_frame": 1e3 * (now - last_t) / max(done - last_frame, 1),
                             "python_objects": len(gc.get_objects())})
+            if progress is not None:
+                progress(samples[-1])
             last_t, last_frame = now, done
     return {"samples": samples, "errors": errors, "frames_done": done,
             "wall_s": clock() - t0}
@@ -174,7 +178,8 @@ def run(args):
                        frame_dt_s=getattr(args, "frame_dt", None))
     build_s = time.perf_counter() - t0
     churn = Churn(world, every=getattr(args, "churn_every", 50))
-    result = soak(world, args.frames, args.sample_every, on_frame=churn)
+    result = soak(world, args.frames, args.sample_every, on_frame=churn,
+                  progress=_progress_line)
     out = {"bench": "soak", "machine": platform.node(), "processor": platform.processor(),
            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "frames": args.frames, "fluid": len(world.fluid),
@@ -191,6 +196,14 @@ def run(args):
     else:
         _print(out)
     return 1 if out["errors"] else 0
+
+
+def _progress_line(sample):
+    """One line per sample on stderr, flushed (the JSON comes at the end)."""
+    import sys
+    print(f"soak: frame {sample['frame']}  rss {sample['rss_mib']:.1f} MiB  "
+          f"{sample['ms_per_frame']:.1f} ms/frame  objects {sample['python_objects']}  "
+          f"{sample['s']:.0f} s", file=sys.stderr, flush=True)
 
 
 def _print(out):
