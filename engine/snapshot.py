@@ -110,7 +110,7 @@ def _warn_unsaved(world):
     loop, tracker = world.loop, _tracker(world)
     meter = tracker.meter if tracker is not None else None
     own = world.own_hooks()  # attached again by the loaded world itself
-    left = ([("frame observer", h) for h in loop.observers if h is not tracker]
+    left = ([("frame observer", h) for h in loop.observers if h is not tracker and h not in own]
             + [("pre-frame hook", h) for h in loop.pre_frame if not isinstance(h, Emitter)]
             + [("pre-substep hook", h) for h in loop.pre_substep if h not in own]
             + [("post-substep hook", h) for h in loop.post_substep

@@ -257,7 +257,7 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
 
     def own_hooks(self):
         """The loop hooks the world attaches itself (a loaded world attaches them again)."""
-        return [refresh_model, self.rigid_counters.count]
+        return [self.bounds_watch, refresh_model, self.rigid_counters.count]
 
     def _contact_dt_bound(self, with_fluid):
         """Substep bound that resolves every contact kind in dem.steps_per_contact steps,

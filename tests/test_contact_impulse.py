@@ -94,7 +94,8 @@ def test_impulses_off_and_a_changed_mind_are_explicit():
     w = world()
     w.add_body(box_shape((2, 2, 2), R_M), (0.2, 0.2, 0.2))
     w.track_events(impulses=False)
-    assert w.loop.post_substep == []  # no substep pays for it
+    own = w.own_hooks()  # the world's own (Model upkeep, diagnostics)
+    assert [h for h in w.loop.post_substep if h not in own] == []  # no meter to pay for
     with pytest.raises(ParameterError, match="impulses=False"):
         w.contact_impulses()
     with pytest.raises(ParameterError, match="tracked already"):

@@ -84,8 +84,10 @@ def test_unsaved_hooks_are_named_and_the_tracker_mode_is_kept(tmp_path):
     with pytest.warns(SnapshotWarning):
         pickle.dumps(w)
     loaded = World.load(path)
-    assert loaded.loop.observers == [loaded._event_tracker]  # only the tracker came back
-    assert loaded.loop.pre_frame == [] and loaded.loop.post_substep == []
+    own = loaded.own_hooks()  # the world's own hooks are attached by the world itself
+    assert [h for h in loaded.loop.observers if h not in own] == [loaded._event_tracker]
+    assert loaded.loop.pre_frame == []  # only the tracker came back
+    assert [h for h in loaded.loop.post_substep if h not in own] == []
     assert loaded._event_tracker.meter is None  # impulses=False as saved
     loaded.step()
     assert seen == []  # the lambda observer was not carried over

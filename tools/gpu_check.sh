@@ -4,6 +4,10 @@
 #   tools/gpu_check.sh tests          CUDA tests on the real GPU
 #   tools/gpu_check.sh bench ARGS...  hetflow bench gpu ARGS
 #   tools/gpu_check.sh startup ARGS.. hetflow bench startup --backend cuda ARGS (kernel cache)
+#   tools/gpu_check.sh compare TARBALL ARGS..  hetflow bench gpu ARGS for the sources in
+#                                      TARBALL (git archive of the commit before, e.g.
+#                                      .gpu/base.tar.xz) then for this tree, twice each
+#                                      alternating (before/after in one run, same card)
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
 #                                      step under its own time limit (<= 9 min in all), logs
 #                                      and JSON in DIR (e.g. $OUT), most important first
@@ -35,5 +39,15 @@ case "$what" in
     done
     HETFLOW_CUDA_LANES=0 step s4_one_stream 40 $self bench --fluid 8 --paper --scenes S4 \
       --steps 200 --no-profile --json --out "$out/s4_one_stream.json" ;;
-  *) echo "usage: $0 tests|bench|startup|all ..."; exit 2 ;;
+  compare)
+    tarball=${1:?usage: $0 compare TARBALL ARGS...}; shift
+    mkdir -p /tmp/base/src /tmp/base/hf
+    [ -d /tmp/base/src/engine ] || tar -C /tmp/base/src -xJf "$tarball"
+    ln -sfn /tmp/base/src/engine /tmp/base/hf/hetflow
+    bench() { python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'gpu'] + sys.argv[1:]))" "$@"; }
+    for round in 1 2; do
+      echo "== before (round $round)"; PYTHONPATH=/tmp/site:/tmp/base/hf bench "$@"
+      echo "== after (round $round)"; bench "$@"
+    done ;;
+  *) echo "usage: $0 tests|bench|startup|compare|all ..."; exit 2 ;;
 esac

@@ -2,6 +2,9 @@
 and list the lines that use float64. `python -m hetflow.tools.ptx_check` prints them and
 exits 1 if there are any. Run without NUMBA_ENABLE_CUDASIM (the simulator compiles nothing).
 """
+import hashlib
+import json
+import os
 import sys
 
 F32_2D = "float32[:, ::1]"
@@ -99,6 +102,10 @@ class _Sm90:
 
 
 def float64_lines(extra=None):
+    """{kernel name: its PTX lines that use float64}. A kernel's answer is kept in the kernel
+    cache folder under the kernel cache's own key (systems/kcache.py: the sources and
+    constants it reaches, the compiler versions) plus the signature, so only kernels an edit
+    can reach are compiled again."""
     from numba import cuda
     from numba.cuda import dispatcher
     if not cuda.is_available():  # device functions ask for the current device's cc
@@ -106,10 +113,37 @@ def float64_lines(extra=None):
     out = {}
     for name, (kernel, sig) in {**signatures(), **(extra or {})}.items():
         fastmath = kernel.targetoptions.get("fastmath", False)
+        path = _answer_path(kernel, sig, fastmath)
+        if path is not None and path.exists():
+            out[name] = json.loads(path.read_text())
+            continue
         ptx, _ = cuda.compile_ptx(kernel.py_func, sig, cc=(9, 0), fastmath=fastmath)
         out[name] = [ln.strip() for ln in ptx.splitlines()
                      if ".f64" in ln and not ln.strip().startswith("//")]
+        if path is not None:
+            _keep(path, out[name])
     return out
+
+
+def _answer_path(kernel, sig, fastmath):
+    from hetflow.systems import kcache
+    if not kcache.enabled():
+        return None
+    key = hashlib.sha256(f"{kcache.closure_key(kernel.py_func)} {sig} {fastmath} sm_90"
+                         .encode()).hexdigest()[:24]
+    return kcache.cache_dir() / "ptx64" / f"{kernel.py_func.__name__}-{key}.json"
+
+
+def _keep(path, lines):
+    """Write the answer (temporary + rename: two test runs at once are safe); a cache
+    folder that cannot be written just means compiling again next time."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(lines))
+        os.replace(tmp, path)
+    except OSError:
+        pass
 
 
 def main():
