@@ -10,15 +10,17 @@ from hetflow.world import World
 
 S_M = 0.02
 TOP_M = 0.1  # the world's bounds end below the container's top (0.2 m): no wall in the way
+FRAME_DT_S = 1 / 600  # 3 substeps a frame (the simulator runs each thread in Python)
 
 
 def rising_world(backend):
     box = BoxContainer((0, 0, 0), (0.2, 0.2, 0.2), world_min_m=(-0.1, -0.1, -0.1),
                        world_max_m=(0.3, TOP_M, 0.3))
     world = World(WorldParams(FluidMaterial.water(S_M, 0.1), box,
-                              SolverParams(gravity_m_s2=(0, 0, 0))), backend=backend)
+                              SolverParams(gravity_m_s2=(0, 0, 0), frame_dt_s=FRAME_DT_S)),
+                  backend=backend)
     v = np.zeros((8, 3))
-    v[7] = (0, 1.0, 0)  # particle 7 (y 0.08 m) rises through y = TOP_M in frame 2
+    v[7] = (0, 8.0, 0)  # particle 7 (y 0.08 m) rises through y = TOP_M in frame 2
     world.add_fluid_block(lattice_block((0.08, 0.05, 0.08), (2, 2, 2), S_M), velocities_m_s=v)
     return world
 
