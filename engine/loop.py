@@ -23,6 +23,7 @@ import numpy as np
 
 from .errors import FRAME_START, CFLError, NonFiniteStateError, ParameterError
 from .params import check_number
+from hetflow.systems.checks import max_speed_cuda
 
 
 def cfl_error(message, bound, bound_s, substeps=None):
@@ -107,7 +108,6 @@ class FrameLoop:
         if getattr(w, "cuda", None) is None or "cpu" in v_col.current \
                 or "cuda" not in v_col.current or "cuda" not in x_col.current:
             return None
-        from hetflow.systems.checks import max_speed_cuda
         vmax = max_speed_cuda(w, v_col.on("cuda"), x_col.on("cuda"))
         if math.isfinite(vmax) and vmax <= w.params.solver.speed_limit_m_s:
             return vmax

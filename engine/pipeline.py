@@ -16,6 +16,10 @@ integrators (5.5) advance.
 """
 import functools
 
+from hetflow.systems import (boundary, broadphase, dem, grid, integrate, reduce, rigid,
+                             rigidgrid, sph)
+from hetflow.systems.cuda_rigid import with_cuda  # CUDA twins (systems/*_cuda.py)
+
 
 @functools.cache
 def rigid_system_names():
@@ -24,7 +28,6 @@ def rigid_system_names():
 
 
 def fluid_pipeline():
-    from hetflow.systems import grid, integrate, sph
     return [
         grid.SORT_FLUID,         # cell index, counting sort, reorder (section 4)
         sph.DENSITY,             # eq. 4, eq. 9
@@ -34,9 +37,6 @@ def fluid_pipeline():
 
 
 def rigid_pipeline():
-    from hetflow.systems import (boundary, broadphase, dem, grid, integrate, reduce, rigid,
-                                 rigidgrid, sph)
-    from hetflow.systems.cuda_rigid import with_cuda  # CUDA twins (systems/*_cuda.py)
     return with_cuda([
         broadphase.BROAD_PHASE,      # 5.2, Fig. 6-7: AABB flags F/R/S, compacted arrays
         rigid.TRANSFORM_BODIES,      # 5.3: flagged bodies' particles to world space

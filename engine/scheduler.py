@@ -21,64 +21,15 @@ synchronising after each so that each gets its own time (slower: for attributing
 import os
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Optional
 
+from .system import System  # first: the systems' modules import it from here too
 from .backend import AUTO, cuda_available, resolve_backend
-from .errors import BackendError, ParameterError, PlacementError
+from .errors import ParameterError, PlacementError
 from .placer import AutoParams, AutoPlacer, describe, placement_groups
 from .table import CPU, CUDA
-
-
-@dataclass(frozen=True)
-class System:
-    name: str
-    reads: tuple
-    writes: tuple
-    cpu: Callable
-    cuda: Optional[Callable] = None
-    doc: str = ""
-    checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
-    renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
-    cuda_omits: tuple = ()  # columns the CPU implementation writes and the CUDA one does not
-    # Columns whose incoming rows this system's CUDA kernel checks (compiled without
-    # fastmath, it reads them anyway): where it is the first reader of a column an earlier
-    # system in its CUDA segment checks, that check launch is left out and the kernel flags
-    # a bad incoming row under the writer's name (`Scheduler.deferred_checks`).
-    checks_incoming: tuple = ()
-    # The auto placement may put this system on another device than its neighbours: it
-    # exchanges little with them (the broad phase: flags and compacted lists). Others are
-    # judged with their contiguous neighbours as one group (engine/placer.py).
-    own_group: bool = False
-    # The Model resources the system reads (frozen between steps, never written by a
-    # system): "params" (WorldParams, gravity), "material" (sph.pack_material),
-    # "fluid_grid_spec" (grid.GridSpec), "rigid" (engine/rigid.py RigidState). Checked with
-    # reads and writes by tests/test_access.py.
-    model: tuple = ()
-
-    def must_follow(self, earlier):
-        """True if this system may start only after `earlier` (before it in the step) has
-        finished: it reads what `earlier` writes, writes what `earlier` writes, or writes
-        in place what `earlier` reads."""
-        mine = set(self.writes)
-        return bool(set(self.reads) & set(earlier.writes) or mine & set(earlier.writes)
-                    or (mine - set(self.renames)) & set(earlier.reads))
-
-    def written_on(self, device):
-        """The columns this system's `device` implementation writes (on CUDA, less the
-        CPU-path products in cuda_omits)."""
-        if device == CUDA and self.cuda_omits:
-            return tuple(c for c in self.writes if c not in self.cuda_omits)
-        return self.writes
-
-    @property
-    def checked(self):
-        return self.writes if self.checks is None else self.checks
-
-    def impl(self, backend):
-        fn = self.cpu if backend == CPU else self.cuda
-        if fn is None:
-            raise BackendError(f"system {self.name!r} has no {backend} implementation")
-        return fn
+from hetflow.systems.checks import (check_columns_cuda, check_state, check_written,
+                                    non_finite_error)
+from hetflow.systems.integrate import step_constants
 
 
 @dataclass
@@ -126,8 +77,25 @@ class Scheduler:
     debug_checks: bool = None
 
     def __post_init__(self):
+        if self.profile_cuda is None:
+            self.profile_cuda = os.environ.get("HETFLOW_CUDA_PROFILE", "0") == "1"
+        if self.debug_checks is None:
+            self.debug_checks = os.environ.get("HETFLOW_DEBUG_CHECKS", "0") == "1"
+        self._checks_due, self._begun_frame, self._last_checked_frame = True, None, None
+        self._pending_events = []
+        self._event_pool = []
+        self._step_consts = {}
+        self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
+        self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
+        self.clock = time.perf_counter  # what "auto" times frames with (tests replace it)
+        self.set_systems(self.systems)
+
+    def set_systems(self, systems):
+        """Run `systems` from now on (the world's pipeline grows from the fluid's to the
+        rigid one on its first body): placed by the same placement, with the same settings
+        (checks, profiling, lanes), timings and log; "auto" starts measuring anew."""
         try:
-            self.systems = list(self.systems)
+            self.systems = list(systems)
         except TypeError:
             raise ParameterError(f"systems must be a list of System, got "
                                  f"{type(self.systems).__name__}") from None
@@ -138,21 +106,10 @@ class Scheduler:
         names = [s.name for s in self.systems]
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate system names in {names}")
-        if self.profile_cuda is None:
-            self.profile_cuda = os.environ.get("HETFLOW_CUDA_PROFILE", "0") == "1"
-        if self.debug_checks is None:
-            self.debug_checks = os.environ.get("HETFLOW_DEBUG_CHECKS", "0") == "1"
-        self._checks_due, self._begun_frame, self._last_checked_frame = True, None, None
-        self._pending_events = []
-        self._event_pool = []
-        self._step_consts = {}
         self._columns_of = {}
         self._substep_count = 0
         self._plans = {}
-        self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
-        self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
         self.auto, self._frame_t0, self._frame_substeps = None, None, 0
-        self.clock = time.perf_counter  # what "auto" times frames with (tests replace it)
         device_of = self._resolve(self.placement)
         if AUTO in device_of.values():
             pins = {s.name: CPU if device_of[s.name] == AUTO else device_of[s.name]
@@ -226,7 +183,6 @@ class Scheduler:
         outside the step or produced by unchecked frames is named as found here."""
         if world.frame == self._begun_frame:
             return
-        from hetflow.systems.checks import check_state
         self._begun_frame = world.frame
         every = world.params.solver.check_finite_every
         self._checks_due = self.debug_checks or world.frame % every == 0
@@ -279,11 +235,9 @@ class Scheduler:
         return [c for t in tables for c in world.tables[t].columns.values()]
 
     def _run_cuda(self, world, dt_s, group, seg_name):
-        from hetflow.systems.checks import check_columns_cuda
         ctx = self.cuda_context(world)
         consts = (dt_s, world.gravity_m_s2())
         if consts != self._step_consts.get(id(ctx)):  # dt changes per frame at most
-            from hetflow.systems.integrate import step_constants
             ctx.begin_substep(step_constants(world, dt_s))
             self._step_consts[id(ctx)] = consts
         cached = self._columns_of.get(seg_name)
@@ -372,7 +326,6 @@ class Scheduler:
             self._drain_events(world)
             bad = world.cuda.read_flags() if self.checks_now else None
             if bad is not None:
-                from hetflow.systems.checks import non_finite_error
                 self._frame_t0, self._frame_substeps = None, 0  # not a frame to time
                 system, column, row, _ = bad  # entity and particle: from the row, on the host
                 raise non_finite_error(world, system, column, row, "non-finite or over-limit",
@@ -479,5 +432,4 @@ def check_finite(world, system):
     """Raise NonFiniteStateError if a float column `system` wrote holds NaN/inf, or a
     velocity column exceeds the solver's speed limit; names the system, row, entity and
     particle (systems/checks.py check_written)."""
-    from hetflow.systems.checks import check_written
     check_written(world, system)

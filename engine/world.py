@@ -29,7 +29,11 @@ from .rigid import (DemParams, RigidCounters, RigidState, Shape, check_positive,
                     check_quaternion, check_vec3, contact_dt_bound, quat_matrix, rigid_stats)
 from .scheduler import Scheduler
 from .table import Table
+from hetflow.systems.checks import describe_row
+from hetflow.systems.dem import pack_dem
+from hetflow.systems.grid import GridSpec
 from hetflow.systems.rigidgrid import refresh_model
+from hetflow.systems.sph import pack_material
 
 
 def contact_bound(world):
@@ -60,8 +64,6 @@ class Entity:
 class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
     def __init__(self, params: WorldParams = None, *, backend=None, systems=None,
                  dem: DemParams = None, auto: AutoParams = None):
-        from hetflow.systems.grid import GridSpec
-        from hetflow.systems.sph import pack_material
         self.params = params if params is not None else WorldParams()
         if not isinstance(self.params, WorldParams):
             raise ParameterError(f"params must be a WorldParams, got {type(params).__name__}")
@@ -232,7 +234,6 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         self.rigid.dem = DemParams.for_scale(m_f, m_p, dt)
 
     def _rigid_changed(self):
-        from hetflow.systems.dem import pack_dem
         r, f = self.rigid, self.params.fluid
         if self.dem_auto:
             self._auto_dem()
@@ -248,8 +249,7 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         if not self._rigid_on:
             self._rigid_on = True
             if not self._custom_systems:
-                self.scheduler = Scheduler(rigid_pipeline(), placement=self._backend,
-                                           auto_params=self._auto)
+                self.scheduler.set_systems(rigid_pipeline())
             self.dt_bounds.append(contact_bound)
             self.stats_providers.append(rigid_stats)
             self.loop.pre_substep.append(refresh_model)  # rigid Model upkeep (static grid)
@@ -294,7 +294,6 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
 
     def entity_of_row(self, table, row):
         """The entity owning `row` of `table` (rigid particles: their body's), or None."""
-        from hetflow.systems.checks import describe_row
         return describe_row(self, table, row)[0]
 
     def fluid_state(self, entity=None):

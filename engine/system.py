@@ -1,0 +1,60 @@
+"""A System: a plain function over components, with the columns it reads and writes and
+the Model resources it reads declared, and one implementation per backend (what the
+scheduler, engine/scheduler.py, dispatches and tests/test_access.py holds it to)."""
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+from .errors import BackendError
+from .table import CPU, CUDA
+
+
+@dataclass(frozen=True)
+class System:
+    name: str
+    reads: tuple
+    writes: tuple
+    cpu: Callable
+    cuda: Optional[Callable] = None
+    doc: str = ""
+    checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
+    renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
+    cuda_omits: tuple = ()  # columns the CPU implementation writes and the CUDA one does not
+    # Columns whose incoming rows this system's CUDA kernel checks (compiled without
+    # fastmath, it reads them anyway): where it is the first reader of a column an earlier
+    # system in its CUDA segment checks, that check launch is left out and the kernel flags
+    # a bad incoming row under the writer's name (`Scheduler.deferred_checks`).
+    checks_incoming: tuple = ()
+    # The auto placement may put this system on another device than its neighbours: it
+    # exchanges little with them (the broad phase: flags and compacted lists). Others are
+    # judged with their contiguous neighbours as one group (engine/placer.py).
+    own_group: bool = False
+    # The Model resources the system reads (frozen between steps, never written by a
+    # system): "params" (WorldParams, gravity), "material" (sph.pack_material),
+    # "fluid_grid_spec" (grid.GridSpec), "rigid" (engine/rigid.py RigidState). Checked with
+    # reads and writes by tests/test_access.py.
+    model: tuple = ()
+
+    def must_follow(self, earlier):
+        """True if this system may start only after `earlier` (before it in the step) has
+        finished: it reads what `earlier` writes, writes what `earlier` writes, or writes
+        in place what `earlier` reads."""
+        mine = set(self.writes)
+        return bool(set(self.reads) & set(earlier.writes) or mine & set(earlier.writes)
+                    or (mine - set(self.renames)) & set(earlier.reads))
+
+    def written_on(self, device):
+        """The columns this system's `device` implementation writes (on CUDA, less the
+        CPU-path products in cuda_omits)."""
+        if device == CUDA and self.cuda_omits:
+            return tuple(c for c in self.writes if c not in self.cuda_omits)
+        return self.writes
+
+    @property
+    def checked(self):
+        return self.writes if self.checks is None else self.checks
+
+    def impl(self, backend):
+        fn = self.cpu if backend == CPU else self.cuda
+        if fn is None:
+            raise BackendError(f"system {self.name!r} has no {backend} implementation")
+        return fn
