@@ -19,6 +19,7 @@ import math
 import numpy as np
 from numba import prange
 
+from .integrate import S_DT, S_GX, S_GY, S_GZ, step_constants
 from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 
 # Below this much work a prange launch (thread wake-up) costs more than the loop itself,
@@ -78,16 +79,16 @@ def build(jit):
                           kinematic, s):
         """Body b one step on: new x (3), q (4), v (3), w (3) as 13 values. ext[b] holds
         the external force (0:3) and torque (3:6) of the frame."""
-        dt = s[0]
+        dt = s[S_DT]  # s: the step constants (integrate.pack_step)
         q0, q1, q2, q3 = q[b, 0], q[b, 1], q[b, 2], q[b, 3]
         if kinematic[b] != 0:  # host-driven: its own v and w, no force, no gravity
             q0, q1, q2, q3 = quat_step(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2], dt)
             return (x[b, 0] + dt * v[b, 0], x[b, 1] + dt * v[b, 1], x[b, 2] + dt * v[b, 2],
                     q0, q1, q2, q3, v[b, 0], v[b, 1], v[b, 2], w[b, 0], w[b, 1], w[b, 2])
         inv_m = one / mass[b]
-        v0 = v[b, 0] + dt * ((force[b, 0] + ext[b, 0]) * inv_m + s[1])
-        v1 = v[b, 1] + dt * ((force[b, 1] + ext[b, 1]) * inv_m + s[2])
-        v2 = v[b, 2] + dt * ((force[b, 2] + ext[b, 2]) * inv_m + s[3])
+        v0 = v[b, 0] + dt * ((force[b, 0] + ext[b, 0]) * inv_m + s[S_GX])
+        v1 = v[b, 1] + dt * ((force[b, 1] + ext[b, 1]) * inv_m + s[S_GY])
+        v2 = v[b, 2] + dt * ((force[b, 2] + ext[b, 2]) * inv_m + s[S_GZ])
         x0, x1, x2 = x[b, 0] + dt * v0, x[b, 1] + dt * v1, x[b, 2] + dt * v2
         # angular momentum, body frame of the old orientation: R^T L = I R^T w + dt R^T tau
         ax, ay, az = quat_unrotate(q0, q1, q2, q3, w[b, 0], w[b, 1], w[b, 2])
@@ -148,7 +149,7 @@ def transform_bodies_cpu(world, dt_s):
 
 def integrate_bodies_system_cpu(world, dt_s):
     b = world.tables["body"]
-    s = np.array([dt_s, *world.gravity_m_s2()], np.float32)
+    s = step_constants(world, dt_s)
     kernel = integrate_bodies_cpu if 16 * len(b) >= SERIAL_BELOW else integrate_bodies_serial
     kernel(b["x"].host, b["q"].host, b["v"].host, b["w"].host, b["mass_kg"].host,
            b["inertia_body"].host, b["inv_inertia_body"].host, b["force"].host,
