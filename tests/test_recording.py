@@ -162,7 +162,7 @@ def test_unwritable_path_fails_at_start(tmp_path):
         scenes_recorder(world, tmp_path / "no" / "such" / "dir" / "x.rrd")
     with pytest.raises(RecordingError, match="directory"):
         scenes_recorder(world, tmp_path)
-    assert not world.loop.observers
+    assert [h for h in world.loop.observers if h not in world.own_hooks()] == []  # none added
     if os.geteuid() != 0:  # root may write anywhere
         locked = tmp_path / "locked"
         locked.mkdir()
@@ -180,7 +180,7 @@ def test_connect_without_viewer_fails_at_start():
     with pytest.raises(RecordingError, match="no Rerun viewer is listening"):
         from hetflow.recording import Recorder
         Recorder(world, connect=f"127.0.0.1:{port}")
-    assert not world.loop.observers
+    assert [h for h in world.loop.observers if h not in world.own_hooks()] == []  # none added
 
 
 def test_cli_record_fails_before_running(tmp_path, capsys):
