@@ -34,8 +34,8 @@ ENTITIES = {"fluid": 0, "body0": 1, "body1": 2, "static": 3}
 @pytest.mark.parametrize("table,column,row,entity,particle", [
     ("fluid", "x", 5, ENTITIES["fluid"], 5),
     ("fluid", "v", 2, ENTITIES["fluid"], 2),
-    ("static_particle", "x", 6, ENTITIES["static"], 6),
-    ("static_particle", "radius_m", 1, ENTITIES["static"], 1),
+    ("static_particle", "x", 6, ENTITIES["static"], None),  # its id (see below)
+    ("static_particle", "radius_m", 1, ENTITIES["static"], None),
     ("rigid_particle", "offset", 11, ENTITIES["body1"], 3),  # body 1's fourth particle
     ("body", "q", 1, ENTITIES["body1"], None),
     ("body", "w", 0, ENTITIES["body0"], None),
@@ -47,6 +47,8 @@ def test_value_planted_between_frames_is_named_at_the_frame_start(table, column,
     world = world_with()
     world.step()
     world.tables[table][column].host[row] = np.nan
+    if table == "static_particle":  # rows sorted by hash cell (the static grid, Model):
+        particle = int(world.tables[table]["id"].host[row])  # named by persistent id
     with pytest.raises(NonFiniteStateError, match="start of the frame") as err:
         world.step()
     e = err.value
