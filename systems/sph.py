@@ -14,13 +14,15 @@ this up.
 Material constants travel as one float32 array (`pack_material`), indexed by the M_* names.
 """
 import math
+from collections import namedtuple
 
+import numba
 import numpy as np
 from numba import prange
 
-from . import coop_cuda, grid, integrate
+from . import coop_cuda, gather, integrate
 from .integrate import S_GX, S_GY, S_GZ
-from .jit import CPU_KERNEL, cuda_kernel, for_target
+from .jit import CPU_KERNEL, ERROR_MODEL, cuda_kernel, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
 M_WALL_LO, M_WALL_HI, M_WALL_SHIFT, M_WALL_MU = 10, 13, 16, 17  # container faces
@@ -98,10 +100,10 @@ def wall_shift_m(spacing_m, h_m):
 
 
 def build(jit):
-    """Per-particle SPH physics. density_at / accel_at are the whole per-particle passes;
-    the CPU and CUDA kernels only choose i and store the result."""
+    """Per-particle SPH physics: the pair terms and the gathers folding them over the fluid
+    grid (gather.py) or the CPU neighbour list; the CPU and CUDA kernels only choose i,
+    finish the sum (density_from_sum, accel_from_sum) and store the result."""
     zero, one, half = np.float32(0.0), np.float32(1.0), np.float32(0.5)
-    _, cell_coords, _, row_range, _ = grid.build(jit)
 
     @jit
     def poly6_sum_term(r2, h2):
@@ -262,109 +264,124 @@ def build(jit):
         return zero, zero, zero
 
     @jit
-    def poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, lanes):
-        """sum_j (h^2 - r^2)^3 over the 27 neighbouring cells of particle i: rows lane,
-        lane + lanes, ... of their 9 rows along x (row r: dy = r % 3 - 1, dz = r // 3 - 1)."""
-        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
-        h2 = mat[M_H2]
-        s = zero
-        for r in range(lane, 9, lanes):
-            j0, j1 = row_range(cell_start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
-            for j in range(j0, j1):
-                rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-                s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
-        return s
+    def poly6_pair(s, j, env):
+        """s + (h^2 - r^2)^3 of neighbour j (the sum of eq. 4); env = (xi, yi, zi, x, h2)."""
+        xi, yi, zi, x, h2 = env
+        rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+        return s + poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
 
     @jit
-    def density_at(i, x, cell_start, grid_f, grid_i, mat):
-        """Density and pressure of particle i from the 27 neighbouring cells."""
-        return density_from_sum(poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, 0, 1),
-                                x[i, 0], x[i, 1], x[i, 2], mat)
+    def poly6_listing_pair(acc, j, env):
+        """poly6_pair that also lists j (r < h, j != i) in row i of nbr: acc = (sum, count),
+        env = (xi, yi, zi, x, h2, i, nbr); a count past nbr's width is still counted."""
+        s, c = acc
+        xi, yi, zi, x, h2, i, nbr = env
+        rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+        term = poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
+        if term > zero:
+            s += term
+            if j != i:
+                if c < nbr.shape[1]:
+                    nbr[i, c] = j
+                c += 1
+        return s, c
+
+    @jit
+    def force_pair(f, j, env):
+        """f + pair_at(i, j) (eq. 7, 8); env = (i, x, v, p, rho, mat)."""
+        i, x, v, p, rho, mat = env
+        gx, gy, gz = pair_at(i, j, x, v, p, rho, mat)
+        return f[0] + gx, f[1] + gy, f[2] + gz
+
+    poly6_gather = gather.fluid_gather(jit, poly6_pair)
+    listing_gather = gather.fluid_gather(jit, poly6_listing_pair)
+    force_gather = gather.fluid_gather(jit, force_pair)
+    force_list_gather = gather.list_gather(jit, force_pair)
+
+    @jit
+    def poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, lanes):
+        """sum_j (h^2 - r^2)^3 over the 27 neighbouring cells of particle i (their 9 rows,
+        rows lane, lane + lanes, ...)."""
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        return poly6_gather(zero, xi, yi, zi, 1, cell_start, grid_f, grid_i,
+                            (xi, yi, zi, x, mat[M_H2]), lane, lanes)
+
+    @jit
+    def poly6_sum_listed_at(i, x, cell_start, grid_f, grid_i, mat, nbr):
+        """poly6_sum_at (all rows) that also lists i's neighbours in nbr[i]: (sum, count)."""
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        return listing_gather((zero, 0), xi, yi, zi, 1, cell_start, grid_f, grid_i,
+                              (xi, yi, zi, x, mat[M_H2], i, nbr), 0, 1)
 
     @jit
     def force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, lane, lanes):
-        """sum_j of pair_force_density on particle i over rows lane, lane + lanes, ... of
-        the 9 rows of its 27 neighbouring cells (as poly6_sum_at)."""
-        ix, iy, iz = cell_coords(x[i, 0], x[i, 1], x[i, 2], grid_f, grid_i)
-        fx = fy = fz = zero
-        for r in range(lane, 9, lanes):
-            j0, j1 = row_range(cell_start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
-            for j in range(j0, j1):
-                gx, gy, gz = pair_at(i, j, x, v, p, rho, mat)
-                fx += gx
-                fy += gy
-                fz += gz
-        return fx, fy, fz
+        """sum_j of pair_force_density on particle i over the 9 rows of its 27 neighbouring
+        cells (rows lane, lane + lanes, ...)."""
+        return force_gather((zero, zero, zero), x[i, 0], x[i, 1], x[i, 2], 1, cell_start,
+                            grid_f, grid_i, (i, x, v, p, rho, mat), lane, lanes)
 
     @jit
-    def accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, step):
-        """Acceleration of particle i (eq. 7, 8, 10) from the 27 neighbouring cells."""
-        fx, fy, fz = force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, 0, 1)
-        return accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2],
-                              p[i], rho[i], mat, step)
+    def force_sum_listed_at(i, x, v, rho, p, nbr, nbr_count, mat):
+        """force_sum_at over i's neighbour list (poly6_sum_listed_at)."""
+        return force_list_gather((zero, zero, zero), i, nbr, nbr_count, (i, x, v, p, rho, mat))
 
-    return (poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
-            density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at, wall_moments)
+    return SphFunctions(poly6_sum_term, pressure, pair_force_density, wall_face,
+                        density_from_sum, accel_from_sum, pair_at, poly6_sum_at,
+                        poly6_sum_listed_at, force_sum_at, force_sum_listed_at, wall_moments)
 
 
-(poly6_sum_term, pressure, pair_force_density, wall_face, density_at, accel_at,
- density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at,
+SphFunctions = namedtuple("SphFunctions", (
+    "poly6_sum_term", "pressure", "pair_force_density", "wall_face", "density_from_sum",
+    "accel_from_sum", "pair_at", "poly6_sum_at", "poly6_sum_listed_at", "force_sum_at",
+    "force_sum_listed_at", "wall_moments"))
+(poly6_sum_term, pressure, pair_force_density, wall_face, density_from_sum, accel_from_sum,
+ pair_at, poly6_sum_at, poly6_sum_listed_at, force_sum_at, force_sum_listed_at,
  wall_moments) = for_target(build, "cpu")
-cell_coords, row_range = grid.cell_coords, grid.row_range
+
+
+# One density pass on both devices: the fluid-grid gather of poly6_pair, then eq. 4 and 9
+# (density_from_sum). On the CPU it also lists each particle's neighbours (r < h), so the
+# force pass visits ~30 neighbours instead of the ~200 candidates of 27 cells (3-4x faster
+# there; the GPU scans the cells again instead of writing and reading a list). A particle
+# with more than the list's width gets a count above it: the launcher then widens the list
+# and runs the pass again, nothing is dropped. density_cpu / forces_cpu are the CUDA path's
+# cell scans on the CPU (forces_cpu where the density ran on the GPU).
+# numba's parfors drop the stores made through an array held in a tuple built inside the
+# prange body (numba 0.68: the listing pair's env holds nbr), so the kernel calls the listing
+# gather compiled on its own (not inlined into the parfor), passing nbr as a plain argument.
+poly6_sum_listed_row = numba.njit(fastmath=True, error_model=ERROR_MODEL)(
+    poly6_sum_listed_at.py_func)
 
 
 @CPU_KERNEL
-def density_cpu(x, cell_start, grid_f, grid_i, mat, rho, p):
+def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
+                     # outputs
+                     rho, p, nbr, nbr_count):
     for i in prange(x.shape[0]):
-        rho[i], p[i] = density_at(i, x, cell_start, grid_f, grid_i, mat)
-
-
-@CPU_KERNEL
-def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a):
-    for i in prange(x.shape[0]):
-        a[i, 0], a[i, 1], a[i, 2] = accel_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat,
-                                             step)
-
-
-# On the CPU the density pass also records each particle's neighbours (r < h), so the force
-# pass visits ~30 neighbours instead of the ~200 candidates of 27 cells (3-4x faster there;
-# the GPU scans the cells instead). A particle with more than the list's width gets a count
-# above it: the launcher then widens the list and runs the pass again, nothing is dropped.
-@CPU_KERNEL
-def density_list_cpu(x, cell_start, grid_f, grid_i, mat, rho, p, nbr, nbr_count):
-    h2 = mat[M_H2]
-    width = nbr.shape[1]
-    for i in prange(x.shape[0]):
-        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        ix, iy, iz = cell_coords(xi, yi, zi, grid_f, grid_i)
-        s = np.float32(0.0)
-        c = 0
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                j0, j1 = row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
-                for j in range(j0, j1):
-                    rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-                    term = poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
-                    if term > np.float32(0.0):
-                        s += term
-                        if j != i:
-                            if c < width:
-                                nbr[i, c] = j
-                            c += 1
-        nbr_count[i] = c
-        rho[i], p[i] = density_from_sum(s, xi, yi, zi, mat)
+        s, nbr_count[i] = poly6_sum_listed_row(i, x, cell_start, grid_f, grid_i, mat, nbr)
+        rho[i], p[i] = density_from_sum(s, x[i, 0], x[i, 1], x[i, 2], mat)
 
 
 @CPU_KERNEL
 def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, step, a):
     for i in prange(x.shape[0]):
-        fx = fy = fz = np.float32(0.0)
-        for k in range(nbr_count[i]):
-            gx, gy, gz = pair_at(i, nbr[i, k], x, v, p, rho, mat)
-            fx += gx
-            fy += gy
-            fz += gz
+        fx, fy, fz = force_sum_listed_at(i, x, v, rho, p, nbr, nbr_count, mat)
+        a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2],
+                                                   v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat,
+                                                   step)
+
+
+@CPU_KERNEL
+def density_cpu(x, cell_start, grid_f, grid_i, mat, rho, p):
+    for i in prange(x.shape[0]):
+        s = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, 0, 1)
+        rho[i], p[i] = density_from_sum(s, x[i, 0], x[i, 1], x[i, 2], mat)
+
+
+@CPU_KERNEL
+def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a):
+    for i in prange(x.shape[0]):
+        fx, fy, fz = force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, 0, 1)
         a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2],
                                                    v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat,
                                                    step)
@@ -434,7 +451,8 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     d = for_target(build, "cuda")
-    density_from_sum, accel_from_sum, poly6_sum_at, force_sum_at = d[6], d[7], d[9], d[10]
+    density_from_sum, accel_from_sum = d.density_from_sum, d.accel_from_sum
+    poly6_sum_at, force_sum_at = d.poly6_sum_at, d.force_sum_at
     coop = coop_cuda.cuda_kernels()
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK

@@ -15,14 +15,13 @@ H = 0.1
 def grid_pairs(x, cell_start, grid_f, grid_i, h2):
     out = []
     for i in range(x.shape[0]):
-        ix, iy, iz = grid.cell_coords(x[i, 0], x[i, 1], x[i, 2], grid_f, grid_i)
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                j0, j1 = grid.row_range(cell_start, grid_i, ix, iy + dy, iz + dz)
-                for j in range(j0, j1):
-                    d = x[i] - x[j]
-                    if j != i and d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < h2:
-                        out.append((i, j))
+        x0, x1, y0, ny, z0, rows = grid.grid_rows(x[i, 0], x[i, 1], x[i, 2], 1, grid_f, grid_i)
+        for r in range(rows):
+            base = grid_i[0] * (y0 + r % ny + grid_i[1] * (z0 + r // ny))
+            for j in range(cell_start[base + x0], cell_start[base + x1 + 1]):
+                d = x[i] - x[j]
+                if j != i and d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < h2:
+                    out.append((i, j))
     return out
 
 

@@ -1,0 +1,87 @@
+"""Neighbour traversal written once: gathers over the fluid grid, the rigid hash grids and the
+CPU neighbour list, parametrised by the pair term (as SPlisHSPlasH's `forall_fluid_neighbors`
+and Warp's `hash_grid_query`).
+
+Each factory takes the `jit` of a `build(jit)` (jit.py) and a pair term compiled with it,
+
+    pair(acc, j, env) -> acc
+
+(`acc` the running sum: a float32, a tuple of them, or whatever the pair carries; `j` the
+neighbour's row in the gridded arrays; `env` one tuple of what the pair reads: the query
+particle's values, the neighbour columns, constants), and returns the per-particle loop
+
+    gather(acc, <query>, <grid>, env, lane, lanes) -> acc
+
+that folds `pair` over every candidate of the query's cells in order. `lane` of `lanes`
+takes cell rows lane, lane + lanes, ... (coop_cuda's group of threads per particle; 0 of 1:
+all of them), so the CPU `prange` kernels and the cooperative CUDA kernels run the same loop.
+The factory closes over `pair`, and jit.py's device functions are inlined (numba IR
+inlining on both targets), so each gather compiles to the hand-written loop it replaces.
+"""
+from . import grid, rigidgrid
+
+
+def fluid_gather(jit, pair):
+    """gather(acc, px, py, pz, reach_cells, start, grid_f, grid_i, env, lane, lanes) over the
+    fluid grid (grid.py: cells of h, numbered x-fastest, sorted): the cells within
+    `reach_cells` cells of the point's cell, clamped to the grid, as rows of contiguous
+    sorted particles (reach_cells = 1: the 9 rows of the 27 cells around it; a reach in
+    metres: grid.reach_cells)."""
+    _, _, _, grid_rows, _ = grid.build(jit)
+
+    @jit
+    def gather(acc, px, py, pz, reach_cells, start, grid_f, grid_i, env, lane, lanes):
+        x0, x1, y0, ny, z0, rows = grid_rows(px, py, pz, reach_cells, grid_f, grid_i)
+        for r in range(lane, rows, lanes):
+            base = grid_i[0] * (y0 + r % ny + grid_i[1] * (z0 + r // ny))
+            for j in range(start[base + x0], start[base + x1 + 1]):
+                acc = pair(acc, j, env)
+        return acc
+
+    return gather
+
+
+def accept_all(jit):
+    @jit
+    def accept(j, env):
+        return True
+    return accept
+
+
+def hash_gather(jit, pair, accept=None):
+    """gather(acc, px, py, pz, reach_m, gx, start, hash_f, hash_i, env, lane, lanes) over a
+    rigid hash grid (rigidgrid.py: buckets of cell (ix, iy, iz), bucket rows start[b] ..
+    start[b + 1] of the gridded positions gx): every cell a sphere of reach_m about the point
+    can touch; a candidate j counts if `accept(j, env)` (read first: e.g. its body's flag)
+    and it lies in the visited cell itself (two cells sharing a bucket never count it
+    twice)."""
+    _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
+    accept = accept or accept_all(jit)
+
+    @jit
+    def gather(acc, px, py, pz, reach_m, gx, start, hash_f, hash_i, env, lane, lanes):
+        inv, mask = hash_f[0], hash_i[0]
+        x0, x1, y0, ny, z0, rows = hash_rows(px, py, pz, reach_m, inv)
+        for r in range(lane, rows, lanes):
+            cy, cz = y0 + r % ny, z0 + r // ny
+            for cx in range(x0, x1 + 1):
+                h = hash_cell(cx, cy, cz, mask)
+                for j in range(start[h], start[h + 1]):
+                    if accept(j, env) and same_cell(gx[j, 0], gx[j, 1], gx[j, 2], inv, cx,
+                                                    cy, cz):
+                        acc = pair(acc, j, env)
+        return acc
+
+    return gather
+
+
+def list_gather(jit, pair):
+    """gather(acc, i, nbr, nbr_count, env) over particle i's neighbour list (the CPU SPH
+    density pass records it: sph.density_list_cpu): nbr[i, 0 .. nbr_count[i] - 1]."""
+    @jit
+    def gather(acc, i, nbr, nbr_count, env):
+        for k in range(nbr_count[i]):
+            acc = pair(acc, nbr[i, k], env)
+        return acc
+
+    return gather
