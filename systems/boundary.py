@@ -34,13 +34,14 @@ Constants: sph's material array (h, poly6, spiky, M_PGRAD, mass, eq. 9) and B_PS
 (`pack_boundary`): Psi_k = B_PSI (2 r_k)^3.
 """
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import prange
 
 from hetflow.schema import BODY_F
 
-from . import grid, rigidgrid, sph
+from . import gather, grid, rigidgrid, sph
 from .integrate import step_constants
 from .jit import CPU_DEVICE_EXACT, CPU_KERNEL_EXACT, for_target
 from .integrate import S_GX, S_GY, S_GZ
@@ -62,9 +63,8 @@ def pack_boundary(material) -> np.ndarray:
 def build(jit):
     zero, one, eight, half = np.float32(0.0), np.float32(1.0), np.float32(8.0), np.float32(0.5)
     sph_fns = sph.build(jit)
-    poly6_sum_term, pressure = sph_fns[0], sph_fns[1]
-    _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
-    grid_rows = grid.build(jit)[4]
+    poly6_sum_term, pressure = sph_fns.poly6_sum_term, sph_fns.pressure
+    reach_cells = grid.build(jit)[4]
 
     @jit
     def boundary_psi(radius, bnd):
@@ -111,112 +111,76 @@ def build(jit):
         return rho, pressure(rho, mat)
 
     @jit
-    def dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                            bnd, mat, lane, lanes):
-        """Sum of boundary_density_term over the F bodies' particles within h (hash grid),
-        over rows lane, lane + lanes, ... of the cells (hash_rows)."""
-        s = zero
-        inv, mask = dyn_f[0], dyn_i[0]
-        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
-        for r in range(lane, rows, lanes):
-            cy, cz = y0 + r % ny, z0 + r // ny
-            for cx in range(x0, x1 + 1):
-                hh = hash_cell(cx, cy, cz, mask)
-                for j in range(dyn_start[hh], dyn_start[hh + 1]):
-                    bj = sbody[j]
-                    if not (bflags[bj] & BODY_F) or not same_cell(
-                            sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                        continue
-                    s += boundary_density_term(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                               boundary_psi(bradius[bj], bnd), mat)
-        return s
+    def dynamic_density_pair(s, j, env):
+        """s + boundary_density_term of F-body particle j; env = (sbody, bflags, xi, yi, zi,
+        sx, bradius, bnd, mat)."""
+        sbody, _, xi, yi, zi, sx, bradius, bnd, mat = env
+        return s + boundary_density_term(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                         boundary_psi(bradius[sbody[j]], bnd), mat)
 
     @jit
-    def static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat, lane,
-                           lanes):
-        """Sum of boundary_density_term over the static particles within h (static grid),
-        over rows lane, lane + lanes, ... of the cells."""
-        s = zero
-        inv, mask = st_f[0], st_i[0]
-        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
-        for r in range(lane, rows, lanes):
-            cy, cz = y0 + r % ny, z0 + r // ny
-            for cx in range(x0, x1 + 1):
-                hh = hash_cell(cx, cy, cz, mask)
-                for j in range(st_start[hh], st_start[hh + 1]):
-                    if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                        continue
-                    s += boundary_density_term(xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                                               boundary_psi(strad[j], bnd), mat)
-        return s
+    def static_density_pair(s, j, env):
+        """s + boundary_density_term of static particle j; env = (xi, yi, zi, stx, strad,
+        bnd, mat)."""
+        xi, yi, zi, stx, strad, bnd, mat = env
+        return s + boundary_density_term(xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
+                                         boundary_psi(strad[j], bnd), mat)
 
     @jit
-    def dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, sx, sv, sbody, bflags,
-                             bradius, dyn_start, dyn_f, dyn_i, bnd, step, mat, lane, lanes):
-        """Boundary force on fluid particle i from the F bodies' particles within h, over
-        rows lane, lane + lanes, ... of the cells."""
-        ux = uy = uz = zero
-        inv, mask = dyn_f[0], dyn_i[0]
-        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
-        for r in range(lane, rows, lanes):
-            cy, cz = y0 + r % ny, z0 + r // ny
-            for cx in range(x0, x1 + 1):
-                hh = hash_cell(cx, cy, cz, mask)
-                for j in range(dyn_start[hh], dyn_start[hh + 1]):
-                    bj = sbody[j]
-                    if not (bflags[bj] & BODY_F) or not same_cell(
-                            sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                        continue
-                    gx, gy, gz = boundary_force(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                                sv[j, 0] - vxi, sv[j, 1] - vyi,
-                                                sv[j, 2] - vzi, p_i, rho_i,
-                                                boundary_psi(bradius[bj], bnd), step[S_GX],
-                                                step[S_GY], step[S_GZ], mat)
-                    ux, uy, uz = ux + gx, uy + gy, uz + gz
-        return ux, uy, uz
+    def fluid_side_force(u, dx, dy, dz, dvx, dvy, dvz, psi, fluid):
+        """u + boundary_force on fluid particle i (fluid = (vxi, vyi, vzi, p_i, rho_i, step,
+        mat)) from a boundary particle at x_i - d moving at v_i + dv."""
+        _, _, _, p_i, rho_i, step, mat = fluid
+        gx, gy, gz = boundary_force(dx, dy, dz, dvx, dvy, dvz, p_i, rho_i, psi, step[S_GX],
+                                    step[S_GY], step[S_GZ], mat)
+        return u[0] + gx, u[1] + gy, u[2] + gz
 
     @jit
-    def static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, stx, strad, st_start,
-                            st_f, st_i, bnd, step, mat, lane, lanes):
-        """Boundary force on fluid particle i from the static particles within h, over rows
-        lane, lane + lanes, ... of the cells."""
-        tx = ty = tz = zero
-        inv, mask = st_f[0], st_i[0]
-        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, mat[M_H], inv)
-        for r in range(lane, rows, lanes):
-            cy, cz = y0 + r % ny, z0 + r // ny
-            for cx in range(x0, x1 + 1):
-                hh = hash_cell(cx, cy, cz, mask)
-                for j in range(st_start[hh], st_start[hh + 1]):
-                    if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                        continue
-                    gx, gy, gz = boundary_force(xi - stx[j, 0], yi - stx[j, 1],
-                                                zi - stx[j, 2], -vxi, -vyi, -vzi, p_i,
-                                                rho_i, boundary_psi(strad[j], bnd),
-                                                step[S_GX], step[S_GY], step[S_GZ], mat)
-                    tx, ty, tz = tx + gx, ty + gy, tz + gz
-        return tx, ty, tz
+    def dynamic_pressure_pair(u, j, env):
+        """u + boundary_force on fluid particle i from F-body particle j; env = (sbody,
+        bflags, xi, yi, zi, sx, sv, bradius, bnd, fluid) (fluid: fluid_side_force's)."""
+        sbody, _, xi, yi, zi, sx, sv, bradius, bnd, fluid = env
+        return fluid_side_force(u, xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                sv[j, 0] - fluid[0], sv[j, 1] - fluid[1], sv[j, 2] - fluid[2],
+                                boundary_psi(bradius[sbody[j]], bnd), fluid)
+
+    @jit
+    def static_pressure_pair(t, j, env):
+        """t + boundary_force on fluid particle i from static particle j (at rest); env =
+        (xi, yi, zi, stx, strad, bnd, fluid)."""
+        xi, yi, zi, stx, strad, bnd, fluid = env
+        return fluid_side_force(t, xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2], -fluid[0],
+                                -fluid[1], -fluid[2], boundary_psi(strad[j], bnd), fluid)
+
+    @jit
+    def rigid_pressure_pair(u, j, env):
+        """u minus boundary_force on fluid particle j from the rigid particle at xk, vk;
+        env = (xk, yk, zk, vxk, vyk, vzk, psi, fx, fv, p, rho, step, mat)."""
+        xk, yk, zk, vxk, vyk, vzk, psi, fx, fv, p, rho, step, mat = env
+        gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
+                                    vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2], p[j],
+                                    rho[j], psi, step[S_GX], step[S_GY], step[S_GZ], mat)
+        return u[0] - gx, u[1] - gy, u[2] - gz
+
+    f_bodies = gather.accept_f_bodies(jit)
+    dynamic_density_gather = gather.hash_gather(jit, dynamic_density_pair, f_bodies)
+    static_density_gather = gather.hash_gather(jit, static_density_pair)
+    dynamic_pressure_gather = gather.hash_gather(jit, dynamic_pressure_pair, f_bodies)
+    static_pressure_gather = gather.hash_gather(jit, static_pressure_pair)
+    rigid_pressure_gather = gather.fluid_gather(jit, rigid_pressure_pair)
 
     @jit
     def rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i,
                           mat, bnd, step, lane, lanes):
         """Force on sorted rigid particle k (of F body b) from the fluid within h: the
         opposite of each pair's boundary_force, gathered from the fluid grid (cell h), cell
-        rows lane, lane + lanes, ... (grid.grid_rows)."""
+        rows lane, lane + lanes, ..."""
         xk, yk, zk = sx[k, 0], sx[k, 1], sx[k, 2]
-        vxk, vyk, vzk = sv[k, 0], sv[k, 1], sv[k, 2]
-        psi = boundary_psi(bradius[b], bnd)
-        ux = uy = uz = zero
-        x0, x1, y0, ny, z0, rows = grid_rows(xk, yk, zk, mat[M_H], fgrid_f, fgrid_i)
-        for r in range(lane, rows, lanes):
-            base = fgrid_i[0] * (y0 + r % ny + fgrid_i[1] * (z0 + r // ny))
-            for j in range(f_start[base + x0], f_start[base + x1 + 1]):
-                gx, gy, gz = boundary_force(fx[j, 0] - xk, fx[j, 1] - yk, fx[j, 2] - zk,
-                                            vxk - fv[j, 0], vyk - fv[j, 1], vzk - fv[j, 2],
-                                            p[j], rho[j], psi, step[S_GX], step[S_GY],
-                                            step[S_GZ], mat)
-                ux, uy, uz = ux - gx, uy - gy, uz - gz
-        return ux, uy, uz
+        env = (xk, yk, zk, sv[k, 0], sv[k, 1], sv[k, 2], boundary_psi(bradius[b], bnd), fx, fv,
+               p, rho, step, mat)
+        return rigid_pressure_gather((zero, zero, zero), xk, yk, zk,
+                                     reach_cells(mat[M_H], fgrid_f), f_start, fgrid_f,
+                                     fgrid_i, env, lane, lanes)
 
     @jit
     def add_rigid_pressure(q, ux, uy, uz, pforce, pforce_fluid):
@@ -232,16 +196,19 @@ def build(jit):
     def fluid_density_share(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
                             dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd,
                             mat, lane, lanes):
-        """Fluid particle i's boundary density sum (dynamic and/or static particles, as the
-        caller's gate says) over rows lane, lane + lanes, ... (lane 0 of 1: all of it)."""
+        """Fluid particle i's boundary density sum over the F bodies' particles (dynamic
+        grid) and/or the static ones within h, as the caller's gate says, over cell rows
+        lane, lane + lanes, ... (lane 0 of 1: all of them)."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        h = mat[M_H]
         s = zero
         if near_dynamic:
-            s += dynamic_density_sum(xi, yi, zi, sx, sbody, bflags, bradius, dyn_start, dyn_f,
-                                     dyn_i, bnd, mat, lane, lanes)
+            s += dynamic_density_gather(zero, xi, yi, zi, h, sx, dyn_start, dyn_f, dyn_i,
+                                        (sbody, bflags, xi, yi, zi, sx, bradius, bnd, mat),
+                                        lane, lanes)
         if near_static:
-            s += static_density_sum(xi, yi, zi, stx, strad, st_start, st_f, st_i, bnd, mat,
-                                    lane, lanes)
+            s += static_density_gather(zero, xi, yi, zi, h, stx, st_start, st_f, st_i,
+                                       (xi, yi, zi, stx, strad, bnd, mat), lane, lanes)
         return s
 
     @jit
@@ -249,18 +216,20 @@ def build(jit):
                              bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
                              st_f, st_i, bnd, step, mat, lane, lanes):
         """Boundary pressure force on fluid particle i from the dynamic (u) and the static
-        (t) particles, as the caller's gate says, over rows lane, lane + lanes, ..."""
+        (t) particles within h, as the caller's gate says, over cell rows lane, lane +
+        lanes, ..."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
+        h = mat[M_H]
+        fluid = (fv[i, 0], fv[i, 1], fv[i, 2], p[i], rho[i], step, mat)
         ux = uy = uz = tx = ty = tz = zero
         if near_dynamic:
-            ux, uy, uz = dynamic_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], sx, sv,
-                                              sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                                              bnd, step, mat, lane, lanes)
+            ux, uy, uz = dynamic_pressure_gather(
+                (zero, zero, zero), xi, yi, zi, h, sx, dyn_start, dyn_f, dyn_i,
+                (sbody, bflags, xi, yi, zi, sx, sv, bradius, bnd, fluid), lane, lanes)
         if near_static:
-            tx, ty, tz = static_pressure_sum(xi, yi, zi, vxi, vyi, vzi, p[i], rho[i], stx,
-                                             strad, st_start, st_f, st_i, bnd, step, mat, lane,
-                                             lanes)
+            tx, ty, tz = static_pressure_gather(
+                (zero, zero, zero), xi, yi, zi, h, stx, st_start, st_f, st_i,
+                (xi, yi, zi, stx, strad, bnd, fluid), lane, lanes)
         return ux, uy, uz, tx, ty, tz
 
     @jit
@@ -274,14 +243,16 @@ def build(jit):
         a[i, 1] += (uy + ty) * inv_m
         a[i, 2] += (uz + tz) * inv_m
 
-    return (boundary_psi, boundary_density_term, boundary_force, finish_density,
-            dynamic_density_sum, static_density_sum, dynamic_pressure_sum, static_pressure_sum,
-            rigid_pressure_at, add_rigid_pressure, fluid_density_share, fluid_pressure_share,
-            add_pressure)
+    return BoundaryFunctions(boundary_psi, boundary_density_term, boundary_force,
+                             finish_density, rigid_pressure_at, add_rigid_pressure,
+                             fluid_density_share, fluid_pressure_share, add_pressure)
 
 
-(boundary_psi, boundary_density_term, boundary_force, finish_density, dynamic_density_sum,
- static_density_sum, dynamic_pressure_sum, static_pressure_sum, rigid_pressure_at,
+BoundaryFunctions = namedtuple("BoundaryFunctions", (
+    "boundary_psi", "boundary_density_term", "boundary_force", "finish_density",
+    "rigid_pressure_at", "add_rigid_pressure", "fluid_density_share", "fluid_pressure_share",
+    "add_pressure"))
+(boundary_psi, boundary_density_term, boundary_force, finish_density, rigid_pressure_at,
  add_rigid_pressure, fluid_density_share, fluid_pressure_share,
  add_pressure) = for_target(build, "cpu_exact")
 cell_coords, linear_cell = grid.cell_coords, grid.linear_cell

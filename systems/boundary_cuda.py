@@ -24,8 +24,11 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    (_, _, _, finish_density, *_, rigid_pressure_at, add_rigid_pressure, fluid_density_share,
-     fluid_pressure_share, add_pressure) = for_target(boundary.build, "cuda")
+    b = for_target(boundary.build, "cuda")
+    finish_density, rigid_pressure_at, fluid_pressure_share = (
+        b.finish_density, b.rigid_pressure_at, b.fluid_pressure_share)
+    add_rigid_pressure, fluid_density_share, add_pressure = (
+        b.add_rigid_pressure, b.fluid_density_share, b.add_pressure)
     _, cell_coords, linear_cell, _, _ = for_target(grid.build, "cuda")
     in_box = for_target(broadphase.build, "cuda")[3]
     chk = checks.cuda_kernels()

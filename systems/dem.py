@@ -37,7 +37,7 @@ from numba import prange
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S
 
-from . import broadphase, grid, rigidgrid
+from . import broadphase, gather, grid
 from .jit import CPU_KERNEL_EXACT, for_target
 
 K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
@@ -78,8 +78,7 @@ def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,
 def build(jit):
     zero = np.float32(0.0)
     one = np.float32(1.0)
-    _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
-    _, cell_coords, linear_cell, _, grid_rows = grid.build(jit)
+    _, cell_coords, linear_cell, _, reach_cells = grid.build(jit)
     in_box = broadphase.build(jit)[3]
 
     @jit
@@ -125,63 +124,93 @@ def build(jit):
                               h_over_m)
 
     @jit
+    def other_body(j, env):
+        """accept of the rigid-rigid gather: candidate j is not of body b; env = (sbody, b,
+        ...)."""
+        sbody, b = env[0], env[1]
+        return sbody[j] != b
+
+    @jit
+    def rigid_rigid_pair(a, j, env):
+        """a + the force on sorted rigid particle k (row p, body b) from particle j of
+        another body, the pair in canonical order (lower rigid_particle row is a); env =
+        (sbody, b, p, xi, yi, zi, vxi, vyi, vzi, ri, inv_mb, sx, sv, spart, bradius, bmass,
+        dem, half_dt)."""
+        (sbody, _, p, xi, yi, zi, vxi, vyi, vzi, ri, inv_mb, sx, sv, spart, bradius, bmass,
+         dem, half_dt) = env
+        bj = sbody[j]
+        t_rad = ri + bradius[bj]
+        hm = half_dt * (inv_mb + one / bmass[bj])
+        if p < spart[j]:
+            gx, gy, gz = contact_force(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
+                                       sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
+                                       t_rad, dem, K_RR, hm)
+            return a[0] + gx, a[1] + gy, a[2] + gz
+        gx, gy, gz = contact_force(sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                                   vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                                   t_rad, dem, K_RR, hm)
+        return a[0] - gx, a[1] - gy, a[2] - gz
+
+    @jit
+    def static_pair(a, j, env):
+        """a + the force on a particle at x (velocity v, radius ri) from static particle j
+        (pair kind K_RS or K_FS; static is b); env = (xi, yi, zi, vxi, vyi, vzi, ri, stx,
+        strad, dem, kind, h_over_m)."""
+        xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, dem, kind, h_over_m = env
+        gx, gy, gz = contact_force(xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2], -vxi, -vyi,
+                                   -vzi, ri + strad[j], dem, kind, h_over_m)
+        return a[0] + gx, a[1] + gy, a[2] + gz
+
+    @jit
+    def rigid_fluid_pair(a, j, env):
+        """a + the force on a rigid particle at x (velocity v) from fluid particle j (K_FR;
+        contact radius t_rad); env = (xi, yi, zi, vxi, vyi, vzi, t_rad, fx, fv, dem,
+        h_over_m)."""
+        xi, yi, zi, vxi, vyi, vzi, t_rad, fx, fv, dem, h_over_m = env
+        gx, gy, gz = contact_force(xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
+                                   fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi, t_rad, dem,
+                                   K_FR, h_over_m)
+        return a[0] + gx, a[1] + gy, a[2] + gz
+
+    @jit
+    def fluid_rigid_pair(a, j, env):
+        """a + the force on fluid particle i from F-body particle j, the rigid particle being
+        a of the pair (K_FR); env = (sbody, bflags, xi, yi, zi, vxi, vyi, vzi, rf, sx, sv,
+        bradius, bmass, dem, half_dt)."""
+        sbody, _, xi, yi, zi, vxi, vyi, vzi, rf, sx, sv, bradius, bmass, dem, half_dt = env
+        bj = sbody[j]
+        gx, gy, gz = contact_force(sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
+                                   vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
+                                   bradius[bj] + rf, dem, K_FR,
+                                   half_dt * (one / bmass[bj] + dem[C_INV_MF]))
+        return a[0] - gx, a[1] - gy, a[2] - gz
+
+    rigid_rigid_gather = gather.hash_gather(jit, rigid_rigid_pair, other_body)
+    static_gather = gather.hash_gather(jit, static_pair)
+    rigid_fluid_gather = gather.fluid_gather(jit, rigid_fluid_pair)
+    fluid_rigid_gather = gather.hash_gather(jit, fluid_rigid_pair, gather.accept_f_bodies(jit))
+
+    @jit
     def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bradius, bmass, dem,
                        half_dt, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on sorted rigid particle k from other bodies'
-        particles in the dynamic grid, each pair in canonical order (lower row is a); cell
-        rows lane, lane + lanes, ... (rigidgrid.hash_rows)."""
+        particles in the dynamic grid (rigid_rigid_pair); cell rows lane, lane + lanes, ..."""
         xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
-        vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
         b = sbody[k]
-        p = spart[k]
         ri = bradius[b]
-        inv_mb = one / bmass[b]
-        inv, mask = dyn_f[0], dyn_i[0]
-        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, ri + dem[C_RMAX], inv)
-        for r in range(lane, rows, lanes):
-            cy, cz = y0 + r % ny, z0 + r // ny
-            for cx in range(x0, x1 + 1):
-                h = hash_cell(cx, cy, cz, mask)
-                for j in range(dyn_start[h], dyn_start[h + 1]):
-                    bj = sbody[j]
-                    if bj == b or not same_cell(sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                        continue
-                    t_rad = ri + bradius[bj]
-                    hm = half_dt * (inv_mb + one / bmass[bj])
-                    if p < spart[j]:
-                        gx, gy, gz = contact_force(
-                            xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                            sv[j, 0] - vxi, sv[j, 1] - vyi, sv[j, 2] - vzi,
-                            t_rad, dem, K_RR, hm)
-                        ax, ay, az = ax + gx, ay + gy, az + gz
-                    else:
-                        gx, gy, gz = contact_force(
-                            sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
-                            vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                            t_rad, dem, K_RR, hm)
-                        ax, ay, az = ax - gx, ay - gy, az - gz
-        return ax, ay, az
+        env = (sbody, b, spart[k], xi, yi, zi, sv[k, 0], sv[k, 1], sv[k, 2], ri,
+               one / bmass[b], sx, sv, spart, bradius, bmass, dem, half_dt)
+        return rigid_rigid_gather((ax, ay, az), xi, yi, zi, ri + dem[C_RMAX], sx, dyn_start,
+                                  dyn_f, dyn_i, env, lane, lanes)
 
     @jit
     def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, st_f, st_i, dem, kind,
                   h_over_m, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on a particle at x (velocity v, radius ri) from the
-        static particles in the static grid (pair kind K_RS or K_FS; static is b); cell rows
-        lane, lane + lanes, ..."""
-        inv, mask = st_f[0], st_i[0]
-        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, ri + dem[C_SMAX], inv)
-        for r in range(lane, rows, lanes):
-            cy, cz = y0 + r % ny, z0 + r // ny
-            for cx in range(x0, x1 + 1):
-                h = hash_cell(cx, cy, cz, mask)
-                for j in range(st_start[h], st_start[h + 1]):
-                    if not same_cell(stx[j, 0], stx[j, 1], stx[j, 2], inv, cx, cy, cz):
-                        continue
-                    gx, gy, gz = contact_force(
-                        xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                        -vxi, -vyi, -vzi, ri + strad[j], dem, kind, h_over_m)
-                    ax, ay, az = ax + gx, ay + gy, az + gz
-        return ax, ay, az
+        static particles in the static grid (static_pair); cell rows lane, lane + lanes..."""
+        env = (xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, dem, kind, h_over_m)
+        return static_gather((ax, ay, az), xi, yi, zi, ri + dem[C_SMAX], stx, st_start, st_f,
+                             st_i, env, lane, lanes)
 
     @jit
     def wall_at(xi, yi, zi, vxi, vyi, vzi, ri, dem, h_over_m, ax, ay, az):
@@ -207,28 +236,17 @@ def build(jit):
     @jit
     def rigid_fluid_at(k, sx, sv, sbody, bradius, bmass, fx, fv, f_start, fgrid_f, fgrid_i,
                        dem, half_dt, lane, lanes):
-        """Force on sorted rigid particle k from the fluid particles (fluid grid), cell rows
-        lane, lane + lanes, ... (grid.grid_rows)."""
-        ux = zero
-        uy = zero
-        uz = zero
+        """Force on sorted rigid particle k from the fluid particles (fluid grid,
+        rigid_fluid_pair), cell rows lane, lane + lanes, ..."""
         if fx.shape[0] == 0:
-            return ux, uy, uz
+            return zero, zero, zero
         xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
-        vxi, vyi, vzi = sv[k, 0], sv[k, 1], sv[k, 2]
         b = sbody[k]
-        inv_mb = one / bmass[b]
         t_rad = bradius[b] + dem[C_RF]
-        x0, x1, y0, ny, z0, rows = grid_rows(xi, yi, zi, t_rad, fgrid_f, fgrid_i)
-        for r in range(lane, rows, lanes):
-            base = fgrid_i[0] * (y0 + r % ny + fgrid_i[1] * (z0 + r // ny))
-            for j in range(f_start[base + x0], f_start[base + x1 + 1]):
-                gx, gy, gz = contact_force(
-                    xi - fx[j, 0], yi - fx[j, 1], zi - fx[j, 2],
-                    fv[j, 0] - vxi, fv[j, 1] - vyi, fv[j, 2] - vzi,
-                    t_rad, dem, K_FR, half_dt * (inv_mb + dem[C_INV_MF]))
-                ux, uy, uz = ux + gx, uy + gy, uz + gz
-        return ux, uy, uz
+        env = (xi, yi, zi, sv[k, 0], sv[k, 1], sv[k, 2], t_rad, fx, fv, dem,
+               half_dt * (one / bmass[b] + dem[C_INV_MF]))
+        return rigid_fluid_gather((zero, zero, zero), xi, yi, zi, reach_cells(t_rad, fgrid_f),
+                                  f_start, fgrid_f, fgrid_i, env, lane, lanes)
 
     @jit
     def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
@@ -266,35 +284,17 @@ def build(jit):
     @jit
     def fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
                        dyn_f, dyn_i, dem, half_dt, lane, lanes):
-        """Force on fluid particle i from the F-flagged bodies' particles (dynamic grid),
-        zero outside `box` (their union AABB); the rigid particle is a of each pair; cell
-        rows lane, lane + lanes, ..."""
-        ux = zero
-        uy = zero
-        uz = zero
+        """Force on fluid particle i from the F-flagged bodies' particles (dynamic grid,
+        fluid_rigid_pair), zero outside `box` (their union AABB); cell rows lane, lane +
+        lanes, ..."""
         if not in_box(box, fx, i):
-            return ux, uy, uz
+            return zero, zero, zero
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
-        vxi, vyi, vzi = fv[i, 0], fv[i, 1], fv[i, 2]
         rf = dem[C_RF]
-        inv, mask = dyn_f[0], dyn_i[0]
-        x0, x1, y0, ny, z0, rows = hash_rows(xi, yi, zi, rf + dem[C_RMAX], inv)
-        for r in range(lane, rows, lanes):
-            cy, cz = y0 + r % ny, z0 + r // ny
-            for cx in range(x0, x1 + 1):
-                h = hash_cell(cx, cy, cz, mask)
-                for j in range(dyn_start[h], dyn_start[h + 1]):
-                    bj = sbody[j]
-                    if not (bflags[bj] & BODY_F) or not same_cell(
-                            sx[j, 0], sx[j, 1], sx[j, 2], inv, cx, cy, cz):
-                        continue
-                    gx, gy, gz = contact_force(
-                        sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
-                        vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                        bradius[bj] + rf, dem, K_FR,
-                        half_dt * (one / bmass[bj] + dem[C_INV_MF]))
-                    ux, uy, uz = ux - gx, uy - gy, uz - gz
-        return ux, uy, uz
+        env = (sbody, bflags, xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], rf, sx, sv, bradius,
+               bmass, dem, half_dt)
+        return fluid_rigid_gather((zero, zero, zero), xi, yi, zi, rf + dem[C_RMAX], sx,
+                                  dyn_start, dyn_f, dyn_i, env, lane, lanes)
 
     @jit
     def fluid_contacts_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,

@@ -18,6 +18,8 @@ all of them), so the CPU `prange` kernels and the cooperative CUDA kernels run t
 The factory closes over `pair`, and jit.py's device functions are inlined (numba IR
 inlining on both targets), so each gather compiles to the hand-written loop it replaces.
 """
+from hetflow.schema import BODY_F
+
 from . import grid, rigidgrid
 
 
@@ -39,6 +41,16 @@ def fluid_gather(jit, pair):
         return acc
 
     return gather
+
+
+def accept_f_bodies(jit):
+    """accept(j, env) of a dynamic-grid gather: candidate j is a particle of an F-flagged
+    body (the fluid sees only those); env starts (sbody, bflags, ...)."""
+    @jit
+    def accept(j, env):
+        sbody, bflags = env[0], env[1]
+        return (bflags[sbody[j]] & BODY_F) != 0
+    return accept
 
 
 def accept_all(jit):
