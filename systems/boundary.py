@@ -30,8 +30,9 @@ Each pressure pair is one pure function (`boundary_force`) of (x_i - x_k, p_i, r
 evaluated by the fluid gather and the rigid gather on the same inputs (no fastmath in these
 kernels), so the two sides get exactly opposite forces without atomics, as in dem.py.
 
-Constants: sph's material array (h, poly6, spiky, M_PGRAD, mass, eq. 9) and B_PSI = m_f / s^3
-(`pack_boundary`): Psi_k = B_PSI (2 r_k)^3.
+Constants: one float32 array (`pack_boundary`), sph's material array (h, poly6, spiky,
+M_PGRAD, mass, eq. 9) followed by B_PSI = m_f / s^3: Psi_k = B_PSI (2 r_k)^3. The two rigid
+hash grids' parameters travel as one array too (gather.pack_hash_grids).
 """
 import math
 from collections import namedtuple
@@ -46,18 +47,20 @@ from .integrate import step_constants
 from .jit import CPU_DEVICE_EXACT, CPU_KERNEL_EXACT, for_target
 from .integrate import S_GX, S_GY, S_GZ
 from .sph import (M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_TENSION, M_VISC,
-                  M_WALL_MU)
+                  M_WALL_MU, MATERIAL_SIZE)
+from .gather import H_DYNAMIC, H_STATIC
 
-B_PSI = 0
-BOUNDARY_SIZE = 1
+B_PSI = MATERIAL_SIZE  # after sph's material constants (pack_boundary)
+BOUNDARY_SIZE = MATERIAL_SIZE + 1
 
 # No fastmath: both gathers of a pressure pair must round identically (see dem.py).
 BOUNDARY_KERNEL = CPU_KERNEL_EXACT
 
 
-def pack_boundary(material) -> np.ndarray:
+def pack_boundary(material, material_array) -> np.ndarray:
+    """sph.pack_material's array (material_array) followed by B_PSI."""
     s = material.particle_spacing_m
-    return np.array([material.particle_mass_kg / s ** 3], np.float32)
+    return np.append(material_array, np.float32(material.particle_mass_kg / s ** 3))
 
 
 def build(jit):
@@ -67,9 +70,9 @@ def build(jit):
     reach_cells = grid.build(jit)[4]
 
     @jit
-    def boundary_psi(radius, bnd):
+    def boundary_psi(radius, mat):
         """Psi_k = rho0 V_k, V_k the voxel cube (2 r)^3 in the fluid's lattice measure."""
-        return bnd[B_PSI] * (eight * radius * radius * radius)
+        return mat[B_PSI] * (eight * radius * radius * radius)
 
     @jit
     def boundary_density_term(dx, dy, dz, psi, mat):
@@ -113,18 +116,17 @@ def build(jit):
     @jit
     def dynamic_density_pair(s, j, env):
         """s + boundary_density_term of F-body particle j; env = (sbody, bflags, xi, yi, zi,
-        sx, bradius, bnd, mat)."""
-        sbody, _, xi, yi, zi, sx, bradius, bnd, mat = env
+        sx, bradius, mat)."""
+        sbody, _, xi, yi, zi, sx, bradius, mat = env
         return s + boundary_density_term(xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                         boundary_psi(bradius[sbody[j]], bnd), mat)
+                                         boundary_psi(bradius[sbody[j]], mat), mat)
 
     @jit
     def static_density_pair(s, j, env):
-        """s + boundary_density_term of static particle j; env = (xi, yi, zi, stx, strad,
-        bnd, mat)."""
-        xi, yi, zi, stx, strad, bnd, mat = env
+        """s + boundary_density_term of static particle j; env = (xi, yi, zi, stx, strad, mat)."""
+        xi, yi, zi, stx, strad, mat = env
         return s + boundary_density_term(xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                                         boundary_psi(strad[j], bnd), mat)
+                                         boundary_psi(strad[j], mat), mat)
 
     @jit
     def fluid_side_force(u, dx, dy, dz, dvx, dvy, dvz, psi, fluid):
@@ -138,19 +140,19 @@ def build(jit):
     @jit
     def dynamic_pressure_pair(u, j, env):
         """u + boundary_force on fluid particle i from F-body particle j; env = (sbody,
-        bflags, xi, yi, zi, sx, sv, bradius, bnd, fluid) (fluid: fluid_side_force's)."""
-        sbody, _, xi, yi, zi, sx, sv, bradius, bnd, fluid = env
+        bflags, xi, yi, zi, sx, sv, bradius, mat, fluid) (fluid: fluid_side_force's)."""
+        sbody, _, xi, yi, zi, sx, sv, bradius, mat, fluid = env
         return fluid_side_force(u, xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
                                 sv[j, 0] - fluid[0], sv[j, 1] - fluid[1], sv[j, 2] - fluid[2],
-                                boundary_psi(bradius[sbody[j]], bnd), fluid)
+                                boundary_psi(bradius[sbody[j]], mat), fluid)
 
     @jit
     def static_pressure_pair(t, j, env):
         """t + boundary_force on fluid particle i from static particle j (at rest); env =
-        (xi, yi, zi, stx, strad, bnd, fluid)."""
-        xi, yi, zi, stx, strad, bnd, fluid = env
+        (xi, yi, zi, stx, strad, mat, fluid)."""
+        xi, yi, zi, stx, strad, mat, fluid = env
         return fluid_side_force(t, xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2], -fluid[0],
-                                -fluid[1], -fluid[2], boundary_psi(strad[j], bnd), fluid)
+                                -fluid[1], -fluid[2], boundary_psi(strad[j], mat), fluid)
 
     @jit
     def rigid_pressure_pair(u, j, env):
@@ -171,12 +173,12 @@ def build(jit):
 
     @jit
     def rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i,
-                          mat, bnd, step, lane, lanes):
+                          mat, step, lane, lanes):
         """Force on sorted rigid particle k (of F body b) from the fluid within h: the
         opposite of each pair's boundary_force, gathered from the fluid grid (cell h), cell
         rows lane, lane + lanes, ..."""
         xk, yk, zk = sx[k, 0], sx[k, 1], sx[k, 2]
-        env = (xk, yk, zk, sv[k, 0], sv[k, 1], sv[k, 2], boundary_psi(bradius[b], bnd), fx, fv,
+        env = (xk, yk, zk, sv[k, 0], sv[k, 1], sv[k, 2], boundary_psi(bradius[b], mat), fx, fv,
                p, rho, step, mat)
         return rigid_pressure_gather((zero, zero, zero), xk, yk, zk,
                                      reach_cells(mat[M_H], fgrid_f), f_start, fgrid_f,
@@ -194,8 +196,7 @@ def build(jit):
 
     @jit
     def fluid_density_share(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
-                            dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd,
-                            mat, lane, lanes):
+                            dyn_start, hashes, stx, strad, st_start, mat, lane, lanes):
         """Fluid particle i's boundary density sum over the F bodies' particles (dynamic
         grid) and/or the static ones within h, as the caller's gate says, over cell rows
         lane, lane + lanes, ... (lane 0 of 1: all of them)."""
@@ -203,18 +204,18 @@ def build(jit):
         h = mat[M_H]
         s = zero
         if near_dynamic:
-            s += dynamic_density_gather(zero, xi, yi, zi, h, sx, dyn_start, dyn_f, dyn_i,
-                                        (sbody, bflags, xi, yi, zi, sx, bradius, bnd, mat),
+            s += dynamic_density_gather(zero, xi, yi, zi, h, sx, dyn_start, hashes, H_DYNAMIC,
+                                        (sbody, bflags, xi, yi, zi, sx, bradius, mat),
                                         lane, lanes)
         if near_static:
-            s += static_density_gather(zero, xi, yi, zi, h, stx, st_start, st_f, st_i,
-                                       (xi, yi, zi, stx, strad, bnd, mat), lane, lanes)
+            s += static_density_gather(zero, xi, yi, zi, h, stx, st_start, hashes, H_STATIC,
+                                       (xi, yi, zi, stx, strad, mat), lane, lanes)
         return s
 
     @jit
     def fluid_pressure_share(i, near_dynamic, near_static, fx, fv, p, rho, sx, sv, sbody,
-                             bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start,
-                             st_f, st_i, bnd, step, mat, lane, lanes):
+                             bflags, bradius, dyn_start, hashes, stx, strad, st_start, step,
+                             mat, lane, lanes):
         """Boundary pressure force on fluid particle i from the dynamic (u) and the static
         (t) particles within h, as the caller's gate says, over cell rows lane, lane +
         lanes, ..."""
@@ -224,12 +225,12 @@ def build(jit):
         ux = uy = uz = tx = ty = tz = zero
         if near_dynamic:
             ux, uy, uz = dynamic_pressure_gather(
-                (zero, zero, zero), xi, yi, zi, h, sx, dyn_start, dyn_f, dyn_i,
-                (sbody, bflags, xi, yi, zi, sx, sv, bradius, bnd, fluid), lane, lanes)
+                (zero, zero, zero), xi, yi, zi, h, sx, dyn_start, hashes, H_DYNAMIC,
+                (sbody, bflags, xi, yi, zi, sx, sv, bradius, mat, fluid), lane, lanes)
         if near_static:
             tx, ty, tz = static_pressure_gather(
-                (zero, zero, zero), xi, yi, zi, h, stx, st_start, st_f, st_i,
-                (xi, yi, zi, stx, strad, bnd, fluid), lane, lanes)
+                (zero, zero, zero), xi, yi, zi, h, stx, st_start, hashes, H_STATIC,
+                (xi, yi, zi, stx, strad, mat, fluid), lane, lanes)
         return ux, uy, uz, tx, ty, tz
 
     @jit
@@ -266,8 +267,8 @@ def fluid_cell(fx, i, fgrid_f, fgrid_i):
 
 
 @BOUNDARY_KERNEL
-def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                         stx, strad, st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat, bnd,
+def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
+                         strad, st_start, near_h, fgrid_f, fgrid_i, mat,
                          # in/out
                          rho, p):
     """rho += the boundary share for fluid particles within h of a boundary particle (F
@@ -276,16 +277,15 @@ def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, dy
     for i in prange(fx.shape[0]):
         cell = fluid_cell(fx, i, fgrid_f, fgrid_i)
         s = fluid_density_share(i, near_dyn[cell], near_h[cell], fx, sx, sbody, bflags,
-                                bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f,
-                                st_i, bnd, mat, 0, 1)
+                                bradius, dyn_start, hashes, stx, strad, st_start, mat, 0, 1)
         if s > 0:  # fluid away from boundary particles keeps its rho and p bit for bit
             rho[i], p[i] = finish_density(rho[i], s, mat)
 
 
 @BOUNDARY_KERNEL
 def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags, bradius,
-                                dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
-                                near_h, fgrid_f, fgrid_i, mat, bnd, step,
+                                dyn_start, hashes, stx, strad, st_start, near_h, fgrid_f,
+                                fgrid_i, mat, step,
                                 # in/out
                                 a, f_rigid):
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
@@ -295,14 +295,13 @@ def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags,
         if near_dyn[cell] or near_h[cell]:
             ux, uy, uz, tx, ty, tz = fluid_pressure_share(
                 i, near_dyn[cell], near_h[cell], fx, fv, p, rho, sx, sv, sbody, bflags,
-                bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, bnd, step,
-                mat, 0, 1)
+                bradius, dyn_start, hashes, stx, strad, st_start, step, mat, 0, 1)
             add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid)
 
 
 @BOUNDARY_KERNEL
 def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho, f_start,
-                                fgrid_f, fgrid_i, mat, bnd, step,
+                                fgrid_f, fgrid_i, mat, step,
                                 # in/out
                                 pforce, pforce_fluid):
     """The opposite of boundary_force on each F-flagged body's particles, gathered from the
@@ -311,7 +310,7 @@ def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p
         b = sbody[k]
         if bflags[b] & BODY_F:
             ux, uy, uz = rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start,
-                                           fgrid_f, fgrid_i, mat, bnd, step, 0, 1)
+                                           fgrid_f, fgrid_i, mat, step, 0, 1)
             add_rigid_pressure(spart[k], ux, uy, uz, pforce, pforce_fluid)
 
 
@@ -344,10 +343,8 @@ def near_dynamic(world):
 
 
 def packed(world):
-    r = world.rigid
-    if getattr(r, "boundary_packed", None) is None:
-        r.boundary_packed = pack_boundary(world.params.fluid)
-    return r.boundary_packed
+    """The boundary kernels' constants: sph's material array and B_PSI (pack_boundary)."""
+    return pack_boundary(world.params.fluid, world.material)
 
 
 def near_static_h(world):
@@ -361,14 +358,13 @@ def near_static_h(world):
 
 
 def _common(world):
-    r = world.rigid
     srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     return (near_dynamic(world), srt["x"].host, srt["body"].host, body["flags"].host,
             body["radius_m"].host, world.tables["rigid_grid"]["cell_start"].host,
-            r.dyn_hash_f, r.dyn_hash_i, st["x"].host, st["radius_m"].host,
-            world.tables["static_grid"]["cell_start"].host, r.static_hash_f, r.static_hash_i,
-            near_static_h(world), fgrid_f, fgrid_i, world.material, packed(world))
+            gather.hash_grids(world), st["x"].host, st["radius_m"].host,
+            world.tables["static_grid"]["cell_start"].host, near_static_h(world), fgrid_f,
+            fgrid_i, packed(world))
 
 
 def boundary_density_system_cpu(world, dt_s):
@@ -388,7 +384,7 @@ def boundary_pressure_rigid_system_cpu(world, dt_s):
                                 srt["particle"].host, body["flags"].host, body["radius_m"].host,
                                 f["x"].host, f["v"].host, f["p"].host, f["rho"].host,
                                 world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
-                                world.material, packed(world), step_constants(world, dt_s),
+                                packed(world), step_constants(world, dt_s),
                                 world.tables["rigid_particle"]["force"].host, r.force_from_fluid)
 
 

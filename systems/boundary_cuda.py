@@ -13,7 +13,7 @@ import numpy as np
 
 from hetflow.schema import BODY_F
 
-from . import boundary, broadphase, checks, coop_cuda, grid
+from . import boundary, broadphase, checks, coop_cuda, gather, grid
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -45,9 +45,11 @@ def cuda_kernels():
         return c < near_h.shape[0] and near_h[c] != 0
 
     @cuda_kernel
-    def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i,
-                              stx, strad, st_start, st_f, st_i, near_h, fgrid_f, fgrid_i, mat,
-                              bnd, ent, flags, slot, in_slot, rho, p, group):
+    def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
+                              strad, st_start, near_h, fgrid_f, fgrid_i, mat, ent, flags, slot,
+                              in_slot,
+                              # in/out
+                              rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
         i, lane, t = group_thread(sh, 1, group)
         live = i < fx.shape[0]
@@ -56,8 +58,8 @@ def cuda_kernels():
                 check_row1(flags, in_slot, i, ent[i], rho[i])
             sh[0, t] = fluid_density_share(
                 i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, sx,
-                sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f,
-                st_i, bnd, mat, lane, group)
+                sbody, bflags, bradius, dyn_start, hashes, stx, strad, st_start, mat, lane,
+                group)
         group_sum(sh, 1, t, group)
         if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else rho, p stay bit for bit
             rho[i], p[i] = finish_density(rho[i], sh[0, t], mat)
@@ -65,8 +67,9 @@ def cuda_kernels():
 
     @cuda_kernel
     def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
-                                     dyn_start, dyn_f, dyn_i, stx, strad, st_start, st_f, st_i,
-                                     near_h, fgrid_f, fgrid_i, mat, bnd, step, ent, flags, slot,
+                                     dyn_start, hashes, stx, strad, st_start, near_h, fgrid_f,
+                                     fgrid_i, mat, step, ent, flags, slot,
+                                     # in/out
                                      a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t = group_thread(sh, 6, group)
@@ -75,8 +78,8 @@ def cuda_kernels():
             (sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t],
              sh[5, t]) = fluid_pressure_share(
                 i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, fv,
-                p, rho, sx, sv, sbody, bflags, bradius, dyn_start, dyn_f, dyn_i, stx, strad,
-                st_start, st_f, st_i, bnd, step, mat, lane, group)
+                p, rho, sx, sv, sbody, bflags, bradius, dyn_start, hashes, stx, strad,
+                st_start, step, mat, lane, group)
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,
@@ -85,15 +88,16 @@ def cuda_kernels():
 
     @cuda_kernel
     def boundary_pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho,
-                                     f_start, fgrid_f, fgrid_i, mat, bnd, step, pforce,
-                                     pforce_fluid, group):
+                                     f_start, fgrid_f, fgrid_i, mat, step,
+                                     # in/out
+                                     pforce, pforce_fluid, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         k, lane, t = group_thread(sh, 3, group)
         active = k < sx.shape[0] and (bflags[sbody[k]] & BODY_F) != 0  # F bodies only
         if active:
             sh[0, t], sh[1, t], sh[2, t] = rigid_pressure_at(
                 k, sx, sv, sbody[k], bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i, mat,
-                bnd, step, lane, group)
+                step, lane, group)
         group_sum(sh, 3, t, group)
         if active and lane == 0:
             add_rigid_pressure(spart[k], sh[0, t], sh[1, t], sh[2, t], pforce, pforce_fluid)
@@ -112,15 +116,12 @@ def _rigid_args(world):
         sx=srt["x"].on("cuda"), sbody=srt["body"].on("cuda"),
         flags=body["flags"].on("cuda"), brad=body["radius_m"].on("cuda"),
         dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
-             ctx.const("dyn_hash_f", r.dyn_hash_f), ctx.const("dyn_hash_i", r.dyn_hash_i)),
+             ctx.const("rigid.hashes", gather.hash_grids(world))),
         st=(st["x"].on("cuda"), st["radius_m"].on("cuda"),
-            world.tables["static_grid"]["cell_start"].on("cuda"),
-            ctx.const("static_hash_f", r.static_hash_f),
-            ctx.const("static_hash_i", r.static_hash_i)),
+            world.tables["static_grid"]["cell_start"].on("cuda")),
         near_h=ctx.const_ref("near_static_h", boundary.near_static_h(world)),
         fgrid=(ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)),
-        mat=ctx.const("fluid.material", world.material),
-        bnd=ctx.const("boundary", boundary.packed(world)))
+        mat=ctx.const("boundary.material", boundary.packed(world)))
 
 
 def boundary_density_cuda(world, dt_s):
@@ -131,7 +132,7 @@ def boundary_density_cuda(world, dt_s):
     g = _rigid_args(world)
     coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"],
                      g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"],
-                     g["near_h"], *g["fgrid"], g["mat"], g["bnd"],
+                     g["near_h"], *g["fgrid"], g["mat"],
                      *checks.inline_check_args(world, "boundary_density", "fluid.rho"),
                      checks.incoming_slot(world, "boundary_density", "fluid.rho"),
                      f["rho"].on("cuda"), f["p"].on("cuda"))
@@ -150,8 +151,7 @@ def boundary_pressure_rigid_cuda(world, dt_s):
                      f["x"].on("cuda"), f["v"].on("cuda"), f["p"].on("cuda"),
                      f["rho"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
-                     ctx.const("fluid.material", world.material),
-                     ctx.const("boundary", boundary.packed(world)), ctx.step,
+                     ctx.const("boundary.material", boundary.packed(world)), ctx.step,
                      rp["force"].on("cuda"),
                      ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32))
 
@@ -166,7 +166,7 @@ def boundary_pressure_fluid_cuda(world, dt_s):
                      f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"), g["box"],
                      g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
                      g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
-                     g["mat"], g["bnd"], ctx.step,
+                     g["mat"], ctx.step,
                      *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),
                      f["a"].on("cuda"),
                      ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32))

@@ -38,6 +38,7 @@ from numba import prange
 from hetflow.schema import BODY_F, BODY_R, BODY_S
 
 from . import broadphase, gather, grid
+from .gather import H_DYNAMIC, H_STATIC
 from .jit import CPU_KERNEL_EXACT, for_target
 
 K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
@@ -191,7 +192,7 @@ def build(jit):
     fluid_rigid_gather = gather.hash_gather(jit, fluid_rigid_pair, gather.accept_f_bodies(jit))
 
     @jit
-    def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bradius, bmass, dem,
+    def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, hashes, bradius, bmass, dem,
                        half_dt, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on sorted rigid particle k from other bodies'
         particles in the dynamic grid (rigid_rigid_pair); cell rows lane, lane + lanes, ..."""
@@ -201,16 +202,16 @@ def build(jit):
         env = (sbody, b, spart[k], xi, yi, zi, sv[k, 0], sv[k, 1], sv[k, 2], ri,
                one / bmass[b], sx, sv, spart, bradius, bmass, dem, half_dt)
         return rigid_rigid_gather((ax, ay, az), xi, yi, zi, ri + dem[C_RMAX], sx, dyn_start,
-                                  dyn_f, dyn_i, env, lane, lanes)
+                                  hashes, H_DYNAMIC, env, lane, lanes)
 
     @jit
-    def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, st_f, st_i, dem, kind,
+    def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, hashes, dem, kind,
                   h_over_m, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on a particle at x (velocity v, radius ri) from the
         static particles in the static grid (static_pair); cell rows lane, lane + lanes..."""
         env = (xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, dem, kind, h_over_m)
-        return static_gather((ax, ay, az), xi, yi, zi, ri + dem[C_SMAX], stx, st_start, st_f,
-                             st_i, env, lane, lanes)
+        return static_gather((ax, ay, az), xi, yi, zi, ri + dem[C_SMAX], stx, st_start,
+                             hashes, H_STATIC, env, lane, lanes)
 
     @jit
     def wall_at(xi, yi, zi, vxi, vyi, vzi, ri, dem, h_over_m, ax, ay, az):
@@ -249,9 +250,9 @@ def build(jit):
                                   f_start, fgrid_f, fgrid_i, env, lane, lanes)
 
     @jit
-    def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
-                          bmass, stx, strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f,
-                          fgrid_i, dem, half_dt, lane, lanes):
+    def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius,
+                          bmass, stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem,
+                          half_dt, lane, lanes):
         """Total DEM force on sorted rigid particle k and the fluid's part of it (6 values),
         each kind of neighbour only where the body's broad-phase flag has it; cell rows
         lane, lane + lanes, ... of each query."""
@@ -263,11 +264,11 @@ def build(jit):
         if flags == 0:
             return ax, ay, az, ax, ay, az
         if flags & BODY_R:
-            ax, ay, az = rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i,
+            ax, ay, az = rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, hashes,
                                         bradius, bmass, dem, half_dt, ax, ay, az, lane, lanes)
         if flags & BODY_S:
             ax, ay, az = static_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1], sv[k, 2],
-                                   bradius[b], stx, strad, st_start, st_f, st_i, dem, K_RS,
+                                   bradius[b], stx, strad, st_start, hashes, dem, K_RS,
                                    half_dt * (one / bmass[b]), ax, ay, az, lane, lanes)
             if lane == 0:  # once per particle, not once per thread of its group
                 ax, ay, az = wall_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1],
@@ -283,7 +284,7 @@ def build(jit):
 
     @jit
     def fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                       dyn_f, dyn_i, dem, half_dt, lane, lanes):
+                       hashes, dem, half_dt, lane, lanes):
         """Force on fluid particle i from the F-flagged bodies' particles (dynamic grid,
         fluid_rigid_pair), zero outside `box` (their union AABB); cell rows lane, lane +
         lanes, ..."""
@@ -294,16 +295,16 @@ def build(jit):
         env = (sbody, bflags, xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], rf, sx, sv, bradius,
                bmass, dem, half_dt)
         return fluid_rigid_gather((zero, zero, zero), xi, yi, zi, rf + dem[C_RMAX], sx,
-                                  dyn_start, dyn_f, dyn_i, env, lane, lanes)
+                                  dyn_start, hashes, H_DYNAMIC, env, lane, lanes)
 
     @jit
     def fluid_contacts_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                          dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
-                          fgrid_f, fgrid_i, dem, half_dt, lane, lanes):
+                          hashes, stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem,
+                          half_dt, lane, lanes):
         """DEM force on fluid particle i from rigid and from static particles (6 values);
         static ones only from fluid cells marked near one; cell rows lane, lane + lanes..."""
         ux, uy, uz = fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass,
-                                    dyn_start, dyn_f, dyn_i, dem, half_dt, lane, lanes)
+                                    dyn_start, hashes, dem, half_dt, lane, lanes)
         tx = zero
         ty = zero
         tz = zero
@@ -312,7 +313,7 @@ def build(jit):
         c = linear_cell(ci, cj, ck, fgrid_i)
         if stx.shape[0] > 0 and c < near_static.shape[0] and near_static[c] != 0:
             tx, ty, tz = static_at(xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], dem[C_RF], stx,
-                                   strad, st_start, st_f, st_i, dem, K_FS,
+                                   strad, st_start, hashes, dem, K_FS,
                                    half_dt * dem[C_INV_MF], tx, ty, tz, lane, lanes)
         return ux, uy, uz, tx, ty, tz
 
@@ -323,9 +324,8 @@ contact_force, rigid_contacts_at, fluid_contacts_at = for_target(build, "cpu_exa
 
 
 @DEM_KERNEL
-def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass,
-                       stx, strad, st_start, st_f, st_i,
-                       fx, fv, f_start, fgrid_f, fgrid_i, dem,
+def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
+                       stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem,
                        # outputs
                        pforce, pforce_fluid):
     """Total DEM force on each rigid particle (sorted slot k -> rigid_particle row), and
@@ -334,14 +334,13 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, br
         p = spart[k]
         (pforce[p, 0], pforce[p, 1], pforce[p, 2], pforce_fluid[p, 0], pforce_fluid[p, 1],
          pforce_fluid[p, 2]) = rigid_contacts_at(
-            k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass, stx,
-            strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f, fgrid_i, dem,
-            dem[C_HALF_DT], 0, 1)
+            k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
+            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem, dem[C_HALF_DT], 0, 1)
 
 
 @DEM_KERNEL
-def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f, dyn_i,
-                       stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem,
+def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes,
+                       stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem,
                        # outputs
                        a, f_rigid):
     """DEM acceleration of each fluid particle from rigid (F-flagged bodies inside `box`,
@@ -349,9 +348,8 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
     inv_m = dem[C_INV_MF]
     for i in prange(fx.shape[0]):
         ux, uy, uz, tx, ty, tz = fluid_contacts_at(
-            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f, dyn_i,
-            stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem,
-            dem[C_HALF_DT], 0, 1)
+            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
+            strad, st_start, near_static, fgrid_f, fgrid_i, dem, dem[C_HALF_DT], 0, 1)
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
         a[i, 0] += (ux + tx) * inv_m
         a[i, 1] += (uy + ty) * inv_m
@@ -371,11 +369,10 @@ def dem_rigid_cpu(world, dt_s):
     body, st = world.tables["body"], world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     rigid_contacts_cpu(srt["x"].host, srt["v"].host, srt["body"].host, srt["particle"].host,
-                       world.tables["rigid_grid"]["cell_start"].host, r.dyn_hash_f,
-                       r.dyn_hash_i, body["flags"].host, body["radius_m"].host,
+                       world.tables["rigid_grid"]["cell_start"].host,
+                       gather.hash_grids(world), body["flags"].host, body["radius_m"].host,
                        body["mass_kg"].host, st["x"].host, st["radius_m"].host,
-                       world.tables["static_grid"]["cell_start"].host, r.static_hash_f,
-                       r.static_hash_i, f["x"].host, f["v"].host,
+                       world.tables["static_grid"]["cell_start"].host, f["x"].host, f["v"].host,
                        world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
                        _packed(world, dt_s), rp["force"].host, r.force_from_fluid)
 
@@ -394,10 +391,10 @@ def dem_fluid_cpu(world, dt_s):
     fluid_contacts_cpu(f["x"].host, f["v"].host, broadphase.narrow_box(world, "cpu"),
                        srt["x"].host, srt["v"].host, srt["body"].host, body["flags"].host,
                        body["radius_m"].host, body["mass_kg"].host,
-                       world.tables["rigid_grid"]["cell_start"].host, r.dyn_hash_f,
-                       r.dyn_hash_i, st["x"].host, st["radius_m"].host,
-                       world.tables["static_grid"]["cell_start"].host, r.static_hash_f,
-                       r.static_hash_i, r.near_static, fgrid_f, fgrid_i, _packed(world, dt_s),
+                       world.tables["rigid_grid"]["cell_start"].host,
+                       gather.hash_grids(world), st["x"].host, st["radius_m"].host,
+                       world.tables["static_grid"]["cell_start"].host, r.near_static, fgrid_f,
+                       fgrid_i, _packed(world, dt_s),
                        f["a"].host, r.fluid_force_from_rigid)
 
 

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 
-from . import broadphase, checks, coop_cuda, dem
+from . import broadphase, checks, coop_cuda, dem, gather
 from .dem import C_HALF_DT, C_INV_MF
 from .jit import cuda_kernel, for_target
 
@@ -26,26 +26,22 @@ def cuda_kernels():
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
     check_row3 = checks.cuda_kernels()["check_row3"]
-    coop = coop_cuda.cuda_kernels()
-    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
+    rigid_gather = coop_cuda.group_gather6(rigid_contacts_at)
+    fluid_gather = coop_cuda.group_gather6(fluid_contacts_at)
     BLOCK = coop_cuda.BLOCK
 
     @cuda_kernel
-    def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius,
-                            bmass, stx, strad, st_start, st_f, st_i,
-                            fx, fv, f_start, fgrid_f, fgrid_i, dem_c, step,
+    def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
+                            stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+                            step,
                             # outputs
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        k, lane, t = group_thread(sh, 6, group)
-        live = k < sx.shape[0]
-        if live:
-            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = rigid_contacts_at(
-                k, sx, sv, sbody, spart, dyn_start, dyn_f, dyn_i, bflags, bradius, bmass, stx,
-                strad, st_start, st_f, st_i, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group)  # the CPU path's dem[C_HALF_DT]
-        group_sum(sh, 6, t, group)
-        if live and lane == 0:
+        half_dt = np.float32(0.5) * step[0]  # the CPU path's dem[C_HALF_DT]
+        k, t, lead = rigid_gather(sh, sx.shape[0], (
+            sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
+            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c, half_dt), group)
+        if lead:
             p = spart[k]
             pforce[p, 0], pforce[p, 1], pforce[p, 2] = sh[0, t], sh[1, t], sh[2, t]
             pforce_fluid[p, 0], pforce_fluid[p, 1], pforce_fluid[p, 2] = (sh[3, t], sh[4, t],
@@ -53,20 +49,16 @@ def cuda_kernels():
 
     @cuda_kernel
     def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                            dyn_f, dyn_i, stx, strad, st_start, st_f, st_i, near_static,
-                            fgrid_f, fgrid_i, dem_c, step, ent, flags, slot, in_slot,
+                            hashes, stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
+                            step, ent, flags, slot, in_slot,
                             # outputs
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 6, group)
-        live = i < fx.shape[0]
-        if live:
-            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = fluid_contacts_at(
-                i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, dyn_f,
-                dyn_i, stx, strad, st_start, st_f, st_i, near_static, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group)
-        group_sum(sh, 6, t, group)
-        if not (live and lane == 0):
+        i, t, lead = fluid_gather(sh, fx.shape[0], (
+            fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
+            strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
+            np.float32(0.5) * step[0]), group)
+        if not lead:
             return
         inv_m = dem_c[C_INV_MF]
         ux, uy, uz, tx, ty, tz = sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t]
@@ -91,13 +83,11 @@ def _common(world):
     packed[C_HALF_DT] = 0.0  # per substep: the kernels take dt from ctx.step (no re-upload)
     return dict(
         dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
-             ctx.const("dyn_hash_f", r.dyn_hash_f), ctx.const("dyn_hash_i", r.dyn_hash_i)),
+             ctx.const("rigid.hashes", gather.hash_grids(world))),
         bodies=(body["flags"].on("cuda"), body["radius_m"].on("cuda"),
                 body["mass_kg"].on("cuda")),
         st=(st["x"].on("cuda"), st["radius_m"].on("cuda"),
-            world.tables["static_grid"]["cell_start"].on("cuda"),
-            ctx.const("static_hash_f", r.static_hash_f),
-            ctx.const("static_hash_i", r.static_hash_i)),
+            world.tables["static_grid"]["cell_start"].on("cuda")),
         fgrid=(ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)),
         dem=ctx.const("dem", packed))
 
@@ -108,10 +98,10 @@ def dem_rigid_cuda(world, dt_s):
     if len(rp) == 0:
         return
     c = _common(world)
-    (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
+    (dyn_start, hashes), (flags, brad, bmass) = c["dyn"], c["bodies"]
     coop_cuda.launch(ctx, cuda_kernels()["rigid_contacts"], len(srt), srt["x"].on("cuda"),
                      srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
-                     dyn_start, dyn_f, dyn_i, flags, brad, bmass, *c["st"], f["x"].on("cuda"),
+                     dyn_start, hashes, flags, brad, bmass, *c["st"], f["x"].on("cuda"),
                      f["v"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
                      ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32))
@@ -124,11 +114,11 @@ def dem_fluid_cuda(world, dt_s):
     if nf == 0:
         return
     c = _common(world)
-    (dyn_start, dyn_f, dyn_i), (flags, brad, bmass) = c["dyn"], c["bodies"]
+    (dyn_start, hashes), (flags, brad, bmass) = c["dyn"], c["bodies"]
     coop_cuda.launch(ctx, cuda_kernels()["fluid_contacts"], nf, f["x"].on("cuda"),
                      f["v"].on("cuda"), broadphase.narrow_box(world, "cuda"),
                      srt["x"].on("cuda"), srt["v"].on("cuda"), srt["body"].on("cuda"), flags,
-                     brad, bmass, dyn_start, dyn_f, dyn_i, *c["st"],
+                     brad, bmass, dyn_start, hashes, *c["st"],
                      ctx.const_ref("near_static", r.near_static), *c["fgrid"], c["dem"],
                      ctx.step, *checks.inline_check_args(world, "dem_fluid", "fluid.a"),
                      checks.incoming_slot(world, "dem_fluid", "fluid.a"), f["a"].on("cuda"),

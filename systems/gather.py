@@ -18,6 +18,8 @@ all of them), so the CPU `prange` kernels and the cooperative CUDA kernels run t
 The factory closes over `pair`, and jit.py's device functions are inlined (numba IR
 inlining on both targets), so each gather compiles to the hand-written loop it replaces.
 """
+import numpy as np
+
 from hetflow.schema import BODY_F
 
 from . import grid, rigidgrid
@@ -60,10 +62,27 @@ def accept_all(jit):
     return accept
 
 
+H_DYNAMIC, H_STATIC = 0, 2  # the two rigid hash grids in pack_hash_grids' array
+
+
+def pack_hash_grids(dyn_f, dyn_i, static_f, static_i):
+    """One float32 kernel argument for both rigid hash grids (rigidgrid.pack_hash's
+    [1/cell], [mask] pairs): [1/cell, buckets] of the dynamic grid at H_DYNAMIC, of the
+    static grid at H_STATIC. The bucket count is a power of two: exact in float32."""
+    return np.array([dyn_f[0], dyn_i[0] + 1, static_f[0], static_i[0] + 1], np.float32)
+
+
+def hash_grids(world):
+    """pack_hash_grids of the world's dynamic and static rigid grids (host side)."""
+    r = world.rigid
+    return pack_hash_grids(r.dyn_hash_f, r.dyn_hash_i, r.static_hash_f, r.static_hash_i)
+
+
 def hash_gather(jit, pair, accept=None):
-    """gather(acc, px, py, pz, reach_m, gx, start, hash_f, hash_i, env, lane, lanes) over a
+    """gather(acc, px, py, pz, reach_m, gx, start, hashes, grid, env, lane, lanes) over a
     rigid hash grid (rigidgrid.py: buckets of cell (ix, iy, iz), bucket rows start[b] ..
-    start[b + 1] of the gridded positions gx): every cell a sphere of reach_m about the point
+    start[b + 1] of the gridded positions gx; hashes[grid], hashes[grid + 1] its 1/cell and
+    bucket count: pack_hash_grids): every cell a sphere of reach_m about the point
     can touch; a candidate j counts if `accept(j, env)` (read first: e.g. its body's flag)
     and it lies in the visited cell itself (two cells sharing a bucket never count it
     twice)."""
@@ -71,8 +90,8 @@ def hash_gather(jit, pair, accept=None):
     accept = accept or accept_all(jit)
 
     @jit
-    def gather(acc, px, py, pz, reach_m, gx, start, hash_f, hash_i, env, lane, lanes):
-        inv, mask = hash_f[0], hash_i[0]
+    def gather(acc, px, py, pz, reach_m, gx, start, hashes, grid, env, lane, lanes):
+        inv, mask = hashes[grid], int(hashes[grid + 1]) - 1
         x0, x1, y0, ny, z0, rows = hash_rows(px, py, pz, reach_m, inv)
         for r in range(lane, rows, lanes):
             cy, cz = y0 + r % ny, z0 + r // ny

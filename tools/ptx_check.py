@@ -55,37 +55,38 @@ def rigid_signatures():
                                               f"{F32_2D}, {I32}, {F32_2D}, {F32_2D}, {I32}, "
                                               f"{I32})"),
         "rigid_contacts": (d["rigid_contacts"],
-                           f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, {I64}, "
-                           f"{I32}, {F32}, {F32}, {F32_2D}, {F32}, {I32}, {F32}, {I64}, "
+                           f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, "
+                           f"{I32}, {F32}, {F32}, {F32_2D}, {F32}, {I32}, "
                            f"{F32_2D}, {F32_2D}, {I32}, {F32}, {I32}, {F32}, {F32}, "
-                           f"{F32_2D}, {F32_2D}, {GROUP})"),
+                           f"{F32_2D}, {F32_2D}, {GROUP})"),  # ..., dyn_start, hashes, ...
         "fluid_contacts": (d["fluid_contacts"],
                            f"void({F32_2D}, {F32_2D}, {F32}, {F32_2D}, {F32_2D}, {I32}, "
-                           f"{I32}, {F32}, {F32}, {I32}, {F32}, {I64}, {F32_2D}, {F32}, "
-                           f"{I32}, {F32}, {I64}, {U8}, {F32}, {I32}, {F32}, {F32}, "
+                           f"{I32}, {F32}, {F32}, {I32}, {F32}, {F32_2D}, {F32}, "
+                           f"{I32}, {U8}, {F32}, {I32}, {F32}, {F32}, "
                            f"{I32}, {I32}, int32, int32, {F32_2D}, {F32_2D}, {GROUP})"),
         "reduce_bodies": (r["reduce_bodies"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
                                               f"{F32_2D}, {I32}, {I32}, int32, {F32_2D}, "
                                               f"{F32_2D})"),
         "transform": (t["transform"], f"void({I32}, {I32}, {F32_2D}, {F32_2D}, {F32_2D}, "
                                       f"{F32_2D}, {F32_2D}, {F32_2D}, {F32_2D})"),
-        # (fx, box, sx, sbody, bflags, bradius, dynamic grid, static particles and grid,
-        #  near-static marks, fluid grid, material, boundary constants, checks, rho, p)
+        # (fx, box, sx, sbody, bflags, bradius, dynamic grid, both hash grids, static
+        #  particles and grid, near-static marks, fluid grid, material + boundary constants,
+        #  checks, rho, p)
         "boundary_density": (k["density"],
                              f"void({F32_2D}, {F32}, {F32_2D}, {I32}, {I32}, {F32}, {I32}, "
-                             f"{F32}, {I64}, {F32_2D}, {F32}, {I32}, {F32}, {I64}, {U8}, "
-                             f"{F32}, {I32}, {F32}, {F32}, {I32}, {I32}, int32, int32, {F32}, "
+                             f"{F32}, {F32_2D}, {F32}, {I32}, {U8}, "
+                             f"{F32}, {I32}, {F32}, {I32}, {I32}, int32, int32, {F32}, "
                              f"{F32}, {GROUP})"),
         "boundary_pressure_fluid": (k["pressure_fluid"],
                                     f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {F32}, {F32_2D}, "
-                                    f"{F32_2D}, {I32}, {I32}, {F32}, {I32}, {F32}, {I64}, "
-                                    f"{F32_2D}, {F32}, {I32}, {F32}, {I64}, {U8}, {F32}, "
-                                    f"{I32}, {F32}, {F32}, {F32}, {I32}, {I32}, int32, "
-                                    f"{F32_2D}, {F32_2D}, {GROUP})"),  # material, bnd, step
+                                    f"{F32_2D}, {I32}, {I32}, {F32}, {I32}, {F32}, "
+                                    f"{F32_2D}, {F32}, {I32}, {U8}, {F32}, "
+                                    f"{I32}, {F32}, {F32}, {I32}, {I32}, int32, "
+                                    f"{F32_2D}, {F32_2D}, {GROUP})"),  # material, step
         "boundary_pressure_rigid": (k["pressure_rigid"],
                                     f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, "
                                     f"{F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
-                                    f"{F32}, {F32}, {F32}, {F32_2D}, {F32_2D}, {GROUP})"),
+                                    f"{F32}, {F32}, {F32_2D}, {F32_2D}, {GROUP})"),
         "integrate_bodies": (t["integrate_bodies"],
                              f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32_2D}, {F32}, {F32_3D}, "
                              f"{F32_3D}, {F32_2D}, {F32_2D}, {F32_2D}, {I32}, {F32}, float32, "
