@@ -79,28 +79,6 @@ def cuda_kernels():
     return _cuda
 
 
-def group_gather6(at):
-    """A device function `gather(sh, n, args, group) -> (item, t, lead)` running the
-    6-valued per-item gather `at(item, *args, lane, group)` with `group` threads per item
-    (n items): each thread's partials go to its column of sh (6 x BLOCK shared, allocated
-    by the kernel), group_sum adds them up, and `lead` says this thread holds the item's
-    totals in sh[:, t]. Every thread of the block must call it (it synchronises)."""
-    k = cuda_kernels()
-    group_sum, group_thread = k["group_sum"], k["group_thread"]
-
-    @cuda.jit(device=True)
-    def gather(sh, n, args, group):
-        item, lane, t = group_thread(sh, 6, group)
-        live = item < n
-        if live:
-            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = at(item, *args, lane,
-                                                                            group)
-        group_sum(sh, 6, t, group)
-        return item, t, live and lane == 0
-
-    return gather
-
-
 def launch(ctx, kernel, particles, *args):
     """Launch `kernel` with group_for(particles) threads per particle; the kernel's last
     argument is the group size."""

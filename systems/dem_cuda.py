@@ -26,8 +26,8 @@ def cuda_kernels():
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
     check_row3 = checks.cuda_kernels()["check_row3"]
-    rigid_gather = coop_cuda.group_gather6(rigid_contacts_at)
-    fluid_gather = coop_cuda.group_gather6(fluid_contacts_at)
+    coop = coop_cuda.cuda_kernels()
+    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
 
     @cuda_kernel
@@ -37,11 +37,15 @@ def cuda_kernels():
                             # outputs
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        half_dt = np.float32(0.5) * step[0]  # the CPU path's dem[C_HALF_DT]
-        k, t, lead = rigid_gather(sh, sx.shape[0], (
-            sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
-            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c, half_dt), group)
-        if lead:
+        k, lane, t = group_thread(sh, 6, group)
+        live = k < sx.shape[0]
+        if live:
+            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = rigid_contacts_at(
+                k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
+                st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+                np.float32(0.5) * step[0], lane, group)  # the CPU path's dem[C_HALF_DT]
+        group_sum(sh, 6, t, group)
+        if live and lane == 0:
             p = spart[k]
             pforce[p, 0], pforce[p, 1], pforce[p, 2] = sh[0, t], sh[1, t], sh[2, t]
             pforce_fluid[p, 0], pforce_fluid[p, 1], pforce_fluid[p, 2] = (sh[3, t], sh[4, t],
@@ -54,11 +58,15 @@ def cuda_kernels():
                             # outputs
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        i, t, lead = fluid_gather(sh, fx.shape[0], (
-            fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
-            strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
-            np.float32(0.5) * step[0]), group)
-        if not lead:
+        i, lane, t = group_thread(sh, 6, group)
+        live = i < fx.shape[0]
+        if live:
+            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = fluid_contacts_at(
+                i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
+                strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
+                np.float32(0.5) * step[0], lane, group)
+        group_sum(sh, 6, t, group)
+        if not (live and lane == 0):
             return
         inv_m = dem_c[C_INV_MF]
         ux, uy, uz, tx, ty, tz = sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t]

@@ -1,5 +1,5 @@
-"""Neighbour traversal written once: gathers over the fluid grid, the rigid hash grids and the
-CPU neighbour list, parametrised by the pair term (as SPlisHSPlasH's `forall_fluid_neighbors`
+"""Neighbour traversal written once: gathers over the fluid grid and the rigid hash grids,
+parametrised by the pair term (as SPlisHSPlasH's `forall_fluid_neighbors`
 and Warp's `hash_grid_query`).
 
 Each factory takes the `jit` of a `build(jit)` (jit.py) and a pair term compiled with it,
@@ -101,18 +101,6 @@ def hash_gather(jit, pair, accept=None):
                     if accept(j, env) and same_cell(gx[j, 0], gx[j, 1], gx[j, 2], inv, cx,
                                                     cy, cz):
                         acc = pair(acc, j, env)
-        return acc
-
-    return gather
-
-
-def list_gather(jit, pair):
-    """gather(acc, i, nbr, nbr_count, env) over particle i's neighbour list (the CPU SPH
-    density pass records it: sph.density_list_cpu): nbr[i, 0 .. nbr_count[i] - 1]."""
-    @jit
-    def gather(acc, i, nbr, nbr_count, env):
-        for k in range(nbr_count[i]):
-            acc = pair(acc, nbr[i, k], env)
         return acc
 
     return gather

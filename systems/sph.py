@@ -16,13 +16,12 @@ Material constants travel as one float32 array (`pack_material`), indexed by the
 import math
 from collections import namedtuple
 
-import numba
 import numpy as np
 from numba import prange
 
-from . import coop_cuda, gather, integrate
+from . import coop_cuda, gather, grid, integrate
 from .integrate import S_GX, S_GY, S_GZ
-from .jit import CPU_KERNEL, ERROR_MODEL, cuda_kernel, for_target
+from .jit import CPU_KERNEL, cuda_kernel, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
 M_WALL_LO, M_WALL_HI, M_WALL_SHIFT, M_WALL_MU = 10, 13, 16, 17  # container faces
@@ -271,22 +270,6 @@ def build(jit):
         return s + poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
 
     @jit
-    def poly6_listing_pair(acc, j, env):
-        """poly6_pair that also lists j (r < h, j != i) in row i of nbr: acc = (sum, count),
-        env = (xi, yi, zi, x, h2, i, nbr); a count past nbr's width is still counted."""
-        s, c = acc
-        xi, yi, zi, x, h2, i, nbr = env
-        rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-        term = poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
-        if term > zero:
-            s += term
-            if j != i:
-                if c < nbr.shape[1]:
-                    nbr[i, c] = j
-                c += 1
-        return s, c
-
-    @jit
     def force_pair(f, j, env):
         """f + pair_at(i, j) (eq. 7, 8); env = (i, x, v, p, rho, mat)."""
         i, x, v, p, rho, mat = env
@@ -294,9 +277,7 @@ def build(jit):
         return f[0] + gx, f[1] + gy, f[2] + gz
 
     poly6_gather = gather.fluid_gather(jit, poly6_pair)
-    listing_gather = gather.fluid_gather(jit, poly6_listing_pair)
     force_gather = gather.fluid_gather(jit, force_pair)
-    force_list_gather = gather.list_gather(jit, force_pair)
 
     @jit
     def poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, lanes):
@@ -307,36 +288,22 @@ def build(jit):
                             (xi, yi, zi, x, mat[M_H2]), lane, lanes)
 
     @jit
-    def poly6_sum_listed_at(i, x, cell_start, grid_f, grid_i, mat, nbr):
-        """poly6_sum_at (all rows) that also lists i's neighbours in nbr[i]: (sum, count)."""
-        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        return listing_gather((zero, 0), xi, yi, zi, 1, cell_start, grid_f, grid_i,
-                              (xi, yi, zi, x, mat[M_H2], i, nbr), 0, 1)
-
-    @jit
     def force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, lane, lanes):
         """sum_j of pair_force_density on particle i over the 9 rows of its 27 neighbouring
         cells (rows lane, lane + lanes, ...)."""
         return force_gather((zero, zero, zero), x[i, 0], x[i, 1], x[i, 2], 1, cell_start,
                             grid_f, grid_i, (i, x, v, p, rho, mat), lane, lanes)
 
-    @jit
-    def force_sum_listed_at(i, x, v, rho, p, nbr, nbr_count, mat):
-        """force_sum_at over i's neighbour list (poly6_sum_listed_at)."""
-        return force_list_gather((zero, zero, zero), i, nbr, nbr_count, (i, x, v, p, rho, mat))
-
     return SphFunctions(poly6_sum_term, pressure, pair_force_density, wall_face,
-                        density_from_sum, accel_from_sum, pair_at, poly6_sum_at,
-                        poly6_sum_listed_at, force_sum_at, force_sum_listed_at, wall_moments)
+                        density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at,
+                        wall_moments)
 
 
 SphFunctions = namedtuple("SphFunctions", (
     "poly6_sum_term", "pressure", "pair_force_density", "wall_face", "density_from_sum",
-    "accel_from_sum", "pair_at", "poly6_sum_at", "poly6_sum_listed_at", "force_sum_at",
-    "force_sum_listed_at", "wall_moments"))
+    "accel_from_sum", "pair_at", "poly6_sum_at", "force_sum_at", "wall_moments"))
 (poly6_sum_term, pressure, pair_force_density, wall_face, density_from_sum, accel_from_sum,
- pair_at, poly6_sum_at, poly6_sum_listed_at, force_sum_at, force_sum_listed_at,
- wall_moments) = for_target(build, "cpu")
+ pair_at, poly6_sum_at, force_sum_at, wall_moments) = for_target(build, "cpu")
 
 
 # One density pass on both devices: the fluid-grid gather of poly6_pair, then eq. 4 and 9
@@ -346,26 +313,52 @@ SphFunctions = namedtuple("SphFunctions", (
 # with more than the list's width gets a count above it: the launcher then widens the list
 # and runs the pass again, nothing is dropped. density_cpu / forces_cpu are the CUDA path's
 # cell scans on the CPU (forces_cpu where the density ran on the GPU).
-# numba's parfors drop the stores made through an array held in a tuple built inside the
-# prange body (numba 0.68: the listing pair's env holds nbr), so the kernel calls the listing
-# gather compiled on its own (not inlined into the parfor), passing nbr as a plain argument.
-poly6_sum_listed_row = numba.njit(fastmath=True, error_model=ERROR_MODEL)(
-    poly6_sum_listed_at.py_func)
-
-
+#
+# The CPU's list passes are the gathers not folded through gather.py: numba's parfors
+# drop the stores made through an array held in a tuple built inside the prange body (numba
+# 0.68; the listing pair's env would hold nbr), and a chunked non-inlined call around the
+# gather ran 3x slower (measured; likely the reference counting of the env's arrays, which
+# made the list force pass ~35% slower as a gather too). The traversal is grid_rows' 9 rows
+# as in fluid_gather, the pair terms poly6_sum_term and pair_at.
 @CPU_KERNEL
 def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
                      # outputs
                      rho, p, nbr, nbr_count):
+    h2 = mat[M_H2]
+    width = nbr.shape[1]
     for i in prange(x.shape[0]):
-        s, nbr_count[i] = poly6_sum_listed_row(i, x, cell_start, grid_f, grid_i, mat, nbr)
-        rho[i], p[i] = density_from_sum(s, x[i, 0], x[i, 1], x[i, 2], mat)
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        x0, x1, y0, ny, z0, rows = grid.grid_rows(xi, yi, zi, 1, grid_f, grid_i)
+        s = np.float32(0.0)
+        c = 0
+        for r in range(rows):
+            base = grid_i[0] * (y0 + r % ny + grid_i[1] * (z0 + r // ny))
+            for j in range(cell_start[base + x0], cell_start[base + x1 + 1]):
+                rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+                term = poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
+                if term > np.float32(0.0):
+                    s += term
+                    if j != i:
+                        if c < width:
+                            nbr[i, c] = j
+                        c += 1
+        nbr_count[i] = c
+        rho[i], p[i] = density_from_sum(s, xi, yi, zi, mat)
 
 
 @CPU_KERNEL
-def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, step, a):
+def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, step,
+                    # outputs
+                    a):
+    """forces_cpu over the neighbour list (density_list_cpu); the loop over the list is
+    written here, not by a gather, for the same reason as there (~35% slower as a gather)."""
     for i in prange(x.shape[0]):
-        fx, fy, fz = force_sum_listed_at(i, x, v, rho, p, nbr, nbr_count, mat)
+        fx = fy = fz = np.float32(0.0)
+        for k in range(nbr_count[i]):
+            gx, gy, gz = pair_at(i, nbr[i, k], x, v, p, rho, mat)
+            fx += gx
+            fy += gy
+            fz += gz
         a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2],
                                                    v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat,
                                                    step)
