@@ -27,6 +27,13 @@ def rigid_system_names():
     return tuple(s.name for s in rigid_pipeline())
 
 
+def make_resources():
+    """The pipelines' shared CPU products that are not table rows (System.resources), by
+    name: what world.resources starts with."""
+    return {"sph.neighbours": sph.NeighbourList(),
+            "boundary.near_dynamic": boundary.NearDynamic()}
+
+
 def fluid_pipeline():
     return [
         grid.SORT_FLUID,         # cell index, counting sort, reorder (section 4)

@@ -112,30 +112,20 @@ def velocity_scale_s(world):
     return p.smoothing_length_m / (0.1 * p.sound_speed_m_s)
 
 
-# The systems that add to each rigid particle's fluid share (world.rigid.force_from_fluid).
-FLUID_SHARE_WRITERS = ("dem_rigid", "boundary_pressure_rigid")
-
-
-def fluid_share_available(world):
-    """The fluid's share of each rigid particle's force is on the host only when every
-    system that adds to it runs on the CPU (on CUDA it lives in device scratch)."""
-    devices = world.scheduler.device_of
-    rp = world.tables["rigid_particle"]
-    return (all(devices.get(name, "cpu") == "cpu" for name in FLUID_SHARE_WRITERS)
-            and len(world.rigid.force_from_fluid) == len(rp))
+def fluid_share(world):
+    """Each rigid particle's force from the fluid (rigid_particle.force_fluid, written by
+    dem_rigid and boundary_pressure_rigid on either device: from CUDA one column moves)."""
+    return world.tables["rigid_particle"].host("force_fluid")
 
 
 def body_forces(world, order):
     """(total, fluid, contact) (B,3) float32 per body (rows in `order`): the last substep's
     segmented sum body.force, its part from fluid particles (DEM and boundary pressure), and
-    the rest (bodies and static particles / container faces). fluid and contact are None
-    when the split is not available (fluid_share_available)."""
+    the rest (bodies and static particles / container faces)."""
     b = world.tables["body"]
     total = b.host("force")[order]
-    if not fluid_share_available(world):
-        return total, None, None
     first = b.host("first_particle")
-    per_particle = world.rigid.force_from_fluid
+    per_particle = fluid_share(world)
     fluid = np.add.reduceat(per_particle, first, axis=0) if len(per_particle) else \
         np.zeros_like(b.host("force"))
     empty = b.host("particle_count") == 0
@@ -148,15 +138,14 @@ def contact_points(world):
     """(points (C,3), normals (C,3) unit, body entity (C,)) of rigid particles that felt a
     contact force from a body, a static particle or a container face in the last substep:
     particles of flagged bodies whose force minus the fluid's share is non-zero; the normal is
-    that force's direction (pushing the particle out of contact). Empty when the fluid share
-    is not on the host (CUDA DEM)."""
+    that force's direction (pushing the particle out of contact)."""
     rp, b = world.tables["rigid_particle"], world.tables["body"]
     empty = np.zeros((0, 3), np.float32)
-    if not len(rp) or not fluid_share_available(world):
+    if not len(rp):
         return empty, empty, np.zeros(0, np.int64)
     body_row = rp.host("body")
     flagged = (b.host("flags")[body_row] & (2 | 4)) != 0  # R or S: a body or static nearby
-    force = rp.host("force") - world.rigid.force_from_fluid
+    force = rp.host("force") - fluid_share(world)
     mag = np.sqrt(np.einsum("ij,ij->i", force, force))
     hit = flagged & (mag > CONTACT_FORCE_MIN_N)
     normals = (force[hit] / mag[hit, None]).astype(np.float32)

@@ -317,9 +317,6 @@ class RigidState:
         self.near_static = np.zeros(1, np.uint8)  # fluid-grid cells within reach of static
         self.near_static_h = np.zeros(1, np.uint8)  # ... within h (boundary particles)
         self.dt_bound_s = (math.inf, math.inf)  # (without fluid, with fluid)
-        # TODO(issue 13): DEM scratch still kept here, to become rigid_particle / fluid columns
-        self.force_from_fluid = np.zeros((0, 3), np.float32)
-        self.fluid_force_from_rigid = np.zeros((0, 3), np.float32)
 
 
 class RigidCounters:

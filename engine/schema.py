@@ -14,6 +14,8 @@ FLUID = {
     "p": ColumnSpec(F32, (), "Pa", "pressure, eq. 9", derived=True),
     "id": ColumnSpec(I32, (), "", "persistent particle id; rows are re-sorted every step"),
     "entity": ColumnSpec(I32, (), "", "owning fluid entity"),
+    "f_rigid": ColumnSpec(F32, (3,), "N", "force from rigid and static particles (DEM "
+                          "contacts, eq. 12-13, and boundary pressure); its share of a", derived=True),
 }
 
 GRID = {
@@ -56,6 +58,8 @@ RIGID_PARTICLE = {
     "x": ColumnSpec(F32, (3,), "m", "world position (current for flagged bodies only)"),
     "v": ColumnSpec(F32, (3,), "m/s", "world velocity (current for flagged bodies only)"),
     "force": ColumnSpec(F32, (3,), "N", "DEM force (zero unless the body is flagged)"),
+    "force_fluid": ColumnSpec(F32, (3,), "N", "the fluid's share of force (DEM fluid "
+                              "contacts and boundary pressure)", derived=True),
 }
 
 STATIC_PARTICLE = {

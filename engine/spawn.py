@@ -62,7 +62,6 @@ class SpawnMixin:
         for k, eid in enumerate(eids):
             self.entities[eid] = Entity(eid, "body", "body", row0 + k, 1)
         r = self.rigid
-        r.force_from_fluid = np.zeros((len(rp), 3), np.float32)
         r.rigid_radius_max_m = max(r.rigid_radius_max_m, shape.radius_m)
         r.dyn_cell_m = 2.0 * r.rigid_radius_max_m
         self._rigid_changed()
@@ -100,8 +99,6 @@ class SpawnMixin:
         fp[fp > first] -= count
         pb = rp.host("body")
         pb[pb > row] -= 1
-        if len(r.force_from_fluid) == len(keep_p):
-            r.force_from_fluid = np.ascontiguousarray(r.force_from_fluid[keep_p])
         self._shift_entities("body", row, 1)
         self._rigid_changed()
 
@@ -111,7 +108,6 @@ class SpawnMixin:
         ids = f.host("id")
         ids[ids >= e.start + e.count] -= e.count
         self._shift_entities("fluid", e.start, e.count)
-        self.rigid.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
 
     def _despawn_static(self, e):
         st, r = self.tables["static_particle"], self.rigid

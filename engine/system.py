@@ -33,6 +33,11 @@ class System:
     # "fluid_grid_spec" (grid.GridSpec), "rigid" (engine/rigid.py RigidState). Checked with
     # reads and writes by tests/test_access.py.
     model: tuple = ()
+    # The shared CPU products that are not rows of a table, by name in world.resources
+    # (typed objects the pipeline makes, pipeline.make_resources: the SPH neighbour list,
+    # the boundary's cell mask). Each holds the versions of the columns it was built from
+    # (Column.version), so a reader can tell a current one from a stale one.
+    resources: tuple = ()
 
     def must_follow(self, earlier):
         """True if this system may start only after `earlier` (before it in the step) has
@@ -40,7 +45,8 @@ class System:
         in place what `earlier` reads."""
         mine = set(self.writes)
         return bool(set(self.reads) & set(earlier.writes) or mine & set(earlier.writes)
-                    or (mine - set(self.renames)) & set(earlier.reads))
+                    or (mine - set(self.renames)) & set(earlier.reads)
+                    or set(self.resources) & set(earlier.resources))
 
     def written_on(self, device):
         """The columns this system's `device` implementation writes (on CUDA, less the

@@ -60,6 +60,9 @@ class Column:
         self.device = None
         self.spare = None
         self.current = {CPU}
+        # counts writes (written, replace, device_out, replace_device): what a cached
+        # product (a neighbour list, a cell mask) was built from can be told apart
+        self.version = 0
 
     @property
     def shape(self):
@@ -100,11 +103,13 @@ class Column:
         if backend not in BACKENDS:
             raise BackendError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
         self.current = {backend}
+        self.version += 1
 
     def replace(self, host: np.ndarray):
         """Swap in a new host array (resize or reorder on the CPU); the device copy goes stale."""
         self.host = host
         self.current = {CPU}
+        self.version += 1
 
     # --- device-only state (CUDA reorders without touching the host) -------------------
     def device_out(self, shape=None):
@@ -116,6 +121,7 @@ class Column:
         if self.device is None or tuple(self.device.shape) != shape:
             self.device = cuda.device_array(shape, self.spec.dtype)
         self.current = {CUDA}
+        self.version += 1
         return self.device
 
     def spare_device(self):
@@ -130,6 +136,7 @@ class Column:
         """Make `arr` the device copy (the old one becomes the spare); host goes stale."""
         self.spare, self.device = self.device, arr
         self.current = {CUDA}
+        self.version += 1
 
     def device_state(self):
         return (self.device, self.spare, frozenset(self.current))

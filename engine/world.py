@@ -24,7 +24,7 @@ from .spawn import SpawnMixin
 from .loop import FrameLoop
 from .params import WorldParams, check_points
 from .placer import AutoParams
-from .pipeline import fluid_pipeline, rigid_pipeline, rigid_system_names
+from .pipeline import fluid_pipeline, make_resources, rigid_pipeline, rigid_system_names
 from .rigid import (DemParams, RigidCounters, RigidState, Shape, check_positive,
                     check_quaternion, check_vec3, contact_dt_bound, quat_matrix, rigid_stats)
 from .scheduler import Scheduler
@@ -73,6 +73,7 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
                        "fluid_grid": Table("fluid_grid", schema.GRID)}
         self.fluid_grid_spec = GridSpec.covering(c.min_m, c.max_m, h)
         self.material = pack_material(self.params.fluid, self.params.container)
+        self.resources = make_resources()  # shared CPU products (System.resources)
         self.entities = {}
         self.time_s = 0.0
         self.frame = 0
@@ -189,7 +190,6 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         if grow_frames:
             self.grow_body(eid, grow_frames)
         r = self.rigid
-        r.force_from_fluid = np.zeros((len(rp), 3), np.float32)
         r.rigid_radius_max_m = max(r.rigid_radius_max_m, shape.radius_m)
         r.dyn_cell_m = 2.0 * r.rigid_radius_max_m
         self._rigid_changed()

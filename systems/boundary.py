@@ -317,29 +317,36 @@ def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p
 # --- host side ------------------------------------------------------------------------
 
 
+class NearDynamic:
+    """world.resources["boundary.near_dynamic"]: uint8 per fluid-grid cell, 1 within h of a
+    particle of an F-flagged body (CPU path; CUDA tests the bodies' union AABB + h instead).
+    Marked by the first CPU boundary pass of a substep and reused by the next: `built_from`
+    is the versions of rigid_sorted.x and body.flags it was marked from."""
+    def __init__(self):
+        self.cells = np.zeros(0, np.uint8)
+        self.built_from = None
+
+
 def near_dynamic(world):
-    """Fluid-grid cells within h of a particle of an F-flagged body (rebuilt every step; the
-    CUDA path tests the bodies' union AABB + h instead)."""
-    r = world.rigid
-    spec = world.fluid_grid_spec
-    near = getattr(r, "near_dynamic", None)
-    stamp = (world.substeps, spec.ncells)
-    if near is not None and getattr(r, "near_dynamic_stamp", None) == stamp:
-        return near  # boundary_density marked it this substep; the bodies have not moved
-    r.near_dynamic_stamp = stamp
-    if near is None or len(near) != spec.ncells:
-        near = r.near_dynamic = np.zeros(spec.ncells, np.uint8)
-    else:
-        near[:] = 0
+    """The current NearDynamic mask (marked anew when the bodies moved or were re-flagged)."""
+    near, spec = world.resources["boundary.near_dynamic"], world.fluid_grid_spec
     srt, body = world.tables["rigid_sorted"], world.tables["body"]
+    stamp = (srt["x"].version, body["flags"].version, spec.ncells)
+    if near.built_from == stamp:
+        return near.cells  # marked this substep; the bodies have not moved since
+    if len(near.cells) != spec.ncells:
+        near.cells = np.zeros(spec.ncells, np.uint8)
+    else:
+        near.cells[:] = 0
+    near.built_from = stamp
     if len(srt):
         f_bodies = (body["flags"].host & BODY_F) != 0
         pts = srt["x"].host[f_bodies[srt["body"].host]]
         if len(pts):
             grid_f, grid_i = spec.packed()
             rigidgrid.mark_near_static_cpu(pts, world.params.fluid.smoothing_length_m,
-                                           grid_f, grid_i, near)
-    return near
+                                           grid_f, grid_i, near.cells)
+    return near.cells
 
 
 def packed(world):
@@ -348,13 +355,8 @@ def packed(world):
 
 
 def near_static_h(world):
-    """Fluid-grid cells within h of a static particle (built with the static grid)."""
-    r = world.rigid
-    spec = world.fluid_grid_spec
-    near = getattr(r, "near_static_h", None)
-    if near is None or len(near) != spec.ncells:  # no static grid built yet: nothing is near
-        r.near_static_h = near = np.zeros(spec.ncells, np.uint8)
-    return near
+    """Fluid-grid cells within h of a static particle (Model: rigidgrid.build_static_grid)."""
+    return world.rigid.near_static_h
 
 
 def _common(world):
@@ -375,7 +377,7 @@ def boundary_density_system_cpu(world, dt_s):
 
 
 def boundary_pressure_rigid_system_cpu(world, dt_s):
-    r, f = world.rigid, world.fluid
+    f = world.fluid
     srt, body = world.tables["rigid_sorted"], world.tables["body"]
     if len(f) == 0 or len(srt) == 0:
         return
@@ -385,19 +387,18 @@ def boundary_pressure_rigid_system_cpu(world, dt_s):
                                 f["x"].host, f["v"].host, f["p"].host, f["rho"].host,
                                 world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
                                 packed(world), step_constants(world, dt_s),
-                                world.tables["rigid_particle"]["force"].host, r.force_from_fluid)
+                                world.tables["rigid_particle"]["force"].host,
+                                world.tables["rigid_particle"]["force_fluid"].host)
 
 
 def boundary_pressure_fluid_system_cpu(world, dt_s):
-    r, f = world.rigid, world.fluid
+    f = world.fluid
     if len(f) == 0:
         return
-    if len(r.fluid_force_from_rigid) != len(f):  # dem_fluid sized it already
-        r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
     c = _common(world)
     boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, c[0],
                                 c[1], world.tables["rigid_sorted"]["v"].host, *c[2:],
-                                step_constants(world, dt_s), f["a"].host, r.fluid_force_from_rigid)
+                                step_constants(world, dt_s), f["a"].host, f["f_rigid"].host)
 
 
 def _systems():
@@ -406,22 +407,25 @@ def _systems():
                    "body.radius_m", "body.aabb_min", "body.aabb_max", "static_particle.x",
                    "static_particle.radius_m", "static_grid.cell_start", "narrow.box")
     fluid_side = ("fluid.x", "fluid.v", "fluid.p", "fluid.rho")
+    model = ("rigid", "params", "material", "fluid_grid_spec")
     return (System("boundary_density", reads=("fluid.x", "fluid.rho", "fluid.p") + rigid_reads,
                    writes=("fluid.rho", "fluid.p"), cpu=boundary_density_system_cpu,
-                   checks=("fluid.rho",),
+                   checks=("fluid.rho",), model=model, resources=("boundary.near_dynamic",),
                    doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
             System("boundary_pressure_fluid",
-                   reads=fluid_side + ("fluid.a", "rigid_sorted.v") + rigid_reads,
-                   writes=("fluid.a",), cpu=boundary_pressure_fluid_system_cpu,
-                   checks=("fluid.a",),
+                   reads=fluid_side + ("fluid.a", "fluid.f_rigid", "rigid_sorted.v")
+                   + rigid_reads,
+                   writes=("fluid.a", "fluid.f_rigid"), cpu=boundary_pressure_fluid_system_cpu,
+                   checks=("fluid.a",), model=model, resources=("boundary.near_dynamic",),
                    doc="boundary pressure force on the fluid from rigid and static particles "
                        "(Akinci 2012)"),
             System("boundary_pressure_rigid",
                    reads=fluid_side + ("fluid_grid.cell_start", "rigid_sorted.x",
                                        "rigid_sorted.v", "rigid_sorted.body",
                                        "rigid_sorted.particle", "body.flags", "body.radius_m",
-                                       "rigid_particle.force"),
-                   writes=("rigid_particle.force",), cpu=boundary_pressure_rigid_system_cpu,
+                                       "rigid_particle.force", "rigid_particle.force_fluid"),
+                   writes=("rigid_particle.force", "rigid_particle.force_fluid"),
+                   cpu=boundary_pressure_rigid_system_cpu, model=model,
                    doc="its opposite on the F bodies' particles (Akinci 2012)"))
 
 

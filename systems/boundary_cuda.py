@@ -152,8 +152,7 @@ def boundary_pressure_rigid_cuda(world, dt_s):
                      f["rho"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
                      ctx.const("boundary.material", boundary.packed(world)), ctx.step,
-                     rp["force"].on("cuda"),
-                     ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32))
+                     rp["force"].on("cuda"), rp["force_fluid"].on("cuda"))
 
 
 def boundary_pressure_fluid_cuda(world, dt_s):
@@ -168,8 +167,7 @@ def boundary_pressure_fluid_cuda(world, dt_s):
                      g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
                      g["mat"], ctx.step,
                      *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),
-                     f["a"].on("cuda"),
-                     ctx.scratch_array("fluid_force_from_rigid", (n, 3), np.float32))
+                     f["a"].on("cuda"), f["f_rigid"].on("cuda"))
 
 
 def systems():

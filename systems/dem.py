@@ -30,8 +30,9 @@ only by the damper's h_over_m: a kinematic body is infinite mass to its contacts
 Constants travel as one float32 array (`pack_dem`): per pair kind (K_RR, K_RS, K_FR, K_FS)
 four values [k, eta, mu, kt] at kind * 4, then C_RF (fluid particle contact radius, FLUID_CONTACT_SCALE x its radius), C_INV_MF
 (1 / fluid particle mass), C_RMAX (largest rigid particle radius), C_SMAX (largest static
-particle radius), C_HALF_DT (dt / 2, set each step), C_WALLS (1: the container faces hold
-bodies), C_WALL_LO / C_WALL_HI (the faces, 3 values each).
+particle radius), C_WALLS (1: the container faces hold bodies), C_WALL_LO / C_WALL_HI
+(the faces, 3 values each): Model, never written in a step. The damper's dt / 2 is
+0.5 * step[S_DT] of the step constants (integrate.pack_step) on both devices.
 """
 import math
 
@@ -42,12 +43,13 @@ from hetflow.schema import BODY_F, BODY_R, BODY_S
 
 from . import broadphase, gather, grid
 from .gather import H_DYNAMIC, H_STATIC
+from .integrate import S_DT, step_constants
 from .jit import CPU_KERNEL_EXACT, for_target
 
 K_RR, K_RS, K_FR, K_FS = 0, 1, 2, 3
-C_RF, C_INV_MF, C_RMAX, C_SMAX, C_HALF_DT = 16, 17, 18, 19, 20
-C_WALLS, C_WALL_LO, C_WALL_HI = 21, 22, 25  # BoxContainer.rigid_walls (1/0), faces min, max
-DEM_SIZE = 28
+C_RF, C_INV_MF, C_RMAX, C_SMAX = 16, 17, 18, 19
+C_WALLS, C_WALL_LO, C_WALL_HI = 20, 21, 24  # BoxContainer.rigid_walls (1/0), faces min, max
+DEM_SIZE = 27
 # The contact normal of a coincident pair (r = 0), for particle a of its canonical order.
 COINCIDENT_NORMAL = (0.0, 1.0, 0.0)
 # The contact radius of a fluid particle (C_RF) as a fraction of its radius (half the
@@ -328,7 +330,7 @@ contact_force, rigid_contacts_at, fluid_contacts_at = for_target(build, "cpu_exa
 
 @DEM_KERNEL
 def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
-                       stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem,
+                       stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem, step,
                        # outputs
                        pforce, pforce_fluid):
     """Total DEM force on each rigid particle (sorted slot k -> rigid_particle row), and
@@ -338,12 +340,13 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius,
         (pforce[p, 0], pforce[p, 1], pforce[p, 2], pforce_fluid[p, 0], pforce_fluid[p, 1],
          pforce_fluid[p, 2]) = rigid_contacts_at(
             k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
-            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem, dem[C_HALF_DT], 0, 1)
+            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem, np.float32(0.5) * step[S_DT],
+            0, 1)
 
 
 @DEM_KERNEL
 def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes,
-                       stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem,
+                       stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem, step,
                        # outputs
                        a, f_rigid):
     """DEM acceleration of each fluid particle from rigid (F-flagged bodies inside `box`,
@@ -352,7 +355,8 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
     for i in prange(fx.shape[0]):
         ux, uy, uz, tx, ty, tz = fluid_contacts_at(
             i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
-            strad, st_start, near_static, fgrid_f, fgrid_i, dem, dem[C_HALF_DT], 0, 1)
+            strad, st_start, near_static, fgrid_f, fgrid_i, dem, np.float32(0.5) * step[S_DT],
+            0, 1)
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
         a[i, 0] += (ux + tx) * inv_m
         a[i, 1] += (uy + ty) * inv_m
@@ -370,12 +374,6 @@ def damper_mass_kg(body):
     return np.where(kinematic != 0, np.float32(np.inf), mass).astype(np.float32)
 
 
-def _packed(world, dt_s):
-    dem = world.rigid.packed
-    dem[C_HALF_DT] = 0.5 * dt_s
-    return dem
-
-
 def dem_rigid_cpu(world, dt_s):
     """dem_rigid: the DEM force on every sorted rigid particle -> rigid_particle.force."""
     r = world.rigid
@@ -388,7 +386,8 @@ def dem_rigid_cpu(world, dt_s):
                        damper_mass_kg(body), st["x"].host, st["radius_m"].host,
                        world.tables["static_grid"]["cell_start"].host, f["x"].host, f["v"].host,
                        world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
-                       _packed(world, dt_s), rp["force"].host, r.force_from_fluid)
+                       r.packed, step_constants(world, dt_s), rp["force"].host,
+                       rp["force_fluid"].host)
 
 
 def dem_fluid_cpu(world, dt_s):
@@ -400,16 +399,14 @@ def dem_fluid_cpu(world, dt_s):
     srt, body, st = world.tables["rigid_sorted"], world.tables["body"], \
         world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    if len(r.fluid_force_from_rigid) != len(f):
-        r.fluid_force_from_rigid = np.zeros((len(f), 3), np.float32)
     fluid_contacts_cpu(f["x"].host, f["v"].host, broadphase.narrow_box(world, "cpu"),
                        srt["x"].host, srt["v"].host, srt["body"].host, body["flags"].host,
                        body["radius_m"].host, damper_mass_kg(body),
                        world.tables["rigid_grid"]["cell_start"].host,
                        gather.hash_grids(world), st["x"].host, st["radius_m"].host,
                        world.tables["static_grid"]["cell_start"].host, r.near_static, fgrid_f,
-                       fgrid_i, _packed(world, dt_s),
-                       f["a"].host, r.fluid_force_from_rigid)
+                       fgrid_i, r.packed, step_constants(world, dt_s), f["a"].host,
+                       f["f_rigid"].host)
 
 
 def _systems():
@@ -421,14 +418,16 @@ def _systems():
                    reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",
                           "rigid_sorted.particle", "fluid.x", "fluid.v") + grids + bodies
                    + statics,
-                   writes=("rigid_particle.force",), cpu=dem_rigid_cpu,
+                   writes=("rigid_particle.force", "rigid_particle.force_fluid"),
+                   cpu=dem_rigid_cpu, model=("rigid", "fluid_grid_spec", "params"),
                    doc="DEM forces on rigid particles from bodies, static and fluid particles, "
                        "eq. 12-13 (section 5.4)"),
             System("dem_fluid",
                    reads=("fluid.x", "fluid.v", "fluid.a", "fluid.entity", "narrow.box",
                           "rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body") + grids
                    + bodies + statics,
-                   writes=("fluid.a",), cpu=dem_fluid_cpu,
+                   writes=("fluid.a", "fluid.f_rigid"), cpu=dem_fluid_cpu,
+                   model=("rigid", "fluid_grid_spec", "params"),
                    doc="DEM forces on fluid particles from rigid and static particles, "
                        "eq. 12-13 (section 5.4)"))
 

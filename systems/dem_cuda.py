@@ -13,7 +13,7 @@ import numpy as np
 
 
 from . import broadphase, checks, coop_cuda, dem, gather
-from .dem import C_HALF_DT, C_INV_MF
+from .dem import C_INV_MF
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -44,7 +44,7 @@ def cuda_kernels():
             sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = rigid_contacts_at(
                 k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
                 st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group)  # the CPU path's dem[C_HALF_DT]
+                np.float32(0.5) * step[0], lane, group)  # as the CPU path: step[S_DT] / 2
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             p = spart[k]
@@ -107,8 +107,7 @@ def _common(world, system):
     ctx, r = world.cuda, world.rigid
     body, st = world.tables["body"], world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    packed = r.packed.copy()
-    packed[C_HALF_DT] = 0.0  # per substep: the kernels take dt from ctx.step (no re-upload)
+    packed = r.packed
     return dict(
         dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
              ctx.const("rigid.hashes", gather.hash_grids(world))),
@@ -132,7 +131,7 @@ def dem_rigid_cuda(world, dt_s):
                      dyn_start, hashes, flags, brad, bmass, *c["st"], f["x"].on("cuda"),
                      f["v"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
-                     ctx.scratch_array("force_from_fluid", (len(rp), 3), np.float32))
+                     rp["force_fluid"].on("cuda"))
 
 
 def dem_fluid_cuda(world, dt_s):
@@ -150,7 +149,7 @@ def dem_fluid_cuda(world, dt_s):
                      ctx.const_ref("near_static", r.near_static), *c["fgrid"], c["dem"],
                      ctx.step, *checks.inline_check_args(world, "dem_fluid", "fluid.a"),
                      checks.incoming_slot(world, "dem_fluid", "fluid.a"), f["a"].on("cuda"),
-                     ctx.scratch_array("fluid_force_from_rigid", (nf, 3), np.float32))
+                     f["f_rigid"].on("cuda"))
 
 
 def systems():

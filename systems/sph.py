@@ -381,11 +381,14 @@ def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a):
 
 
 class NeighbourList:
-    """CPU scratch shared by sph_density and sph_forces within one substep."""
+    """The CPU density pass's neighbour list (world.resources["sph.neighbours"]), which the
+    CPU force pass of the same substep reuses: `built_from` is the fluid.x column's version
+    and row count it was built for, so a list from an earlier substep (or from before a
+    density pass that ran on CUDA) is never read."""
     def __init__(self):
         self.nbr = np.zeros((0, 48), np.int32)
         self.count = np.zeros(0, np.int32)
-        self.stamp = None
+        self.built_from = None
 
     def ensure(self, n, width=None):
         width = width or self.nbr.shape[1]
@@ -399,17 +402,11 @@ def _grid_args(world):
     return world.tables["fluid_grid"]["cell_start"].host, grid_f, grid_i
 
 
-def _neighbours(world):
-    if not hasattr(world, "_sph_neighbours"):
-        world._sph_neighbours = NeighbourList()
-    return world._sph_neighbours
-
-
 def density_system_cpu(world, dt_s):
     f = world.fluid
     cell_start, grid_f, grid_i = _grid_args(world)
     x, rho, p = f["x"].host, f["rho"].host, f["p"].host
-    nl = _neighbours(world)
+    nl = world.resources["sph.neighbours"]
     nl.ensure(len(x))
     density_list_cpu(x, cell_start, grid_f, grid_i, world.material, rho, p, nl.nbr, nl.count)
     widest = int(nl.count.max()) if len(x) else 0
@@ -417,15 +414,15 @@ def density_system_cpu(world, dt_s):
         nl.ensure(len(x), width=1 << (widest - 1).bit_length())
         density_list_cpu(x, cell_start, grid_f, grid_i, world.material, rho, p, nl.nbr,
                          nl.count)
-    nl.stamp = (world.substeps, len(x))
+    nl.built_from = (f["x"].version, len(x))
 
 
 def forces_system_cpu(world, dt_s):
     f = world.fluid
     x, v, rho, p, a = f["x"].host, f["v"].host, f["rho"].host, f["p"].host, f["a"].host
-    nl = _neighbours(world)
+    nl = world.resources["sph.neighbours"]
     step = integrate.step_constants(world, dt_s)
-    if nl.stamp == (world.substeps, len(x)):  # the density pass of this substep ran here
+    if nl.built_from == (f["x"].version, len(x)):  # the density pass ran on these positions
         forces_list_cpu(x, v, rho, p, nl.nbr, nl.count, world.material, step, a)
     else:
         cell_start, grid_f, grid_i = _grid_args(world)
@@ -509,11 +506,13 @@ def _systems():
     grid_cols = ("fluid_grid.cell_start",)
     return (System("sph_density", reads=("fluid.x",) + grid_cols, writes=("fluid.rho", "fluid.p"),
                    cpu=density_system_cpu, cuda=density_system_cuda,
-                   checks=("fluid.rho",),
+                   checks=("fluid.rho",), model=("fluid_grid_spec", "material"),
+                   resources=("sph.neighbours",),
                    doc="eq. 4 density, eq. 9 pressure"),
             System("sph_forces", reads=("fluid.x", "fluid.v", "fluid.rho", "fluid.p") + grid_cols,
                    writes=("fluid.a",), cpu=forces_system_cpu, cuda=forces_system_cuda,
-                   checks=("fluid.a",),
+                   checks=("fluid.a",), model=("fluid_grid_spec", "material", "params"),
+                   resources=("sph.neighbours",),
                    doc="eq. 7, 8, 10"))
 
 

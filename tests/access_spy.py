@@ -6,8 +6,8 @@ Columns: `Column.__getattribute__` is wrapped while the system runs (any attribu
 column counts as touching it); writes are found by comparing every column's host and device
 copies (contents and array identity) before and after. World: the system gets a proxy that
 records attribute reads (the Model resources: `rigid`, `material`, `fluid_grid_spec`,
-`params`; runtime: `tables`, `fluid`, `column`, `cuda`) and refuses nothing, so the test
-sees all of them at once. `rigid` (the rigid Model) is a proxy too: setting one of its
+`params`; runtime: `tables`, `fluid`, `column`, `cuda`; the entries of `resources` it
+looks up) and refuses nothing, so the test sees all of them at once. `rigid` (the rigid Model) is a proxy too: setting one of its
 attributes, or changing one of its arrays, is a write to the Model, which no system may do.
 """
 from contextlib import contextmanager
@@ -18,7 +18,7 @@ from hetflow.table import CUDA, Column, Table
 
 # world attributes and the resource each stands for; anything else a system reads is
 # undeclared state ("frame", "substeps", "_sph_neighbours", ...)
-RUNTIME = {"tables": None, "fluid": None, "column": None, "cuda": "cuda"}
+RUNTIME = {"tables": None, "fluid": None, "column": None, "cuda": "cuda", "resources": None}
 MODEL = {"rigid": "rigid", "material": "material", "fluid_grid_spec": "fluid_grid_spec",
          "params": "params", "gravity_m_s2": "params"}
 
@@ -29,6 +29,7 @@ class Record:
         self.world_reads, self.world_sets = set(), set()
         self.model_sets, self.model_changed = set(), set()
         self.sized = set()  # tables whose row count it read (len(table))
+        self.resources = set()  # world.resources entries it looked up or set
 
 
 class _ModelProxy:
@@ -45,6 +46,21 @@ class _ModelProxy:
         setattr(self._obj, key, value)
 
 
+class _ResourcesProxy(dict):
+    """world.resources as the system sees it: every entry looked up or set is recorded."""
+    def __init__(self, real, rec):
+        super().__init__(real)
+        self._real, self._rec = real, rec
+
+    def __getitem__(self, key):
+        self._rec.resources.add(key)
+        return self._real[key]
+
+    def __setitem__(self, key, value):
+        self._rec.resources.add(key)
+        self._real[key] = value
+
+
 class _WorldProxy:
     def __init__(self, world, rec):
         object.__setattr__(self, "_world", world)
@@ -53,6 +69,8 @@ class _WorldProxy:
     def __getattr__(self, key):
         self._rec.world_reads.add(key)
         value = getattr(self._world, key)
+        if key == "resources":
+            return _ResourcesProxy(value, self._rec)
         return _ModelProxy(value, self._rec, key) if key == "rigid" else value
 
     def __setattr__(self, key, value):
@@ -150,5 +168,7 @@ def violations(system, rec, device):
     out += [f"reads world.{k} (undeclared: not in System.model)"
             for k in sorted(rec.world_reads - allowed)]
     out += [f"sets world.{k} at run time" for k in sorted(rec.world_sets)]
+    out += [f"uses world.resources[{k!r}] (not in System.resources)"
+            for k in sorted(rec.resources - set(system.resources))]
     out += [f"writes the Model: {k}" for k in sorted(rec.model_sets | rec.model_changed)]
     return out

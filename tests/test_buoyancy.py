@@ -45,7 +45,8 @@ def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL, **scene):
             drafts.append(min(surface_level(world, info, x[1] - half), x[1] + half)
                           - (x[1] - half))
             speeds.append(v[1])
-            lifts.append(world.rigid.force_from_fluid[:, 1].astype(float).sum())
+            lifts.append(world.tables["rigid_particle"].host("force_fluid")[:, 1]
+                         .astype(float).sum())
     mg = float(world.tables["body"].host("mass_kg")[0]) * 9.81
     return world, info, np.mean(drafts), np.mean(speeds), np.mean(lifts), mg, x
 
@@ -74,13 +75,13 @@ def test_heavier_box_sinks_to_the_floor():
 def test_fluid_rigid_forces_are_equal_and_opposite_every_step():
     world = make("floating-box", density_kg_m3=800.0, width_cells=10, depth_cells=6,
                  box_cells=4, gravity_ramp_s=0.0)
-    r = world.rigid
     dt = world.loop.stable_dt(0.0)
     touching = 0
     for step in range(40):
         world.substep(dt)
-        on_rigid = r.force_from_fluid[r.active_particles].astype(np.float64)
-        on_fluid = r.fluid_force_from_rigid.astype(np.float64)
+        rows = world.tables["active_particle"].host("row")  # the narrow-phased particles
+        on_rigid = world.tables["rigid_particle"].host("force_fluid")[rows].astype(np.float64)
+        on_fluid = world.fluid.host("f_rigid").astype(np.float64)
         scale = np.abs(on_fluid).sum()
         touching += scale > 0
         np.testing.assert_allclose(on_rigid.sum(0), -on_fluid.sum(0), rtol=0,

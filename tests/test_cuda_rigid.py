@@ -358,6 +358,19 @@ def test_broad_phase_kernel_matches_brute_force_across_tiles(group):
     np.testing.assert_allclose(fbox.copy_to_host()[0], want_box, rtol=0, atol=1e-6)
 
 
+def test_force_split_and_contact_points_match_cpu(pair):
+    """The recording's per-body split (engine/recording_detail.py: fluid share vs contacts)
+    and contact points from the CUDA path's declared rigid_particle.force_fluid column."""
+    from hetflow import recording_detail as D
+    cpu, gpu = pair
+    order = np.arange(len(cpu.tables["body"]))
+    for c, g in zip(D.body_forces(cpu, order), D.body_forces(gpu, order)):
+        np.testing.assert_allclose(g, c, atol=FORCE_RTOL * np.abs(c).max())
+    assert np.abs(D.body_forces(cpu, order)[1]).max() > 0  # a body is in the fluid
+    pc, pg = D.contact_points(cpu), D.contact_points(gpu)
+    assert len(pc[0]) > 0 and sorted(pc[2].tolist()) == sorted(pg[2].tolist())
+
+
 def test_boundary_density_and_pressure_match(pair):
     """systems/boundary_cuda.py against systems/boundary.py: the fluid's density (with the
     body's boundary share), pressure and acceleration, and the fluid's force on the body."""
@@ -366,7 +379,7 @@ def test_boundary_density_and_pressure_match(pair):
     for key, rtol in (("rho", 1e-5), ("p", 1e-3), ("a", FORCE_RTOL)):
         c, g = cpu.fluid.host(key)[oc], gpu.fluid.host(key)[og]
         np.testing.assert_allclose(g, c, atol=rtol * np.abs(c).max(), err_msg=key)
-    c = cpu.rigid.force_from_fluid
+    c = cpu.tables["rigid_particle"].host("force_fluid")
     assert np.abs(c).max() > 0  # the body is in the fluid
-    g = gpu.scheduler.cuda_context(gpu).scratch["force_from_fluid"].copy_to_host()
+    g = gpu.tables["rigid_particle"].host("force_fluid")
     np.testing.assert_allclose(g, c, atol=FORCE_RTOL * np.abs(c).max())

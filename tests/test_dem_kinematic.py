@@ -9,7 +9,7 @@ import pytest
 
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
 from hetflow.rigid import ContactParams, DemParams, make_shape
-from hetflow.systems.dem import C_HALF_DT, K_RR, contact_force
+from hetflow.systems.dem import K_RR, contact_force
 from hetflow.world import World
 
 R_M, RHO, K_N_M, V0 = 0.01, 1000.0, 1.0e4, 0.1
@@ -71,8 +71,7 @@ def test_damper_uses_the_dynamic_mass_against_a_kinematic_paddle(backend, rtol):
     right = expected_force(w, ball, paddle, half_dt * inv_m)            # m_eff = m_ball
     wrong = expected_force(w, ball, paddle, half_dt * (inv_m + inv_m))  # paddle's own mass
     w.substep(dt)
-    if backend == "cpu":  # CUDA takes 0.5 * step[0] (float32 dt): the same float32 value
-        assert w.rigid.packed[C_HALF_DT] == half_dt
+    # both devices take 0.5 * step[S_DT] (float32 dt): half_dt's float32 value
     got = w.tables["rigid_particle"]["force"].on("cpu")[0]
     scale = np.abs(right).max()
     assert np.abs(got - right).max() <= rtol * scale, (got, right)

@@ -312,17 +312,6 @@ def test_cli_record_detail_full_and_flag_checks(tmp_path, capsys):
     assert "need --record" in capsys.readouterr().err
 
 
-def test_force_split_needs_the_fluid_share_on_the_host():
-    world = fake_body_world(2)
-    assert D.fluid_share_available(world)
-    world.scheduler.device_of["boundary_pressure_rigid"] = "cuda"  # as a CUDA placement would
-    assert not D.fluid_share_available(world)
-    total, fluid, contact = D.body_forces(world, np.arange(2))
-    assert fluid is None and contact is None and total.shape == (2, 3)
-    points, normals, entity = D.contact_points(world)
-    assert points.shape == (0, 3) and normals.shape == (0, 3) and entity.shape == (0,)
-
-
 def test_bench_record_states_the_detail_and_its_cost():
     from hetflow.tools.bench_record import bench
     r = bench("dam-break", {"resolution": 4, "depth_cells": 2}, frames=2, warmup=1,

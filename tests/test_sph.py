@@ -26,12 +26,12 @@ def test_neighbour_list_matches_cell_scan_and_widens():
     world = scenes.make("dam-break", resolution=8, depth_cells=4)
     for _ in range(3):
         world.step()
-    world._sph_neighbours = sph.NeighbourList()
-    world._sph_neighbours.ensure(len(world.fluid), width=4)  # far too narrow: must widen
+    world.resources["sph.neighbours"] = sph.NeighbourList()
+    world.resources["sph.neighbours"].ensure(len(world.fluid), width=4)  # too narrow: widens
     world.scheduler.systems[0].impl("cpu")(world, 0.0)       # sort
     sph.density_system_cpu(world, 0.0)
     sph.forces_system_cpu(world, 0.0)
-    nl = world._sph_neighbours
+    nl = world.resources["sph.neighbours"]
     assert nl.nbr.shape[1] >= nl.count.max() > 4
     rho, a = scan_reference(world)
     np.testing.assert_allclose(world.fluid.host("rho"), rho, rtol=LIST_VS_SCAN_REL_TOL)
@@ -42,7 +42,8 @@ def test_neighbour_list_matches_cell_scan_and_widens():
 def test_forces_without_a_fresh_list_scan_the_cells():
     world = scenes.make("dam-break", resolution=6, depth_cells=3)
     world.step()
-    world._sph_neighbours.stamp = None  # e.g. density ran on the GPU this substep
+    world.fluid["x"].written("cpu")  # positions written since the list was built (e.g. the
+    # density pass ran on the GPU this substep, after the CPU one of the last): not reused
     sph.forces_system_cpu(world, 0.0)
     _, a = scan_reference(world, density=False)
     np.testing.assert_array_equal(world.fluid.host("a"), a)

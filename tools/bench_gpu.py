@@ -171,7 +171,6 @@ def _add_teapots_bulk(world, count, seed=0):
         for j in range(m):
             world.entities[eid0 + j] = Entity(eid0 + j, "body", "body", row0 + j, 1)
         r = world.rigid
-        r.force_from_fluid = np.zeros((len(rp), 3), np.float32)
         world._rigid_changed()
     return world
 
