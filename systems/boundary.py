@@ -67,7 +67,6 @@ def build(jit):
     zero, one, eight, half = np.float32(0.0), np.float32(1.0), np.float32(8.0), np.float32(0.5)
     sph_fns = sph.build(jit)
     poly6_sum_term, pressure = sph_fns.poly6_sum_term, sph_fns.pressure
-    reach_cells = grid.build(jit)[4]
 
     @jit
     def boundary_psi(radius, mat):
@@ -169,7 +168,7 @@ def build(jit):
     static_density_gather = gather.hash_gather(jit, static_density_pair)
     dynamic_pressure_gather = gather.hash_gather(jit, dynamic_pressure_pair, f_bodies)
     static_pressure_gather = gather.hash_gather(jit, static_pressure_pair)
-    rigid_pressure_gather = gather.fluid_gather(jit, rigid_pressure_pair)
+    rigid_pressure_gather = gather.fluid_reach_gather(jit, rigid_pressure_pair)
 
     @jit
     def rigid_pressure_at(k, sx, sv, b, bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i,
@@ -180,9 +179,8 @@ def build(jit):
         xk, yk, zk = sx[k, 0], sx[k, 1], sx[k, 2]
         env = (xk, yk, zk, sv[k, 0], sv[k, 1], sv[k, 2], boundary_psi(bradius[b], mat), fx, fv,
                p, rho, step, mat)
-        return rigid_pressure_gather((zero, zero, zero), xk, yk, zk,
-                                     reach_cells(mat[M_H], fgrid_f), f_start, fgrid_f,
-                                     fgrid_i, env, lane, lanes)
+        return rigid_pressure_gather((zero, zero, zero), xk, yk, zk, mat[M_H], f_start,
+                                     fgrid_f, fgrid_i, env, lane, lanes)
 
     @jit
     def add_rigid_pressure(q, ux, uy, uz, pforce, pforce_fluid):

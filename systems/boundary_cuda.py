@@ -29,7 +29,7 @@ def cuda_kernels():
         b.finish_density, b.rigid_pressure_at, b.fluid_pressure_share)
     add_rigid_pressure, fluid_density_share, add_pressure = (
         b.add_rigid_pressure, b.fluid_density_share, b.add_pressure)
-    _, cell_coords, linear_cell, _, _ = for_target(grid.build, "cuda")
+    _, cell_coords, linear_cell, _, _, _ = for_target(grid.build, "cuda")
     in_box = for_target(broadphase.build, "cuda")[3]
     chk = checks.cuda_kernels()
     check_row1, check_row3 = chk["check_row1"], chk["check_row3"]

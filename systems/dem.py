@@ -79,7 +79,7 @@ def pack_dem(dem_params, fluid_radius_m, fluid_mass_kg, rigid_radius_max_m,
 def build(jit):
     zero = np.float32(0.0)
     one = np.float32(1.0)
-    _, cell_coords, linear_cell, _, reach_cells = grid.build(jit)
+    _, cell_coords, linear_cell, _, _, _ = grid.build(jit)
     in_box = broadphase.build(jit)[3]
 
     @jit
@@ -188,7 +188,7 @@ def build(jit):
 
     rigid_rigid_gather = gather.hash_gather(jit, rigid_rigid_pair, other_body)
     static_gather = gather.hash_gather(jit, static_pair)
-    rigid_fluid_gather = gather.fluid_gather(jit, rigid_fluid_pair)
+    rigid_fluid_gather = gather.fluid_reach_gather(jit, rigid_fluid_pair)
     fluid_rigid_gather = gather.hash_gather(jit, fluid_rigid_pair, gather.accept_f_bodies(jit))
 
     @jit
@@ -246,8 +246,8 @@ def build(jit):
         t_rad = bradius[b] + dem[C_RF]
         env = (xi, yi, zi, sv[k, 0], sv[k, 1], sv[k, 2], t_rad, fx, fv, dem,
                half_dt * (one / bmass[b] + dem[C_INV_MF]))
-        return rigid_fluid_gather((zero, zero, zero), xi, yi, zi, reach_cells(t_rad, fgrid_f),
-                                  f_start, fgrid_f, fgrid_i, env, lane, lanes)
+        return rigid_fluid_gather((zero, zero, zero), xi, yi, zi, t_rad, f_start, fgrid_f,
+                                  fgrid_i, env, lane, lanes)
 
     @jit
     def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius,

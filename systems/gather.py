@@ -26,16 +26,35 @@ from . import grid, rigidgrid
 
 
 def fluid_gather(jit, pair):
-    """gather(acc, px, py, pz, reach_cells, start, grid_f, grid_i, env, lane, lanes) over the
-    fluid grid (grid.py: cells of h, numbered x-fastest, sorted): the cells within
-    `reach_cells` cells of the point's cell, clamped to the grid, as rows of contiguous
-    sorted particles (reach_cells = 1: the 9 rows of the 27 cells around it; a reach in
-    metres: grid.reach_cells)."""
-    _, _, _, grid_rows, _ = grid.build(jit)
+    """gather(acc, px, py, pz, start, grid_f, grid_i, env, lane, lanes) over the fluid grid
+    (grid.py: cells of h, numbered x-fastest, sorted): the 27 cells around the point's cell
+    as 9 rows of contiguous sorted particles (row r: dy = r % 3 - 1, dz = r // 3 - 1; rows
+    outside the grid are empty), the SPH neighbour query."""
+    _, cell_coords, _, row_range, _, _ = grid.build(jit)
 
     @jit
-    def gather(acc, px, py, pz, reach_cells, start, grid_f, grid_i, env, lane, lanes):
-        x0, x1, y0, ny, z0, rows = grid_rows(px, py, pz, reach_cells, grid_f, grid_i)
+    def gather(acc, px, py, pz, start, grid_f, grid_i, env, lane, lanes):
+        ix, iy, iz = cell_coords(px, py, pz, grid_f, grid_i)
+        for r in range(lane, 9, lanes):
+            j0, j1 = row_range(start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
+            for j in range(j0, j1):
+                acc = pair(acc, j, env)
+        return acc
+
+    return gather
+
+
+def fluid_reach_gather(jit, pair):
+    """gather(acc, px, py, pz, reach_m, start, grid_f, grid_i, env, lane, lanes) over the
+    fluid grid: every cell within reach_m of the point's cell (grid.reach_cells cells),
+    clamped to the grid, as rows of contiguous sorted particles (grid.grid_rows): a rigid
+    particle's query, whose reach need not be h."""
+    _, _, _, _, grid_rows, reach_cells = grid.build(jit)
+
+    @jit
+    def gather(acc, px, py, pz, reach_m, start, grid_f, grid_i, env, lane, lanes):
+        x0, x1, y0, ny, z0, rows = grid_rows(px, py, pz, reach_cells(reach_m, grid_f), grid_f,
+                                             grid_i)
         for r in range(lane, rows, lanes):
             base = grid_i[0] * (y0 + r % ny + grid_i[1] * (z0 + r // ny))
             for j in range(start[base + x0], start[base + x1 + 1]):

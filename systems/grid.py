@@ -83,12 +83,22 @@ def build(jit):
         return ix + grid_i[0] * (iy + grid_i[1] * iz)
 
     @jit
+    def row_range(cell_start, grid_i, ix, iy, iz):
+        """Sorted rows of cells (ix-1..ix+1, iy, iz); empty if the row is outside the grid."""
+        if iy < 0 or iy >= grid_i[1] or iz < 0 or iz >= grid_i[2]:
+            return 0, 0
+        x0 = ix - 1 if ix > 0 else 0
+        x1 = ix + 1 if ix < grid_i[0] - 1 else grid_i[0] - 1
+        base = grid_i[0] * (iy + grid_i[1] * iz)
+        return cell_start[base + x0], cell_start[base + x1 + 1]
+
+    @jit
     def grid_rows(px, py, pz, n, grid_f, grid_i):
         """The cells within n cells of a point's cell, clamped to the grid, as
         rows along x: (x0, x1, y0, ny, z0, rows); row r (0 <= r < rows) is cy = y0 + r % ny,
         cz = z0 + r // ny, cells x0..x1 (contiguous sorted rows). n = 1: the 27
         cells around it, 9 rows (z outer, y inner). Threads sharing one query take every
-        lanes-th row (gather.fluid_gather)."""
+        lanes-th row (gather.fluid_reach_gather)."""
         ix, iy, iz = cell_coords(px, py, pz, grid_f, grid_i)
         y0, z0 = max(iy - n, 0), max(iz - n, 0)
         ny = min(iy + n, grid_i[1] - 1) - y0 + 1
@@ -100,10 +110,10 @@ def build(jit):
         """Cells of the grid a reach in metres spans (the n of grid_rows)."""
         return int(math.ceil(reach_m * grid_f[3]))
 
-    return clamp_cell, cell_coords, linear_cell, grid_rows, reach_cells
+    return clamp_cell, cell_coords, linear_cell, row_range, grid_rows, reach_cells
 
 
-_, cell_coords, linear_cell, grid_rows, reach_cells = for_target(build, "cpu")
+_, cell_coords, linear_cell, row_range, grid_rows, reach_cells = for_target(build, "cpu")
 
 
 @CPU_KERNEL
@@ -197,7 +207,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    _, cell_coords_d, linear_cell_d, _, _ = for_target(build, "cuda")
+    _, cell_coords_d, linear_cell_d, _, _, _ = for_target(build, "cuda")
 
     @cuda_kernel(fastmath=True)
     def count_cells_cuda(x, grid_f, grid_i, cell_of, rank, count):

@@ -284,15 +284,15 @@ def build(jit):
         """sum_j (h^2 - r^2)^3 over the 27 neighbouring cells of particle i (their 9 rows,
         rows lane, lane + lanes, ...)."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        return poly6_gather(zero, xi, yi, zi, 1, cell_start, grid_f, grid_i,
+        return poly6_gather(zero, xi, yi, zi, cell_start, grid_f, grid_i,
                             (xi, yi, zi, x, mat[M_H2]), lane, lanes)
 
     @jit
     def force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, lane, lanes):
         """sum_j of pair_force_density on particle i over the 9 rows of its 27 neighbouring
         cells (rows lane, lane + lanes, ...)."""
-        return force_gather((zero, zero, zero), x[i, 0], x[i, 1], x[i, 2], 1, cell_start,
-                            grid_f, grid_i, (i, x, v, p, rho, mat), lane, lanes)
+        return force_gather((zero, zero, zero), x[i, 0], x[i, 1], x[i, 2], cell_start, grid_f,
+                            grid_i, (i, x, v, p, rho, mat), lane, lanes)
 
     return SphFunctions(poly6_sum_term, pressure, pair_force_density, wall_face,
                         density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at,
@@ -318,8 +318,8 @@ SphFunctions = namedtuple("SphFunctions", (
 # drop the stores made through an array held in a tuple built inside the prange body (numba
 # 0.68; the listing pair's env would hold nbr), and a chunked non-inlined call around the
 # gather ran 3x slower (measured; likely the reference counting of the env's arrays, which
-# made the list force pass ~35% slower as a gather too). The traversal is grid_rows' 9 rows
-# as in fluid_gather, the pair terms poly6_sum_term and pair_at.
+# made the list force pass ~35% slower as a gather too). The traversal is fluid_gather's 9
+# rows, the pair terms poly6_sum_term and pair_at.
 @CPU_KERNEL
 def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
                      # outputs
@@ -328,12 +328,12 @@ def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
     width = nbr.shape[1]
     for i in prange(x.shape[0]):
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        x0, x1, y0, ny, z0, rows = grid.grid_rows(xi, yi, zi, 1, grid_f, grid_i)
+        ix, iy, iz = grid.cell_coords(xi, yi, zi, grid_f, grid_i)
         s = np.float32(0.0)
         c = 0
-        for r in range(rows):
-            base = grid_i[0] * (y0 + r % ny + grid_i[1] * (z0 + r // ny))
-            for j in range(cell_start[base + x0], cell_start[base + x1 + 1]):
+        for r in range(9):  # the 9 rows of gather.fluid_gather
+            j0, j1 = grid.row_range(cell_start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
+            for j in range(j0, j1):
                 rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
                 term = poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
                 if term > np.float32(0.0):
