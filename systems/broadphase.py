@@ -49,18 +49,22 @@ def build(jit):
                                  or hi[b, 1] > walls[5] or hi[b, 2] > walls[6])
 
     @jit
-    def fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls):
-        """F if body b's AABB overlaps the fluid's, S if it overlaps any static body's or
-        reaches a container face that holds bodies."""
-        f = 0
-        if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
-            f |= BODY_F
+    def static_flag(lo, hi, b, static_lo, static_hi, walls):
+        """S if body b's AABB overlaps any static body's or reaches a container face that
+        holds bodies, else 0."""
         if leaves_box(lo, hi, b, walls):
-            f |= BODY_S
+            return BODY_S
         for s in range(static_lo.shape[0]):
             if overlaps(lo, hi, b, static_lo, static_hi, s):
-                f |= BODY_S
-                break
+                return BODY_S
+        return 0
+
+    @jit
+    def fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls):
+        """F if body b's AABB overlaps the fluid's, | static_flag."""
+        f = static_flag(lo, hi, b, static_lo, static_hi, walls)
+        if fluid_lo.shape[0] > 0 and overlaps(lo, hi, b, fluid_lo, fluid_hi, 0):
+            f |= BODY_F
         return f
 
     @jit
@@ -70,7 +74,7 @@ def build(jit):
         return (box[0] <= x[i, 0] and x[i, 0] <= box[3] and box[1] <= x[i, 1]
                 and x[i, 1] <= box[4] and box[2] <= x[i, 2] and x[i, 2] <= box[5])
 
-    return overlaps, fluid_static_flags, leaves_box, in_box
+    return overlaps, fluid_static_flags, static_flag, in_box
 
 
 overlaps, fluid_static_flags, _, _ = for_target(build, "cpu")

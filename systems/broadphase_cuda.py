@@ -33,7 +33,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    overlaps_d, _, leaves_box_d, _ = for_target(broadphase.build, "cuda")
+    _, _, static_flag_d, _ = for_target(broadphase.build, "cuda")
     group_sum = coop_cuda.cuda_kernels()["group_sum"]
 
     @cuda.jit(device=True)
@@ -128,12 +128,7 @@ def cuda_kernels():
             if (flo0 <= x0 + rb and x0 - rb <= fhi0 and flo1 <= x1 + rb and x1 - rb <= fhi1
                     and flo2 <= x2 + rb and x2 - rb <= fhi2):
                 f |= BODY_F
-            if leaves_box_d(lo, hi, b, walls):
-                f |= BODY_S
-            for s in range(static_lo.shape[0]):
-                if overlaps_d(lo, hi, b, static_lo, static_hi, s):
-                    f |= BODY_S
-                    break
+            f |= static_flag_d(lo, hi, b, static_lo, static_hi, walls)
         found = False
         for base in range(0, n, TILE):
             j = base + t
