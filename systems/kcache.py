@@ -32,7 +32,7 @@ import numpy as np
 SYSTEMS_DIR = Path(__file__).resolve().parent
 # The compile configuration every kernel shares (the decorators' options): in every key.
 CONFIG_FILES = ("jit.py",)
-KEY_SCHEME = 2  # bump when the key below changes meaning
+KEY_SCHEME = 3  # bump when the key below changes meaning
 _registered = []      # every cached dispatcher, for the compile count
 _compiled = {"count": 0, "seconds": 0.0, "announced": False}
 
@@ -207,6 +207,10 @@ def _cache_class(cache_base, impl_base, locator_base):
     class HetflowCache(cache_base):
         _impl_class = Impl
 
+        def __init__(self, py_func):
+            super().__init__(py_func)
+            self._cache_file.save = types.MethodType(_save_keyed, self._cache_file)
+
         def _index_key(self, sig, codegen):
             key = (sig, codegen.magic_tuple(), closure_key(self._py_func))
             launch = getattr(self, "_launch_config_key", None)  # numba-cuda's, when it sets one
@@ -226,6 +230,21 @@ def _cache_class(cache_base, impl_base, locator_base):
                 finish_compile(self._py_func.__name__, time.perf_counter() - started)
                 self._started = None
     return HetflowCache
+
+
+def _save_keyed(cache_file, key, data):
+    """numba's IndexDataCacheFile.save, with the data file named by the key's digest
+    instead of the first free ordinal: numba's naming lets two processes that compile the
+    same kernel from different sources at once (two checkouts, an edit mid-run) both take
+    ordinal 1, so an index entry could name the other's code. A digest name is written only
+    by processes holding that key, i.e. the same code. Data first, then the index: an
+    entry never names a file that is not there yet (both writes are temp + rename)."""
+    name = cache_file._data_name(int(hashlib.sha256(repr(key).encode()).hexdigest()[:15], 16))
+    cache_file._save_data(name, data)
+    overloads = cache_file._load_index()
+    if overloads.get(key) != name:
+        overloads[key] = name
+        cache_file._save_index(overloads)
 
 
 _classes = {}

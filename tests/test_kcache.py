@@ -160,3 +160,23 @@ def test_cache_command_lists_and_clears(monkeypatch, tmp_path, capsys):
     assert main(["cache", "--clear"]) == 0
     assert "removed 1 folder" in capsys.readouterr().out
     assert not folder.exists() and (tmp_path / "nb" / "numba_own").is_dir()
+
+
+def test_data_files_are_named_by_key_so_two_sources_never_share_one(tmp_path):
+    """numba names a kernel's data files by the first free ordinal in the index it read, so
+    two processes that compile one kernel from different sources at once can both write
+    ordinal 1 and an index entry name the other's code (seen as a wrong physics result in
+    a test run beside another checkout). kcache names a data file by its key alone: the
+    name does not depend on what the index held, so different keys never share a file."""
+    import hashlib
+    from numba.core.caching import IndexDataCacheFile
+    from hetflow.systems import kcache
+    a, b = (IndexDataCacheFile(str(tmp_path), "kernel-1.py311", "stamp") for _ in range(2))
+    key_a, key_b = ("sig", "sources A"), ("sig", "sources B")
+    kcache._save_keyed(b, key_b, "code B")
+    kcache._save_keyed(a, key_a, "code A")
+    assert a.load(key_a) == "code A" and b.load(key_b) == "code B"
+    for key in (key_a, key_b):
+        digest = int(hashlib.sha256(repr(key).encode()).hexdigest()[:15], 16)
+        assert (tmp_path / f"kernel-1.py311.{digest}.nbc").exists()  # not ordinal 1, 2
+    assert len(list(tmp_path.glob("*.nbc"))) == 2
