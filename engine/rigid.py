@@ -348,7 +348,8 @@ class RigidCounters:
         sched = world.scheduler
         if sched.device_of.get("broad_phase") != "cpu":
             return
-        body, flags = world.tables["body"], world.tables["body"].host("flags")
+        body = world.tables["body"]
+        flags = body.host("flags")
         npart = len(world.tables["active_particle"])
         self.count_stage("broad_phase", len(body), len(world.tables["rigid_particle"]))
         self.count_stage("narrow_phase", len(world.tables["active_body"]), npart)
