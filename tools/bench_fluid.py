@@ -17,7 +17,11 @@ def add_bench_cli(bench_sub):
 
 def bench_size(n, steps, backend=None):
     from hetflow.scenes.fluid import fluid_block
-    world = fluid_block(particles=n, backend=backend)
+    return {"requested": n, **time_world(fluid_block(particles=n, backend=backend), steps)}
+
+
+def time_world(world, steps):
+    """Time `steps` substeps of a fluid world at half its stable dt, after one untimed."""
     dt = world.loop.stable_dt(0.0) * 0.5
     t0 = time.perf_counter()
     world.substep(dt)
@@ -32,7 +36,7 @@ def bench_size(n, steps, backend=None):
         cuda.synchronize()
     wall = time.perf_counter() - t1
     count = len(world.fluid)
-    return {"requested": n, "particles": count, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+    return {"particles": count, "steps": steps, "ms_per_step": 1e3 * wall / steps,
             "particle_steps_per_s": count * steps / wall, "compile_s": compile_s,
             "systems_ms": {k: t.mean_ms for k, t in world.scheduler.timings.items()},
             "devices": dict(world.scheduler.device_of)}

@@ -76,15 +76,16 @@ def resting_column(height_m=0.1, resolution=20, width_cells=8, backend=None,
 
 
 @scene("fluid-block")
-def fluid_block(particles=65536, spacing_m=0.01, backend=None, **solver):
+def fluid_block(particles=65536, spacing_m=0.01, h_over_spacing=2.0, backend=None, **solver):
     """A cube of exactly `particles` fluid particles at spacing h/2 collapsing in a tank twice
     as wide (the fluid benchmark: about 33 neighbours per particle): an n x n x m block, the
-    last slab partly filled where `particles` is not n * n * m."""
+    last slab partly filled where `particles` is not n * n * m. h_over_spacing near 1 is
+    Warp's example_sph layout (`hetflow bench peer`)."""
     n = max(2, round(particles ** (1 / 3)))
     counts = (n, n, max(1, math.ceil(particles / (n * n))))
     s = spacing_m
     height = counts[1] * s
-    mat = FluidMaterial.water(s, height)
+    mat = FluidMaterial.water(s, height, h_over_spacing=h_over_spacing)
     size = np.array(counts) * s
     box = BoxContainer((0.0, 0.0, 0.0), tuple(2.0 * size), **_wall_params(s, mat.sound_speed_m_s))
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend)

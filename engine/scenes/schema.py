@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ParameterError, SceneError
-from ..params import SOLVER_FIELDS, check_bool, check_int, check_number, check_vec3
+from ..params import (MAX_H_OVER_SPACING, SOLVER_FIELDS, check_bool, check_int, check_number,
+                      check_vec3)
 
 BACKENDS = ("cpu", "cuda", "auto")
 # Planned bytes per row while a scene runs (columns, sorted copies, scratch, device copies).
@@ -116,7 +117,9 @@ SCENE_OPTIONS = {
         VISCOSITY, SOLVER["gravity_ramp_s"]),
     "fluid-block": _opts(
         Option("particles", "int", 8, 100_000_000, "particles", "exact particle count"),
-        Option("spacing_m", "float", 1.0e-4, 1.0, "m", "particle spacing")),
+        Option("spacing_m", "float", 1.0e-4, 1.0, "m", "particle spacing"),
+        Option("h_over_spacing", "float", 1.0, MAX_H_OVER_SPACING, "",
+               "smoothing length / spacing (2: ~33 neighbours)", lo_open=True)),
     "box-drop": _opts(
         Option("height_m", "float", 0.06, 0.45, "m", "centre height above the floor"),
         ZETA),
