@@ -152,7 +152,8 @@ def boundary_pressure_rigid_cuda(world, dt_s):
                      f["rho"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i),
                      ctx.const("boundary.material", boundary.packed(world)), ctx.step,
-                     rp["force"].on("cuda"), rp["force_fluid"].on("cuda"))
+                     rp["force"].on("cuda"), rp["force_fluid"].on("cuda"),
+                     rows=coop_cuda.FLUID_GRID_ROWS)  # a fluid-grid gather
 
 
 def boundary_pressure_fluid_cuda(world, dt_s):

@@ -8,8 +8,13 @@ H200). Here `group` consecutive threads take one particle, each every group-th c
 their partial sums meet in shared memory (`group_sum`, a fixed tree: deterministic). The
 physics is the CPU's function called with (lane, group) instead of (0, 1).
 
-The group shrinks as the particle count grows (`group_for`): once one thread per particle
-fills the GPU, splitting a query only adds the reduction.
+The group (`group_for`) is at most the rows one query walks (a lane with no row adds only the
+reduction: the fluid grid's 9 rows took 16 lanes before, 7 of them idle), and it shrinks as
+the particle count grows: once one thread per particle fills what the card keeps resident
+(SMs x threads per SM: 270k on an H100), splitting a query only adds the reduction. (Measured
+on an H100 under the old rule, a 4x fill and no row cap: 65,536 fluid particles 0.117 ->
+0.174 ms at 16 lanes, 262,144 0.307 -> 0.433 ms at 4 lanes; the paper scenes' hash-grid
+gathers gained at 16 lanes with 8,192 particles, 0.5x the resident threads.)
 """
 import os
 
@@ -20,25 +25,41 @@ MAX_GROUP = 16         # threads per particle at most (powers of two dividing BL
 SIM_MAX_GROUP = 2      # under the simulator (each thread is a Python thread): still > 1 lane
 BLOCK = 128
 MAX_GROUP_ENV = "HETFLOW_CUDA_MAX_GROUP"
-FILL_THREADS = 1 << 20  # about 4x what an H100 / H200 keeps resident (132 SMs x 2048)
+FILL_THREADS = 132 * 2048  # what an H100 keeps resident; the device's own count where known
 FILL_THREADS_ENV = "HETFLOW_CUDA_FILL_THREADS"  # for tuning
+FLUID_GRID_ROWS = 9  # a fluid-grid query (cell = h): 3 x 3 rows of 3 cells (gather.py)
 
 _cuda = {}
+_resident = []
 
 
-def group_for(particles):
+def resident_threads():
+    """Threads the current device keeps resident (SMs x max threads per SM); FILL_THREADS
+    under the simulator or where the driver does not say."""
+    if not _resident:
+        n = FILL_THREADS
+        if not simulator_enabled():
+            from numba import cuda
+            dev = cuda.get_current_device()
+            n = (getattr(dev, "MULTIPROCESSOR_COUNT", 0) *
+                 getattr(dev, "MAX_THREADS_PER_MULTI_PROCESSOR", 0)) or FILL_THREADS
+        _resident.append(int(n))
+    return _resident[0]
+
+
+def group_for(particles, rows=MAX_GROUP):
     """Threads per particle: the largest power of two <= MAX_GROUP (or
-    $HETFLOW_CUDA_MAX_GROUP, for tuning) keeping particles * group <= FILL_THREADS (or
-    $HETFLOW_CUDA_FILL_THREADS; 1 from ~1M particles on)."""
+    $HETFLOW_CUDA_MAX_GROUP, for tuning) and <= rows (the cell rows one query walks), keeping
+    particles * group <= the resident threads (or $HETFLOW_CUDA_FILL_THREADS)."""
     g = SIM_MAX_GROUP if simulator_enabled() else int(os.environ.get(MAX_GROUP_ENV, MAX_GROUP))
     if g < 1 or g & (g - 1) or BLOCK % g:
         raise ParameterError(f"{MAX_GROUP_ENV}={g}: threads per particle must be a power of "
                              f"two dividing {BLOCK}")
-    fill = os.environ.get(FILL_THREADS_ENV, str(FILL_THREADS))
-    if not fill.isdigit() or int(fill) < 1:
+    fill = os.environ.get(FILL_THREADS_ENV)
+    if fill is not None and (not fill.isdigit() or int(fill) < 1):
         raise ParameterError(f"{FILL_THREADS_ENV}={fill!r}: must be a whole number >= 1")
-    fill = int(fill)
-    while g > 1 and particles * g > fill:
+    fill = int(fill) if fill is not None else resident_threads()
+    while g > 1 and (particles * g > fill or g > rows):
         g //= 2
     return g
 
@@ -79,8 +100,8 @@ def cuda_kernels():
     return _cuda
 
 
-def launch(ctx, kernel, particles, *args):
-    """Launch `kernel` with group_for(particles) threads per particle; the kernel's last
-    argument is the group size."""
-    group = group_for(particles)
+def launch(ctx, kernel, particles, *args, rows=MAX_GROUP):
+    """Launch `kernel` with group_for(particles, rows) threads per particle; the kernel's
+    last argument is the group size."""
+    group = group_for(particles, rows)
     ctx.launch(kernel, particles * group, *args, group, block=BLOCK)

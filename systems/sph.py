@@ -430,7 +430,7 @@ def forces_system_cpu(world, dt_s):
 
 
 # --- CUDA ------------------------------------------------------------------------------
-# coop_cuda.group_for(n) threads per sorted particle, each taking every group-th of the 9
+# coop_cuda.group_for(n, 9) threads per sorted particle, each taking every group-th of the 9
 # cell rows; the same physics functions, compiled by cuda.jit.
 _cuda = {}
 
@@ -489,7 +489,8 @@ def density_system_cuda(world, dt_s):
     x = f["x"].on("cuda")
     n = x.shape[0]
     coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, x, *_grid_args_cuda(world),
-                     f["rho"].device_out((n,)), f["p"].device_out((n,)))
+                     f["rho"].device_out((n,)), f["p"].device_out((n,)),
+                     rows=coop_cuda.FLUID_GRID_ROWS)
 
 
 def forces_system_cuda(world, dt_s):
@@ -498,7 +499,7 @@ def forces_system_cuda(world, dt_s):
     n = x.shape[0]
     coop_cuda.launch(world.cuda, cuda_kernels()["forces"], n, x, f["v"].on("cuda"),
                      f["rho"].on("cuda"), f["p"].on("cuda"), *_grid_args_cuda(world),
-                     world.cuda.step, f["a"].device_out((n, 3)))
+                     world.cuda.step, f["a"].device_out((n, 3)), rows=coop_cuda.FLUID_GRID_ROWS)
 
 
 def _systems():

@@ -280,3 +280,16 @@ def test_group_for_keeps_threads_within_the_fill_and_rejects_a_bad_setting(monke
     monkeypatch.setenv(FILL_THREADS_ENV, "lots")
     with pytest.raises(ParameterError, match=FILL_THREADS_ENV):
         group_for(10)
+
+
+def test_group_for_gives_no_lane_without_a_row(monkeypatch):
+    """A query walking `rows` cell rows gets at most that many lanes (a power of two): the
+    fluid grid's 9 rows 8 lanes, a hash grid's 25 rows 16; the fill still caps it."""
+    from hetflow.systems import coop_cuda
+    monkeypatch.setattr(coop_cuda, "simulator_enabled", lambda: False)  # the real-GPU rule
+    monkeypatch.setenv(coop_cuda.MAX_GROUP_ENV, "16")
+    monkeypatch.setenv(coop_cuda.FILL_THREADS_ENV, str(1 << 20))
+    assert coop_cuda.group_for(1000, rows=coop_cuda.FLUID_GRID_ROWS) == 8
+    assert coop_cuda.group_for(1000, rows=25) == 16
+    assert coop_cuda.group_for(1000, rows=1) == 1
+    assert coop_cuda.group_for(1 << 17, rows=25) == 8  # 2^17 x 8 = the fill

@@ -8,6 +8,7 @@
 #                                      TARBALL (git archive of the commit before, e.g.
 #                                      .gpu/base.tar.xz) then for this tree, twice each
 #                                      alternating (before/after in one run, same card)
+#   tools/gpu_check.sh groups ARGS..   the fluid sizes at 1..16 threads per particle
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
 #                                      step under its own time limit (<= 9 min in all), logs
 #                                      and JSON in DIR (e.g. $OUT), most important first
@@ -39,6 +40,11 @@ case "$what" in
     done
     HETFLOW_CUDA_LANES=0 step s4_one_stream 40 $self bench --fluid 8 --paper --scenes S4 \
       --steps 200 --no-profile --json --out "$out/s4_one_stream.json" ;;
+  groups)  # threads per particle (coop_cuda.group_for) at the fluid sizes: the rule's check
+    for g in 1 2 4 8 16; do
+      echo "== HETFLOW_CUDA_MAX_GROUP=$g"
+      HETFLOW_CUDA_MAX_GROUP=$g bash "$0" bench --fluid 65536,262144 --steps 200 --no-profile "$@"
+    done ;;
   compare)
     tarball=${1:?usage: $0 compare TARBALL ARGS...}; shift
     mkdir -p /tmp/base/src /tmp/base/hf
