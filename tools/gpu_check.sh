@@ -43,7 +43,7 @@ case "$what" in
   groups)  # threads per particle (coop_cuda.group_for) at the fluid sizes: the rule's check
     for g in 1 2 4 8 16; do
       echo "== HETFLOW_CUDA_MAX_GROUP=$g"
-      HETFLOW_CUDA_MAX_GROUP=$g bash "$0" bench --fluid 65536,262144 --steps 200 --no-profile "$@"
+      HETFLOW_CUDA_MAX_GROUP=$g HETFLOW_CUDA_FILL_THREADS=1000000000 bash "$0" bench --fluid 65536,262144 --steps 200 --no-profile "$@"
     done ;;
   compare)
     tarball=${1:?usage: $0 compare TARBALL ARGS...}; shift
