@@ -244,6 +244,16 @@ class CudaContext:
             self.consts[name] = entry
         return entry[1]
 
+    def device_bytes(self, tables):
+        """Bytes this world holds on the device, by kind: the device copies of the columns of
+        `tables` (name -> Table), the scratch buffers and the constants."""
+        cols = sum(c.device.nbytes for t in tables.values() for c in t.columns.values()
+                   if c.device is not None)
+        scratch = sum(a.nbytes for a in self.scratch.values())
+        consts = sum(e[1].nbytes for e in self.consts.values())
+        return {"columns": int(cols), "scratch": int(scratch), "constants": int(consts),
+                "total": int(cols + scratch + consts)}
+
     def const_ref(self, name, host):
         """Like `const` for a large array that is replaced, never edited, when it changes:
         re-uploaded only when `host` is another object (no byte comparison per call)."""

@@ -293,3 +293,14 @@ def test_group_for_gives_no_lane_without_a_row(monkeypatch):
     assert coop_cuda.group_for(1000, rows=25) == 16
     assert coop_cuda.group_for(1000, rows=1) == 1
     assert coop_cuda.group_for(1 << 17, rows=25) == 8  # 2^17 x 8 = the fill
+
+
+def test_device_bytes_account_for_the_fluid_columns():
+    """`hetflow bench gpu` reports bytes per particle on the device (issue 17) from
+    CudaContext.device_bytes: at least the fluid's float32 x, v, a, rho, p device copies."""
+    world = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    world.substep(world.loop.stable_dt(0.0) * 0.5)
+    b = world.cuda.device_bytes(world.tables)
+    n = len(world.fluid)
+    assert b["columns"] >= n * 4 * (3 + 3 + 3 + 1 + 1)
+    assert b["total"] == b["columns"] + b["scratch"] + b["constants"] and b["scratch"] > 0

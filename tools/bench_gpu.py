@@ -110,6 +110,9 @@ def measure(world, steps, graphs=True, profile=True, checks=True):
            "host_launch_share": host_seg_s / wall,
            "compile_s": compile_s,
            "lanes": [ln for ln in world.scheduler.log if ln.startswith("CUDA lanes")],
+           "device_bytes": ctx.device_bytes(world.tables),
+           "device_bytes_per_particle": ctx.device_bytes(world.tables)["total"] / max(n, 1),
+           "driver_used_bytes": _driver_used_bytes(),
            "devices": sorted(set(world.scheduler.device_of.values()))}
     if profile:
         ctx.profile_kernels = []
@@ -125,6 +128,17 @@ def measure(world, steps, graphs=True, profile=True, checks=True):
         out["kernel_launches"] = {name: len(v) / k for name, v in times.items()}
         out["profile_floor_ms"] = ctx.profile_floor_ms()
     return out
+
+
+def _driver_used_bytes():
+    """Device memory in use by everything on the card, as the driver counts it (pools and
+    the context included), or None under the simulator."""
+    from numba import cuda
+    try:
+        free, total = cuda.current_context().get_memory_info()
+    except Exception:  # the simulator has no memory info; the world's own count stands
+        return None
+    return int(total - free)
 
 
 def _add_teapots_bulk(world, count, seed=0):
@@ -254,6 +268,7 @@ def _print_row(r):
           f"{r['ms_per_step']:8.3f} ms/step "
           f"{r['steps_per_s']:9.0f} steps/s {r['particle_steps_per_s']:10.3e} p-steps/s "
           f"{r['kernels_per_step']:3d} kernels  host {100 * r['host_launch_share']:5.1f}%  "
+          f"{r['device_bytes_per_particle']:6.0f} B/particle  "
           f"[{split}]")
 
 
