@@ -60,3 +60,35 @@ def rigid_pipeline():
         integrate.INTEGRATE_FLUID,   # 5.5: fluid semi-implicit Euler
         rigid.INTEGRATE_BODIES,      # 5.5: bodies, quaternion update + renormalisation
     ])
+
+
+def data_flow_markdown(systems=None):
+    """The frame as data flowing through declared state: one row per system in order, with
+    the columns it reads and writes, the Model and the resources it reads (from the
+    systems' declarations; docs/architecture.md holds this table, tests/test_pipeline.py
+    keeps it current)."""
+    systems = rigid_pipeline() if systems is None else systems
+    rows = ["| # | system | reads | writes | Model | resources |", "|---|---|---|---|---|---|"]
+    for k, s in enumerate(systems, 1):
+        cell = lambda names: ", ".join(f"`{n}`" for n in names) or "-"  # noqa: E731
+        rows.append(f"| {k} | `{s.name}` | {cell(s.reads)} | {cell(s.writes)} | "
+                    f"{cell(s.model)} | {cell(s.resources)} |")
+    return "\n".join(rows)
+
+
+def consumers_markdown(systems=None):
+    """Each declared product of the frame and the later systems that read it (until a system
+    writes it again): the edges of the data flow, one line a (system, column)."""
+    systems = rigid_pipeline() if systems is None else systems
+    lines = []
+    for k, s in enumerate(systems):
+        for col in s.writes:
+            readers = []
+            for later in systems[k + 1:]:
+                if col in later.reads:
+                    readers.append(later.name)
+                if col in later.writes:
+                    break
+            if readers:
+                lines.append(f"- `{s.name}` → `{col}` → " + ", ".join(f"`{r}`" for r in readers))
+    return "\n".join(lines)
