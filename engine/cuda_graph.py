@@ -108,9 +108,6 @@ class CudaContext:
         self.step = None
         self._step_bytes = None
         self.check_slots = []  # device-side checks, see check_slot
-        # set by the scheduler before each CUDA segment: whether this frame is checked, and
-        # {(reader, column): writer} for checks a reader's kernel takes over (defer_checks)
-        self.checks_on, self.deferred_checks = True, {}
         self.profile_kernels = None  # a list: record (kernel, start, end) events per launch
         self.flags = None
         self._host_flags = None

@@ -4,6 +4,9 @@
 # The system a NonFiniteStateError names when the value was found in the state a frame starts
 # from: put there from outside the step (or by frames that ran with checks off).
 FRAME_START = "frame start"
+# The system named when the value was found in the State a frame's step left (the end-of-frame
+# check pass, systems/checks.py); HETFLOW_DEBUG_CHECKS=1 checks after every system instead.
+FRAME_STEP = "frame step"
 
 
 class HetflowError(Exception):
@@ -27,8 +30,9 @@ class NonFiniteStateError(HetflowError, FloatingPointError):
     """A system produced NaN/inf or out-of-bound state; names the system, the table, the
     entity, the row (`index`) and the particle (its persistent id in the table, or for a
     rigid particle its number within its body). State found bad at the start of a frame
-    (set from outside the step, or produced while checks were off) names
-    `systems.checks.FRAME_START` as its system."""
+    (set from outside the step, or produced while checks were off) names FRAME_START as its
+    system; found in what a frame's step left, FRAME_STEP (the debug checks,
+    HETFLOW_DEBUG_CHECKS=1, name the system itself)."""
 
     def __init__(self, message, *, system=None, entity=None, index=None, frame=None,
                  table=None, particle=None):

@@ -95,7 +95,8 @@ class FrameLoop:
             raise NonFiniteStateError(
                 f"fluid particle id {int(w.fluid.host('id')[row])} (entity {entity}) has "
                 f"x={x[row]}, v={v[row]} at the start of frame {w.frame}: set outside the "
-                f"systems (speed limit {limit} m/s)", system=FRAME_START, entity=entity,
+                f"systems, or left by a frame that ran without checks (speed limit {limit} "
+                f"m/s)", system=FRAME_START, entity=entity,
                 index=row, frame=w.frame, table="fluid", particle=int(w.fluid.host("id")[row]))
         return vmax
 

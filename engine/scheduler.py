@@ -27,8 +27,8 @@ from .backend import AUTO, cuda_available, resolve_backend
 from .errors import ParameterError, PlacementError
 from .placer import AutoParams, AutoPlacer, describe, placement_groups
 from .table import CPU, CUDA
-from hetflow.systems.checks import (check_columns_cuda, check_state, check_written,
-                                    non_finite_error)
+from hetflow.systems.checks import (check_columns_cuda, check_state, check_step_state,
+                                    check_written, non_finite_error)
 from hetflow.systems.integrate import step_constants
 
 
@@ -72,8 +72,9 @@ class Scheduler:
     log: list = field(default_factory=list)
     later_systems: tuple = ()  # names a placement dict may pin before they join the pipeline
     auto_params: AutoParams = None  # how placement "auto" measures (engine/placer.py)
-    # Checks run on every SolverParams.check_finite_every-th frame (all frames when
-    # debug_checks, default: HETFLOW_DEBUG_CHECKS=1); check_finite=False turns them off.
+    # The state checks run on every SolverParams.check_finite_every-th frame, at its start
+    # and end (systems/checks.py); debug_checks (default: HETFLOW_DEBUG_CHECKS=1) checks
+    # every frame and, after every system, what it wrote. check_finite=False: no checks.
     debug_checks: bool = None
 
     def __post_init__(self):
@@ -148,7 +149,6 @@ class Scheduler:
         for name in [n for n in self.timings if n.startswith("cuda: ")]:
             if name not in segment_names:  # a segment of an earlier (auto) placement
                 del self.timings[name]
-        self.deferred_checks, self._skipped_checks = defer_checks(self.segments)
 
     def _check_placement(self, device_of):
         """A system on CPU must not read a column that a system placed on CUDA leaves out
@@ -173,8 +173,13 @@ class Scheduler:
 
     @property
     def checks_now(self):
-        """Whether this frame's systems are checked (check_finite and a due frame)."""
+        """Whether this frame's state is checked (check_finite and a due frame)."""
         return self.check_finite and self._checks_due
+
+    @property
+    def debug_now(self):
+        """Whether every system's writes are checked after it (debug_checks)."""
+        return self.check_finite and self.debug_checks
 
     def begin_frame(self, world):
         """Once per frame, before its first substep: decide whether the frame is checked
@@ -212,7 +217,7 @@ class Scheduler:
         self.timings[system.name].add(time.perf_counter() - t0)
         for name in system.written_on(device):
             world.column(name).written(device)
-        if self.checks_now and device == CPU:
+        if self.debug_now and device == CPU:
             check_finite(world, system)
 
     # --- CUDA segments -------------------------------------------------------------------
@@ -248,12 +253,12 @@ class Scheduler:
         for col in cols:
             if CUDA not in col.current:
                 col.on(CUDA)
-        ctx.checks_on, ctx.deferred_checks = self.checks_now, self.deferred_checks
+        debug = self.debug_now
         if self.profile_cuda:
             for system in group:
                 self._run_one(world, dt_s, system, CUDA)
-                if self.checks_now:
-                    check_columns_cuda(ctx, world, self._launch_checks(system), system.name)
+                if debug:
+                    check_columns_cuda(ctx, world, system.checked, system.name)
             return
 
         plan = self._lane_plan(group)
@@ -263,12 +268,12 @@ class Scheduler:
             for k, (system, (lane, waits)) in enumerate(zip(group, plan)):
                 ctx.enter_lane(lane, [(seg_name, j) for j in waits])
                 system.impl(CUDA)(world, dt_s)
-                if self.checks_now:
-                    check_columns_cuda(ctx, world, self._launch_checks(system), system.name)
+                if debug:  # the debug pass: what the system wrote, under its name
+                    check_columns_cuda(ctx, world, system.checked, system.name)
                 ctx.mark_done((seg_name, k))
             ctx.join()
 
-        key = (self.checks_now,) + tuple((id(c.device), id(c.spare), len(c)) for c in cols)
+        key = (debug,) + tuple((id(c.device), id(c.spare), len(c)) for c in cols)
         timed = self._substep_count % self.cuda_timing_every == 0
         self._substep_count += 1
         if timed:
@@ -284,11 +289,6 @@ class Scheduler:
             col.written(CUDA)
         if len(self._pending_events) >= 64:
             self._drain_events(world)
-
-    def _launch_checks(self, system):
-        """The columns `system` checks by a launch of its own (not deferred to a reader)."""
-        skip = self._skipped_checks.get(system.name)
-        return system.checked if not skip else tuple(c for c in system.checked if c not in skip)
 
     def _lane_plan(self, group):
         """Streams for a CUDA segment (cached): [(lane, earlier systems to wait for)] per
@@ -319,17 +319,25 @@ class Scheduler:
         self._pending_events.clear()
 
     def end_frame(self, world):
-        """Once per frame: collect CUDA segment times and read the device-side check flags
-        (12 bytes); a flagged value raises NonFiniteStateError naming the system that
-        wrote it first (systems/checks.py), the row and the entity."""
-        if getattr(world, "cuda", None) is not None:
+        """Once per frame: collect CUDA segment times; in debug mode read the device-side
+        flags of the per-system checks (12 bytes: NonFiniteStateError naming the system that
+        wrote a bad value first); on a checked frame check the State the step left
+        (systems/checks.py check_step_state)."""
+        on_cuda = getattr(world, "cuda", None) is not None
+        if on_cuda:
             self._drain_events(world)
-            bad = world.cuda.read_flags() if self.checks_now else None
-            if bad is not None:
-                self._frame_t0, self._frame_substeps = None, 0  # not a frame to time
-                system, column, row, _ = bad  # entity and particle: from the row, on the host
-                raise non_finite_error(world, system, column, row, "non-finite or over-limit",
-                                       f"written by system {system!r} on CUDA")
+        bad = world.cuda.read_flags() if on_cuda and self.debug_now else None
+        if bad is not None:
+            self._frame_t0, self._frame_substeps = None, 0  # not a frame to time
+            system, column, row, _ = bad  # entity and particle: from the row, on the host
+            raise non_finite_error(world, system, column, row, "non-finite or over-limit",
+                                   f"written by system {system!r} on CUDA")
+        if self.checks_now:
+            try:
+                check_step_state(world)
+            except Exception:
+                self._frame_t0, self._frame_substeps = None, 0
+                raise
         if self.auto is not None and self._frame_t0 is not None:
             self._auto_frame(world)
 
@@ -394,30 +402,6 @@ def lane_plan(group, max_lanes=4):
         clocks.append(clock)
         plan.append((lane, sorted(waits)))
     return plan
-
-
-def defer_checks(segments):
-    """Check launches a reader can take over: in a CUDA segment, writer W checks column c
-    and the first later system R that touches c reads it, declares c in checks_incoming,
-    and either writes c in place (every later reader follows R) or is its last reader (so
-    no other kernel consumes a bad row of W's unchecked). Returns ({(R, c): W}, {W: {c}})."""
-    deferred, skipped = {}, {}
-    for device, group, _ in segments:
-        if device != CUDA:
-            continue
-        for k, writer in enumerate(group):
-            for col in writer.checked:
-                if col.endswith(".v"):  # the writer's launch also checks the speed limit
-                    continue
-                touching = [s for s in group[k + 1:] if col in s.reads or col in s.writes]
-                if not touching or col not in touching[0].reads:
-                    continue
-                reader = touching[0]
-                later_readers = [s for s in touching[1:] if col in s.reads]
-                if col in reader.checks_incoming and (col in reader.writes or not later_readers):
-                    deferred[(reader.name, col)] = writer.name
-                    skipped.setdefault(writer.name, set()).add(col)
-    return deferred, skipped
 
 
 def to_host(world):

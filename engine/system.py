@@ -16,14 +16,11 @@ class System:
     cpu: Callable
     cuda: Optional[Callable] = None
     doc: str = ""
-    checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
+    # Columns the debug check pass checks after the system on CUDA (default: its writes;
+    # () for a system whose outputs hold rows it did not write, e.g. the sorts' spares).
+    checks: Optional[tuple] = None
     renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
     cuda_omits: tuple = ()  # columns the CPU implementation writes and the CUDA one does not
-    # Columns whose incoming rows this system's CUDA kernel checks (compiled without
-    # fastmath, it reads them anyway): where it is the first reader of a column an earlier
-    # system in its CUDA segment checks, that check launch is left out and the kernel flags
-    # a bad incoming row under the writer's name (`Scheduler.deferred_checks`).
-    checks_incoming: tuple = ()
     # The auto placement may put this system on another device than its neighbours: it
     # exchanges little with them (the broad phase: flags and compacted lists). Others are
     # judged with their contiguous neighbours as one group (engine/placer.py).

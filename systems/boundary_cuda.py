@@ -13,7 +13,7 @@ import numpy as np
 
 from hetflow.schema import BODY_F
 
-from . import boundary, broadphase, checks, coop_cuda, gather, grid
+from . import boundary, broadphase, coop_cuda, gather, grid
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -31,8 +31,6 @@ def cuda_kernels():
         b.add_rigid_pressure, b.fluid_density_share, b.add_pressure)
     _, cell_coords, linear_cell, _, _, _ = for_target(grid.build, "cuda")
     in_box = for_target(broadphase.build, "cuda")[3]
-    chk = checks.cuda_kernels()
-    check_row1, check_row3 = chk["check_row1"], chk["check_row3"]
     coop = coop_cuda.cuda_kernels()
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
@@ -46,16 +44,13 @@ def cuda_kernels():
 
     @cuda_kernel
     def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
-                              strad, st_start, near_h, fgrid_f, fgrid_i, mat, ent, flags, slot,
-                              in_slot,
+                              strad, st_start, near_h, fgrid_f, fgrid_i, mat,
                               # in/out
                               rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
         i, lane, t = group_thread(sh, 1, group)
         live = i < fx.shape[0]
         if live:
-            if lane == 0:  # SPH density's row (deferred check)
-                check_row1(flags, in_slot, i, ent[i], rho[i])
             sh[0, t] = fluid_density_share(
                 i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, sx,
                 sbody, bflags, bradius, dyn_start, hashes, stx, strad, st_start, mat, lane,
@@ -63,12 +58,11 @@ def cuda_kernels():
         group_sum(sh, 1, t, group)
         if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else rho, p stay bit for bit
             rho[i], p[i] = finish_density(rho[i], sh[0, t], mat)
-            check_row1(flags, slot, i, ent[i], rho[i])
 
     @cuda_kernel
     def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
                                      dyn_start, hashes, stx, strad, st_start, near_h, fgrid_f,
-                                     fgrid_i, mat, step, ent, flags, slot,
+                                     fgrid_i, mat, step,
                                      # in/out
                                      a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
@@ -84,7 +78,6 @@ def cuda_kernels():
         if live and lane == 0:
             add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,
                          a, f_rigid)
-            check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
 
     @cuda_kernel
     def boundary_pressure_rigid_cuda(sx, sv, sbody, spart, bflags, bradius, fx, fv, p, rho,
@@ -132,10 +125,7 @@ def boundary_density_cuda(world, dt_s):
     g = _rigid_args(world)
     coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"],
                      g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"],
-                     g["near_h"], *g["fgrid"], g["mat"],
-                     *checks.inline_check_args(world, "boundary_density", "fluid.rho"),
-                     checks.incoming_slot(world, "boundary_density", "fluid.rho"),
-                     f["rho"].on("cuda"), f["p"].on("cuda"))
+                     g["near_h"], *g["fgrid"], g["mat"], f["rho"].on("cuda"), f["p"].on("cuda"))
 
 
 def boundary_pressure_rigid_cuda(world, dt_s):
@@ -166,20 +156,13 @@ def boundary_pressure_fluid_cuda(world, dt_s):
                      f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"), g["box"],
                      g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
                      g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
-                     g["mat"], ctx.step,
-                     *checks.inline_check_args(world, "boundary_pressure_fluid", "fluid.a"),
-                     f["a"].on("cuda"), f["f_rigid"].on("cuda"))
+                     g["mat"], ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
 
 
 def systems():
-    """The boundary systems with these CUDA paths; the fluid-side kernels check the rows they
-    write (checks.check_row1 / check_row3), so no separate check launch, and boundary density checks
-    the incoming rho rows for SPH density."""
+    """The boundary systems with these CUDA paths."""
     d = boundary.BOUNDARY_DENSITY
     pf, pr = boundary.BOUNDARY_PRESSURE_FLUID, boundary.BOUNDARY_PRESSURE_RIGID
-    return (dataclasses.replace(d, cuda=boundary_density_cuda, checks=(),
-                                reads=d.reads + ("fluid.entity",),
-                                checks_incoming=("fluid.rho",)),
-            dataclasses.replace(pf, cuda=boundary_pressure_fluid_cuda, checks=(),
-                                reads=pf.reads + ("fluid.entity",)),
+    return (dataclasses.replace(d, cuda=boundary_density_cuda),
+            dataclasses.replace(pf, cuda=boundary_pressure_fluid_cuda),
             dataclasses.replace(pr, cuda=boundary_pressure_rigid_cuda))

@@ -1,40 +1,35 @@
-"""State checks: host-side checks of CPU systems and of the frame's starting state, and
-device-side checks for CUDA steps (no column leaves the GPU).
+"""State checks: a diagnostics pass of its own, outside the physics kernels.
 
-Host side (`check_written`, `check_state`, `describe_row`): after each CPU system the columns
-it wrote are checked (NaN/inf, velocities over the solver's speed limit); at the start of a
-checked frame (`Scheduler.begin_frame`) the state the frame starts from (`STATE_COLUMNS`:
-fluid, bodies, rigid offsets, static particles) is checked as well, so a value planted from
-outside the step, or produced while checks were off (`SolverParams.check_finite_every`), is
-reported as found at the start of the frame (system `FRAME_START`). Every report names the
-system, the table and column, the row, the entity and the particle (`describe_row`).
+Two passes (`Scheduler.begin_frame` / `end_frame`, every `SolverParams.check_finite_every`-th
+frame, `check_finite=False` turns them off):
+- the state pass (`check_state`): at the start of a checked frame the State the frame starts
+  from (`STATE_COLUMNS`: fluid, bodies, rigid offsets, static particles) where its host copy
+  is current (a value planted from outside the step is named as found there, system
+  `FRAME_START`), and at its end the State the frame's step left, on whichever device holds
+  it (system `FRAME_STEP`; device copies by one row-check launch per column, 12 bytes back).
+  A NaN anywhere in a substep reaches the State within it (rho -> p -> a -> v -> x), so the
+  pass finds it in the frame it happened; it names the table, row, entity and particle.
+- the debug pass (`HETFLOW_DEBUG_CHECKS=1` or `Scheduler(debug_checks=True)`): after every
+  system, the columns it wrote (`check_written` on the CPU; on CUDA `check_columns_cuda`
+  launches one row check per float column of `System.checked` inside the captured graph), so
+  the report names the system that produced the value: the stream runs the checks in
+  pipeline order, and the first (system, column) flagged claims the one flag record
+  [slot, row, entity] with an atomic compare-and-swap.
+Every report names the table, column, row, entity and particle (`describe_row`). The
+physics kernels take no check arguments; compiled with numba's numpy error model, a bad
+divisor gives inf/NaN for a pass to find, not an exception.
 
-After each CUDA system, `check_columns_cuda` launches one row check per float column the
-system declares in `System.checks` (inside the captured graph): a row holding NaN/inf, or a
-velocity row above the speed limit, claims the one flag record [slot, row, entity] with an
-atomic compare-and-swap, first come first served. Kernels compiled without fastmath check
-the rows they write themselves (`check_row3`, `check_speed3`, `inline_check_args`; their
-systems declare no `checks`), which saves the launch: DEM fluid contacts, boundary density
-and pressure, fluid and body integration, the body reduction. They also check the incoming
-rows of a column they read (`System.checks_incoming`, `incoming_slot`) where the scheduler
-defers the check launch of a fastmath writer to them (SPH density -> boundary density,
-SPH forces -> DEM fluid contacts or the fluid integration), under the writer's name. The
-stream runs the checks in pipeline order, substep after substep, so the record names the
-first (system, column) to go bad, which produced it: a bad value propagates only
-downstream. The scheduler reads the three
-ints back once per frame (`Scheduler.end_frame`).
-
-`max_speed_cuda` is the frame loop's |v|max: a block reduction and one atomic max per block,
-4 bytes back. A non-finite speed or position comes back as +inf (the loop then looks on the
-host for the particle to name). These kernels are compiled without fastmath, which would
-let the compiler assume no NaN/inf and drop the tests.
+`max_speed_cuda` is the frame loop's |v|max (every frame: a block reduction and one atomic
+max per block, 4 bytes back). A non-finite speed or position comes back as +inf (the loop
+then looks on the host for the particle to name). The check kernels are compiled without
+fastmath, which would let the compiler assume no NaN/inf and drop the tests.
 """
 import math
 
 import numpy as np
 
 from hetflow.cuda_graph import NO_FLAG
-from hetflow.errors import FRAME_START, NonFiniteStateError
+from hetflow.errors import FRAME_START, FRAME_STEP, NonFiniteStateError
 
 # What the frame-start check reads: the State and the per-row constants the step divides by
 # (derived columns are rewritten before they are read, so a value planted there is harmless).
@@ -118,9 +113,10 @@ def check_written(world, system):
 
 
 def check_state(world, since_frame=None):
-    """At the start of a frame: the state in STATE_COLUMNS whose host copy is current (device
-    copies were checked by the CUDA kernels that wrote them). A bad value was set from outside
-    the step, or (since_frame given) produced by an unchecked frame since since_frame."""
+    """At the start of a checked frame: the state in STATE_COLUMNS whose host copy is current
+    (what the game can write; the device copies were checked at the end of the last checked
+    frame, `check_step_state`). A bad value was set from outside the step, or (since_frame
+    given) produced by an unchecked frame since since_frame."""
     if since_frame is not None and since_frame < world.frame - 1:
         where = (f"found at the start of the frame (set outside the step, or produced by "
                  f"frames {since_frame + 1}..{world.frame - 1}, which ran without checks)")
@@ -138,6 +134,45 @@ def check_state(world, since_frame=None):
                                 positive=col.name in STATE_POSITIVE)
             if bad is not None:
                 raise non_finite_error(world, FRAME_START, col.name, bad[0], bad[1], where)
+
+
+# What a frame's step writes of the State: the end-of-frame pass checks these.
+STEP_COLUMNS = {"fluid": ("x", "v"), "body": ("x", "q", "v", "w")}
+
+
+def check_step_state(world):
+    """At the end of a checked frame: the State the step wrote (STEP_COLUMNS), where its
+    current copy is. Host copies by numpy; the fluid's device copies by the |v|max reduction
+    (4 bytes back; only if it finds a bad row does the column come to the host, to name it);
+    the bodies' device copies by one row-check launch per column and the 12-byte flag record.
+    Raises NonFiniteStateError with system FRAME_STEP."""
+    where = (f"left by the step of frame {world.frame} (set HETFLOW_DEBUG_CHECKS=1 to check "
+             f"after every system and name the one that produced it)")
+    on_device = []
+    for table, keys in STEP_COLUMNS.items():
+        t = world.tables.get(table)
+        if t is None or len(t) == 0:
+            continue
+        if table == "fluid" and "cpu" not in t["v"].current and "cpu" not in t["x"].current:
+            vmax = max_speed_cuda(world, t["v"].on("cuda"), t["x"].on("cuda"))
+            if math.isfinite(vmax) and vmax <= world.params.solver.speed_limit_m_s:
+                continue  # else: to the host below, which names the row
+        for key in keys:
+            col = t[key]
+            if table != "fluid" and "cpu" not in col.current:
+                on_device.append(col.name)
+                continue
+            bad = first_bad_row(col.on("cpu"), _limit_for(world, col.name))
+            if bad is not None:
+                raise non_finite_error(world, FRAME_STEP, col.name, bad[0], bad[1], where)
+    if on_device:
+        ctx = world.cuda
+        check_columns_cuda(ctx, world, on_device, FRAME_STEP)
+        bad = ctx.read_flags()
+        if bad is not None:
+            _, column, row, _ = bad
+            raise non_finite_error(world, FRAME_STEP, column, row, "non-finite or over-limit",
+                                   where)
 
 
 # --- device side -----------------------------------------------------------------------------
@@ -160,26 +195,6 @@ def cuda_kernels():
         if cuda.atomic.cas(flags, 0, NO_FLAG, slot) == NO_FLAG:
             flags[1] = row  # only the thread that claimed the record writes the rest
             flags[2] = entity
-
-    @cuda.jit(device=True)
-    def check_row1(flags, slot, row, entity, a):
-        """In-kernel check of one written scalar (kernels compiled without fastmath);
-        slot < 0: checks off."""
-        if slot >= 0 and not math.isfinite(a):
-            flag_row(flags, slot, row, entity)
-
-    @cuda.jit(device=True)
-    def check_row3(flags, slot, row, entity, a, b, c):
-        """In-kernel check of one written 3-vector (kernels compiled without fastmath);
-        slot < 0: checks off."""
-        if slot >= 0 and not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
-            flag_row(flags, slot, row, entity)
-
-    @cuda.jit(device=True)
-    def check_speed3(flags, slot, row, entity, vx, vy, vz, limit2):
-        """In-kernel check of one written velocity: finite and |v|^2 <= limit2."""
-        if slot >= 0 and not (vx * vx + vy * vy + vz * vz <= limit2):
-            flag_row(flags, slot, row, entity)
 
     @cuda_kernel
     def check_rows_cuda(arr, ent, limit2, is_velocity, flags, slot):
@@ -222,8 +237,7 @@ def cuda_kernels():
         if t == 0:
             cuda.atomic.max(out, 0, sh[0])
 
-    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row,
-                 check_row1=check_row1, check_row3=check_row3, check_speed3=check_speed3)
+    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row)
     return _cuda
 
 
@@ -257,30 +271,8 @@ def _owner_column(table):
     return None
 
 
-def inline_check_args(world, system_name, column):
-    """(entity, flags, slot) for a kernel that checks the rows it writes itself (one compiled
-    without fastmath, where math.isfinite holds): a separate check launch saved. slot is -1
-    when the scheduler's checks are off."""
-    ctx = world.cuda
-    table = world.tables[column.split(".")[0]]
-    slot = ctx.check_slot(system_name, column) if ctx.checks_on else -1
-    flags = ctx.flags if ctx.flags is not None else ctx.const("no_flags", np.zeros(3, np.int32))
-    return table["entity"].on("cuda"), flags, np.int32(slot)
-
-
-def incoming_slot(world, system_name, column):
-    """Flag slot for the incoming rows of `column` in `system_name`'s kernel: the slot of the
-    writer whose check launch the scheduler deferred to this system (System.checks_incoming,
-    scheduler.defer_checks), so a bad row is named by the system that produced it; -1 (no
-    check) when nothing was deferred here or checks are off."""
-    writer = world.cuda.deferred_checks.get((system_name, column))
-    if writer is None or not world.cuda.checks_on:
-        return np.int32(-1)
-    return np.int32(world.cuda.check_slot(writer, column))
-
-
 def speed_limit2(world):
-    """The solver's speed limit squared, float32, for check_speed3."""
+    """The solver's speed limit squared, float32, for the row checks of velocity columns."""
     return np.float32(np.float32(world.params.solver.speed_limit_m_s) ** 2)
 
 

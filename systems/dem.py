@@ -423,7 +423,7 @@ def _systems():
                    doc="DEM forces on rigid particles from bodies, static and fluid particles, "
                        "eq. 12-13 (section 5.4)"),
             System("dem_fluid",
-                   reads=("fluid.x", "fluid.v", "fluid.a", "fluid.entity", "narrow.box",
+                   reads=("fluid.x", "fluid.v", "fluid.a", "narrow.box",
                           "rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body") + grids
                    + bodies + statics,
                    writes=("fluid.a", "fluid.f_rigid"), cpu=dem_fluid_cpu,

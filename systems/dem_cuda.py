@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 
-from . import broadphase, checks, coop_cuda, dem, gather
+from . import broadphase, coop_cuda, dem, gather
 from .dem import C_INV_MF
 from .jit import cuda_kernel, for_target
 
@@ -26,7 +26,6 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
-    check_row3 = checks.cuda_kernels()["check_row3"]
     coop = coop_cuda.cuda_kernels()
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
@@ -55,7 +54,7 @@ def cuda_kernels():
     @cuda_kernel
     def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
                             hashes, stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
-                            step, ent, flags, slot, in_slot,
+                            step,
                             # outputs
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
@@ -72,12 +71,9 @@ def cuda_kernels():
         inv_m = dem_c[C_INV_MF]
         ux, uy, uz, tx, ty, tz = sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t]
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
-        a0, a1, a2 = a[i, 0], a[i, 1], a[i, 2]
-        check_row3(flags, in_slot, i, ent[i], a0, a1, a2)  # SPH forces' row (deferred check)
-        a[i, 0] = a0 + (ux + tx) * inv_m
-        a[i, 1] = a1 + (uy + ty) * inv_m
-        a[i, 2] = a2 + (uz + tz) * inv_m
-        check_row3(flags, slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
+        a[i, 0] += (ux + tx) * inv_m
+        a[i, 1] += (uy + ty) * inv_m
+        a[i, 2] += (uz + tz) * inv_m
 
     @cuda_kernel
     def damper_mass_cuda(mass, kinematic,
@@ -147,14 +143,10 @@ def dem_fluid_cuda(world, dt_s):
                      srt["x"].on("cuda"), srt["v"].on("cuda"), srt["body"].on("cuda"), flags,
                      brad, bmass, dyn_start, hashes, *c["st"],
                      ctx.const_ref("near_static", r.near_static), *c["fgrid"], c["dem"],
-                     ctx.step, *checks.inline_check_args(world, "dem_fluid", "fluid.a"),
-                     checks.incoming_slot(world, "dem_fluid", "fluid.a"), f["a"].on("cuda"),
-                     f["f_rigid"].on("cuda"))
+                     ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
 
 
 def systems():
-    """dem.DEM_RIGID and dem.DEM_FLUID with these CUDA paths (dem_fluid checks the fluid
-    rows it writes inside fluid_contacts, and the incoming fluid.a rows for SPH forces)."""
-    return (dataclasses.replace(dem.DEM_RIGID, cuda=dem_rigid_cuda, checks=()),
-            dataclasses.replace(dem.DEM_FLUID, cuda=dem_fluid_cuda, checks=(),
-                                checks_incoming=("fluid.a",)))
+    """dem.DEM_RIGID and dem.DEM_FLUID with these CUDA paths."""
+    return (dataclasses.replace(dem.DEM_RIGID, cuda=dem_rigid_cuda),
+            dataclasses.replace(dem.DEM_FLUID, cuda=dem_fluid_cuda))

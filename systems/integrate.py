@@ -6,7 +6,6 @@ Per-step constants travel as one float32 array (`pack_step`), indexed by the S_*
 import numpy as np
 from numba import prange
 
-from . import checks
 from .jit import CPU_KERNEL, cuda_kernel, for_target
 
 S_DT, S_GX, S_GY, S_GZ, S_LO, S_HI, S_KWALL, S_CWALL, S_MARGIN = 0, 1, 2, 3, 4, 7, 10, 11, 12
@@ -74,18 +73,13 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, euler_axis_d = for_target(build, "cuda")
-    k = checks.cuda_kernels()
-    check_speed3, check_row3 = k["check_speed3"], k["check_row3"]
 
-    @cuda_kernel  # no fastmath: the kernel checks the velocities it writes (math.isfinite)
-    def integrate_cuda(x, v, a, s, limit2, ent, flags, slot, in_slot):
+    @cuda_kernel  # no fastmath: as the CPU kernel rounds (memory-bound either way)
+    def integrate_cuda(x, v, a, s):
         i = cuda.grid(1)
         if i < x.shape[0]:
-            # SPH forces' row, where its check launch was deferred here (fluid-only step)
-            check_row3(flags, in_slot, i, ent[i], a[i, 0], a[i, 1], a[i, 2])
             for d in range(3):
                 x[i, d], v[i, d] = euler_axis_d(x[i, d], v[i, d], a[i, d], s, d)
-            check_speed3(flags, slot, i, ent[i], v[i, 0], v[i, 1], v[i, 2], limit2)
 
     _cuda.update(integrate=integrate_cuda)
     return _cuda
@@ -97,17 +91,14 @@ def integrate_system_cuda(world, dt_s):
     f = world.fluid
     x = f["x"].on("cuda")
     world.cuda.launch(cuda_kernels()["integrate"], x.shape[0], x, f["v"].on("cuda"),
-                      f["a"].on("cuda"), world.cuda.step, checks.speed_limit2(world),
-                      *checks.inline_check_args(world, "integrate_fluid", "fluid.v"),
-                      checks.incoming_slot(world, "integrate_fluid", "fluid.a"))
+                      f["a"].on("cuda"), world.cuda.step)
 
 
 def _system():
     from hetflow.scheduler import System
-    return System("integrate_fluid", reads=("fluid.x", "fluid.v", "fluid.a", "fluid.entity"),
+    return System("integrate_fluid", reads=("fluid.x", "fluid.v", "fluid.a"),
                   writes=("fluid.x", "fluid.v"), cpu=integrate_system_cpu,
-                  cuda=integrate_system_cuda, checks=(),  # v checked in integrate_cuda
-                  checks_incoming=("fluid.a",),  # for SPH forces in the fluid-only step
+                  cuda=integrate_system_cuda,
                   doc="semi-implicit Euler with gravity and penalty walls (section 5.5)",
                   model=("params",))
 

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 
-from . import checks, reduce
+from . import reduce
 from .jit import cuda_kernel, for_target
 
 WARP = 32
@@ -21,10 +21,10 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     (body_sums_at,) = for_target(reduce.build, "cuda")
-    check_row3 = checks.cuda_kernels()["check_row3"]
 
-    @cuda_kernel  # no fastmath: it checks the forces it writes
-    def reduce_bodies_cuda(flags, first, count, bx, px, pforce, ent, check_flags, check_slot,
+    @cuda_kernel  # no fastmath: the body sums round as the CPU's do
+    def reduce_bodies_cuda(flags, first, count, bx, px, pforce,
+                           # outputs
                            force, torque):
         sh = cuda.shared.array((BODIES_PER_BLOCK, 6, WARP), np.float32)
         t = cuda.threadIdx.x
@@ -54,8 +54,6 @@ def cuda_kernels():
             force[b, 0], force[b, 1], force[b, 2] = sh[slot, 0, 0], sh[slot, 1, 0], sh[slot, 2, 0]
             torque[b, 0], torque[b, 1] = sh[slot, 3, 0], sh[slot, 4, 0]
             torque[b, 2] = sh[slot, 5, 0]
-            check_row3(check_flags, check_slot, b, ent[b], force[b, 0], force[b, 1],
-                       force[b, 2])
 
     _cuda.update(reduce_bodies=reduce_bodies_cuda)
     return _cuda
@@ -70,12 +68,9 @@ def reduce_bodies_system_cuda(world, dt_s):
     world.cuda.launch_blocks(
         cuda_kernels()["reduce_bodies"], blocks, WARP * BODIES_PER_BLOCK, b["flags"].on("cuda"),
         b["first_particle"].on("cuda"), b["particle_count"].on("cuda"), b["x"].on("cuda"),
-        rp["x"].on("cuda"), rp["force"].on("cuda"),
-        *checks.inline_check_args(world, "reduce_bodies", "body.force"),
-        b["force"].device_out((n, 3)), b["torque"].device_out((n, 3)))
+        rp["x"].on("cuda"), rp["force"].on("cuda"), b["force"].device_out((n, 3)), b["torque"].device_out((n, 3)))
 
 
 def system():
     s = reduce.REDUCE_BODIES
-    return dataclasses.replace(s, cuda=reduce_bodies_system_cuda, checks=(),  # in-kernel
-                               reads=s.reads + ("body.entity",))
+    return dataclasses.replace(s, cuda=reduce_bodies_system_cuda)

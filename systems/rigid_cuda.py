@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from . import checks, rigid
+from . import rigid
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -23,7 +23,6 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     transform_at, integrate_body_at = for_target(rigid.build, "cuda")[4:6]
-    check_speed3 = checks.cuda_kernels()["check_speed3"]
 
     @cuda_kernel(fastmath=True)
     def transform_cuda(pbody, flags, bx, bq, bv, bw, offset,
@@ -35,16 +34,15 @@ def cuda_kernels():
         px[p, 0], px[p, 1], px[p, 2], pv[p, 0], pv[p, 1], pv[p, 2] = transform_at(
             p, pbody[p], bx, bq, bv, bw, offset)
 
-    @cuda_kernel  # no fastmath: it checks the velocities it writes
+    @cuda_kernel  # no fastmath: as the CPU kernel rounds
     def integrate_bodies_cuda(x, q, v, w, mass, inertia, inv_inertia, force, torque, ext,
-                              kinematic, s, limit2, ent, flags, slot):
+                              kinematic, s):
         b = cuda.grid(1)
         if b >= x.shape[0]:
             return
         (x[b, 0], x[b, 1], x[b, 2], q[b, 0], q[b, 1], q[b, 2], q[b, 3], v[b, 0], v[b, 1],
          v[b, 2], w[b, 0], w[b, 1], w[b, 2]) = integrate_body_at(
             b, x, q, v, w, mass, inertia, inv_inertia, force, torque, ext, kinematic, s)
-        check_speed3(flags, slot, b, ent[b], v[b, 0], v[b, 1], v[b, 2], limit2)
 
     _cuda.update(transform=transform_cuda, integrate_bodies=integrate_bodies_cuda)
     return _cuda
@@ -69,13 +67,12 @@ def integrate_bodies_system_cuda(world, dt_s):
                       b["mass_kg"].on("cuda"), b["inertia_body"].on("cuda"),
                       b["inv_inertia_body"].on("cuda"), b["force"].on("cuda"),
                       b["torque"].on("cuda"), b["ext"].on("cuda"), b["kinematic"].on("cuda"),
-                      world.cuda.step, checks.speed_limit2(world),
-                      *checks.inline_check_args(world, "integrate_bodies", "body.v"), block=128)
+                      world.cuda.step, block=128)
 
 
 def systems():
     t, i = rigid.TRANSFORM_BODIES, rigid.INTEGRATE_BODIES
+    # transform: rows of culled bodies are not written (nothing new to check there)
     return (dataclasses.replace(t, cuda=transform_bodies_cuda, checks=(),
                                 reads=t.reads + ("body.flags", "rigid_particle.body")),
-            dataclasses.replace(i, cuda=integrate_bodies_system_cuda, checks=(),  # in-kernel
-                                reads=i.reads + ("body.entity",)))
+            dataclasses.replace(i, cuda=integrate_bodies_system_cuda))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cuda_util import FLUID_PARTICLES, REAL_GPU, SUBSTEPS, gpu_only
-from hetflow.errors import NonFiniteStateError
+from hetflow.errors import FRAME_STEP, NonFiniteStateError
 from hetflow.scenes.fluid import fluid_block
 from hetflow.systems import grid, sph
 from hetflow.table import CUDA, TRANSFERS
@@ -156,20 +156,24 @@ def test_device_max_speed_matches_host():
     assert got == pytest.approx(want, rel=1e-6)
 
 
-def test_device_check_names_system_and_entity():
-    from hetflow.params import SolverParams
+@pytest.mark.parametrize("debug, system", [(True, "integrate_fluid"), (False, FRAME_STEP)])
+def test_device_check_names_system_and_entity(debug, system):
+    """Over the speed limit: the debug pass names the integration that wrote v; the
+    end-of-frame pass finds it in the State the step left (the |v|max reduction)."""
     w = fluid_block(particles=FLUID_PARTICLES, backend="cuda", speed_limit_m_s=1e-3)
+    w.scheduler.debug_checks = debug
     dt = w.loop.stable_dt(0.0) * 0.5
     with pytest.raises(NonFiniteStateError) as err:
         for _ in range(50):
             w.substep(dt)  # gravity accelerates the fluid past 1 mm/s
-    assert err.value.system == "integrate_fluid"
+    assert err.value.system == system
     assert err.value.entity == 0 and err.value.index is not None
     assert "fluid.v" in str(err.value)
 
 
 def test_device_check_names_density_for_nan_input():
     w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    w.scheduler.debug_checks = True
     dt = w.loop.stable_dt(0.0) * 0.5
     w.substep(dt)
     mat = w.material.copy()
@@ -180,12 +184,11 @@ def test_device_check_names_density_for_nan_input():
     assert err.value.system == "sph_density"
 
 
-def test_device_check_names_forces_through_the_deferred_check():
-    """SPH forces has no check launch of its own in the fluid step (the integration, compiled
-    without fastmath, checks the incoming fluid.a rows for it): a NaN viscosity still names
-    sph_forces, not the integration that reads it."""
+def test_device_check_names_forces_not_their_reader():
+    """A NaN viscosity: the debug pass names sph_forces, not the integration that reads
+    its rows."""
     w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
-    assert w.scheduler.deferred_checks == {("integrate_fluid", "fluid.a"): "sph_forces"}
+    w.scheduler.debug_checks = True
     dt = w.loop.stable_dt(0.0) * 0.5
     w.substep(dt)
     mat = w.material.copy()

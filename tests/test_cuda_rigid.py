@@ -91,9 +91,10 @@ def test_rigid_stats_on_cuda_match_cpu_last_step(pair):
 
 
 @pytest.mark.parametrize("system", ["dem_fluid", "boundary_pressure_fluid"])
-def test_in_kernel_check_names_the_system_and_fluid_particle(system):
-    """A NaN velocity on a fluid particle beside the F body: the kernel that adds the
-    particle's contact force flags its own fluid.a row (no separate check launch)."""
+def test_debug_check_names_the_system_and_fluid_particle(system):
+    """A NaN velocity on a fluid particle beside the F body: the debug pass's check launch
+    after the system that adds the particle's contact force flags its fluid.a row."""
+    from hetflow.systems.checks import check_columns_cuda
     w = tiny_world("cuda")
     dt = w.loop.stable_dt(0.2) * 0.5
     w.substep(dt)
@@ -109,37 +110,38 @@ def test_in_kernel_check_names_the_system_and_fluid_particle(system):
     for s in w.scheduler.systems:
         if s.name == system:
             s.impl(CUDA)(w, dt)
+            check_columns_cuda(ctx, w, s.checked, s.name)
     got = ctx.read_flags()
     assert got is not None and got[:3] == (system, "fluid.a", row)
     assert got[3] == w.entity_of_row("fluid", row)
 
 
-def test_sph_checks_deferred_to_the_first_reader():
-    """On CUDA, SPH density's and forces' check launches are taken over by the kernels that
-    read their output first (boundary density, DEM fluid contacts); with that reader on the
-    CPU the launch stays."""
-    from hetflow.pipeline import rigid_pipeline
-    from hetflow.scheduler import Scheduler
-    sched = Scheduler(rigid_pipeline(), placement="cuda")
-    assert sched.deferred_checks == {("boundary_density", "fluid.rho"): "sph_density",
-                                     ("dem_fluid", "fluid.a"): "sph_forces"}
-    forces = next(s for s in sched.systems if s.name == "sph_forces")
-    assert sched._launch_checks(forces) == ()
-    names = [s.name for s in rigid_pipeline()]
-    mixed = Scheduler(rigid_pipeline(),
-                      placement={n: "cpu" if n == "dem_fluid" else "cuda" for n in names})
-    assert ("dem_fluid", "fluid.a") not in mixed.deferred_checks
-    forces = next(s for s in mixed.systems if s.name == "sph_forces")
-    assert mixed._launch_checks(forces) == ("fluid.a",)
+def test_physics_kernels_launch_no_checks_outside_the_debug_pass():
+    """Diagnostics are a pass of their own (issue 13): a substep without the debug pass
+    launches no row check; with it, one per checked column after each system, all named."""
+    counts = {}
+    for debug in (False, True):
+        w = tiny_world("cuda")
+        w.scheduler.debug_checks = debug
+        dt = w.loop.stable_dt(0.2) * 0.5
+        w.substep(dt)
+        ctx = w.cuda
+        ctx.profile_kernels = []
+        w.loop._advance(dt)
+        names = [name for name, *_ in ctx.profile_kernels]
+        counts[debug] = names.count("check_rows_cuda")
+        assert ctx.check_slots or not debug
+    assert counts[False] == 0 and counts[True] >= 8
 
 
 @pytest.mark.parametrize("constant, system, column", [
     ("M_MASS", "sph_density", "fluid.rho"), ("M_MU", "sph_forces", "fluid.a")])
-def test_deferred_check_names_the_sph_system(constant, system, column):
-    """A NaN material constant makes SPH density (or forces) the first to go bad: the
-    boundary density (DEM fluid contacts) kernel flags the incoming row under its name."""
+def test_debug_check_names_the_sph_system(constant, system, column):
+    """A NaN material constant makes SPH density (or forces) the first to go bad: the debug
+    pass names it, not the systems downstream that read its rows."""
     from hetflow.systems import sph
     w = tiny_world("cuda")
+    w.scheduler.debug_checks = True
     dt = w.loop.stable_dt(0.2) * 0.5
     w.substep(dt)
     mat = w.material.copy()
@@ -164,9 +166,14 @@ def test_cuda_broad_phase_with_cpu_narrow_phase_is_a_placement_error():
     assert mixed.device_of["broad_phase"] == "cpu"
 
 
-def test_in_kernel_checks_of_body_reduction_and_integration():
-    """reduce_bodies flags a NaN particle force in its body's force; integrate_bodies flags
-    a body faster than the speed limit; each names the body."""
+def test_debug_checks_of_body_reduction_and_integration():
+    """The debug pass after reduce_bodies flags a NaN particle force in its body's force,
+    after integrate_bodies a body faster than the speed limit; each names the body."""
+    from hetflow.systems.checks import check_columns_cuda
+
+    def run(system):
+        system.impl(CUDA)(w, dt)
+        check_columns_cuda(ctx, w, system.checked, system.name)
     w = tiny_world("cuda")
     dt = w.loop.stable_dt(0.2) * 0.5
     w.substep(dt)
@@ -175,13 +182,15 @@ def test_in_kernel_checks_of_body_reduction_and_integration():
     first = int(body.host("first_particle")[0])
     rp.host("force")[first] = np.nan
     rp["force"].written("cpu")
-    systems["reduce_bodies"].impl(CUDA)(w, dt)
+    run(systems["reduce_bodies"])
     assert ctx.read_flags() == ("reduce_bodies", "body.force", 0, w.entity_of_row("body", 0))
     body.host("force")[:] = 0.0
+    body.host("torque")[:] = 0.0  # NaN for body 0 too after the reduction
+    body["torque"].written("cpu")
     body.host("v")[2] = (2.0 * w.params.solver.speed_limit_m_s, 0.0, 0.0)
     body["force"].written("cpu")
     body["v"].written("cpu")
-    systems["integrate_bodies"].impl(CUDA)(w, dt)
+    run(systems["integrate_bodies"])
     assert ctx.read_flags() == ("integrate_bodies", "body.v", 2, w.entity_of_row("body", 2))
 
 

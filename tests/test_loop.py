@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hetflow import scenes
-from hetflow.errors import NonFiniteStateError
+from hetflow.errors import FRAME_STEP, NonFiniteStateError
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
 from hetflow.scheduler import System
 from hetflow.world import World
@@ -100,10 +100,16 @@ def test_nan_produced_by_a_system_names_the_system():
     from hetflow.pipeline import fluid_pipeline
     systems = fluid_pipeline()
     systems.insert(3, System("poison", reads=(), writes=("fluid.a",), cpu=poison))
-    world.scheduler = type(world.scheduler)(systems)
+    world.scheduler = type(world.scheduler)(systems, debug_checks=True)
     with pytest.raises(NonFiniteStateError, match="poison") as err:
         world.step()
     assert err.value.system == "poison" and err.value.entity == 0 and err.value.frame == 0
+    # without the debug pass the end-of-frame pass finds it in the State, in that frame
+    world = scenes.make("dam-break", resolution=6, depth_cells=3)
+    world.scheduler = type(world.scheduler)(systems)
+    with pytest.raises(NonFiniteStateError, match="HETFLOW_DEBUG_CHECKS") as err:
+        world.step()
+    assert err.value.system == FRAME_STEP and err.value.table == "fluid" and err.value.frame == 0
 
 
 def test_grid_too_large_is_refused_before_allocating():

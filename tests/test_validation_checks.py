@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hetflow import scenes
-from hetflow.errors import FRAME_START, NonFiniteStateError
+from hetflow.errors import FRAME_START, FRAME_STEP, NonFiniteStateError
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
 from hetflow.rigid import box_shape
 from hetflow.scheduler import Scheduler, System
@@ -62,7 +62,7 @@ def test_rigid_particle_written_by_a_system_names_the_body_entity_and_particle()
         w.tables["rigid_particle"]["force"].host[13] = (0.0, np.inf, 0.0)
 
     world = world_with([System("poison", reads=(), writes=("rigid_particle.force",),
-                               cpu=poison)])
+                               cpu=poison)], debug=True)  # the per-system pass names it
     with pytest.raises(NonFiniteStateError) as err:
         world.step()
     e = err.value
@@ -70,7 +70,7 @@ def test_rigid_particle_written_by_a_system_names_the_body_entity_and_particle()
         ("poison", "rigid_particle", 13, ENTITIES["body1"], 5)
 
 
-def poison_from_frame(first_frame, column="fluid.a"):
+def poison_from_frame(first_frame, column="body.w"):
     table, key = column.split(".")
 
     def poison(w, dt):
@@ -131,7 +131,7 @@ def test_device_check_of_rigid_particles_names_the_body_entity_and_particle():
     body's entity and the particle (under the CUDA simulator here)."""
     from hetflow.cuda_graph import CudaContext
     from hetflow.systems.checks import check_columns_cuda
-    world = world_with()
+    world = world_with(debug=True)  # the per-system pass reads the flags at the frame end
     world.cuda = CudaContext()
     world.tables["rigid_particle"]["force"].host[13] = (0.0, np.nan, 0.0)
     check_columns_cuda(world.cuda, world, ("rigid_particle.force",), "boundary_pressure_rigid")
@@ -152,3 +152,20 @@ def test_non_positive_mass_or_radius_planted_is_named(table, column, value):
     with pytest.raises(NonFiniteStateError, match="non-positive") as err:
         world.step()
     assert (err.value.system, err.value.table, err.value.index) == (FRAME_START, table, 1)
+
+
+def test_value_a_step_leaves_in_the_state_is_named_at_the_frame_end():
+    """Without the debug pass a NaN a system writes into the State is found by the
+    end-of-frame pass in the frame it happened: system FRAME_STEP, the table, row, entity."""
+    e = run_until_error(world_with([poison_from_frame(2, "body.q")]))
+    assert (e.system, e.table, e.index, e.frame, e.entity) == \
+        (FRAME_STEP, "body", 0, 2, ENTITIES["body0"])
+    assert "HETFLOW_DEBUG_CHECKS=1" in str(e)
+
+
+def test_a_bad_value_outside_the_state_is_left_to_the_debug_pass():
+    """fluid.a is not State: the normal passes leave it (it reaches v, x within the
+    substep where a system reads it); the debug pass names its writer."""
+    assert run_until_error(world_with([poison_from_frame(0, "fluid.a")]), frames=3) is None
+    e = run_until_error(world_with([poison_from_frame(0, "fluid.a")], debug=True))
+    assert (e.system, e.table, e.frame) == ("poison", "fluid", 0)

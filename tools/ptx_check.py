@@ -29,8 +29,7 @@ def signatures():
                                   f"{GROUP})"),
         "forces": (s["forces"], f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {I32}, {F32}, {I32}, "
                                 f"{F32}, {F32}, {F32_2D}, {GROUP})"),  # ..., material, step, a
-        "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32}, float32, "
-                                      f"{I32}, {I32}, int32, int32)"),
+        "integrate": (i["integrate"], f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32})"),
         "check_rows": (c["check"], f"void({F32_2D}, {I32}, float32, boolean, {I32}, int32)"),
         "max_speed2": (c["max_speed2"], f"void({F32_2D}, {F32_2D}, {F32})"),
         **rigid_signatures(),
@@ -66,26 +65,24 @@ def rigid_signatures():
                            f"void({F32_2D}, {F32_2D}, {F32}, {F32_2D}, {F32_2D}, {I32}, "
                            f"{I32}, {F32}, {F32}, {I32}, {F32}, {F32_2D}, {F32}, "
                            f"{I32}, {U8}, {F32}, {I32}, {F32}, {F32}, "
-                           f"{I32}, {I32}, int32, int32, {F32_2D}, {F32_2D}, {GROUP})"),
+                           f"{F32_2D}, {F32_2D}, {GROUP})"),
         "damper_mass": (d["damper_mass"], f"void({F32}, {I32}, {F32})"),  # mass, kinematic
         "reduce_bodies": (r["reduce_bodies"], f"void({I32}, {I32}, {I32}, {F32_2D}, {F32_2D}, "
-                                              f"{F32_2D}, {I32}, {I32}, int32, {F32_2D}, "
-                                              f"{F32_2D})"),
+                                              f"{F32_2D}, {F32_2D}, {F32_2D})"),
         "transform": (t["transform"], f"void({I32}, {I32}, {F32_2D}, {F32_2D}, {F32_2D}, "
                                       f"{F32_2D}, {F32_2D}, {F32_2D}, {F32_2D})"),
         # (fx, box, sx, sbody, bflags, bradius, dynamic grid, both hash grids, static
         #  particles and grid, near-static marks, fluid grid, material + boundary constants,
-        #  checks, rho, p)
+        #  rho, p)
         "boundary_density": (k["density"],
                              f"void({F32_2D}, {F32}, {F32_2D}, {I32}, {I32}, {F32}, {I32}, "
                              f"{F32}, {F32_2D}, {F32}, {I32}, {U8}, "
-                             f"{F32}, {I32}, {F32}, {I32}, {I32}, int32, int32, {F32}, "
-                             f"{F32}, {GROUP})"),
+                             f"{F32}, {I32}, {F32}, {F32}, {F32}, {GROUP})"),
         "boundary_pressure_fluid": (k["pressure_fluid"],
                                     f"void({F32_2D}, {F32_2D}, {F32}, {F32}, {F32}, {F32_2D}, "
                                     f"{F32_2D}, {I32}, {I32}, {F32}, {I32}, {F32}, "
                                     f"{F32_2D}, {F32}, {I32}, {U8}, {F32}, "
-                                    f"{I32}, {F32}, {F32}, {I32}, {I32}, int32, "
+                                    f"{I32}, {F32}, {F32}, "
                                     f"{F32_2D}, {F32_2D}, {GROUP})"),  # material, step
         "boundary_pressure_rigid": (k["pressure_rigid"],
                                     f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {I32}, {F32}, "
@@ -93,8 +90,8 @@ def rigid_signatures():
                                     f"{F32}, {F32}, {F32_2D}, {F32_2D}, {GROUP})"),
         "integrate_bodies": (t["integrate_bodies"],
                              f"void({F32_2D}, {F32_2D}, {F32_2D}, {F32_2D}, {F32}, {F32_3D}, "
-                             f"{F32_3D}, {F32_2D}, {F32_2D}, {F32_2D}, {I32}, {F32}, float32, "
-                             f"{I32}, {I32}, int32)"),  # ..., force, torque, ext, kinematic
+                             f"{F32_3D}, {F32_2D}, {F32_2D}, {F32_2D}, {I32}, {F32})"),
+        # ..., force, torque, ext, kinematic, step
     }
 
 
