@@ -16,8 +16,8 @@ integrators (5.5) advance.
 """
 import functools
 
-from hetflow.systems import (boundary, broadphase, dem, grid, integrate, reduce, rigid,
-                             rigidgrid, sph)
+from hetflow.systems import (boundary, broadphase, dem, fluid_box, grid, integrate, reduce,
+                             rigid, rigidgrid, sph)
 from hetflow.systems.cuda_rigid import with_cuda  # CUDA twins (systems/*_cuda.py)
 
 
@@ -45,6 +45,7 @@ def fluid_pipeline():
 
 def rigid_pipeline():
     return with_cuda([
+        fluid_box.FLUID_BOX,         # the fluid's AABB, reduced where the fluid lives
         broadphase.BROAD_PHASE,      # 5.2, Fig. 6-7: AABB flags F/R/S, compacted arrays
         rigid.TRANSFORM_BODIES,      # 5.3: flagged bodies' particles to world space
         grid.SORT_FLUID,             # section 4: fluid grid, cell h

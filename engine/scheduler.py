@@ -203,7 +203,7 @@ class Scheduler:
                 self._run_cuda(world, dt_s, group, seg_name)
 
     def _run_one(self, world, dt_s, system, device):
-        for name in system.reads:
+        for name in system.reads_on(device):
             world.column(name).on(device)
         t0 = time.perf_counter()
         system.impl(device)(world, dt_s)
@@ -226,13 +226,15 @@ class Scheduler:
         return ctx
 
     def _segment_columns(self, world, group):
-        tables = []
+        """The columns a CUDA segment's kernels read or write (System.reads_on, written_on):
+        made current on the device before it runs (never during a capture), and nothing
+        else: a column no kernel of the segment reads does not cross."""
+        names = []
         for system in group:
-            for name in system.reads + system.written_on(CUDA):
-                t = name.split(".")[0]
-                if t not in tables:
-                    tables.append(t)
-        return [c for t in tables for c in world.tables[t].columns.values()]
+            for name in system.reads_on(CUDA) + system.written_on(CUDA):
+                if name not in names:
+                    names.append(name)
+        return [world.column(n) for n in names]
 
     def _run_cuda(self, world, dt_s, group, seg_name):
         ctx = self.cuda_context(world)

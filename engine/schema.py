@@ -102,4 +102,10 @@ RIGID_SORTED = {
 NARROW = {
     "box": ColumnSpec(F32, (6,), "m", "union AABB of the F bodies + reach", derived=True),
 }
+# One row: the fluid's bounding box [lo xyz, hi xyz] of fluid.x (unpadded), a reduction
+# made where the fluid lives (systems/fluid_box.py), so a broad phase on the other device
+# reads 24 bytes instead of the whole of fluid.x; EMPTY_BOX when there is no fluid.
+FLUID_BOX = {
+    "box": ColumnSpec(F32, (6,), "m", "min and max of fluid.x", derived=True),
+}
 EMPTY_BOX = (3.0e38, 3.0e38, 3.0e38, -3.0e38, -3.0e38, -3.0e38)  # finite (fastmath-safe), lo > hi

@@ -183,7 +183,10 @@ def from_bytes(data, backend=None, source="snapshot"):
                                       mesh_faces=_frozen(get("mesh_faces"))))
         for tname, table in world.tables.items():
             for cname, col in table.columns.items():
-                col.replace(np.array(npz[f"table/{tname}/{cname}"]))
+                key = f"table/{tname}/{cname}"
+                if key not in npz and col.spec.derived:
+                    continue  # a derived table newer than the snapshot: the next step fills it
+                col.replace(np.array(npz[key]))
         world.entities = {int(t[0]): Entity(int(t[0]), t[1], t[2], int(t[3]), int(t[4]))
                           for t in meta["entities"]}
         world.next_entity_id = meta["next_entity_id"]

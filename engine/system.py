@@ -19,6 +19,10 @@ class System:
     checks: Optional[tuple] = None  # columns checked for NaN/inf on CUDA (default: writes)
     renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
     cuda_omits: tuple = ()  # columns the CPU implementation writes and the CUDA one does not
+    # Declared reads the CUDA implementation does not read (the CPU path's compacted lists:
+    # the CUDA kernels skip unflagged bodies instead). They are not uploaded for it
+    # (reads_on): only what a kernel reads crosses to the device.
+    cuda_unread: tuple = ()
     # Columns whose incoming rows this system's CUDA kernel checks (compiled without
     # fastmath, it reads them anyway): where it is the first reader of a column an earlier
     # system in its CUDA segment checks, that check launch is left out and the kernel flags
@@ -47,6 +51,13 @@ class System:
         return bool(set(self.reads) & set(earlier.writes) or mine & set(earlier.writes)
                     or (mine - set(self.renames)) & set(earlier.reads)
                     or set(self.resources) & set(earlier.resources))
+
+    def reads_on(self, device):
+        """The columns this system's `device` implementation reads (on CUDA, less
+        cuda_unread): what the scheduler makes current on that device before it runs."""
+        if device == CUDA and self.cuda_unread:
+            return tuple(c for c in self.reads if c not in self.cuda_unread)
+        return self.reads
 
     def written_on(self, device):
         """The columns this system's `device` implementation writes (on CUDA, less the

@@ -97,9 +97,10 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
                            ("body_pair", schema.BODY_PAIR),
                            ("rigid_sorted", schema.RIGID_SORTED),
                            ("rigid_grid", schema.GRID), ("static_grid", schema.GRID),
-                           ("narrow", schema.NARROW)):
+                           ("narrow", schema.NARROW), ("fluid_box", schema.FLUID_BOX)):
             self.tables[name] = Table(name, spec)
         self.tables["narrow"].append(1, box=[schema.EMPTY_BOX])
+        self.tables["fluid_box"].append(1, box=[schema.EMPTY_BOX])
         if dem is not None and not isinstance(dem, DemParams):
             raise ParameterError(f"dem must be a DemParams, got {type(dem).__name__}")
         self.shapes = []           # Shape registry; body.shape indexes it

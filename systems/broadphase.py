@@ -221,12 +221,13 @@ def aabb_cpu(x, pad, lo, hi):
 
 
 def fluid_aabb(world, pad_m):
-    x = world.fluid.host("x")
-    if len(x) == 0:
+    """The fluid's AABB padded by pad_m, from the fluid_box reduction (24 bytes, made where
+    the fluid lives: systems/fluid_box.py), not from fluid.x."""
+    box = world.tables["fluid_box"]["box"].host[0]
+    if box[0] > box[3]:  # EMPTY_BOX: no fluid
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
-    lo, hi = np.empty((1, 3), np.float32), np.empty((1, 3), np.float32)
-    aabb_cpu(x, np.float32(pad_m), lo, hi)
-    return lo, hi
+    pad = np.float32(pad_m)
+    return (box[:3] - pad).reshape(1, 3), (box[3:] + pad).reshape(1, 3)
 
 
 def narrow_reach_m(world):
@@ -290,7 +291,7 @@ def brute_force_pairs(lo, hi):
 def _system():
     from hetflow.scheduler import System
     return System("broad_phase", reads=("body.x", "body.bound_m", "body.first_particle",
-                                        "body.particle_count", "fluid.x"),
+                                        "body.particle_count", "fluid_box.box"),
                   writes=("body.flags", "body.aabb_min", "body.aabb_max", "narrow.box",
                           "active_body.body", "active_body.offset", "active_body.count",
                           "active_particle.row", "body_pair.bodies"),

@@ -196,5 +196,6 @@ def system():
     s = broadphase.BROAD_PHASE
     omitted = tuple(w for w in s.writes
                     if w.split(".")[0] in ("active_body", "active_particle", "body_pair"))
-    return dataclasses.replace(
-        s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted)
+    return dataclasses.replace(  # it reduces fluid.x itself (fluid_aabb_cuda)
+        s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted,
+        reads=s.reads + ("fluid.x",), cuda_unread=("fluid_box.box",))

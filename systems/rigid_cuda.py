@@ -75,7 +75,8 @@ def integrate_bodies_system_cuda(world, dt_s):
 
 def systems():
     t, i = rigid.TRANSFORM_BODIES, rigid.INTEGRATE_BODIES
-    return (dataclasses.replace(t, cuda=transform_bodies_cuda, checks=(),
-                                reads=t.reads + ("body.flags", "rigid_particle.body")),
+    return (dataclasses.replace(t, cuda=transform_bodies_cuda, checks=(),  # skips by flag:
+                                reads=t.reads + ("body.flags", "rigid_particle.body"),
+                                cuda_unread=("active_body.body", "active_particle.row")),
             dataclasses.replace(i, cuda=integrate_bodies_system_cuda, checks=(),  # in-kernel
                                 reads=i.reads + ("body.entity",)))

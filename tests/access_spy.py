@@ -133,7 +133,7 @@ def _column_spy(rec):
 def run_spied(world, system, device, dt_s):
     """Run `system` once on `device` (its declared reads made current first, as the
     scheduler does) and return the Record of what it did."""
-    for name in system.reads:
+    for name in system.reads_on(device):
         world.column(name).on(device)
     cols = [c for t in world.tables.values() for c in t.columns.values()]
     before = {c.name: _copies(c) for c in cols}
@@ -157,7 +157,7 @@ def run_spied(world, system, device, dt_s):
 def violations(system, rec, device):
     """What `system` did that its declaration does not say, as readable lines."""
     writes = set(system.written_on(device))
-    declared = set(system.reads) | writes
+    declared = set(system.reads_on(device)) | writes
     out = [f"touches undeclared column {c}" for c in sorted(rec.touched - declared)]
     out += [f"writes undeclared column {c}" for c in sorted(rec.changed - writes)]
     tables = {c.split(".")[0] for c in declared}
