@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from .system import System  # first: the systems' modules import it from here too
 from .backend import AUTO, cuda_available, resolve_backend
 from .errors import ParameterError, PlacementError
+from .frame_stats import FrameClock
+from .overlap import describe_plan, substep_plan
 from .placer import AutoParams, AutoPlacer, describe, placement_groups
 from .table import CPU, CUDA
 from hetflow.systems.checks import (check_columns_cuda, check_state, check_written,
@@ -88,6 +90,11 @@ class Scheduler:
         self.max_lanes = 4  # CUDA streams a segment may fork into (1: one stream, in order)
         self.cuda_timing_every = 4  # CUDA-event timing of every 4th substep (host cost)
         self.clock = time.perf_counter  # what "auto" times frames with (tests replace it)
+        # hoist CUDA work with no hazard against a CPU segment before it, so the two
+        # overlap (engine/overlap.py; HETFLOW_OVERLAP=0: every segment in pipeline order)
+        self.overlap = os.environ.get("HETFLOW_OVERLAP", "1").strip() not in ("0", "off")
+        self.frames = FrameClock(self)  # per-frame CPU busy, GPU busy, wall, overlap
+        self.render_load = None  # engine/render_load.py: a stand-in renderer on the GPU
         self.set_systems(self.systems)
 
     def set_systems(self, systems):
@@ -107,7 +114,7 @@ class Scheduler:
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate system names in {names}")
         self._columns_of = {}
-        self._substep_count = 0
+        self._substep_count, self._timed_now = 0, False
         self._plans = {}
         self.auto, self._frame_t0, self._frame_substeps = None, None, 0
         device_of = self._resolve(self.placement)
@@ -132,18 +139,19 @@ class Scheduler:
             if old is None or old.device != device_of[s.name]:
                 self.timings[s.name] = SystemTiming(device_of[s.name])
         self.device_of = dict(device_of)
-        self.segments = []  # [(device, [systems], timing name or None)]
-        for s in self.systems:
-            dev = self.device_of[s.name]
-            if self.segments and self.segments[-1][0] == dev:
-                self.segments[-1][1].append(s)
-            else:
-                self.segments.append((dev, [s], None))
-        for k, (dev, group, _) in enumerate(self.segments):
-            if dev == CUDA:
-                name = f"cuda: {group[0].name}..{group[-1].name}"
-                self.segments[k] = (dev, group, name)
+        # [(device, [systems], timing name or None)], CUDA work hoisted beside CPU work
+        self.plan = substep_plan(self.systems, self.device_of, self.overlap)
+        self.segments, self._fetch_before = [], {}
+        for step in self.plan:
+            name = None
+            if step.device == CUDA:
+                name = f"cuda: {step.systems[0].name}..{step.systems[-1].name}"
                 self.timings.setdefault(name, SystemTiming(CUDA))
+                if step.overlaps:
+                    self._fetch_before[name] = step.overlaps
+            self.segments.append((step.device, list(step.systems), name))
+        if self._fetch_before:
+            self.log.append(f"overlap: {describe_plan(self.plan)}")
         segment_names = {name for _, _, name in self.segments}
         for name in [n for n in self.timings if n.startswith("cuda: ")]:
             if name not in segment_names:  # a segment of an earlier (auto) placement
@@ -191,16 +199,44 @@ class Scheduler:
             self._last_checked_frame = world.frame
 
     def run(self, world, dt_s):
-        if self.auto is not None:
-            if self._frame_t0 is None:
-                self._frame_t0 = self.clock()
-            self._frame_substeps += 1
+        frames = self.frames
+        if self._frame_t0 is None:
+            self._frame_t0 = self.clock()
+            frames.begin(world)
+            if self.render_load is not None:  # the host game's GPU work of this frame
+                self.render_load.launch(world, self.cuda_context(world))
+        self._frame_substeps += 1
+        self._timed_now = self._substep_count % self.cuda_timing_every == 0
+        self._substep_count += 1
+        if self._timed_now and any(dev == CUDA for dev, _, _ in self.segments):
+            frames.timed += 1
         for device, group, seg_name in self.segments:
             if device == CPU:
+                t0 = time.perf_counter()
                 for system in group:
                     self._run_one(world, dt_s, system, CPU)
+                frames.cpu_s += time.perf_counter() - t0
             else:
+                if seg_name in self._fetch_before:
+                    self._fetch_reads(world, self._fetch_before[seg_name])
                 self._run_cuda(world, dt_s, group, seg_name)
+        frames.substeps += 1
+
+    def _fetch_reads(self, world, cpu_systems):
+        """Bring what the CPU systems after a hoisted segment read to the host before that
+        segment is launched (engine/overlap.py): the copy then waits only for the work
+        that produced it, and the CPU systems run while the hoisted work executes."""
+        cols = [world.column(n) for s in cpu_systems for n in s.reads_on(CPU)]
+        stale = [c for c in cols if CPU not in c.current]
+        if not stale:
+            return
+        t0 = time.perf_counter()
+        world.cuda.synchronize()
+        self.frames.wait_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for col in stale:
+            col.on(CPU)
+        self.frames.xfer_s += time.perf_counter() - t0
 
     def _run_one(self, world, dt_s, system, device):
         for name in system.reads_on(device):
@@ -247,9 +283,11 @@ class Scheduler:
             writes = [world.column(n) for sys_ in group for n in sys_.written_on(CUDA)]
             cached = self._columns_of[seg_name] = (self._segment_columns(world, group), writes)
         cols, written = cached
+        t_up = time.perf_counter()
         for col in cols:
             if CUDA not in col.current:
-                col.on(CUDA)
+                col.on(CUDA, stream=ctx.stream)  # behind the GPU work already queued
+        self.frames.xfer_s += time.perf_counter() - t_up
         ctx.checks_on, ctx.deferred_checks = self.checks_now, self.deferred_checks
         if self.profile_cuda:
             for system in group:
@@ -271,8 +309,7 @@ class Scheduler:
             ctx.join()
 
         key = (self.checks_now,) + tuple((id(c.device), id(c.spare), len(c)) for c in cols)
-        timed = self._substep_count % self.cuda_timing_every == 0
-        self._substep_count += 1
+        timed = self._timed_now
         if timed:
             ev0, ev1 = self._events(ctx)
             ev0.record(ctx.stream)
@@ -315,7 +352,9 @@ class Scheduler:
         world.cuda.synchronize()
         for name, ev0, ev1, host_s in self._pending_events:
             t = self.timings[name]
-            t.add(1e-3 * ev0.elapsed_time(ev1))
+            seconds = 1e-3 * ev0.elapsed_time(ev1)
+            t.add(seconds)
+            self.frames.gpu_sampled_s += seconds
             t.host_s = getattr(t, "host_s", 0.0) + host_s
             self._event_pool.append((ev0, ev1))
         self._pending_events.clear()
@@ -332,16 +371,25 @@ class Scheduler:
                 system, column, row, _ = bad  # entity and particle: from the row, on the host
                 raise non_finite_error(world, system, column, row, "non-finite or over-limit",
                                        f"written by system {system!r} on CUDA")
-        if self.auto is not None and self._frame_t0 is not None:
-            self._auto_frame(world)
+        if self._frame_t0 is not None:
+            self._end_frame_clock(world)
 
-    def _auto_frame(self, world):
-        """Hand the frame's time (device synchronised) to the placer; switch if it says."""
+    def _end_frame_clock(self, world):
+        """The frame's wall time (device and render load synchronised) into frame_stats;
+        hand it to the placer (auto), switching if it says."""
         if getattr(world, "cuda", None) is not None:
             world.cuda.synchronize()
+            if self.render_load is not None:
+                self.render_load.wait()
         wall_s = self.clock() - self._frame_t0
-        new, lines = self.auto.frame_done(world, wall_s, self._frame_substeps)
+        self.frames.end(world, wall_s)
+        substeps = self._frame_substeps
         self._frame_t0, self._frame_substeps = None, 0
+        if self.auto is not None:
+            self._auto_frame(world, wall_s, substeps)
+
+    def _auto_frame(self, world, wall_s, substeps):
+        new, lines = self.auto.frame_done(world, wall_s, substeps)
         self.log.extend(lines)
         if new is not None and new != self.device_of:
             to_host(world)

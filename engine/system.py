@@ -23,6 +23,7 @@ class System:
     # the CUDA kernels skip unflagged bodies instead). They are not uploaded for it
     # (reads_on): only what a kernel reads crosses to the device.
     cuda_unread: tuple = ()
+    cpu_unread: tuple = ()  # likewise for the CPU implementation (a CUDA twin's own inputs)
     # Columns whose incoming rows this system's CUDA kernel checks (compiled without
     # fastmath, it reads them anyway): where it is the first reader of a column an earlier
     # system in its CUDA segment checks, that check launch is left out and the kernel flags
@@ -53,11 +54,10 @@ class System:
                     or set(self.resources) & set(earlier.resources))
 
     def reads_on(self, device):
-        """The columns this system's `device` implementation reads (on CUDA, less
-        cuda_unread): what the scheduler makes current on that device before it runs."""
-        if device == CUDA and self.cuda_unread:
-            return tuple(c for c in self.reads if c not in self.cuda_unread)
-        return self.reads
+        """The columns this system's `device` implementation reads (reads less
+        cuda_unread / cpu_unread): what the scheduler makes current there before it runs."""
+        skip = self.cuda_unread if device == CUDA else self.cpu_unread
+        return tuple(c for c in self.reads if c not in skip) if skip else self.reads
 
     def written_on(self, device):
         """The columns this system's `device` implementation writes (on CUDA, less the

@@ -74,8 +74,10 @@ class Column:
     def __len__(self):
         return self.shape[0]
 
-    def on(self, backend):
-        """The array for `backend`, copied over first if the other side wrote last."""
+    def on(self, backend, stream=None):
+        """The array for `backend`, copied over first if the other side wrote last (to the
+        device: on `stream` if given, behind the work queued there; numba's default
+        stream otherwise)."""
         if backend == CPU:
             if CPU not in self.current:
                 if self.host.shape != self.device.shape:
@@ -92,7 +94,7 @@ class Column:
                 self.device = cuda.device_array(self.host.shape, self.host.dtype)
                 self.current.discard(CUDA)
             if self.host.size:
-                self.device.copy_to_device(self.host)
+                self.device.copy_to_device(self.host, stream=0 if stream is None else stream)
             TRANSFERS.count(self.name, CUDA, self.host.nbytes)
             self.current.add(CUDA)
             return self.device

@@ -198,4 +198,4 @@ def system():
                     if w.split(".")[0] in ("active_body", "active_particle", "body_pair"))
     return dataclasses.replace(  # it reduces fluid.x itself (fluid_aabb_cuda)
         s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted,
-        reads=s.reads + ("fluid.x",), cuda_unread=("fluid_box.box",))
+        reads=s.reads + ("fluid.x",), cuda_unread=("fluid_box.box",), cpu_unread=("fluid.x",))

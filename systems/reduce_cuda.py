@@ -78,4 +78,5 @@ def reduce_bodies_system_cuda(world, dt_s):
 def system():
     s = reduce.REDUCE_BODIES
     return dataclasses.replace(s, cuda=reduce_bodies_system_cuda, checks=(),  # in-kernel
-                               reads=s.reads + ("body.entity",))
+                               reads=s.reads + ("body.entity",),
+                               cuda_unread=("active_particle.row",))  # skips by flag

@@ -106,4 +106,5 @@ def sort_rigid_cuda(world, dt_s):
 def system():
     s = rigidgrid.SORT_RIGID
     return dataclasses.replace(s, cuda=sort_rigid_cuda, checks=(),
-                               reads=s.reads + ("body.flags",))
+                               reads=s.reads + ("body.flags",),
+                               cuda_unread=("active_particle.row",))  # skips by flag
