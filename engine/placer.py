@@ -58,14 +58,19 @@ class AutoParams:
 
 
 def placement_groups(systems):
-    """System names in contiguous groups, each System.own_group one alone."""
+    """System names in contiguous groups, each System.own_group one alone. Substeps repeat,
+    so the first group follows the last one (fluid_box reads what integrate_fluid wrote):
+    the two are one group unless either stands alone."""
     groups, alone = [], False
+    own = {s.name for s in systems if s.own_group}
     for s in systems:
         if not groups or s.own_group or alone:
             groups.append([s.name])
         else:
             groups[-1].append(s.name)
         alone = s.own_group
+    if len(groups) > 2 and not own & set(groups[0] + groups[-1]):
+        groups = groups[1:-1] + [groups[0] + groups[-1]]
     return groups
 
 
@@ -116,8 +121,14 @@ class AutoPlacer:
     """Measures the candidates and picks the placement (module doc). Driven by the
     Scheduler: `frame_done` after every frame with its wall time and substep count."""
 
-    def __init__(self, groups, pins, cuda_present, params: AutoParams = None, validate=None):
+    def __init__(self, groups, pins, cuda_present, params: AutoParams = None, validate=None,
+                 propose=None):
         self.groups, self.params = groups, params or AutoParams()
+        # propose(world) -> a per-system placement from the cost model (engine/costmodel.py)
+        # or None; asked once per workload after the fixed candidates were measured, and
+        # measured for real like them before it can be chosen
+        self.propose, self._proposed_for, self.validate = propose, None, validate
+        self.profiled = set()  # candidate keys whose systems were timed one by one
         self.options, self.rejected = [], []
         for c in candidates(groups, pins, cuda_present):
             try:
@@ -149,10 +160,23 @@ class AutoPlacer:
             lines.append(f"auto: one candidate, {self.keys[0]}{'' if cuda else ' (no CUDA)'}")
         return lines
 
-    def frame_done(self, world, wall_s, substeps):
+    def wants_profile(self):
+        """Whether the coming frame should time the CUDA systems one by one (the cost
+        model's per-system figures): once per candidate with CUDA systems, right after its
+        warm-up; that frame is not counted."""
+        if self.propose is None or not self.queue or len(self.keys) == 1:
+            return False
+        key = self.queue[0]
+        return (key not in self.profiled and self.frames_in == self.params.warmup_frames
+                and CUDA in self.options[self.keys.index(key)].values())
+
+    def frame_done(self, world, wall_s, substeps, profiled=False):
         """Account one frame run on the placement this placer last asked for. Returns (the
         placement to switch to or None, log lines)."""
         if not substeps or len(self.keys) == 1:
+            return None, []
+        if profiled:
+            self.profiled.add(self.queue[0] if self.queue else self.current)
             return None, []
         self.frames_in += 1
         if self.frames_in <= self.params.warmup_frames:
@@ -174,6 +198,9 @@ class AutoPlacer:
                  + (f" (over {p.far_ratio:g}x the best: one frame)" if hopeless else "")]
         if self.queue:
             return self._start(self.queue[0]), lines
+        proposal = self._proposal(world, lines)
+        if proposal is not None:
+            return self._start(proposal), lines
         keep = self.current
         self.current = choose(keep, self.round_s, p.margin)
         reason = ("fastest" if keep is None else
@@ -183,6 +210,25 @@ class AutoPlacer:
         lines.append(f"auto: frame {world.frame}: {self.current} ({reason})")
         self.ema_s, self.since_test, self.load = self.round_s[self.current], 0, workload(world)
         return self._start(self.current, keep_frames=self.current == key), lines
+
+    def _proposal(self, world, lines):
+        """The cost model's placement as a new candidate to measure (None: nothing new)."""
+        if self.propose is None or self._proposed_for == workload(world):
+            return None
+        self._proposed_for = workload(world)
+        c = self.propose(world)
+        if c is None:
+            return None
+        key = describe(self.groups, c)
+        if key in self.round_s:
+            lines.append(f"auto: the model's best is {key}, measured already")
+            return None
+        if key not in self.keys:
+            self.options.append(dict(c))
+            self.keys.append(key)
+        self.queue = [key]
+        lines.append(f"auto: the model proposes {key}: measuring it")
+        return key
 
     def _watch(self, world, per_substep):
         p = self.params

@@ -114,7 +114,8 @@ class Scheduler:
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate system names in {names}")
         self._columns_of = {}
-        self._substep_count, self._timed_now = 0, False
+        self._substep_count, self._timed_now, self._profiling = 0, False, False
+        self.system_s = {}  # (system, device) -> moving average of seconds per call
         self._plans = {}
         self.auto, self._frame_t0, self._frame_substeps = None, None, 0
         device_of = self._resolve(self.placement)
@@ -122,7 +123,9 @@ class Scheduler:
             pins = {s.name: CPU if device_of[s.name] == AUTO else device_of[s.name]
                     for s in self.systems if device_of[s.name] != AUTO or s.cuda is None}
             self.auto = AutoPlacer(placement_groups(self.systems), pins, cuda_available(),
-                                   self.auto_params, validate=self._check_placement)
+                                   self.auto_params, validate=self._check_placement,
+                                   propose=self._propose)
+            self._pins = pins
             self.log.extend(self.auto.intro())
             device_of = self.auto.first()
         self._place(device_of)
@@ -203,6 +206,7 @@ class Scheduler:
         if self._frame_t0 is None:
             self._frame_t0 = self.clock()
             frames.begin(world)
+            self._profiling = self.auto is not None and self.auto.wants_profile()
             if self.render_load is not None:  # the host game's GPU work of this frame
                 self.render_load.launch(world, self.cuda_context(world))
         self._frame_substeps += 1
@@ -245,7 +249,13 @@ class Scheduler:
         system.impl(device)(world, dt_s)
         if device == CUDA:
             world.cuda.synchronize()
-        self.timings[system.name].add(time.perf_counter() - t0)
+        seconds = time.perf_counter() - t0
+        self.timings[system.name].add(seconds)
+        key = (system.name, device)
+        # not a compiling first call (a profiled CUDA frame follows a plain warm-up frame)
+        if self.timings[system.name].calls or device == CUDA:
+            old = self.system_s.get(key)
+            self.system_s[key] = seconds if old is None else 0.7 * old + 0.3 * seconds
         for name in system.written_on(device):
             world.column(name).written(device)
         if self.checks_now and device == CPU:
@@ -289,7 +299,7 @@ class Scheduler:
                 col.on(CUDA, stream=ctx.stream)  # behind the GPU work already queued
         self.frames.xfer_s += time.perf_counter() - t_up
         ctx.checks_on, ctx.deferred_checks = self.checks_now, self.deferred_checks
-        if self.profile_cuda:
+        if self.profile_cuda or self._profiling:
             for system in group:
                 self._run_one(world, dt_s, system, CUDA)
                 if self.checks_now:
@@ -388,8 +398,47 @@ class Scheduler:
         if self.auto is not None:
             self._auto_frame(world, wall_s, substeps)
 
+    def _propose(self, world):
+        """The cost model's best per-system placement (engine/costmodel.py) from the
+        per-system times measured so far, the columns' sizes and the measured link; None
+        (said in the log) while a system lacks a time on a device."""
+        from .costmodel import CostModel, explain, measure_link, search
+        both = [s for s in self.systems if s.cuda is not None and s.name not in self._pins]
+        missing = [f"{s.name}@{d}" for s in both for d in (CPU, CUDA)
+                   if (s.name, d) not in self.system_s]
+        if missing:
+            self.log.append(f"auto: no model yet (not timed: {', '.join(missing[:4])}"
+                            f"{' ...' if len(missing) > 4 else ''})")
+            return None
+        if getattr(self, "link", None) is None:
+            self.link = measure_link(self.cuda_context(world))
+            self.log.append("auto: link " + ", ".join(
+                f"{k} {v:.3g}" for k, v in vars(self.link).items()))
+        sizes = {c.name: int(c.host.nbytes if CPU in c.current or c.device is None
+                             else c.device.nbytes)
+                 for t in world.tables.values() for c in t.columns.values()}
+        load = self.render_load
+        render_s = 0.0 if load is None else load.ms * 1e-3 / max(self._frame_substeps_mean(), 1)
+        model = CostModel(self.systems, self.system_s, sizes, self.link, render_s,
+                          self.overlap)
+        starts = [dict(c) for c in self.auto.options]
+        best, pred = search(model, starts, pins=self._pins, valid=self._check_placement)
+        if best is None:
+            return None
+        self.model = model
+        self.log.append(f"auto: model best {describe(self.auto.groups, best)}: predicted "
+                        f"{1e3 * pred.wall_s:.3f} ms/substep (cpu {1e3 * pred.cpu_s:.3f}, gpu "
+                        f"{1e3 * pred.gpu_s:.3f}, crossing {pred.bytes} B "
+                        f"{1e3 * pred.crossing_s:.3f} ms)")
+        self.log.extend("auto:   " + line for line in explain(model, best))
+        return best
+
+    def _frame_substeps_mean(self):
+        rows = list(self.frames.history)[-10:]
+        return sum(r.substeps for r in rows) / len(rows) if rows else 1
+
     def _auto_frame(self, world, wall_s, substeps):
-        new, lines = self.auto.frame_done(world, wall_s, substeps)
+        new, lines = self.auto.frame_done(world, wall_s, substeps, profiled=self._profiling)
         self.log.extend(lines)
         if new is not None and new != self.device_of:
             to_host(world)

@@ -16,14 +16,17 @@ from hetflow.table import CPU, CUDA
 from test_cuda_rigid import POSE_ATOL_M, tiny_world
 
 RIGID_GROUPS = placement_groups(rigid_pipeline())
-ALL_CUDA = "broad_phase@cuda, transform_bodies..integrate_bodies@cuda"
-PAPER_MIX = "broad_phase@cpu, transform_bodies..integrate_bodies@cuda"
-ALL_CPU = "broad_phase@cpu, transform_bodies..integrate_bodies@cpu"
+ALL_CUDA = "broad_phase@cuda, fluid_box..integrate_bodies@cuda"
+PAPER_MIX = "broad_phase@cpu, fluid_box..integrate_bodies@cuda"
+ALL_CPU = "broad_phase@cpu, fluid_box..integrate_bodies@cpu"
 
 
 def test_groups_put_the_broad_phase_alone():
+    names = [s.name for s in rigid_pipeline()]
+    assert names[:2] == ["fluid_box", "broad_phase"]
     assert RIGID_GROUPS[0] == ["broad_phase"]
-    assert RIGID_GROUPS[1] == [s.name for s in rigid_pipeline()][1:]
+    # substeps repeat: fluid_box (first) reads what the last group wrote, so it joins it
+    assert RIGID_GROUPS[1] == names[:1] + names[2:]
     assert placement_groups(fluid_pipeline()) == [[s.name for s in fluid_pipeline()]]
 
 

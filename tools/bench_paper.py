@@ -24,6 +24,15 @@ def add_bench_cli(bench_sub):
                    help="cpu (default) or cuda; on CUDA the narrow-phase means are not "
                         "counted: `hetflow bench gpu --paper` is the GPU benchmark")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--placements", default=None,
+                   help="e.g. cpu,gpu-bound,paper,cuda,auto: one run per placement with "
+                        "per-frame CPU/GPU/overlap figures and auto next to the best fixed "
+                        "(tools/bench_sched.py); scenes may also be CFxRB, e.g. 512x10")
+    p.add_argument("--render-load-ms", type=float, default=0.0,
+                   help="with --placements: a stand-in renderer holding the GPU this many "
+                        "ms per frame (engine/render_load.py)")
+    p.add_argument("--out", default=None, help="with --placements: also write the JSON "
+                   "here after every scene")
     p.set_defaults(func=run)
 
 
@@ -65,6 +74,9 @@ def bench_scene(tag, culling, steps, warmup, backend=None):
 
 
 def run(args):
+    if getattr(args, "placements", None):
+        from hetflow.tools.bench_sched import run as run_placements
+        return run_placements(args)
     tags = [s.strip().upper() for s in str(args.scenes).split(",") if s.strip()]
     bad = [t for t in tags if t not in SCENES]
     if not tags or bad or args.steps < 1 or args.warmup < 0:

@@ -8,6 +8,8 @@
 #                                      TARBALL (git archive of the commit before, e.g.
 #                                      .gpu/base.tar.xz) then for this tree, twice each
 #                                      alternating (before/after in one run, same card)
+#   tools/gpu_check.sh sched DIR       issue 16: bench paper --placements (S1-S4, small
+#                                      scenes, render load 4 ms, overlap off), JSON in DIR
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
 #                                      step under its own time limit (<= 9 min in all), logs
 #                                      and JSON in DIR (e.g. $OUT), most important first
@@ -39,6 +41,16 @@ case "$what" in
     done
     HETFLOW_CUDA_LANES=0 step s4_one_stream 40 $self bench --fluid 8 --paper --scenes S4 \
       --steps 200 --no-profile --json --out "$out/s4_one_stream.json" ;;
+  sched)  # issue 16: every placement of S1-S4, small scenes and the render load (< 4 min)
+    out=${1:?usage: $0 sched DIR}; mkdir -p "$out"; t0=$(date +%s)
+    run() { local name=$1 limit=$2; shift 2
+      timeout "$limit" python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'paper'] + sys.argv[1:]))" "$@" --out "$out/$name.json" > "$out/$name.log" 2>&1
+      echo "$name rc=$? at $(( $(date +%s) - t0 )) s"; grep -E "FPS|auto chose|paper:" "$out/$name.log" | cut -c1-200; }
+    nvidia-smi -L
+    run paper 110 --scenes S1,S2,S3,S4 --placements cpu,gpu-bound,paper,cuda,auto --steps 100 --warmup 10
+    run small 50 --scenes 512x10,2048x20,8192x50 --placements cpu,paper,cuda,auto --steps 100 --warmup 10
+    run render4 40 --scenes S4 --placements cpu,paper,cuda,auto --steps 60 --warmup 5 --render-load-ms 4
+    HETFLOW_OVERLAP=0 run paper_serial 25 --scenes S4 --placements paper --steps 100 --warmup 10 ;;
   compare)
     tarball=${1:?usage: $0 compare TARBALL ARGS...}; shift
     mkdir -p /tmp/base/src /tmp/base/hf
@@ -49,5 +61,5 @@ case "$what" in
       echo "== before (round $round)"; PYTHONPATH=/tmp/site:/tmp/base/hf bench "$@"
       echo "== after (round $round)"; bench "$@"
     done ;;
-  *) echo "usage: $0 tests|bench|startup|compare|all ..."; exit 2 ;;
+  *) echo "usage: $0 tests|bench|startup|compare|sched|all ..."; exit 2 ;;
 esac
