@@ -39,6 +39,9 @@ class AutoParams:
     drift: float = 0.5     # re-test when the running average leaves +-50% of the measured
     ema_alpha: float = 0.1
     far_ratio: float = 3.0  # a candidate this many times the best so far: one frame is enough
+    # after the fixed candidates: time each CUDA candidate's systems one by one (a frame that
+    # does not count) and measure the cost model's per-system placement too
+    per_system: bool = True
 
     def __post_init__(self):
         for name in ("probe_frames", "retest_frames"):
@@ -164,7 +167,8 @@ class AutoPlacer:
         """Whether the coming frame should time the CUDA systems one by one (the cost
         model's per-system figures): once per candidate with CUDA systems, right after its
         warm-up; that frame is not counted."""
-        if self.propose is None or not self.queue or len(self.keys) == 1:
+        if self.propose is None or not self.params.per_system or not self.queue \
+                or len(self.keys) == 1:
             return False
         key = self.queue[0]
         return (key not in self.profiled and self.frames_in == self.params.warmup_frames
@@ -213,7 +217,8 @@ class AutoPlacer:
 
     def _proposal(self, world, lines):
         """The cost model's placement as a new candidate to measure (None: nothing new)."""
-        if self.propose is None or self._proposed_for == workload(world):
+        if self.propose is None or not self.params.per_system \
+                or self._proposed_for == workload(world):
             return None
         self._proposed_for = workload(world)
         c = self.propose(world)

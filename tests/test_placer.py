@@ -161,7 +161,7 @@ def test_auto_from_the_environment(monkeypatch):
 def test_auto_measures_the_simulator_and_keeps_the_cpu():
     """Under the CUDA simulator every thread runs in Python: auto measures the CUDA
     placement once and settles on the CPU."""
-    w = tiny_fluid("auto", 1, AutoParams(warmup_frames=0, probe_frames=1))
+    w = tiny_fluid("auto", 1, AutoParams(warmup_frames=0, probe_frames=1, per_system=False))
     measured = [line for line in w.scheduler.log if line.startswith("auto: measured")]
     assert len(measured) == 1 and "@cuda" in measured[0]  # the first frame ran on CUDA
     assert w.scheduler.auto.current is None               # the CPU is measured next
@@ -190,7 +190,8 @@ def test_switching_devices_mid_run_keeps_the_state():
     each way), picks a CUDA one; the bodies end where an all-CPU run puts them."""
     substeps = 4
     w = tiny_world("auto")
-    w.scheduler.auto.params = AutoParams(warmup_frames=0, probe_frames=1)
+    # the groups' mechanics (per-system proposals: tests/test_sched.py)
+    w.scheduler.auto.params = AutoParams(warmup_frames=0, probe_frames=1, per_system=False)
     w.scheduler.clock = CudaLooksFast(w.scheduler)
     cpu = tiny_world("cpu")
     dt = w.loop.stable_dt(0.2) * 0.5
