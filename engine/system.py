@@ -21,6 +21,11 @@ class System:
     checks: Optional[tuple] = None
     renames: tuple = ()  # writes that go to fresh buffers swapped in (no hazard with readers)
     cuda_omits: tuple = ()  # columns the CPU implementation writes and the CUDA one does not
+    # Declared reads the CUDA implementation does not read (the CPU path's compacted lists:
+    # the CUDA kernels skip unflagged bodies instead). They are not uploaded for it
+    # (reads_on): only what a kernel reads crosses to the device.
+    cuda_unread: tuple = ()
+    cpu_unread: tuple = ()  # likewise for the CPU implementation (a CUDA twin's own inputs)
     # The auto placement may put this system on another device than its neighbours: it
     # exchanges little with them (the broad phase: flags and compacted lists). Others are
     # judged with their contiguous neighbours as one group (engine/placer.py).
@@ -44,6 +49,12 @@ class System:
         return bool(set(self.reads) & set(earlier.writes) or mine & set(earlier.writes)
                     or (mine - set(self.renames)) & set(earlier.reads)
                     or set(self.resources) & set(earlier.resources))
+
+    def reads_on(self, device):
+        """The columns this system's `device` implementation reads (reads less
+        cuda_unread / cpu_unread): what the scheduler makes current there before it runs."""
+        skip = self.cuda_unread if device == CUDA else self.cpu_unread
+        return tuple(c for c in self.reads if c not in skip) if skip else self.reads
 
     def written_on(self, device):
         """The columns this system's `device` implementation writes (on CUDA, less the

@@ -73,4 +73,5 @@ def reduce_bodies_system_cuda(world, dt_s):
 
 def system():
     s = reduce.REDUCE_BODIES
-    return dataclasses.replace(s, cuda=reduce_bodies_system_cuda)
+    return dataclasses.replace(s, cuda=reduce_bodies_system_cuda,
+                               cuda_unread=("active_particle.row",))  # skips by flag

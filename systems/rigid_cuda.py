@@ -74,5 +74,6 @@ def systems():
     t, i = rigid.TRANSFORM_BODIES, rigid.INTEGRATE_BODIES
     # transform: rows of culled bodies are not written (nothing new to check there)
     return (dataclasses.replace(t, cuda=transform_bodies_cuda, checks=(),
-                                reads=t.reads + ("body.flags", "rigid_particle.body")),
+                                reads=t.reads + ("body.flags", "rigid_particle.body"),
+                                cuda_unread=("active_body.body", "active_particle.row")),
             dataclasses.replace(i, cuda=integrate_bodies_system_cuda))

@@ -16,14 +16,17 @@ from hetflow.table import CPU, CUDA
 from test_cuda_rigid import POSE_ATOL_M, tiny_world
 
 RIGID_GROUPS = placement_groups(rigid_pipeline())
-ALL_CUDA = "broad_phase@cuda, transform_bodies..integrate_bodies@cuda"
-PAPER_MIX = "broad_phase@cpu, transform_bodies..integrate_bodies@cuda"
-ALL_CPU = "broad_phase@cpu, transform_bodies..integrate_bodies@cpu"
+ALL_CUDA = "broad_phase@cuda, fluid_box..integrate_bodies@cuda"
+PAPER_MIX = "broad_phase@cpu, fluid_box..integrate_bodies@cuda"
+ALL_CPU = "broad_phase@cpu, fluid_box..integrate_bodies@cpu"
 
 
 def test_groups_put_the_broad_phase_alone():
+    names = [s.name for s in rigid_pipeline()]
+    assert names[:2] == ["fluid_box", "broad_phase"]
     assert RIGID_GROUPS[0] == ["broad_phase"]
-    assert RIGID_GROUPS[1] == [s.name for s in rigid_pipeline()][1:]
+    # substeps repeat: fluid_box (first) reads what the last group wrote, so it joins it
+    assert RIGID_GROUPS[1] == names[:1] + names[2:]
     assert placement_groups(fluid_pipeline()) == [[s.name for s in fluid_pipeline()]]
 
 
@@ -158,7 +161,7 @@ def test_auto_from_the_environment(monkeypatch):
 def test_auto_measures_the_simulator_and_keeps_the_cpu():
     """Under the CUDA simulator every thread runs in Python: auto measures the CUDA
     placement once and settles on the CPU."""
-    w = tiny_fluid("auto", 1, AutoParams(warmup_frames=0, probe_frames=1))
+    w = tiny_fluid("auto", 1, AutoParams(warmup_frames=0, probe_frames=1, per_system=False))
     measured = [line for line in w.scheduler.log if line.startswith("auto: measured")]
     assert len(measured) == 1 and "@cuda" in measured[0]  # the first frame ran on CUDA
     assert w.scheduler.auto.current is None               # the CPU is measured next
@@ -187,7 +190,8 @@ def test_switching_devices_mid_run_keeps_the_state():
     each way), picks a CUDA one; the bodies end where an all-CPU run puts them."""
     substeps = 4
     w = tiny_world("auto")
-    w.scheduler.auto.params = AutoParams(warmup_frames=0, probe_frames=1)
+    # the groups' mechanics (per-system proposals: tests/test_sched.py)
+    w.scheduler.auto.params = AutoParams(warmup_frames=0, probe_frames=1, per_system=False)
     w.scheduler.clock = CudaLooksFast(w.scheduler)
     cpu = tiny_world("cpu")
     dt = w.loop.stable_dt(0.2) * 0.5
