@@ -11,6 +11,8 @@
 #   tools/gpu_check.sh groups ARGS..   the fluid sizes at 1..16 threads per particle
 #   tools/gpu_check.sh sched DIR       issue 16: bench paper --placements (S1-S4, small
 #                                      scenes, render load 4 ms, overlap off), JSON in DIR
+#   tools/gpu_check.sh warp-stage     copy .gpu/warp.part0 (the first half of Warp) to /tmp
+#   tools/gpu_check.sh peer ARGS..     join it with .gpu/warp.part1, hetflow bench peer ARGS
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
 #                                      step under its own time limit (<= 9 min in all), logs
 #                                      and JSON in DIR (e.g. $OUT), most important first
@@ -57,6 +59,11 @@ case "$what" in
     run small 50 --scenes 512x10,2048x20,8192x50 --placements cpu,paper,cuda,auto --steps 100 --warmup 10
     run render4 40 --scenes S4 --placements cpu,paper,cuda,auto --steps 60 --warmup 5 --render-load-ms 4
     HETFLOW_OVERLAP=0 run paper_serial 25 --scenes S4 --placements paper --steps 100 --warmup 10 ;;
+  warp-stage)  # first of two calls that bring Warp (80 MB packed, over one call's carry)
+    cp .gpu/warp.part0 /tmp/warp.part0 && ls -la /tmp/warp.part0 ;;
+  peer)  # second call: join the halves into /tmp/site, then hetflow bench peer ARGS
+    [ -d /tmp/site/warp ] || cat /tmp/warp.part0 .gpu/warp.part1 | tar -C /tmp/site -xJ
+    python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'peer'] + sys.argv[1:]))" "$@" ;;
   compare)
     tarball=${1:?usage: $0 compare TARBALL ARGS...}; shift
     mkdir -p /tmp/base/src /tmp/base/hf
