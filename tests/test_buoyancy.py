@@ -1,7 +1,7 @@
 """Two-way fluid-rigid coupling (validation.md, buoyancy and conservation): a box lighter than
-the fluid floats at the Archimedes draft within a quarter spacing (0.5, 0.65, 0.8 rho_f: the
-body's particles are SPH boundary particles at the hydrostatically extrapolated pressure,
-systems/boundary.py), a heavier one sinks to the floor; the DEM and
+the fluid floats at the Archimedes draft within a quarter spacing of the fluid around it (0.5,
+0.8 rho_f here, 0.65 in docs/rigid.md: the body's particles are SPH boundary particles at the
+hydrostatically extrapolated pressure, systems/boundary.py), a heavier one sinks to the floor; the DEM and
 boundary-pressure forces between fluid and rigid particles are equal and opposite in every
 step."""
 import numpy as np
@@ -9,22 +9,28 @@ import pytest
 
 from hetflow.scenes import make
 
-# Archimedes' draft, in spacings. Issue 14 asks 0.25 (validation.md allows 1): measured
-# -0.24 .. -0.26 after its fixes (was -0.57 .. -0.77; docs/rigid.md), so 0.3 is what holds;
-# the remaining ~0.25 spacing (high) is not explained yet.
-DRAFT_TOL_SPACINGS = 0.3
+# Archimedes' draft, in spacings (issue 14), from the level of the fluid the box floats in
+# (surrounding_level): measured +0.02 .. +0.09 at 0.5, 0.65, 0.8 rho_f (docs/rigid.md).
+DRAFT_TOL_SPACINGS = 0.25
+# From the tank's mean volume level instead the box sits 0.19-0.27 spacing high: the fluid
+# within ~h of the tank's side faces holds ~0.3 spacing less than the rest (the faces' virtual
+# fluid at a free surface, docs/physics.md section 2), which raises the level around the box.
+# A fluid defect, not the body's; this bound only sees that it does not grow.
+MEAN_LEVEL_DRAFT_SPACINGS = (-0.35, 0.1)
+WALL_BAND_SPACINGS = 2.0   # surrounding_level leaves out the fluid this close to a side face
 DRIFT_M_S = 0.03           # mean vertical velocity over the last frames: no net rise/sink
 # The body is averaged over the last frames: it jitters with the fluid's own noise
 # (SPH particles near a free surface move at a few cm/s to dm/s), so it is not still.
 LIFT_RTOL = 0.25           # mean fluid force on a floating body vs m g (SPH noise, float32)
 EXCHANGE_RTOL = 1e-4       # sum of fluid-rigid forces vs the sum of their magnitudes
-FRAMES, TAIL = 60, 30
+FRAMES, TAIL = 45, 20      # settled by frame ~20 (docs/rigid.md)
+SINK_FRAMES = 25
 
 
-def surface_level(world, info, bottom_m):
-    """The free surface from the fluid's volume (its mass at rest density: N s^3) in the
-    tank around the box: level = (N s^3 - A_box bottom) / (A_tank - A_box) (robust to the
-    splashes and the heaped surface a particle percentile would read)."""
+def mean_volume_level(world, info, bottom_m):
+    """The free surface from the fluid's volume (its mass at rest density: N s^3) over the
+    whole tank: level = (N s^3 - A_box bottom) / (A_tank - A_box) (robust to the splashes and
+    the heaped surface a particle percentile would read)."""
     lo, hi = world.params.container.min_m, world.params.container.max_m
     a_tank = (hi[0] - lo[0]) * (hi[2] - lo[2])
     a_box = info["box_height_m"] ** 2
@@ -32,44 +38,68 @@ def surface_level(world, info, bottom_m):
     return (v_fluid - a_box * max(bottom_m, 0.0)) / (a_tank - a_box)
 
 
+def surrounding_level(world, info, centre_m, band=WALL_BAND_SPACINGS):
+    """The free surface of the fluid around the box, by volume: the fluid above the box's
+    bottom plane, outside the box's columns and at least `band` spacings from the tank's side
+    faces, per unit of that area (N s^3 / area) over the bottom."""
+    s, half = info["spacing_m"], 0.5 * info["box_height_m"]
+    lo, hi = np.asarray(world.params.container.min_m), np.asarray(world.params.container.max_m)
+    x = world.fluid.host("x").astype(np.float64)
+    xz = x[:, [0, 2]]
+    away = np.all((xz >= lo[[0, 2]] + band * s) & (xz <= hi[[0, 2]] - band * s), axis=1)
+    outside = np.any(np.abs(xz - np.asarray(centre_m)[[0, 2]]) >= half, axis=1)
+    bottom = centre_m[1] - half
+    ring = np.prod(hi[[0, 2]] - lo[[0, 2]] - 2 * band * s) - (2 * half) ** 2
+    return bottom + (away & outside & (x[:, 1] >= bottom)).sum() * s ** 3 / ring
+
+
 def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL, **scene):
+    """Drafts (from surrounding_level and from mean_volume_level), mean vertical speed, mean
+    fluid force on the box over the last `tail` frames, m g, the box's last position."""
     world = make("floating-box", density_kg_m3=density_kg_m3, gravity_ramp_s=0.1, **scene)
     info = world.scene_info
     eid = int(world.tables["body"].host("entity")[0])
-    speeds, lifts, drafts = [], [], []
+    speeds, lifts, drafts, mean_drafts = [], [], [], []
     half = 0.5 * info["box_height_m"]
     for f in range(frames):
         world.step()
         x, q, v, w = world.body_state(eid)
         if f >= frames - tail:
-            drafts.append(min(surface_level(world, info, x[1] - half), x[1] + half)
-                          - (x[1] - half))
+            bottom, top = x[1] - half, x[1] + half
+            drafts.append(min(surrounding_level(world, info, x), top) - bottom)
+            mean_drafts.append(min(mean_volume_level(world, info, bottom), top) - bottom)
             speeds.append(v[1])
             lifts.append(world.tables["rigid_particle"].host("force_fluid")[:, 1]
                          .astype(float).sum())
     mg = float(world.tables["body"].host("mass_kg")[0]) * 9.81
-    return world, info, np.mean(drafts), np.mean(speeds), np.mean(lifts), mg, x
+    return {"world": world, "info": info, "draft": np.mean(drafts),
+            "mean_level_draft": np.mean(mean_drafts), "speed": np.mean(speeds),
+            "lift": np.mean(lifts), "mg": mg, "x": x}
 
 
 @pytest.mark.slow
-# The two ends of the range (about 60 s each on the 2-core machine); 650 kg/m^3 sits between
-# them (-0.26 spacing, docs/rigid.md) and stays out of make test to keep it under 15 min.
+# The two ends of the range in make test; 650 kg/m^3 sits between them (docs/rigid.md).
 @pytest.mark.parametrize("density_kg_m3", [500.0, 800.0])
 def test_lighter_box_floats_at_archimedes_draft(density_kg_m3):
-    world, info, draft, speed, lift, mg, x = run_floating(density_kg_m3)
-    expected = info["density_ratio"] * info["box_height_m"]
-    assert abs(draft - expected) <= DRAFT_TOL_SPACINGS * info["spacing_m"]
-    assert abs(speed) < DRIFT_M_S
-    assert lift == pytest.approx(mg, rel=LIFT_RTOL)
+    r = run_floating(density_kg_m3)
+    expected = r["info"]["density_ratio"] * r["info"]["box_height_m"]
+    s = r["info"]["spacing_m"]
+    assert abs(r["draft"] - expected) <= DRAFT_TOL_SPACINGS * s
+    lo, hi = MEAN_LEVEL_DRAFT_SPACINGS
+    assert lo * s <= r["mean_level_draft"] - expected <= hi * s
+    assert abs(r["speed"]) < DRIFT_M_S
+    assert r["lift"] == pytest.approx(r["mg"], rel=LIFT_RTOL)
 
 
 @pytest.mark.slow
 def test_heavier_box_sinks_to_the_floor():
-    world, info, draft, speed, lift, mg, x = run_floating(2500.0, frames=40, tail=5)
-    bottom = x[1] - 0.5 * info["box_height_m"]
+    # the small tank of the exchange tests below (4^3 box): it reaches the floor by frame 15
+    r = run_floating(2500.0, frames=SINK_FRAMES, tail=5, width_cells=10, depth_cells=6,
+                     box_cells=4)
+    bottom = r["x"][1] - 0.5 * r["info"]["box_height_m"]
     # on the tank floor (the penalty wall holds the fluid, the fluid's last layer the box)
-    assert bottom < 1.5 * info["spacing_m"]
-    assert draft >= info["box_height_m"] - 1e-9  # fully under water
+    assert bottom < 1.5 * r["info"]["spacing_m"]
+    assert r["draft"] >= r["info"]["box_height_m"] - 1e-9  # fully under water
 
 
 def test_fluid_rigid_forces_are_equal_and_opposite_every_step():
@@ -137,3 +167,50 @@ def test_fluid_is_bit_for_bit_the_fluid_only_world_when_no_body_is_near():
         with_body.substep(dt)
     for a, b in zip(fluid_only.fluid_state(), with_body.fluid_state()):
         np.testing.assert_array_equal(a, b)
+
+
+def _frozen_lift(bottom_cells, box=4, depth=10, width=12):
+    """The boundary pressure force (boundary.boundary_force, the kernels' own pair function)
+    on a box of lattice particles in fluid frozen on the seeded lattice at the hydrostatic
+    pressure rho0 g (L - y), L the lattice's top; over rho0 g V_sub."""
+    from hetflow.params import FluidMaterial
+    from hetflow.scenes.fluid import lattice_block
+    from hetflow.systems import boundary, sph
+    s, g = 0.01, 9.81
+    fluid = FluidMaterial.water(s, 0.2)
+    mat = boundary.pack_boundary(fluid, sph.pack_material(fluid))
+    rho0, h = fluid.rest_density_kg_m3, fluid.smoothing_length_m
+    centre = np.array([0.5 * width, bottom_cells + 0.5 * box, 0.5 * width]) * s
+    body = lattice_block(centre - 0.5 * box * s, (box,) * 3, s)
+    x = lattice_block((0, 0, 0), (width, depth, width), s)
+    x = x[~np.all(np.abs(x - centre) < 0.5 * box * s, axis=1)]
+    x = x[np.all((x > body.min(0) - h) & (x < body.max(0) + h), axis=1)]
+    psi = boundary.boundary_psi(np.float32(0.5 * s), mat)
+    lift = 0.0
+    for xi in x.astype(np.float32):
+        p_i = np.float32(rho0 * g * (depth * s - xi[1]))
+        for xk in body.astype(np.float32):
+            d = xi - xk
+            f = boundary.boundary_force(d[0], d[1], d[2], 0, 0, 0, p_i, np.float32(rho0), psi,
+                                        0, np.float32(-g), 0, mat)
+            lift -= float(f[1])  # the body gets the opposite
+    submerged = (min(depth, bottom_cells + box) - bottom_cells) * s
+    return lift / (rho0 * g * (box * s) ** 2 * submerged), fluid
+
+
+FROZEN_LIFT_RTOL = 1e-3  # float32 sums over ~2e4 pairs
+WATERLINE_GAIN_MAX = 0.02  # floating 4^3 box, 3 spacings deep: measured +1.2% (0.04 spacing)
+
+
+def test_boundary_pressure_lifts_the_displaced_fluid_s_weight():
+    """The body's share of Archimedes, without the fluid's dynamics: on the seeded lattice at
+    hydrostatic pressure a submerged box gets exactly the weight of the fluid particles it
+    replaces (m_f g each, m_f = rho0 / sum_lattice W: 0.990 rho0 s^3 at h = 2 s): Psi_k and
+    the pressure normalisation add no lift of their own (issue 14: not why boxes sat high).
+    Floating (top above the lattice), the waterline adds ~1% (0.04 spacing of draft)."""
+    submerged, fluid = _frozen_lift(bottom_cells=3)
+    per_particle = fluid.particle_mass_kg / (fluid.rest_density_kg_m3
+                                             * fluid.particle_spacing_m ** 3)
+    assert submerged == pytest.approx(per_particle, rel=FROZEN_LIFT_RTOL)
+    floating, _ = _frozen_lift(bottom_cells=7)
+    assert per_particle <= floating <= per_particle * (1 + WATERLINE_GAIN_MAX)
