@@ -57,8 +57,11 @@ COINCIDENT_NORMAL = (0.0, 1.0, 0.0)
 # pressure keeps the fluid at its own spacing from them, so the DEM contact is only a guard
 # against penetration. At the full radius, t_rad = R + s/2 equals the rest distance and the
 # spring pushes on every slightly compressed neighbour, on top of the boundary pressure (~3%
-# more lift under a floating box: it sat ~0.15-0.2 spacing higher). A modelling choice, not a
-# derived value: the contact now engages only past a quarter spacing of penetration.
+# more lift under a floating box: it sat ~0.15-0.2 spacing higher). That the contact must start
+# inside the rest distance follows from the boundary particles; where (here: past a quarter
+# spacing of penetration) is a choice, not fitted to a draft: any radius well inside the rest
+# distance and beyond the fluid's noise does the same (issue 14: DEM 0.6-0.8% of a floating
+# box's lift now, docs/rigid.md).
 FLUID_CONTACT_SCALE = 0.5
 
 # No fastmath here (nor in the "cpu_exact" helpers): the two sides of a pair must round
