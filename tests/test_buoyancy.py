@@ -10,7 +10,8 @@ import pytest
 from hetflow.scenes import make
 
 # Archimedes' draft, in spacings (issue 14), from the level of the fluid the box floats in
-# (surrounding_level): measured +0.02 .. +0.09 at 0.5, 0.65, 0.8 rho_f (docs/rigid.md).
+# (surrounding_level): measured +0.00 .. +0.09 at 0.5, 0.65, 0.8 rho_f (frames 20-40;
+# +0.04 .. +0.10 over frames 30-60; docs/rigid.md).
 DRAFT_TOL_SPACINGS = 0.25
 # From the tank's mean volume level instead the box sits 0.19-0.27 spacing high: the fluid
 # within ~h of the tank's side faces holds ~0.3 spacing less than the rest (the faces' virtual
@@ -23,7 +24,7 @@ DRIFT_M_S = 0.03           # mean vertical velocity over the last frames: no net
 # (SPH particles near a free surface move at a few cm/s to dm/s), so it is not still.
 LIFT_RTOL = 0.25           # mean fluid force on a floating body vs m g (SPH noise, float32)
 EXCHANGE_RTOL = 1e-4       # sum of fluid-rigid forces vs the sum of their magnitudes
-FRAMES, TAIL = 45, 20      # settled by frame ~20 (docs/rigid.md)
+FRAMES, TAIL = 40, 20      # settled by frame ~20 (docs/rigid.md: frames 20-40)
 SINK_FRAMES = 25
 
 
