@@ -30,8 +30,7 @@ def rigid_system_names():
 def make_resources():
     """The pipelines' shared CPU products that are not table rows (System.resources), by
     name: what world.resources starts with."""
-    return {"sph.neighbours": sph.NeighbourList(),
-            "boundary.near_dynamic": boundary.NearDynamic()}
+    return {"sph.neighbours": sph.NeighbourList()}
 
 
 def fluid_pipeline():

@@ -42,9 +42,9 @@ from numba import prange
 
 from hetflow.schema import BODY_F
 
-from . import gather, grid, rigidgrid, sph
+from . import broadphase, gather, grid, sph
 from .integrate import step_constants
-from .jit import CPU_DEVICE_EXACT, CPU_KERNEL_EXACT, for_target
+from .jit import CPU_KERNEL_EXACT, for_target
 from .integrate import S_GX, S_GY, S_GZ
 from .sph import (M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_TENSION, M_VISC,
                   M_WALL_MU, MATERIAL_SIZE)
@@ -67,6 +67,8 @@ def build(jit):
     zero, one, eight, half = np.float32(0.0), np.float32(1.0), np.float32(8.0), np.float32(0.5)
     sph_fns = sph.build(jit)
     poly6_sum_term, pressure = sph_fns.poly6_sum_term, sph_fns.pressure
+    _, cell_coords, linear_cell, _, _, _ = grid.build(jit)
+    in_box = broadphase.build(jit)[3]
 
     @jit
     def boundary_psi(radius, mat):
@@ -193,6 +195,16 @@ def build(jit):
         pforce_fluid[q, 2] += uz
 
     @jit
+    def near_gates(fx, i, box, near_h, fgrid_f, fgrid_i):
+        """(near_dynamic, near_static) of fluid particle i, the gates of its two boundary
+        queries on both devices: inside `box` (narrow.box: the F bodies' union AABB padded
+        by the narrow reach, made by the broad phase), and in a fluid-grid cell marked
+        within h of a static particle (near_h: near_static_h, Model)."""
+        c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
+        c = linear_cell(c0, c1, c2, fgrid_i)
+        return in_box(box, fx, i), c < near_h.shape[0] and near_h[c] != 0
+
+    @jit
     def fluid_density_share(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
                             dyn_start, hashes, stx, strad, st_start, mat, lane, lanes):
         """Fluid particle i's boundary density sum over the F bodies' particles (dynamic
@@ -244,44 +256,37 @@ def build(jit):
 
     return BoundaryFunctions(boundary_psi, boundary_density_term, boundary_force,
                              finish_density, rigid_pressure_at, add_rigid_pressure,
-                             fluid_density_share, fluid_pressure_share, add_pressure)
+                             near_gates, fluid_density_share, fluid_pressure_share,
+                             add_pressure)
 
 
 BoundaryFunctions = namedtuple("BoundaryFunctions", (
     "boundary_psi", "boundary_density_term", "boundary_force", "finish_density",
-    "rigid_pressure_at", "add_rigid_pressure", "fluid_density_share", "fluid_pressure_share",
-    "add_pressure"))
+    "rigid_pressure_at", "add_rigid_pressure", "near_gates", "fluid_density_share",
+    "fluid_pressure_share", "add_pressure"))
 (boundary_psi, boundary_density_term, boundary_force, finish_density, rigid_pressure_at,
- add_rigid_pressure, fluid_density_share, fluid_pressure_share,
+ add_rigid_pressure, near_gates, fluid_density_share, fluid_pressure_share,
  add_pressure) = for_target(build, "cpu_exact")
-cell_coords, linear_cell = grid.cell_coords, grid.linear_cell
-
-
-@CPU_DEVICE_EXACT
-def fluid_cell(fx, i, fgrid_f, fgrid_i):
-    """Linear fluid-grid cell of fluid particle i (the near-body marks are per cell)."""
-    c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
-    return linear_cell(c0, c1, c2, fgrid_i)
 
 
 @BOUNDARY_KERNEL
-def boundary_density_cpu(fx, near_dyn, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
+def boundary_density_cpu(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
                          strad, st_start, near_h, fgrid_f, fgrid_i, mat,
                          # in/out
                          rho, p):
     """rho += the boundary share for fluid particles within h of a boundary particle (F
-    bodies' particles where the fluid cell is marked near_dyn, static particles where it is
-    marked near_h); p again."""
+    bodies' particles inside `box`, static particles where the fluid cell is marked
+    near_h: near_gates); p again."""
     for i in prange(fx.shape[0]):
-        cell = fluid_cell(fx, i, fgrid_f, fgrid_i)
-        s = fluid_density_share(i, near_dyn[cell], near_h[cell], fx, sx, sbody, bflags,
-                                bradius, dyn_start, hashes, stx, strad, st_start, mat, 0, 1)
+        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+        s = fluid_density_share(i, near_dyn, near_st, fx, sx, sbody, bflags, bradius,
+                                dyn_start, hashes, stx, strad, st_start, mat, 0, 1)
         if s > 0:  # fluid away from boundary particles keeps its rho and p bit for bit
             rho[i], p[i] = finish_density(rho[i], s, mat)
 
 
 @BOUNDARY_KERNEL
-def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags, bradius,
+def boundary_pressure_fluid_cpu(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
                                 dyn_start, hashes, stx, strad, st_start, near_h, fgrid_f,
                                 fgrid_i, mat, step,
                                 # in/out
@@ -289,10 +294,10 @@ def boundary_pressure_fluid_cpu(fx, fv, p, rho, near_dyn, sx, sv, sbody, bflags,
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
     bodies' part (the fluid side of the fluid-rigid exchange)."""
     for i in prange(fx.shape[0]):
-        cell = fluid_cell(fx, i, fgrid_f, fgrid_i)
-        if near_dyn[cell] or near_h[cell]:
+        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+        if near_dyn or near_st:
             ux, uy, uz, tx, ty, tz = fluid_pressure_share(
-                i, near_dyn[cell], near_h[cell], fx, fv, p, rho, sx, sv, sbody, bflags,
+                i, near_dyn, near_st, fx, fv, p, rho, sx, sv, sbody, bflags,
                 bradius, dyn_start, hashes, stx, strad, st_start, step, mat, 0, 1)
             add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid)
 
@@ -315,38 +320,6 @@ def boundary_pressure_rigid_cpu(sx, sv, sbody, spart, bflags, bradius, fx, fv, p
 # --- host side ------------------------------------------------------------------------
 
 
-class NearDynamic:
-    """world.resources["boundary.near_dynamic"]: uint8 per fluid-grid cell, 1 within h of a
-    particle of an F-flagged body (CPU path; CUDA tests the bodies' union AABB + h instead).
-    Marked by the first CPU boundary pass of a substep and reused by the next: `built_from`
-    is the versions of rigid_sorted.x and body.flags it was marked from."""
-    def __init__(self):
-        self.cells = np.zeros(0, np.uint8)
-        self.built_from = None
-
-
-def near_dynamic(world):
-    """The current NearDynamic mask (marked anew when the bodies moved or were re-flagged)."""
-    near, spec = world.resources["boundary.near_dynamic"], world.fluid_grid_spec
-    srt, body = world.tables["rigid_sorted"], world.tables["body"]
-    stamp = (srt["x"].version, body["flags"].version, spec.ncells)
-    if near.built_from == stamp:
-        return near.cells  # marked this substep; the bodies have not moved since
-    if len(near.cells) != spec.ncells:
-        near.cells = np.zeros(spec.ncells, np.uint8)
-    else:
-        near.cells[:] = 0
-    near.built_from = stamp
-    if len(srt):
-        f_bodies = (body["flags"].host & BODY_F) != 0
-        pts = srt["x"].host[f_bodies[srt["body"].host]]
-        if len(pts):
-            grid_f, grid_i = spec.packed()
-            rigidgrid.mark_near_static_cpu(pts, world.params.fluid.smoothing_length_m,
-                                           grid_f, grid_i, near.cells)
-    return near.cells
-
-
 def packed(world):
     """The boundary kernels' constants: sph's material array and B_PSI (pack_boundary)."""
     return pack_boundary(world.params.fluid, world.material)
@@ -360,7 +333,7 @@ def near_static_h(world):
 def _common(world):
     srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    return (near_dynamic(world), srt["x"].host, srt["body"].host, body["flags"].host,
+    return (broadphase.narrow_box(world, "cpu"), srt["x"].host, srt["body"].host, body["flags"].host,
             body["radius_m"].host, world.tables["rigid_grid"]["cell_start"].host,
             gather.hash_grids(world), st["x"].host, st["radius_m"].host,
             world.tables["static_grid"]["cell_start"].host, near_static_h(world), fgrid_f,
@@ -408,14 +381,12 @@ def _systems():
     model = ("rigid", "params", "material", "fluid_grid_spec")
     return (System("boundary_density", reads=("fluid.x", "fluid.rho", "fluid.p") + rigid_reads,
                    writes=("fluid.rho", "fluid.p"), cpu=boundary_density_system_cpu,
-                   checks=("fluid.rho",), model=model, resources=("boundary.near_dynamic",),
-                   doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
+                   checks=("fluid.rho",), model=model, doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
             System("boundary_pressure_fluid",
                    reads=fluid_side + ("fluid.a", "fluid.f_rigid", "rigid_sorted.v")
                    + rigid_reads,
                    writes=("fluid.a", "fluid.f_rigid"), cpu=boundary_pressure_fluid_system_cpu,
-                   checks=("fluid.a",), model=model, resources=("boundary.near_dynamic",),
-                   doc="boundary pressure force on the fluid from rigid and static particles "
+                   checks=("fluid.a",), model=model, doc="boundary pressure force on the fluid from rigid and static particles "
                        "(Akinci 2012)"),
             System("boundary_pressure_rigid",
                    reads=fluid_side + ("fluid_grid.cell_start", "rigid_sorted.x",

@@ -4,8 +4,8 @@ coop_cuda.group_for threads per fluid particle (density; pressure on the fluid) 
 sorted rigid particle (the opposite pressure force), each thread taking every group-th cell
 row; each pair is evaluated on the same inputs by `boundary_force`, so the two sides get
 opposite forces without atomics. Compiled without fastmath, like dem_cuda. Static particles
-are queried where the fluid cell is marked within h of one (near_static_h, as on the CPU),
-dynamic ones inside narrow.box (the CPU path marks fluid cells instead).
+are queried where the fluid cell is marked within h of one (near_static_h), dynamic ones
+inside narrow.box: boundary.near_gates, the same gates as on the CPU.
 """
 import dataclasses
 
@@ -29,20 +29,12 @@ def cuda_kernels():
         b.finish_density, b.rigid_pressure_at, b.fluid_pressure_share)
     add_rigid_pressure, fluid_density_share, add_pressure = (
         b.add_rigid_pressure, b.fluid_density_share, b.add_pressure)
-    _, cell_coords, linear_cell, _, _, _ = for_target(grid.build, "cuda")
-    in_box = for_target(broadphase.build, "cuda")[3]
+    near_gates = b.near_gates
     chk = checks.cuda_kernels()
     check_row1, check_row3 = chk["check_row1"], chk["check_row3"]
     coop = coop_cuda.cuda_kernels()
     group_sum, group_thread = coop["group_sum"], coop["group_thread"]
     BLOCK = coop_cuda.BLOCK
-
-    @cuda.jit(device=True)
-    def near_static(near_h, fx, i, fgrid_f, fgrid_i):
-        """Fluid particle i's grid cell is within h of a static particle (rigidgrid marks)."""
-        c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
-        c = linear_cell(c0, c1, c2, fgrid_i)
-        return c < near_h.shape[0] and near_h[c] != 0
 
     @cuda_kernel
     def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
@@ -56,10 +48,10 @@ def cuda_kernels():
         if live:
             if lane == 0:  # SPH density's row (deferred check)
                 check_row1(flags, in_slot, i, ent[i], rho[i])
-            sh[0, t] = fluid_density_share(
-                i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, sx,
-                sbody, bflags, bradius, dyn_start, hashes, stx, strad, st_start, mat, lane,
-                group)
+            near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+            sh[0, t] = fluid_density_share(i, near_dyn, near_st, fx, sx, sbody, bflags,
+                                           bradius, dyn_start, hashes, stx, strad, st_start,
+                                           mat, lane, group)
         group_sum(sh, 1, t, group)
         if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else rho, p stay bit for bit
             rho[i], p[i] = finish_density(rho[i], sh[0, t], mat)
@@ -75,11 +67,11 @@ def cuda_kernels():
         i, lane, t = group_thread(sh, 6, group)
         live = i < fx.shape[0]
         if live:
+            near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
             (sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t],
              sh[5, t]) = fluid_pressure_share(
-                i, in_box(box, fx, i), near_static(near_h, fx, i, fgrid_f, fgrid_i), fx, fv,
-                p, rho, sx, sv, sbody, bflags, bradius, dyn_start, hashes, stx, strad,
-                st_start, step, mat, lane, group)
+                i, near_dyn, near_st, fx, fv, p, rho, sx, sv, sbody, bflags, bradius,
+                dyn_start, hashes, stx, strad, st_start, step, mat, lane, group)
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,

@@ -105,7 +105,7 @@ def hash_gather(jit, pair, accept=None):
     can touch; a candidate j counts if `accept(j, env)` (read first: e.g. its body's flag)
     and it lies in the visited cell itself (two cells sharing a bucket never count it
     twice)."""
-    _, hash_cell, same_cell, hash_rows = rigidgrid.build(jit)
+    _, hash_cell, same_cell, hash_rows, _ = rigidgrid.build(jit)
     accept = accept or accept_all(jit)
 
     @jit

@@ -11,6 +11,16 @@ own cell is the visited cell, so two cells sharing a bucket never count a partic
 Hash parameters travel as grid_f = [1/cell] (float32) and grid_i = [mask] (int64); both
 grids' are Model (refresh_model, between substeps): bucket_count of all rigid particles for
 the dynamic grid on both devices, of the static particles for the static grid.
+
+One algorithm on both devices (issue 13): every rigid particle is keyed (`sort_key`), so
+the sizes never depend on the broad phase: a particle of a flagged body gets its bucket, one
+of an unflagged body the sentinel bucket mask + 1 after the last, which no query visits.
+rigid_sorted holds every particle, flagged ones first by bucket, in row order inside a
+bucket; cell_start has buckets + 2 entries. The CPU's counting sort is stable (the culled
+particles stay in row order); the CUDA one (rigidgrid_cuda.py) is stable inside each real
+bucket and leaves the culled ones in scatter order (no query reads them). Measured against
+sorting only the broad phase's compacted particles (the CPU form before): see
+docs/architecture.md ("Rigid sort").
 """
 import math
 
@@ -46,10 +56,19 @@ def build(jit):
         rows = ny * (cell_of(z + reach, inv) - z0 + 1)
         return cell_of(x - reach, inv), cell_of(x + reach, inv), y0, ny, z0, rows
 
-    return cell_of, hash_cell, same_cell, hash_rows
+    @jit
+    def sort_key(x, p, pbody, flags, inv, mask):
+        """Sort key of particle p: the hash bucket of its cell if its body pbody[p] is
+        flagged (flags != 0), else the sentinel bucket mask + 1, which no query visits."""
+        if flags[pbody[p]] == 0:
+            return mask + 1
+        return hash_cell(cell_of(x[p, 0], inv), cell_of(x[p, 1], inv), cell_of(x[p, 2], inv),
+                         mask)
+
+    return cell_of, hash_cell, same_cell, hash_rows, sort_key
 
 
-cell_of, hash_cell, same_cell, hash_rows = for_target(build, "cpu")
+cell_of, hash_cell, same_cell, hash_rows, sort_key = for_target(build, "cpu")
 
 
 def bucket_count(n):
@@ -61,19 +80,17 @@ def pack_hash(cell_m, nbuckets):
 
 
 @CPU_KERNEL
-def hash_keys_cpu(x, rows, hash_f, hash_i, key):
-    """key[k] = bucket of x[rows[k]] (rows: the particles to sort, e.g. compacted slots)."""
+def hash_keys_cpu(x, pbody, flags, hash_f, hash_i, key):
+    """key[p] = sort_key of particle p (its bucket, or the sentinel if its body is unflagged)."""
     inv, mask = hash_f[0], hash_i[0]
-    for k in prange(rows.shape[0]):
-        p = rows[k]
-        key[k] = hash_cell(cell_of(x[p, 0], inv), cell_of(x[p, 1], inv),
-                           cell_of(x[p, 2], inv), mask)
+    for p in prange(x.shape[0]):
+        key[p] = sort_key(x, p, pbody, flags, inv, mask)
 
 
 @CPU_KERNEL
-def gather_sorted_cpu(order, rows, px, pv, pbody, sx, sv, spart, sbody):
+def gather_sorted_cpu(order, px, pv, pbody, sx, sv, spart, sbody):
     for k in prange(order.shape[0]):
-        p = rows[order[k]]
+        p = order[k]
         for d in range(3):
             sx[k, d] = px[p, d]
             sv[k, d] = pv[p, d]
@@ -86,13 +103,18 @@ hash_keys_serial = CPU_SERIAL(hash_keys_cpu.py_func)
 gather_sorted_serial = CPU_SERIAL(gather_sorted_cpu.py_func)
 
 
-def sort_into_hash(x, rows, hash_f, hash_i, grid_table):
-    """Counting-sort particles x[rows] by hash bucket (hash_i[0] + 1 buckets); fills
-    grid_table.cell_start and returns `order`: sorted slot k holds rows[order[k]]."""
-    n = len(rows)
+ALL_FLAGGED = np.ones(1, np.int32)  # flags of one body that holds every static particle
+
+
+def sort_into_hash(x, pbody, flags, hash_f, hash_i, grid_table):
+    """Counting-sort the particles x by sort_key (hash_i[0] + 1 buckets, then the sentinel
+    of the unflagged bodies' particles); fills grid_table.cell_start (buckets + 2 entries)
+    and returns `order`: sorted slot k holds particle order[k]."""
+    n = len(x)
     key = np.empty(n, np.int32)
-    (hash_keys_cpu if n >= SERIAL_BELOW else hash_keys_serial)(x, rows, hash_f, hash_i, key)
-    grid_table.resize(int(hash_i[0]) + 2)
+    (hash_keys_cpu if n >= SERIAL_BELOW else hash_keys_serial)(x, pbody, flags, hash_f,
+                                                                 hash_i, key)
+    grid_table.resize(int(hash_i[0]) + 3)
     order = np.empty(n, np.int32)
     counting_sort_cpu(key, grid_table["cell_start"].host, order)
     grid_table["cell_start"].written("cpu")
@@ -130,8 +152,8 @@ def build_static_grid(world):
     r = world.rigid
     st = world.tables["static_particle"]
     r.static_hash_f, r.static_hash_i = pack_hash(r.static_cell_m, bucket_count(len(st)))
-    order = sort_into_hash(st.host("x"), np.arange(len(st), dtype=np.int32), r.static_hash_f,
-                           r.static_hash_i, world.tables["static_grid"])
+    order = sort_into_hash(st.host("x"), np.zeros(len(st), np.int32), ALL_FLAGGED,
+                           r.static_hash_f, r.static_hash_i, world.tables["static_grid"])
     for col in st.columns.values():
         src = col.on("cpu")
         dst = np.empty_like(src)
@@ -156,25 +178,26 @@ def near_cells(world, reach_m):
 def sort_rigid_cpu(world, dt_s):
     r = world.rigid
     rp, srt = world.tables["rigid_particle"], world.tables["rigid_sorted"]
-    rows = world.tables["active_particle"]["row"].host  # the broad phase's compacted slots
-    order = sort_into_hash(rp["x"].host, rows, r.dyn_hash_f, r.dyn_hash_i,
-                           world.tables["rigid_grid"])
-    srt.resize(len(rows))
-    gather = gather_sorted_cpu if len(rows) >= SERIAL_BELOW else gather_sorted_serial
-    gather(order, rows, rp["x"].host, rp["v"].host, rp["body"].host,
-           srt["x"].host, srt["v"].host, srt["particle"].host, srt["body"].host)
+    px, pbody = rp["x"].host, rp["body"].host
+    order = sort_into_hash(px, pbody, world.tables["body"]["flags"].host, r.dyn_hash_f,
+                           r.dyn_hash_i, world.tables["rigid_grid"])
+    srt.resize(len(px))
+    gather = gather_sorted_cpu if len(px) >= SERIAL_BELOW else gather_sorted_serial
+    gather(order, px, rp["v"].host, pbody, srt["x"].host, srt["v"].host, srt["particle"].host,
+           srt["body"].host)
 
 
 def _system():
     from hetflow.scheduler import System
     return System("sort_rigid", reads=("rigid_particle.x", "rigid_particle.v",
-                                       "rigid_particle.body", "active_particle.row"),
+                                       "rigid_particle.body", "body.flags"),
                   writes=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.particle",
                           "rigid_sorted.body", "rigid_grid.cell_start"),
                   cpu=sort_rigid_cpu,
                   model=("rigid",),
-                  doc="dynamic rigid grid: hash counting sort of flagged bodies' particles "
-                      "(section 4); the static grid is Model (refresh_model)")
+                  doc="dynamic rigid grid: hash counting sort of flagged bodies' particles, "
+                      "the others in a sentinel bucket (section 4); the static grid is Model "
+                      "(refresh_model)")
 
 
 SORT_RIGID = _system()

@@ -1,9 +1,10 @@
 """Dynamic rigid grid on CUDA (paper section 4), from systems/rigidgrid.py's `build` factory
-(cell_of, hash_cell) and the fluid sort's scan/scatter/stable-row kernels.
+(sort_key) and the fluid sort's scan/scatter/stable-row kernels.
 
-Every rigid particle is keyed, so the launch shapes stay fixed: a particle of a flagged body
-gets its hash bucket (bucket_count(all rigid particles) buckets), one of an unflagged body
-the sentinel bucket after the last, which no query visits. Then the same counting sort as
+The same algorithm as the CPU's (rigidgrid.py): every rigid particle is keyed by sort_key,
+so the launch shapes stay fixed: a particle of a flagged body gets its hash bucket
+(bucket_count(all rigid particles) buckets), one of an unflagged body the sentinel bucket
+after the last, which no query visits. Then the same counting sort as
 the fluid (count with atomic ranks, tile sums, scan, scatter, stable gather): rigid_sorted
 holds every particle, flagged ones first by bucket, in row order inside a bucket (the
 physics never depends on the culled ones' order, so they keep the scatter's).
@@ -25,7 +26,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    cell_of, hash_cell, _, _ = for_target(rigidgrid.build, "cuda")
+    sort_key = for_target(rigidgrid.build, "cuda")[4]
     stable_row = grid.cuda_kernels()["stable_row"]
 
     @cuda_kernel
@@ -43,13 +44,11 @@ def cuda_kernels():
         sentinel = mask + 1
         local = -1
         if p < x.shape[0]:
-            if flags[pbody[p]] != 0:
-                k = hash_cell(cell_of(x[p, 0], inv), cell_of(x[p, 1], inv),
-                              cell_of(x[p, 2], inv), mask)
-                key[p] = k
+            k = sort_key(x, p, pbody, flags, inv, mask)
+            key[p] = k
+            if k != sentinel:
                 rank[p] = cuda.atomic.add(count, k, 1)
             else:
-                key[p] = sentinel
                 local = cuda.atomic.add(block_culled, 0, 1)
         cuda.syncthreads()
         if t == 0 and block_culled[0] > 0:
@@ -105,5 +104,4 @@ def sort_rigid_cuda(world, dt_s):
 
 def system():
     s = rigidgrid.SORT_RIGID
-    return dataclasses.replace(s, cuda=sort_rigid_cuda, checks=(),
-                               reads=s.reads + ("body.flags",))
+    return dataclasses.replace(s, cuda=sort_rigid_cuda, checks=())
