@@ -14,6 +14,7 @@ BENCH_MODULES = (
     "hetflow.tools.bench_fuzz",      # hypothesis fuzz suite, many examples (issue 14)
     "hetflow.tools.bench_soak",      # busy scene for N frames: memory and errors (issue 14)
     "hetflow.tools.bench_validate",  # dam-break convergence vs K&O, resting column (issue 14)
+    "hetflow.tools.bench_forms",     # CPU cost of alternative algorithms (issue 13)
 )
 
 
