@@ -13,7 +13,7 @@ import numpy as np
 
 from hetflow.schema import BODY_F
 
-from . import boundary, broadphase, checks, coop_cuda, gather, grid
+from . import boundary, broadphase, checks, coop_cuda, gather
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -32,9 +32,7 @@ def cuda_kernels():
     near_gates = b.near_gates
     chk = checks.cuda_kernels()
     check_row1, check_row3 = chk["check_row1"], chk["check_row3"]
-    coop = coop_cuda.cuda_kernels()
-    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
-    BLOCK = coop_cuda.BLOCK
+    group_sum, group_thread, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel
     def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
@@ -43,8 +41,7 @@ def cuda_kernels():
                               # in/out
                               rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 1, group)
-        live = i < fx.shape[0]
+        i, lane, t, live = group_thread(sh, 1, group, fx.shape[0])
         if live:
             if lane == 0:  # SPH density's row (deferred check)
                 check_row1(flags, in_slot, i, ent[i], rho[i])
@@ -64,8 +61,7 @@ def cuda_kernels():
                                      # in/out
                                      a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 6, group)
-        live = i < fx.shape[0]
+        i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
         if live:
             near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
             (sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t],
@@ -84,8 +80,8 @@ def cuda_kernels():
                                      # in/out
                                      pforce, pforce_fluid, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
-        k, lane, t = group_thread(sh, 3, group)
-        active = k < sx.shape[0] and (bflags[sbody[k]] & BODY_F) != 0  # F bodies only
+        k, lane, t, live = group_thread(sh, 3, group, sx.shape[0])
+        active = live and (bflags[sbody[k]] & BODY_F) != 0  # F bodies only
         if active:
             sh[0, t], sh[1, t], sh[2, t] = rigid_pressure_at(
                 k, sx, sv, sbody[k], bradius, fx, fv, p, rho, f_start, fgrid_f, fgrid_i, mat,

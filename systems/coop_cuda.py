@@ -66,17 +66,24 @@ def cuda_kernels():
             step //= 2
 
     @cuda.jit(device=True)
-    def group_thread(sh, nvals, group):
-        """(particle, lane, thread of the block) of this thread with `group` threads per
-        particle; zeroes its column of rows 0..nvals-1 of the shared partials sh."""
+    def group_thread(sh, nvals, group, n):
+        """(particle, lane, thread of the block, live: particle < n) of this thread with
+        `group` threads per particle of n; zeroes its column of rows 0..nvals-1 of the
+        shared partials sh."""
         t = cuda.threadIdx.x
         for v in range(nvals):
             sh[v, t] = 0.0
         g = cuda.grid(1)
-        return g // group, g % group, t
+        return g // group, g % group, t, g // group < n
 
     _cuda.update(group_sum=group_sum, group_thread=group_thread)
     return _cuda
+
+
+def group_tools():
+    """(group_sum, group_thread, BLOCK): what a cooperative kernel's factory closes over."""
+    k = cuda_kernels()
+    return k["group_sum"], k["group_thread"], BLOCK
 
 
 def launch(ctx, kernel, particles, *args):

@@ -27,9 +27,7 @@ def cuda_kernels():
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
     check_row3 = checks.cuda_kernels()["check_row3"]
-    coop = coop_cuda.cuda_kernels()
-    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
-    BLOCK = coop_cuda.BLOCK
+    group_sum, group_thread, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
@@ -38,8 +36,7 @@ def cuda_kernels():
                             # outputs
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        k, lane, t = group_thread(sh, 6, group)
-        live = k < sx.shape[0]
+        k, lane, t, live = group_thread(sh, 6, group, sx.shape[0])
         if live:
             sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = rigid_contacts_at(
                 k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
@@ -59,8 +56,7 @@ def cuda_kernels():
                             # outputs
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 6, group)
-        live = i < fx.shape[0]
+        i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
         if live:
             sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = fluid_contacts_at(
                 i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,

@@ -452,15 +452,12 @@ def cuda_kernels():
     d = for_target(build, "cuda")
     density_from_sum, accel_from_sum = d.density_from_sum, d.accel_from_sum
     poly6_sum_at, force_sum_at = d.poly6_sum_at, d.force_sum_at
-    coop = coop_cuda.cuda_kernels()
-    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
-    BLOCK = coop_cuda.BLOCK
+    group_sum, group_thread, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 1, group)
-        live = i < x.shape[0]
+        i, lane, t, live = group_thread(sh, 1, group, x.shape[0])
         if live:
             sh[0, t] = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, group)
         group_sum(sh, 1, t, group)
@@ -470,8 +467,7 @@ def cuda_kernels():
     @cuda_kernel(fastmath=True)
     def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 3, group)
-        live = i < x.shape[0]
+        i, lane, t, live = group_thread(sh, 3, group, x.shape[0])
         if live:
             sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, p, cell_start, grid_f,
                                                         grid_i, mat, lane, group)
