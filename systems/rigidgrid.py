@@ -81,7 +81,7 @@ def pack_hash(cell_m, nbuckets):
 
 @CPU_KERNEL
 def hash_keys_cpu(x, pbody, flags, hash_f, hash_i, key):
-    """key[p] = sort_key of particle p (its bucket, or the sentinel if its body is unflagged)."""
+    """key[p] = sort_key of particle p (its bucket; the sentinel if its body is unflagged)."""
     inv, mask = hash_f[0], hash_i[0]
     for p in prange(x.shape[0]):
         key[p] = sort_key(x, p, pbody, flags, inv, mask)

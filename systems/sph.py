@@ -323,11 +323,12 @@ SphFunctions = namedtuple("SphFunctions", (
 #
 # Why the two forms stay (issue 13 asks one algorithm per system where it is fastest
 # overall): the cell-scan form (density_cpu + forces_cpu, the CUDA kernels' gathers) on the
-# CPU took 6.6x the list form's time for density + forces at 65,536 particles (2,881 vs
-# 436 ms, medians of 8 alternating runs on the loaded 2-core machine; `hetflow bench forms
-# --sph 65536`), far past the 10% the CPU may lose; on the GPU the list would add a
-# 48-wide int32 write and read per particle to passes that are memory-bound there, and the
-# CUDA form is the one measured at 1M particles (docs/results.md). Same physics either way
+# CPU took 6.6-6.7x the list form's time for density + forces at 65,536 particles (2,881
+# vs 436 ms and 987 vs 148 ms, medians of alternating runs on the loaded 2-core machine;
+# `hetflow bench forms --sph 65536`), far past the 10% the CPU may lose; on the GPU the
+# list would add a 48-wide int32 write and read per particle to passes that are
+# memory-bound there, and the CUDA form is the one measured at 1M particles
+# (docs/results.md). Same physics either way
 # (pair terms and traversal order shared): rho agrees to 4e-7 relative between the forms.
 @CPU_KERNEL
 def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
