@@ -320,6 +320,16 @@ SphFunctions = namedtuple("SphFunctions", (
 # gather ran 3x slower (measured; likely the reference counting of the env's arrays, which
 # made the list force pass ~35% slower as a gather too). The traversal is fluid_gather's 9
 # rows, the pair terms poly6_sum_term and pair_at.
+#
+# Why the two forms stay (issue 13 asks one algorithm per system where it is fastest
+# overall): the cell-scan form (density_cpu + forces_cpu, the CUDA kernels' gathers) on the
+# CPU took 6.6-6.7x the list form's time for density + forces at 65,536 particles (2,881
+# vs 436 ms and 987 vs 148 ms, medians of alternating runs on the loaded 2-core machine;
+# `hetflow bench forms --sph 65536`), far past the 10% the CPU may lose; on the GPU the
+# list would add a 48-wide int32 write and read per particle to passes that are
+# memory-bound there, and the CUDA form is the one measured at 1M particles
+# (docs/results.md). Same physics either way
+# (pair terms and traversal order shared): rho agrees to 4e-7 relative between the forms.
 @CPU_KERNEL
 def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
                      # outputs
@@ -443,15 +453,12 @@ def cuda_kernels():
     d = for_target(build, "cuda")
     density_from_sum, accel_from_sum = d.density_from_sum, d.accel_from_sum
     poly6_sum_at, force_sum_at = d.poly6_sum_at, d.force_sum_at
-    coop = coop_cuda.cuda_kernels()
-    group_sum, group_thread = coop["group_sum"], coop["group_thread"]
-    BLOCK = coop_cuda.BLOCK
+    group_sum, group_thread, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, group):
         sh = cuda.shared.array((1, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 1, group)
-        live = i < x.shape[0]
+        i, lane, t, live = group_thread(sh, 1, group, x.shape[0])
         if live:
             sh[0, t] = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, group)
         group_sum(sh, 1, t, group)
@@ -461,8 +468,7 @@ def cuda_kernels():
     @cuda_kernel(fastmath=True)
     def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
-        i, lane, t = group_thread(sh, 3, group)
-        live = i < x.shape[0]
+        i, lane, t, live = group_thread(sh, 3, group, x.shape[0])
         if live:
             sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, p, cell_start, grid_f,
                                                         grid_i, mat, lane, group)

@@ -15,6 +15,7 @@ BENCH_MODULES = (
     "hetflow.tools.bench_soak",      # busy scene for N frames: memory and errors (issue 14)
     "hetflow.tools.bench_validate",  # dam-break convergence vs K&O, resting column (issue 14)
     "hetflow.tools.bench_peer",      # beside NVIDIA Warp's example_sph (issue 17)
+    "hetflow.tools.bench_forms",     # CPU cost of alternative algorithms (issue 13)
 )
 
 
