@@ -30,7 +30,7 @@ def cuda_kernels():
     add_rigid_pressure, fluid_density_share, add_pressure = (
         b.add_rigid_pressure, b.fluid_density_share, b.add_pressure)
     near_gates = b.near_gates
-    group_sum, group_thread, BLOCK = coop_cuda.group_tools()
+    group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel
     def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
@@ -58,10 +58,9 @@ def cuda_kernels():
         i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
         if live:
             near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
-            (sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t],
-             sh[5, t]) = fluid_pressure_share(
+            put(sh, t, fluid_pressure_share(
                 i, near_dyn, near_st, fx, fv, p, rho, sx, sv, sbody, bflags, bradius,
-                dyn_start, hashes, stx, strad, st_start, step, mat, lane, group)
+                dyn_start, hashes, stx, strad, st_start, step, mat, lane, group))
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,

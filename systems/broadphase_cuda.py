@@ -1,8 +1,8 @@
 """Broad phase on CUDA (paper section 5.2): the same AABB tests as systems/broadphase.py
 (its `build` factory's `overlaps`), one thread per body, fixed launch shapes.
 
-Two launches: the fluid AABB per block (min/max partials, no atomics; block 0 also empties
-narrow.box), then per body the fluid AABB reduced from the partials, its AABB and flags
+Two launches: narrow.box emptied, then per body (the fluid AABB from fluid_box.box, the
+reduction systems/fluid_box.py makes where the fluid lives) its AABB and flags
 F|R|S, and the union AABB of the F bodies padded by the narrow phase's reach to the fluid
 (max of h and the DEM fluid radius; block min/max, one atomic per block and axis) into
 narrow.box (schema.NARROW), the box of fluid particles that look for rigid neighbours in
@@ -19,7 +19,7 @@ import numpy as np
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
-from . import broadphase, coop_cuda
+from . import broadphase, coop_cuda, fluid_box
 from .broadphase import narrow_reach_m
 from .jit import cuda_kernel, for_target
 
@@ -35,26 +35,13 @@ def cuda_kernels():
     from numba import cuda
     _, _, static_flag_d, _ = for_target(broadphase.build, "cuda")
     group_sum = coop_cuda.cuda_kernels()["group_sum"]
+    box_reduce = fluid_box.cuda_kernels()["box_reduce"]
 
     @cuda.jit(device=True)
     def reset_narrow_box(fbox, t):
         if t < 3:
             fbox[0, t] = np.float32(EMPTY_BOX[0])
             fbox[0, 3 + t] = np.float32(EMPTY_BOX[3])
-
-    @cuda.jit(device=True)
-    def box_reduce(ub, t, width):
-        """ub[:3, 0] = min, ub[3:, 0] = max over the block's `width` columns of the shared
-        (6, width) array ub (every thread of the block calls it; ends synchronised)."""
-        cuda.syncthreads()
-        step = width // 2
-        while step > 0:
-            if t < step:
-                for d in range(3):
-                    ub[d, t] = min(ub[d, t], ub[d, t + step])
-                    ub[3 + d, t] = max(ub[3 + d, t], ub[3 + d, t + step])
-            cuda.syncthreads()
-            step //= 2
 
     @cuda.jit(device=True)
     def empty_column(ub, t):
@@ -64,27 +51,8 @@ def cuda_kernels():
 
     @cuda_kernel
     def reset_box_cuda(fbox):
-        """narrow.box := empty (when there is no fluid, so no fluid_aabb launch)."""
+        """narrow.box := empty, for the flags kernel's atomics."""
         reset_narrow_box(fbox, cuda.threadIdx.x)
-
-    @cuda_kernel
-    def fluid_aabb_cuda(x, part, fbox):
-        """part[block] = [lo xyz, hi xyz] of the block's fluid particles (no atomics, nothing
-        to reset: flag_bodies reduces the partials); block 0 empties narrow.box for the
-        flags kernel's atomics."""
-        ub = cuda.shared.array((6, BLOCK), np.float32)
-        i = cuda.grid(1)
-        t = cuda.threadIdx.x
-        if cuda.blockIdx.x == 0:
-            reset_narrow_box(fbox, t)
-        empty_column(ub, t)
-        if i < x.shape[0]:
-            for d in range(3):
-                ub[d, t] = x[i, d]
-                ub[3 + d, t] = x[i, d]
-        box_reduce(ub, t, BLOCK)
-        if t < 6:
-            part[cuda.blockIdx.x, t] = ub[t, 0]
 
     @cuda_kernel
     def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, walls, culling, reach,
@@ -94,7 +62,7 @@ def cuda_kernels():
         faces that hold bodies), R (others).
         R tests every other body in tiles of TILE bodies staged in shared memory (every
         thread of the block takes part in each tile, so no thread returns early). The fluid
-        AABB is first reduced from fluid_aabb's per-block partials `part`. Last, fbox =
+        AABB is `part`'s row(s) reduced (fluid_box.box: one row). Last, fbox =
         union of the F bodies' AABBs padded by `reach`. `group` threads share a body
         (coop_cuda): each tests every group-th body of a tile; the first writes."""
         tx = cuda.shared.array((4, TILE), np.float32)
@@ -162,7 +130,7 @@ def cuda_kernels():
             cuda.atomic.min(fbox, (0, t), ub[t, 0])
             cuda.atomic.max(fbox, (0, 3 + t), ub[3 + t, 0])
 
-    _cuda.update(reset_box=reset_box_cuda, fluid_aabb=fluid_aabb_cuda, flags=flag_bodies_cuda)
+    _cuda.update(reset_box=reset_box_cuda, flags=flag_bodies_cuda)
     return _cuda
 
 
@@ -172,12 +140,8 @@ def broad_phase_cuda(world, dt_s):
     body = world.tables["body"]
     n = len(body)
     fbox = world.tables["narrow"]["box"].device_out((1, 6))
-    nf = len(world.fluid)
-    part = ctx.scratch_array("fluid_aabb_part", ((nf + BLOCK - 1) // BLOCK, 6), np.float32)
-    if nf:
-        ctx.launch(k["fluid_aabb"], nf, world.fluid["x"].on("cuda"), part, fbox, block=BLOCK)
-    else:
-        ctx.launch(k["reset_box"], 1, fbox, block=32)
+    ctx.launch(k["reset_box"], 1, fbox, block=32)
+    part = world.tables["fluid_box"]["box"].on("cuda")  # the fluid AABB (systems/fluid_box.py)
     if n == 0:
         return
     coop_cuda.launch(ctx, k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"),
@@ -196,6 +160,4 @@ def system():
     s = broadphase.BROAD_PHASE
     omitted = tuple(w for w in s.writes
                     if w.split(".")[0] in ("active_body", "active_particle", "body_pair"))
-    return dataclasses.replace(  # it reduces fluid.x itself (fluid_aabb_cuda)
-        s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted,
-        reads=s.reads + ("fluid.x",), cuda_unread=("fluid_box.box",), cpu_unread=("fluid.x",))
+    return dataclasses.replace(s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted)

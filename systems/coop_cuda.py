@@ -97,14 +97,21 @@ def cuda_kernels():
         g = cuda.grid(1)
         return g // group, g % group, t, g // group < n
 
-    _cuda.update(group_sum=group_sum, group_thread=group_thread)
+    @cuda.jit(device=True)
+    def put(sh, t, vals):
+        """Column t of the shared partials sh := the tuple vals (a gather's partial sums)."""
+        for v in range(len(vals)):
+            sh[v, t] = vals[v]
+
+    _cuda.update(group_sum=group_sum, group_thread=group_thread, put=put)
     return _cuda
 
 
 def group_tools():
-    """(group_sum, group_thread, BLOCK): what a cooperative kernel's factory closes over."""
+    """(group_sum, group_thread, put, BLOCK): what a cooperative kernel's factory closes
+    over."""
     k = cuda_kernels()
-    return k["group_sum"], k["group_thread"], BLOCK
+    return k["group_sum"], k["group_thread"], k["put"], BLOCK
 
 
 def launch(ctx, kernel, particles, *args, rows=MAX_GROUP):

@@ -26,7 +26,7 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
-    group_sum, group_thread, BLOCK = coop_cuda.group_tools()
+    group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
@@ -37,10 +37,10 @@ def cuda_kernels():
         sh = cuda.shared.array((6, BLOCK), np.float32)
         k, lane, t, live = group_thread(sh, 6, group, sx.shape[0])
         if live:
-            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = rigid_contacts_at(
+            put(sh, t, rigid_contacts_at(
                 k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
                 st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group)  # as the CPU path: step[S_DT] / 2
+                np.float32(0.5) * step[0], lane, group))  # as the CPU path: step[S_DT] / 2
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             p = spart[k]
@@ -57,10 +57,10 @@ def cuda_kernels():
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
         if live:
-            sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t] = fluid_contacts_at(
+            put(sh, t, fluid_contacts_at(
                 i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
                 strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group)
+                np.float32(0.5) * step[0], lane, group))
         group_sum(sh, 6, t, group)
         if not (live and lane == 0):
             return

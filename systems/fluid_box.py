@@ -43,10 +43,12 @@ def cuda_kernels():
     from .jit import cuda_kernel
 
     @cuda.jit(device=True)
-    def reduce_block(ub, t):
-        """ub[:, 0] = the min (rows 0-2) / max (rows 3-5) of ub's BLOCK columns."""
+    def box_reduce(ub, t, width):
+        """ub[:3, 0] = min, ub[3:, 0] = max over the block's `width` columns of the shared
+        (6, width) array ub (every thread of the block calls it; ends synchronised). Also
+        the broad phase's (broadphase_cuda)."""
         cuda.syncthreads()
-        step = BLOCK // 2
+        step = width // 2
         while step > 0:
             if t < step:
                 for d in range(3):
@@ -67,7 +69,7 @@ def cuda_kernels():
             for d in range(3):
                 ub[d, t] = x[i, d]
                 ub[3 + d, t] = x[i, d]
-        reduce_block(ub, t)
+        box_reduce(ub, t, BLOCK)
         if t < 6:
             part[cuda.blockIdx.x, t] = ub[t, 0]
 
@@ -83,7 +85,7 @@ def cuda_kernels():
             for d in range(3):
                 ub[d, t] = min(ub[d, t], part[k, d])
                 ub[3 + d, t] = max(ub[3 + d, t], part[k, 3 + d])
-        reduce_block(ub, t)
+        box_reduce(ub, t, BLOCK)
         if t < 6:
             box[0, t] = ub[t, 0]
 
@@ -94,7 +96,8 @@ def cuda_kernels():
             box[0, t] = np.float32(EMPTY_BOX[0])
             box[0, 3 + t] = np.float32(EMPTY_BOX[3])
 
-    _cuda.update(partials=box_partials_cuda, finish=box_finish_cuda, empty=box_empty_cuda)
+    _cuda.update(partials=box_partials_cuda, finish=box_finish_cuda, empty=box_empty_cuda,
+                 box_reduce=box_reduce)
     return _cuda
 
 

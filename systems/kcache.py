@@ -46,14 +46,25 @@ def _numba_cuda_version():
 
 
 _file_digests = {}
+# Source files changed on disk after this process started: the code it imported may be the
+# old one while the bytes a key is made of are the new ones, so nothing compiled here is
+# saved, and such a file's digest matches no other process's (no stale code is loaded).
+_STARTED_NS = time.time_ns()
+_edited = set()
 
 
 def file_digest(path) -> bytes:
-    """sha256 of a source file's bytes (read once per process)."""
+    """sha256 of a source file's bytes (read once per process); a file edited since the
+    process started gets a digest of its own (see _edited)."""
     path = str(path)
     if path not in _file_digests:
         try:
-            _file_digests[path] = hashlib.sha256(Path(path).read_bytes()).digest()
+            p = Path(path)
+            if p.stat().st_mtime_ns > _STARTED_NS:
+                _edited.add(path)
+                _file_digests[path] = f"edited while pid {os.getpid()} ran".encode()
+            else:
+                _file_digests[path] = hashlib.sha256(p.read_bytes()).digest()
         except OSError:  # no source file (frozen, interactive): never equal to a real one
             _file_digests[path] = b"no source " + path.encode()
     return _file_digests[path]
@@ -224,7 +235,8 @@ def _cache_class(cache_base, impl_base, locator_base):
             return data
 
         def save_overload(self, sig, data):
-            super().save_overload(sig, data)
+            if not _edited:  # else its key may not describe the code (see _edited)
+                super().save_overload(sig, data)
             started = getattr(self, "_started", None)
             if started is not None:
                 finish_compile(self._py_func.__name__, time.perf_counter() - started)

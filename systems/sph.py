@@ -453,7 +453,7 @@ def cuda_kernels():
     d = for_target(build, "cuda")
     density_from_sum, accel_from_sum = d.density_from_sum, d.accel_from_sum
     poly6_sum_at, force_sum_at = d.poly6_sum_at, d.force_sum_at
-    group_sum, group_thread, BLOCK = coop_cuda.group_tools()
+    group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, group):

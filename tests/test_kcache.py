@@ -180,3 +180,21 @@ def test_data_files_are_named_by_key_so_two_sources_never_share_one(tmp_path):
         digest = int(hashlib.sha256(repr(key).encode()).hexdigest()[:15], 16)
         assert (tmp_path / f"kernel-1.py311.{digest}.nbc").exists()  # not ordinal 1, 2
     assert len(list(tmp_path.glob("*.nbc"))) == 2
+
+
+def test_a_source_edited_while_the_process_runs_is_not_trusted(tmp_path, monkeypatch):
+    """The code a process imported may predate an edit of its file: such a file's digest
+    matches no other process's, and the process saves nothing (kcache._edited)."""
+    import hashlib
+
+    from hetflow.systems import kcache
+    f = tmp_path / "m.py"
+    f.write_text("x = 1\n")
+    monkeypatch.setattr(kcache, "_file_digests", {})
+    monkeypatch.setattr(kcache, "_edited", set())
+    monkeypatch.setattr(kcache, "_STARTED_NS", f.stat().st_mtime_ns + 1)
+    assert kcache.file_digest(f) == hashlib.sha256(b"x = 1\n").digest()  # older: trusted
+    monkeypatch.setattr(kcache, "_file_digests", {})
+    monkeypatch.setattr(kcache, "_STARTED_NS", f.stat().st_mtime_ns - 1)
+    assert kcache.file_digest(f) != hashlib.sha256(b"x = 1\n").digest()
+    assert str(f) in kcache._edited

@@ -37,8 +37,9 @@ def signatures():
 
 
 def rigid_signatures():
-    from hetflow.systems import (boundary_cuda, broadphase_cuda, dem_cuda, reduce_cuda,
-                                 rigid_cuda, rigidgrid_cuda)
+    from hetflow.systems import (boundary_cuda, broadphase_cuda, dem_cuda, fluid_box,
+                                 reduce_cuda, rigid_cuda, rigidgrid_cuda)
+    fb = fluid_box.cuda_kernels()
     b, d, r, t, g, k = (broadphase_cuda.cuda_kernels(), dem_cuda.cuda_kernels(),
                         reduce_cuda.cuda_kernels(), rigid_cuda.cuda_kernels(),
                         rigidgrid_cuda.cuda_kernels(), boundary_cuda.cuda_kernels())
@@ -46,8 +47,10 @@ def rigid_signatures():
     F32_3D = "float32[:, :, ::1]"
     U8 = "uint8[::1]"
     return {
-        "fluid_aabb": (b["fluid_aabb"], f"void({F32_2D}, {F32_2D}, {F32_2D})"),
         "reset_box": (b["reset_box"], f"void({F32_2D})"),
+        "fluid_box_partials": (fb["partials"], f"void({F32_2D}, {F32_2D})"),
+        "fluid_box_finish": (fb["finish"], f"void({F32_2D}, {F32_2D})"),
+        "fluid_box_empty": (fb["empty"], f"void({F32_2D})"),
         "flag_bodies": (b["flags"], f"void({F32_2D}, {F32}, {F32_2D}, float32, {F32_2D}, "
                                     f"{F32_2D}, {F32}, boolean, float32, {F32_2D}, {F32_2D}, {I32}, "
                                     f"{F32_2D}, {GROUP})"),
