@@ -21,6 +21,7 @@ import io
 import json
 import math
 import platform
+import sys
 import time
 
 from hetflow.errors import BackendError, ParameterError
@@ -144,7 +145,8 @@ def time_hetflow(count, layout, device, steps):
 
 def peer_case(wp, mod, n_target, layout, device, frames, steps):
     s, h, count = warp_lattice(n_target, layout)
-    with wp.ScopedDevice(device):
+    # Warp prints module loads on stdout; --json prints one object there
+    with wp.ScopedDevice(device), contextlib.redirect_stdout(sys.stderr):
         ex = warp_example(wp, mod, n_target, layout)
         warp_ms, _ = time_warp(wp, ex, frames, graph=False)
         graph_ms, graph_error = (time_warp(wp, ex, frames, graph=True) if device == "cuda"
