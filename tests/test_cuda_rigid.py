@@ -120,18 +120,17 @@ def test_physics_kernels_launch_no_checks_outside_the_debug_pass():
     """Diagnostics are a pass of their own (issue 13): a substep without the debug pass
     launches no row check; with it, one per checked column after each system, all named."""
     counts = {}
+    w = tiny_world("cuda")
+    dt = w.loop.stable_dt(0.2) * 0.5
+    w.substep(dt)
     for debug in (False, True):
-        w = tiny_world("cuda")
         w.scheduler.debug_checks = debug
-        dt = w.loop.stable_dt(0.2) * 0.5
-        w.substep(dt)
         ctx = w.cuda
         ctx.profile_kernels = []
         w.loop._advance(dt)
         names = [name for name, *_ in ctx.profile_kernels]
         counts[debug] = names.count("check_rows_cuda")
-        assert ctx.check_slots or not debug
-    assert counts[False] == 0 and counts[True] >= 8
+    assert counts[False] == 0 and counts[True] >= 8 and w.cuda.check_slots
 
 
 @pytest.mark.parametrize("constant, system, column", [
