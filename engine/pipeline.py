@@ -62,6 +62,11 @@ def rigid_pipeline():
     ])
 
 
+def _code_list(names):
+    """`a`, `b`, ... (or - for none): a markdown cell of declared names."""
+    return ", ".join(f"`{n}`" for n in names) or "-"
+
+
 def data_flow_markdown(systems=None):
     """The frame as data flowing through declared state: one row per system in order, with
     the columns it reads and writes, the Model and the resources it reads (from the
@@ -70,9 +75,8 @@ def data_flow_markdown(systems=None):
     systems = rigid_pipeline() if systems is None else systems
     rows = ["| # | system | reads | writes | Model | resources |", "|---|---|---|---|---|---|"]
     for k, s in enumerate(systems, 1):
-        cell = lambda names: ", ".join(f"`{n}`" for n in names) or "-"  # noqa: E731
-        rows.append(f"| {k} | `{s.name}` | {cell(s.reads)} | {cell(s.writes)} | "
-                    f"{cell(s.model)} | {cell(s.resources)} |")
+        rows.append(f"| {k} | `{s.name}` | {_code_list(s.reads)} | {_code_list(s.writes)} | "
+                    f"{_code_list(s.model)} | {_code_list(s.resources)} |")
     return "\n".join(rows)
 
 
@@ -90,5 +94,5 @@ def consumers_markdown(systems=None):
                 if col in later.writes:
                     break
             if readers:
-                lines.append(f"- `{s.name}` → `{col}` → " + ", ".join(f"`{r}`" for r in readers))
+                lines.append(f"- `{s.name}` → `{col}` → {_code_list(readers)}")
     return "\n".join(lines)

@@ -74,7 +74,7 @@ def _import_warp():
 def warp_example(wp, mod, n_target, layout):
     """Warp's `example_sph.Example`, its constructor's steps at our particle count and layout
     (the constructor fixes h = 0.8; everything else derives from h as it does there)."""
-    s, h, _ = warp_lattice(n_target, layout)
+    s, h, count = warp_lattice(n_target, layout)
     ex = mod.Example.__new__(mod.Example)
     ex.verbose, ex.renderer, ex.sim_time, ex.frame_dt = False, None, 0.0, 1.0 / 60
     ex.smoothing_length = h
@@ -88,7 +88,7 @@ def warp_example(wp, mod, n_target, layout):
     ex.pressure_normalization = -45.0 * ex.particle_mass / (math.pi * h ** 6)
     ex.viscous_normalization = 45.0 * ex.dynamic_visc * ex.particle_mass / (math.pi * h ** 6)
     bx, by, bz = WARP_BLOCK_M
-    ex.n = int(bx / s) * int(by / s) * int(bz / s)
+    ex.n = count
     ex.x = wp.empty(ex.n, dtype=wp.vec3)
     ex.v = wp.zeros(ex.n, dtype=wp.vec3)
     ex.rho = wp.zeros(ex.n, dtype=float)
@@ -151,11 +151,12 @@ def peer_case(wp, mod, n_target, layout, device, frames, steps):
         warp_ms, _ = time_warp(wp, ex, frames, graph=False)
         graph_ms, graph_error = (time_warp(wp, ex, frames, graph=True) if device == "cuda"
                                  else (None, "no graphs on the CPU"))
+        substeps = ex.sim_step_to_frame_ratio
         del ex
     het_ms, het_n = time_hetflow(count, layout, device, steps)
     best_warp = min(t for t in (warp_ms, graph_ms) if t is not None)
     return {"layout": layout, "particles": count, "hetflow_particles": het_n,
-            "spacing_over_h": s / h, "warp_substeps_per_frame": int(32 / h),
+            "spacing_over_h": s / h, "warp_substeps_per_frame": substeps,
             "warp_ms_per_substep": warp_ms,
             "warp_graph_ms_per_substep": graph_ms, "warp_graph_error": graph_error,
             "hetflow_ms_per_substep": het_ms, "ratio_warp_over_hetflow": best_warp / het_ms}
