@@ -175,32 +175,35 @@ def search(model, starts, pins=(), valid=None, max_rounds=50):
             return True
         except PlacementError:
             return False
-    best, best_t = None, float("inf")
+    best, best_p = None, None
     for c in starts:
-        if ok(c) and model.predict(c).wall_s < best_t:
-            best, best_t = dict(c), model.predict(c).wall_s
+        if ok(c):
+            p = model.predict(c)
+            if best_p is None or p.wall_s < best_p.wall_s:
+                best, best_p = dict(c), p
     if best is None:
         return None, None
+    # the moves: one movable system, or a contiguous run of them in pipeline order
+    moves = [[n] for n in names]
+    idx = [order.index(n) for n in names]
+    for a in range(len(idx)):
+        for b in range(a + 1, len(idx)):
+            run = order[idx[a]:idx[b] + 1]
+            if all(n in names for n in run):
+                moves.append(run)
     for _ in range(max_rounds):
-        moves = [[n] for n in names]
-        idx = [order.index(n) for n in names]
-        for a in range(len(idx)):
-            for b in range(a + 1, len(idx)):
-                run = order[idx[a]:idx[b] + 1]
-                if all(n in names for n in run):
-                    moves.append(run)
         improved = None
         for move in moves:
             c = _flip(best, move)
             if not ok(c):
                 continue
-            t = model.predict(c).wall_s
-            if t < best_t * (1 - 1e-9):
-                improved, best_t = c, t
+            p = model.predict(c)
+            if p.wall_s < best_p.wall_s * (1 - 1e-9):
+                improved, best_p = c, p
         if improved is None:
             break
         best = improved
-    return best, model.predict(best)
+    return best, best_p
 
 
 def explain(model, device_of):
