@@ -55,13 +55,17 @@ class RenderLoad:
         self._events = (ctx.event(), ctx.event())
         self.iters = 0 if self.ms == 0 else self._calibrate(ctx)
 
-    def _time_ms(self, iters):
+    def _launch(self, iters):
+        """The kernel on the render stream, between the two events (asynchronous)."""
         ev0, ev1 = self._events
         ev0.record(self.stream)
         render_kernel()[self.blocks, self.threads, self.stream](np.int32(iters), self.out)
         ev1.record(self.stream)
-        ev1.synchronize()
-        return ev0.elapsed_time(ev1)
+
+    def _time_ms(self, iters):
+        self._launch(iters)
+        self._events[1].synchronize()
+        return self._events[0].elapsed_time(self._events[1])
 
     def _calibrate(self, ctx):
         if ctx.simulator:
@@ -78,10 +82,7 @@ class RenderLoad:
             self._setup(ctx)
         if self.iters == 0:
             return
-        ev0, _ = self._events
-        ev0.record(self.stream)
-        render_kernel()[self.blocks, self.threads, self.stream](np.int32(self.iters), self.out)
-        self._events[1].record(self.stream)
+        self._launch(self.iters)
         self.launches += 1
 
     def wait(self):
