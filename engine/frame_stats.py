@@ -52,15 +52,13 @@ class FrameClock:
             if has_cuda else 0.0
         load = self.scheduler.render_load
         render_s = load.last_s() if load is not None else 0.0
-        from .placer import describe, placement_groups
         stats = FrameStats(
             frame=getattr(world, "frame", 0), substeps=self.substeps, wall_s=wall_s,
             cpu_s=self.cpu_s, gpu_s=gpu_s, overlap_s=self.cpu_s + gpu_s - wall_s,
             xfer_s=self.xfer_s, wait_s=self.wait_s,
             bytes_to_device=TRANSFERS.bytes_to_device - self._bytes0[0],
             bytes_to_host=TRANSFERS.bytes_to_host - self._bytes0[1], render_s=render_s,
-            placement=describe(placement_groups(self.scheduler.systems),
-                               self.scheduler.device_of))
+            placement=self.scheduler.placement_text)
         self.history.append(stats)
         return stats
 

@@ -143,6 +143,8 @@ class Scheduler:
             if old is None or old.device != device_of[s.name]:
                 self.timings[s.name] = SystemTiming(device_of[s.name])
         self.device_of = dict(device_of)
+        # for the frame stats (engine/frame_stats.py): made once per placement, not per frame
+        self.placement_text = describe(placement_groups(self.systems), self.device_of)
         # [(device, [systems], timing name or None)], CUDA work hoisted beside CPU work
         self.plan = substep_plan(self.systems, self.device_of, self.overlap)
         self.segments, self._fetch_before = [], {}
