@@ -217,10 +217,10 @@ class AutoPlacer:
 
     def _proposal(self, world, lines):
         """The cost model's placement as a new candidate to measure (None: nothing new)."""
-        if self.propose is None or not self.params.per_system \
-                or self._proposed_for == workload(world):
+        load = workload(world)
+        if self.propose is None or not self.params.per_system or self._proposed_for == load:
             return None
-        self._proposed_for = workload(world)
+        self._proposed_for = load
         c = self.propose(world)
         if c is None:
             return None
