@@ -7,16 +7,12 @@ when the other side wrote them last), runs the system, marks its writes, keeps p
 timings, and checks the written columns for non-finite values so a NaN is reported by the
 system and the entity that produced it, in the frame it happened.
 
-Contiguous systems placed on CUDA form a segment that runs as one unit on the CUDA context's
-stream (`engine/cuda_graph.py`): its columns are made current on the device once, systems
-with no hazard between them (declared reads and writes, `System.must_follow`) go on
-separate streams ("lanes", `lane_plan`) forked and joined by events, its launches are
-captured into a CUDA graph (parallel branches where lanes overlap) and replayed, and it is
-timed with CUDA events (one entry "cuda: first..last" in `timings`). Each CUDA system's
-written float columns are checked on the device (`systems/checks.py`: a check launch, or
-inside the system's own kernel); the flag record is read back once per frame (`end_frame`).
-`profile_cuda=True` (or HETFLOW_CUDA_PROFILE=1) runs the CUDA systems one by one instead,
-synchronising after each so that each gets its own time (slower: for attributing time).
+Contiguous systems placed on CUDA form a segment that runs as one unit (captured into a
+CUDA graph, lanes forked by events: engine/cuda_segment.py); placement "auto" measures and
+switches at frames' ends (engine/scheduler_auto.py, engine/placer.py). Diagnostics are a
+pass of their own (systems/checks.py): the State at a checked frame's start and end, and in
+debug mode every system's writes after it, on the host or on the device (its flag record is
+read back once per frame, `end_frame`).
 """
 import os
 import time
@@ -27,11 +23,11 @@ from .backend import AUTO, cuda_available, resolve_backend
 from .errors import ParameterError, PlacementError
 from .frame_stats import FrameClock
 from .overlap import describe_plan, substep_plan
+from .cuda_segment import CudaSegments
 from .placer import AutoParams, AutoPlacer, describe, placement_groups
+from .scheduler_auto import AutoScheduling
 from .table import CPU, CUDA
-from hetflow.systems.checks import (check_columns_cuda, check_state, check_step_state,
-                                    check_written, non_finite_error)
-from hetflow.systems.integrate import step_constants
+from hetflow.systems.checks import check_state, check_step_state, check_written, non_finite_error
 
 
 @dataclass
@@ -63,7 +59,7 @@ class SystemTiming:
 
 
 @dataclass
-class Scheduler:
+class Scheduler(CudaSegments, AutoScheduling):
     """Runs `systems` in order. `placement` is "cpu", "cuda", or a dict of system name to
     device (systems not named take `default`). Explicit CUDA without a device is an error."""
     systems: list
@@ -266,110 +262,7 @@ class Scheduler:
         for name in system.written_on(device):
             world.column(name).written(device)
         if self.debug_now and device == CPU:
-            check_finite(world, system)
-
-    # --- CUDA segments -------------------------------------------------------------------
-    def cuda_context(self, world):
-        ctx = getattr(world, "cuda", None)
-        if ctx is None:
-            from .cuda_graph import CudaContext
-            ctx = world.cuda = CudaContext()
-            self.log.append(f"CUDA context: graphs {'on' if ctx.use_graphs else 'off'}"
-                            f"{' (simulator)' if ctx.simulator else ''}")
-        return ctx
-
-    def _segment_columns(self, world, group):
-        """The columns a CUDA segment's kernels read or write (System.reads_on, written_on):
-        made current on the device before it runs (never during a capture), and nothing
-        else: a column no kernel of the segment reads does not cross."""
-        names = []
-        for system in group:
-            for name in system.reads_on(CUDA) + system.written_on(CUDA):
-                if name not in names:
-                    names.append(name)
-        return [world.column(n) for n in names]
-
-    def _run_cuda(self, world, dt_s, group, seg_name):
-        ctx = self.cuda_context(world)
-        consts = (dt_s, world.gravity_m_s2())
-        if consts != self._step_consts.get(id(ctx)):  # dt changes per frame at most
-            ctx.begin_substep(step_constants(world, dt_s))
-            self._step_consts[id(ctx)] = consts
-        cached = self._columns_of.get(seg_name)
-        if cached is None or cached[0] and cached[0][0] is not world.column(cached[0][0].name):
-            writes = [world.column(n) for sys_ in group for n in sys_.written_on(CUDA)]
-            cached = self._columns_of[seg_name] = (self._segment_columns(world, group), writes)
-        cols, written = cached
-        t_up = time.perf_counter()
-        for col in cols:
-            if CUDA not in col.current:
-                col.on(CUDA, stream=ctx.stream)  # behind the GPU work already queued
-        self.frames.xfer_s += time.perf_counter() - t_up
-        debug = self.debug_now
-        if self.profile_cuda or self._profiling:
-            for system in group:
-                self._run_one(world, dt_s, system, CUDA)
-                if debug:
-                    check_columns_cuda(ctx, world, system.checked, system.name)
-            return
-
-        plan = self._lane_plan(group)
-
-        def launch_all():
-            ctx.fork()
-            for k, (system, (lane, waits)) in enumerate(zip(group, plan)):
-                ctx.enter_lane(lane, [(seg_name, j) for j in waits])
-                system.impl(CUDA)(world, dt_s)
-                if debug:  # the debug pass: what the system wrote, under its name
-                    check_columns_cuda(ctx, world, system.checked, system.name)
-                ctx.mark_done((seg_name, k))
-            ctx.join()
-
-        key = (debug,) + tuple((id(c.device), id(c.spare), len(c)) for c in cols)
-        timed = self._timed_now
-        if timed:
-            ev0, ev1 = self._events(ctx)
-            ev0.record(ctx.stream)
-            t0 = time.perf_counter()
-        ctx.run(key, launch_all, cols)
-        if timed:
-            host_s = time.perf_counter() - t0
-            ev1.record(ctx.stream)
-            self._pending_events.append((seg_name, ev0, ev1, host_s))
-        for col in written:
-            col.written(CUDA)
-        if len(self._pending_events) >= 64:
-            self._drain_events(world)
-
-    def _lane_plan(self, group):
-        """Streams for a CUDA segment (cached): [(lane, earlier systems to wait for)] per
-        system, so that systems with no hazard between them (`System.must_follow`) run on
-        separate lanes and overlap in the captured graph (fork/join by events)."""
-        key = tuple(s.name for s in group)
-        plan = self._plans.get(key)
-        if plan is None:
-            plan = self._plans[key] = lane_plan(group, self.max_lanes)
-            self.log.append("CUDA lanes: " + ", ".join(
-                f"{s.name}@{lane}" for s, (lane, _) in zip(group, plan)))
-        return plan
-
-    def _events(self, ctx):
-        if self._event_pool:
-            return self._event_pool.pop()
-        return ctx.event(), ctx.event()
-
-    def _drain_events(self, world):
-        if not self._pending_events:
-            return
-        world.cuda.synchronize()
-        for name, ev0, ev1, host_s in self._pending_events:
-            t = self.timings[name]
-            seconds = 1e-3 * ev0.elapsed_time(ev1)
-            t.add(seconds)
-            self.frames.gpu_sampled_s += seconds
-            t.host_s = getattr(t, "host_s", 0.0) + host_s
-            self._event_pool.append((ev0, ev1))
-        self._pending_events.clear()
+            check_written(world, system)  # names the system, row, entity, particle
 
     def end_frame(self, world):
         """Once per frame: collect CUDA segment times; in debug mode read the device-side
@@ -408,54 +301,6 @@ class Scheduler:
         if self.auto is not None:
             self._auto_frame(world, wall_s, substeps)
 
-    def _propose(self, world):
-        """The cost model's best per-system placement (engine/costmodel.py) from the
-        per-system times measured so far, the columns' sizes and the measured link; None
-        (said in the log) while a system lacks a time on a device."""
-        from .costmodel import CostModel, explain, measure_link, search
-        both = [s for s in self.systems if s.cuda is not None and s.name not in self._pins]
-        missing = [f"{s.name}@{d}" for s in both for d in (CPU, CUDA)
-                   if (s.name, d) not in self.system_s]
-        if missing:
-            self.log.append(f"auto: no model yet (not timed: {', '.join(missing[:4])}"
-                            f"{' ...' if len(missing) > 4 else ''})")
-            return None
-        if getattr(self, "link", None) is None:
-            self.link = measure_link(self.cuda_context(world))
-            self.log.append("auto: link " + ", ".join(
-                f"{k} {v:.3g}" for k, v in vars(self.link).items()))
-        sizes = {c.name: int(c.host.nbytes if CPU in c.current or c.device is None
-                             else c.device.nbytes)
-                 for t in world.tables.values() for c in t.columns.values()}
-        load = self.render_load
-        render_s = 0.0 if load is None else load.ms * 1e-3 / max(self._frame_substeps_mean(), 1)
-        model = CostModel(self.systems, self.system_s, sizes, self.link, render_s,
-                          self.overlap)
-        starts = [dict(c) for c in self.auto.options]
-        best, pred = search(model, starts, pins=self._pins, valid=self._check_placement)
-        if best is None:
-            return None
-        self.model = model
-        self.log.append(f"auto: model best {describe(self.auto.groups, best)}: predicted "
-                        f"{1e3 * pred.wall_s:.3f} ms/substep (cpu {1e3 * pred.cpu_s:.3f}, gpu "
-                        f"{1e3 * pred.gpu_s:.3f}, crossing {pred.bytes} B "
-                        f"{1e3 * pred.crossing_s:.3f} ms)")
-        self.log.extend("auto:   " + line for line in explain(model, best))
-        return best
-
-    def _frame_substeps_mean(self):
-        rows = list(self.frames.history)[-10:]
-        return sum(r.substeps for r in rows) / len(rows) if rows else 1
-
-    def _auto_frame(self, world, wall_s, substeps):
-        new, lines = self.auto.frame_done(world, wall_s, substeps, profiled=self._profiling)
-        self.log.extend(lines)
-        if new is not None and new != self.device_of:
-            to_host(world)
-            self._place(new)
-            self.log.append(f"auto: frame {world.frame}: now "
-                            f"{describe(self.auto.groups, self.device_of)}")
-
     def timing_table(self):
         rows = [(name, t.device, t.calls, t.mean_ms) for name, t in self.timings.items()]
         total = sum(r[3] for r in rows)
@@ -467,54 +312,3 @@ class Scheduler:
             lines.append(f"{name:<{w}}{device:<{d}}{calls:>8}{ms:>10.3f}{share:>7.1f}%")
         lines.append(f"{'step total':<{w}}{'':<{d}}{'':>8}{total:>10.3f}")
         return "\n".join(lines)
-
-
-def lane_plan(group, max_lanes=4):
-    """Greedy lane assignment: a system joins the lane whose last system is its latest
-    predecessor (or any lane ending in a predecessor), else opens a lane (at most
-    `max_lanes`; then it queues on the lane that went idle first). It waits for the
-    predecessors on other lanes that are not already implied: each lane keeps a vector
-    clock (per lane, the last system known finished), so an order already enforced through
-    an earlier wait adds no edge."""
-    tails, lane_of, clocks, plan = [], [], [], []
-    for k, system in enumerate(group):
-        deps = [j for j in range(k) if system.must_follow(group[j])]
-        ends = [L for L, t in enumerate(tails) if t in deps]
-        if deps and tails[lane_of[max(deps)]] == max(deps):
-            lane = lane_of[max(deps)]
-        elif ends:
-            lane = ends[0]
-        elif len(tails) < max_lanes:
-            lane = len(tails)
-            tails.append(-1)
-        else:
-            lane = min(range(len(tails)), key=lambda L: tails[L])
-        clock = dict(clocks[tails[lane]]) if tails[lane] >= 0 else {}
-        waits = []
-        for j in sorted(deps, reverse=True):
-            if clock.get(lane_of[j], -1) >= j:
-                continue  # finished before something this lane already waited for
-            waits.append(j)
-            for L, t in clocks[j].items():
-                clock[L] = max(clock.get(L, -1), t)
-        clock[lane] = k
-        tails[lane] = k
-        lane_of.append(lane)
-        clocks.append(clock)
-        plan.append((lane, sorted(waits)))
-    return plan
-
-
-def to_host(world):
-    """Make every column current on the host (before a placement switch: the systems that
-    move to the CPU then find whole, correctly shaped host arrays, however they write)."""
-    for table in world.tables.values():
-        for col in table.columns.values():
-            col.on(CPU)
-
-
-def check_finite(world, system):
-    """Raise NonFiniteStateError if a float column `system` wrote holds NaN/inf, or a
-    velocity column exceeds the solver's speed limit; names the system, row, entity and
-    particle (systems/checks.py check_written)."""
-    check_written(world, system)

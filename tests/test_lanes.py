@@ -1,10 +1,11 @@
-"""The CUDA lane plan (engine/scheduler.py `lane_plan`): systems with a hazard between them
+"""The CUDA lane plan (engine/cuda_segment.py `lane_plan`): systems with a hazard between them
 (System.must_follow) are ordered, through a lane's stream order or an event wait, and the
 rigid pipeline's independent halves overlap."""
 from hypothesis import given, settings, strategies as st
 
 from hetflow.pipeline import fluid_pipeline, rigid_pipeline
-from hetflow.scheduler import System, lane_plan
+from hetflow.cuda_segment import lane_plan
+from hetflow.scheduler import System
 
 COLUMNS = [f"t.c{k}" for k in range(6)]
 
