@@ -3,6 +3,7 @@
 Each benchmark module exposes `add_bench_cli(bench_subparsers)`. Every benchmark takes --json
 and then prints exactly one JSON object with its figures."""
 import importlib
+import json
 
 BENCH_MODULES = (
     "hetflow.tools.bench_fluid",     # fluid only, CPU or CUDA
@@ -24,3 +25,15 @@ def add_cli(sub):
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     for name in BENCH_MODULES:
         importlib.import_module(name).add_bench_cli(bench_sub)
+
+
+def emit(out, as_json, header, row):
+    """A benchmark's output: with --json exactly one JSON object (`out`), else `header` and
+    `row(result)` for each of out["results"]. Returns the command's exit status (0)."""
+    if as_json:
+        print(json.dumps(out))
+        return 0
+    print(header)
+    for r in out["results"]:
+        print(row(r))
+    return 0

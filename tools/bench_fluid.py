@@ -1,9 +1,10 @@
 """`hetflow bench fluid`: fluid-only steps (sort, density, forces, integrate) at given sizes.
 One step is one pass of every system (one substep). First-call compile time is excluded
 from the rate and reported on its own."""
-import json
 import platform
 import time
+
+from hetflow.tools.bench import emit
 
 
 def add_bench_cli(bench_sub):
@@ -50,14 +51,12 @@ def run(args):
     results = [bench_size(n, args.steps, args.backend) for n in sizes]
     out = {"bench": "fluid", "machine": platform.node(), "processor": platform.processor(),
            "results": results}
-    if args.json:
-        print(json.dumps(out))
-        return 0
-    print(f"{'requested':>10}{'particles':>10}{'ms/step':>10}{'p-steps/s':>12}{'compile s':>11}"
-          f"  split (ms)")
-    for r in results:
-        split = ", ".join(f"{k} {v:.2f}" for k, v in r["systems_ms"].items())
-        print(f"{r['requested']:>10}{r['particles']:>10}{r['ms_per_step']:>10.2f}"
-              f"{r['particle_steps_per_s']:>12.3e}"
-              f"{r['compile_s']:>11.2f}  {split}")
-    return 0
+    return emit(out, args.json,
+                f"{'requested':>10}{'particles':>10}{'ms/step':>10}{'p-steps/s':>12}"
+                f"{'compile s':>11}  split (ms)", _fluid_row)
+
+
+def _fluid_row(r):
+    split = ", ".join(f"{k} {v:.2f}" for k, v in r["systems_ms"].items())
+    return (f"{r['requested']:>10}{r['particles']:>10}{r['ms_per_step']:>10.2f}"
+            f"{r['particle_steps_per_s']:>12.3e}{r['compile_s']:>11.2f}  {split}")

@@ -18,13 +18,13 @@ for this benchmark only.
 """
 import contextlib
 import io
-import json
 import math
 import platform
 import sys
 import time
 
 from hetflow.errors import BackendError, ParameterError
+from hetflow.tools.bench import emit
 
 # Warp's example: an 80 m cube, the block 20 x 80 x 20 m in a corner; its mass per spacing^3.
 WARP_BLOCK_M = (20.0, 80.0, 20.0)
@@ -179,17 +179,16 @@ def run(args):
     out = {"bench": "peer", "device": args.device, "warp": wp.__version__,
            "device_name": _device_name(wp, args.device), "machine": platform.node(),
            "results": results}
-    if args.json:
-        print(json.dumps(out))
-        return 0
-    print(f"{'layout':>8}{'particles':>11}{'warp ms':>10}{'graph ms':>10}{'hetflow ms':>12}"
-          f"{'warp/hetflow':>14}")
-    for r in results:
-        g = r["warp_graph_ms_per_substep"]
-        print(f"{r['layout']:>8}{r['particles']:>11}{r['warp_ms_per_substep']:>10.3f}"
-              f"{(f'{g:.3f}' if g else '-'):>10}{r['hetflow_ms_per_substep']:>12.3f}"
-              f"{r['ratio_warp_over_hetflow']:>14.2f}")
-    return 0
+    return emit(out, args.json,
+                f"{'layout':>8}{'particles':>11}{'warp ms':>10}{'graph ms':>10}"
+                f"{'hetflow ms':>12}{'warp/hetflow':>14}", _peer_row)
+
+
+def _peer_row(r):
+    g = r["warp_graph_ms_per_substep"]
+    return (f"{r['layout']:>8}{r['particles']:>11}{r['warp_ms_per_substep']:>10.3f}"
+            f"{(f'{g:.3f}' if g else '-'):>10}{r['hetflow_ms_per_substep']:>12.3f}"
+            f"{r['ratio_warp_over_hetflow']:>14.2f}")
 
 
 def _device_name(wp, device):

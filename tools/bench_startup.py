@@ -15,6 +15,8 @@ import sys
 import tempfile
 import time
 
+from hetflow.tools.bench import emit
+
 DEFAULT_SCENES = "dam-break,paper-s1,paper-s4"
 
 CHILD = r"""
@@ -86,14 +88,13 @@ def run(args):
     results = [bench_scene(s, backend, args.repeats) for s in wanted]
     out = {"bench": "startup", "machine": platform.node(), "cpu_cores": os.cpu_count(),
            "results": results}
-    if args.json:
-        print(json.dumps(out))
-        return 0
-    print(f"{'scene':<12}{'device':<7}{'cold s':>8}{'kernels':>9}{'warm s':>8}  "
-          f"warm split (import / build / first frame s)")
-    for r in results:
-        w = r["warm"]
-        print(f"{r['scene']:<12}{r['backend']:<7}{r['cold']['to_first_frame_s']:>8.1f}"
-              f"{r['cold']['compiled']:>9}{r['warm_median_s']:>8.2f}  "
-              f"{w['import_s']:.2f} / {w['build_s']:.2f} / {w['first_frame_s']:.2f}")
-    return 0
+    return emit(out, args.json,
+                f"{'scene':<12}{'device':<7}{'cold s':>8}{'kernels':>9}{'warm s':>8}  "
+                f"warm split (import / build / first frame s)", _startup_row)
+
+
+def _startup_row(r):
+    w = r["warm"]
+    return (f"{r['scene']:<12}{r['backend']:<7}{r['cold']['to_first_frame_s']:>8.1f}"
+            f"{r['cold']['compiled']:>9}{r['warm_median_s']:>8.2f}  "
+            f"{w['import_s']:.2f} / {w['build_s']:.2f} / {w['first_frame_s']:.2f}")
