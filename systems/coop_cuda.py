@@ -90,12 +90,13 @@ def cuda_kernels():
     def group_thread(sh, nvals, group, n):
         """(particle, lane, thread of the block, live: particle < n) of this thread with
         `group` threads per particle of n; zeroes its column of rows 0..nvals-1 of the
-        shared partials sh."""
+        shared partials sh. The particle of a thread past the end (not live) is n - 1, a
+        valid row: `put_sum` lets such a thread evaluate it and drops the result."""
         t = cuda.threadIdx.x
         for v in range(nvals):
             sh[v, t] = 0.0
         g = cuda.grid(1)
-        return g // group, g % group, t, g // group < n
+        return min(g // group, n - 1), g % group, t, g // group < n
 
     @cuda.jit(device=True)
     def put(sh, t, vals):
@@ -103,7 +104,15 @@ def cuda_kernels():
         for v in range(len(vals)):
             sh[v, t] = vals[v]
 
-    _cuda.update(group_sum=group_sum, group_thread=group_thread, put=put)
+    @cuda.jit(device=True)
+    def put_sum(sh, t, group, live, vals):
+        """A live thread's partials `vals` into column t of sh, then group_sum over them:
+        the group's totals in its first thread's column (every thread of the block calls it)."""
+        if live:
+            put(sh, t, vals)
+        group_sum(sh, len(vals), t, group)
+
+    _cuda.update(group_sum=group_sum, group_thread=group_thread, put=put, put_sum=put_sum)
     return _cuda
 
 
@@ -112,6 +121,11 @@ def group_tools():
     over."""
     k = cuda_kernels()
     return k["group_sum"], k["group_thread"], k["put"], BLOCK
+
+
+def put_sum():
+    """coop_cuda's `put_sum` device function (see cuda_kernels)."""
+    return cuda_kernels()["put_sum"]
 
 
 def launch(ctx, kernel, particles, *args, rows=MAX_GROUP):

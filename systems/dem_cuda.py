@@ -26,7 +26,8 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
-    group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
+    _, group_thread, _, BLOCK = coop_cuda.group_tools()
+    put_sum = coop_cuda.put_sum()
 
     @cuda_kernel
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
@@ -36,12 +37,10 @@ def cuda_kernels():
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         k, lane, t, live = group_thread(sh, 6, group, sx.shape[0])
-        if live:
-            put(sh, t, rigid_contacts_at(
-                k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
-                st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group))  # as the CPU path: step[S_DT] / 2
-        group_sum(sh, 6, t, group)
+        put_sum(sh, t, group, live, rigid_contacts_at(
+            k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
+            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+            np.float32(0.5) * step[0], lane, group))  # as the CPU path: step[S_DT] / 2
         if live and lane == 0:
             p = spart[k]
             pforce[p, 0], pforce[p, 1], pforce[p, 2] = sh[0, t], sh[1, t], sh[2, t]
@@ -56,12 +55,10 @@ def cuda_kernels():
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
-        if live:
-            put(sh, t, fluid_contacts_at(
-                i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
-                strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group))
-        group_sum(sh, 6, t, group)
+        put_sum(sh, t, group, live, fluid_contacts_at(
+            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
+            strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
+            np.float32(0.5) * step[0], lane, group))
         if not (live and lane == 0):
             return
         inv_m = dem_c[C_INV_MF]
