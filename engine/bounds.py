@@ -24,6 +24,7 @@ and the positions only when that count is not zero.
 import numpy as np
 
 from .errors import EntityLeftWorldError
+from hetflow.systems.jit import cuda_kernel
 
 LEFT_WORLD = "left_world"
 
@@ -45,7 +46,6 @@ def outside_rows(x, lo, hi):
 
 def _cuda_count_kernel():
     global cuda  # a module global (the simulator swaps kernels' globals, not closures)
-    from hetflow.systems.jit import cuda_kernel
     from numba import cuda
 
     @cuda_kernel

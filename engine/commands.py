@@ -2,6 +2,8 @@
 import json
 import time
 
+from hetflow.systems import kcache
+
 
 def add_cli(sub):
     run = sub.add_parser("run", help="run a named scene and print timings and physics stats")
@@ -63,7 +65,6 @@ def make_world(args):
 
 
 def run_scene(args):
-    from hetflow.systems import kcache
     from .errors import ParameterError
     from .progress import Progress
     from .stats import world_stats
@@ -125,12 +126,10 @@ def run_scene(args):
 
 
 def _kernel_cache_dir():
-    from hetflow.systems import kcache
     return str(kcache.cache_dir()) if kcache.enabled() else None
 
 
 def kernel_cache(args):
-    from hetflow.systems import kcache
     found = kcache.describe()
     if args.clear:
         found["removed_folders"] = kcache.clear()

@@ -6,6 +6,7 @@ arrows and body labels. engine/recording.py logs them; tests check the numbers d
 import numpy as np
 
 from . import recording_layout as L
+from hetflow.systems.jit import cpu_kernel
 
 NEIGHBOUR_RANGE = (0.0, 60.0)  # colour range of the neighbour count (a full 3D h-sphere ~ 30)
 CONTACT_FORCE_MIN_N = 1e-12    # |contact force| below this is no contact
@@ -67,8 +68,6 @@ def _kernel():
     """The neighbour count over the 27 cells of each particle (9 runs of sorted rows),
     compiled once (numba, in hetflow's kernel cache)."""
     if not _KERNEL:
-        from hetflow.systems.jit import cpu_kernel
-
         @cpu_kernel()
         def count_sorted(xs, keys, cells, dims, h2):
             n = len(xs)
