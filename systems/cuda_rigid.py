@@ -4,10 +4,6 @@ their CPU files declare, so the scheduler can place every system on either devic
 
 def with_cuda(systems):
     """The same systems in the same order, each rigid one replaced by its CUDA-capable twin."""
-    from . import (boundary_cuda, broadphase_cuda, dem_cuda, reduce_cuda, rigid_cuda,
-                   rigidgrid_cuda)
-    transform, integrate_bodies = rigid_cuda.systems()
-    twins = {s.name: s for s in (broadphase_cuda.system(), rigidgrid_cuda.system(),
-                                 *dem_cuda.systems(), reduce_cuda.system(), transform,
-                                 integrate_bodies, *boundary_cuda.systems())}
+    from . import boundary_cuda, broadphase_cuda
+    twins = {s.name: s for s in (broadphase_cuda.system(), *boundary_cuda.systems())}
     return [twins.get(s.name, s) if s.cuda is None else s for s in systems]

@@ -414,6 +414,7 @@ def dem_fluid_cpu(world, dt_s):
 
 def _systems():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     grids = ("rigid_grid.cell_start", "static_grid.cell_start", "fluid_grid.cell_start")
     bodies = ("body.flags", "body.radius_m", "body.mass_kg", "body.kinematic")
     statics = ("static_particle.x", "static_particle.radius_m")
@@ -422,7 +423,8 @@ def _systems():
                           "rigid_sorted.particle", "fluid.x", "fluid.v") + grids + bodies
                    + statics,
                    writes=("rigid_particle.force", "rigid_particle.force_fluid"),
-                   cpu=dem_rigid_cpu, model=("rigid", "fluid_grid_spec", "params"),
+                   cpu=dem_rigid_cpu, cuda=cuda_path("dem_cuda", "dem_rigid_cuda"),
+                   model=("rigid", "fluid_grid_spec", "params"),
                    doc="DEM forces on rigid particles from bodies, static and fluid particles, "
                        "eq. 12-13 (section 5.4)"),
             System("dem_fluid",
@@ -430,6 +432,7 @@ def _systems():
                           "rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body") + grids
                    + bodies + statics,
                    writes=("fluid.a", "fluid.f_rigid"), cpu=dem_fluid_cpu,
+                   cuda=cuda_path("dem_cuda", "dem_fluid_cuda"),
                    model=("rigid", "fluid_grid_spec", "params"),
                    doc="DEM forces on fluid particles from rigid and static particles, "
                        "eq. 12-13 (section 5.4)"))

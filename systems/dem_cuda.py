@@ -7,8 +7,6 @@ forces without atomics; fluid particles outside narrow.box (the broad phase's pa
 of the F bodies) skip the rigid search. Compiled without fastmath, like the CPU kernels
 (both sides of a pair must round alike).
 """
-import dataclasses
-
 import numpy as np
 
 
@@ -137,9 +135,3 @@ def dem_fluid_cuda(world, dt_s):
                      brad, bmass, dyn_start, hashes, *c["st"],
                      ctx.const_ref("near_static", r.near_static), *c["fgrid"], c["dem"],
                      ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
-
-
-def systems():
-    """dem.DEM_RIGID and dem.DEM_FLUID with these CUDA paths."""
-    return (dataclasses.replace(dem.DEM_RIGID, cuda=dem_rigid_cuda),
-            dataclasses.replace(dem.DEM_FLUID, cuda=dem_fluid_cuda))

@@ -76,10 +76,13 @@ def reduce_bodies_system_cpu(world, dt_s):
 
 def _system():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     return System("reduce_bodies",
                   reads=("body.flags", "body.first_particle", "body.particle_count", "body.x",
                          "active_particle.row", "rigid_particle.x", "rigid_particle.force"),
                   writes=("body.force", "body.torque"), cpu=reduce_bodies_system_cpu,
+                  cuda=cuda_path("reduce_cuda", "reduce_bodies_system_cuda"),
+                  cuda_unread=("active_particle.row",),  # the CUDA path skips by body flag
                   doc="segmented reduction of particle forces into body force and torque "
                       "(section 5.5)")
 

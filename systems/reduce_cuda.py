@@ -3,8 +3,6 @@ systems/reduce.py (its `body_sums_at`), one warp per body. Lane l sums particles
 body's contiguous range in order, then a fixed shared-memory tree adds the 32 partial sums: a
 fixed order, so the result is deterministic (no float atomics). It differs from the CPU's
 sequential sum only by rounding."""
-import dataclasses
-
 import numpy as np
 
 from . import reduce
@@ -69,9 +67,3 @@ def reduce_bodies_system_cuda(world, dt_s):
         cuda_kernels()["reduce_bodies"], blocks, WARP * BODIES_PER_BLOCK, b["flags"].on("cuda"),
         b["first_particle"].on("cuda"), b["particle_count"].on("cuda"), b["x"].on("cuda"),
         rp["x"].on("cuda"), rp["force"].on("cuda"), b["force"].device_out((n, 3)), b["torque"].device_out((n, 3)))
-
-
-def system():
-    s = reduce.REDUCE_BODIES
-    return dataclasses.replace(s, cuda=reduce_bodies_system_cuda,
-                               cuda_unread=("active_particle.row",))  # skips by flag

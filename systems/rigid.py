@@ -158,18 +158,26 @@ def integrate_bodies_system_cpu(world, dt_s):
 
 def _systems():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     pose = ("body.x", "body.q", "body.v", "body.w")
     return (System("transform_bodies",
                    reads=pose + ("active_body.body", "active_particle.row",
                                  "body.first_particle", "body.particle_count",
-                                 "rigid_particle.offset"),
+                                 "rigid_particle.offset", "body.flags", "rigid_particle.body"),
                    writes=("rigid_particle.x", "rigid_particle.v"), cpu=transform_bodies_cpu,
+                   cuda=cuda_path("rigid_cuda", "transform_bodies_cuda"),
+                   # the CPU walks the broad phase's compacted lists, CUDA every particle,
+                   # skipping unflagged bodies; on CUDA the rows of culled bodies are not
+                   # written, so there is nothing new to check there
+                   cpu_unread=("body.flags", "rigid_particle.body"),
+                   cuda_unread=("active_body.body", "active_particle.row"), checks=(),
                    doc="body space to world space for flagged bodies (section 5.3)"),
             System("integrate_bodies",
                    reads=pose + ("body.force", "body.torque", "body.mass_kg",
                                  "body.inertia_body", "body.inv_inertia_body", "body.ext",
                                  "body.kinematic"),
                    writes=pose, cpu=integrate_bodies_system_cpu,
+                   cuda=cuda_path("rigid_cuda", "integrate_bodies_system_cuda"),
                    model=("params",),
                    doc="semi-implicit Euler, quaternion update + renormalisation (5.5)"))
 

@@ -7,10 +7,6 @@ body (external force/torque body.ext and the kinematic flag as on the CPU); dt a
 gravity are the first four entries of ctx.step (integrate.pack_step's layout:
 [dt, gx, gy, gz, ...]), so the launch is the same every substep.
 """
-import dataclasses
-
-import numpy as np
-
 from . import rigid
 from .jit import cuda_kernel, for_target
 
@@ -68,12 +64,3 @@ def integrate_bodies_system_cuda(world, dt_s):
                       b["inv_inertia_body"].on("cuda"), b["force"].on("cuda"),
                       b["torque"].on("cuda"), b["ext"].on("cuda"), b["kinematic"].on("cuda"),
                       world.cuda.step, block=128)
-
-
-def systems():
-    t, i = rigid.TRANSFORM_BODIES, rigid.INTEGRATE_BODIES
-    # transform: rows of culled bodies are not written (nothing new to check there)
-    return (dataclasses.replace(t, cuda=transform_bodies_cuda, checks=(),
-                                reads=t.reads + ("body.flags", "rigid_particle.body"),
-                                cuda_unread=("active_body.body", "active_particle.row")),
-            dataclasses.replace(i, cuda=integrate_bodies_system_cuda))

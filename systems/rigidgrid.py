@@ -189,11 +189,13 @@ def sort_rigid_cpu(world, dt_s):
 
 def _system():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     return System("sort_rigid", reads=("rigid_particle.x", "rigid_particle.v",
                                        "rigid_particle.body", "body.flags"),
                   writes=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.particle",
                           "rigid_sorted.body", "rigid_grid.cell_start"),
-                  cpu=sort_rigid_cpu,
+                  cpu=sort_rigid_cpu, cuda=cuda_path("rigidgrid_cuda", "sort_rigid_cuda"),
+                  checks=(),  # on CUDA: it only reorders rows (nothing new to check)
                   model=("rigid",),
                   doc="dynamic rigid grid: hash counting sort of flagged bodies' particles, "
                       "the others in a sentinel bucket (section 4); the static grid is Model "

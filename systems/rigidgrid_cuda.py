@@ -11,8 +11,6 @@ physics never depends on the culled ones' order, so they keep the scatter's).
 The static grid is built on the host when static bodies change (rare; Model, see
 rigidgrid.refresh_model) and uploaded.
 """
-import dataclasses
-
 import numpy as np
 
 from . import grid, rigidgrid
@@ -100,8 +98,3 @@ def sort_rigid_cuda(world, dt_s):
                srt["x"].device_out((n, 3)), srt["v"].device_out((n, 3)),
                srt["particle"].device_out((n,)), srt["body"].device_out((n,)))
     world.tables["rigid_grid"]["cell_start"].written("cuda")
-
-
-def system():
-    s = rigidgrid.SORT_RIGID
-    return dataclasses.replace(s, cuda=sort_rigid_cuda, checks=())
