@@ -6,7 +6,7 @@ Per-step constants travel as one float32 array (`pack_step`), indexed by the S_*
 import numpy as np
 from numba import prange
 
-from .jit import CPU_KERNEL, cuda_kernel, for_target
+from .jit import CPU_KERNEL, for_target
 
 S_DT, S_GX, S_GY, S_GZ, S_LO, S_HI, S_KWALL, S_CWALL, S_MARGIN = 0, 1, 2, 3, 4, 7, 10, 11, 12
 STEP_SIZE = 13
@@ -63,42 +63,12 @@ def integrate_system_cpu(world, dt_s):
     integrate_cpu(f["x"].host, f["v"].host, f["a"].host, step_constants(world, dt_s))
 
 
-# --- CUDA ------------------------------------------------------------------------------
-_cuda = {}
-
-
-def cuda_kernels():
-    if _cuda:
-        return _cuda
-    global cuda
-    from numba import cuda
-    _, euler_axis_d = for_target(build, "cuda")
-
-    @cuda_kernel  # no fastmath: as the CPU kernel rounds (memory-bound either way)
-    def integrate_cuda(x, v, a, s):
-        i = cuda.grid(1)
-        if i < x.shape[0]:
-            for d in range(3):
-                x[i, d], v[i, d] = euler_axis_d(x[i, d], v[i, d], a[i, d], s, d)
-
-    _cuda.update(integrate=integrate_cuda)
-    return _cuda
-
-
-def integrate_system_cuda(world, dt_s):
-    """dt and gravity come from world.cuda.step, refreshed by the scheduler each substep
-    (from `step_constants`), so the launch is the same every step (graph replay)."""
-    f = world.fluid
-    x = f["x"].on("cuda")
-    world.cuda.launch(cuda_kernels()["integrate"], x.shape[0], x, f["v"].on("cuda"),
-                      f["a"].on("cuda"), world.cuda.step)
-
-
 def _system():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     return System("integrate_fluid", reads=("fluid.x", "fluid.v", "fluid.a"),
                   writes=("fluid.x", "fluid.v"), cpu=integrate_system_cpu,
-                  cuda=integrate_system_cuda,
+                  cuda=cuda_path("integrate_cuda", "integrate_system_cuda"),
                   doc="semi-implicit Euler with gravity and penalty walls (section 5.5)",
                   model=("params",))
 

@@ -13,7 +13,7 @@ rigidgrid.refresh_model) and uploaded.
 """
 import numpy as np
 
-from . import grid, rigidgrid
+from . import grid_cuda, rigidgrid
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -25,7 +25,7 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     sort_key = for_target(rigidgrid.build, "cuda")[4]
-    stable_row = grid.cuda_kernels()["stable_row"]
+    stable_row = grid_cuda.cuda_kernels()["stable_row"]
 
     @cuda_kernel
     def hash_count_cuda(x, pbody, flags, hash_f, hash_i, key, rank, count):
@@ -89,11 +89,11 @@ def sort_rigid_cuda(world, dt_s):
     key = ctx.scratch_array("rigid.key", n, np.int32)
     rank = ctx.scratch_array("rigid.rank", n, np.int32)
     order = ctx.scratch_array("rigid.order", n, np.int32)
-    count = grid.zeroed_counts(ctx, nb + 1, "rigid")
+    count = grid_cuda.zeroed_counts(ctx, nb + 1, "rigid")
     cell_start = world.tables["rigid_grid"]["cell_start"].device_out((nb + 2,))
     px, pv, pb = rp["x"].on("cuda"), rp["v"].on("cuda"), rp["body"].on("cuda")
     ctx.launch(k["hash_count"], n, px, pb, body["flags"].on("cuda"), hf, hi, key, rank, count)
-    grid.scan_scatter_cuda(ctx, count, key, rank, cell_start, order, "rigid")
+    grid_cuda.scan_scatter_cuda(ctx, count, key, rank, cell_start, order, "rigid")
     ctx.launch(k["gather_sorted"], n, order, key, cell_start, np.int32(nb), px, pv, pb,
                srt["x"].device_out((n, 3)), srt["v"].device_out((n, 3)),
                srt["particle"].device_out((n,)), srt["body"].device_out((n,)))

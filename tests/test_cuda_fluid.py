@@ -11,7 +11,7 @@ import pytest
 from cuda_util import FLUID_PARTICLES, REAL_GPU, SUBSTEPS, gpu_only
 from hetflow.errors import FRAME_STEP, NonFiniteStateError
 from hetflow.scenes.fluid import fluid_block
-from hetflow.systems import grid, sph
+from hetflow.systems import grid, grid_cuda, sph
 from hetflow.table import CUDA, TRANSFERS
 
 # float32 on both sides; the kernels differ only in rounding (fastmath sqrt/div, FMA)
@@ -57,7 +57,7 @@ def test_sort_matches_cpu_exactly():
     cpu_g = Table("fluid_grid", GRID)
     order = grid.sort_by_cell(cpu_t, w.fluid_grid_spec, cpu_g)
     w.scheduler.cuda_context(w)
-    grid.sort_by_cell_cuda(w.cuda, w.fluid, w.fluid_grid_spec, w.tables["fluid_grid"])
+    grid_cuda.sort_by_cell_cuda(w.cuda, w.fluid, w.fluid_grid_spec, w.tables["fluid_grid"])
     assert w.fluid["x"].current == {CUDA}
     np.testing.assert_array_equal(w.tables["fluid_grid"].host("cell_start"),
                                   cpu_g.host("cell_start"))
@@ -65,16 +65,16 @@ def test_sort_matches_cpu_exactly():
     np.testing.assert_array_equal(w.fluid.host("x"), want_x[order])
 
 
-@pytest.mark.parametrize("direct_tiles", [0, grid.DIRECT_SCAN_TILES])
+@pytest.mark.parametrize("direct_tiles", [0, grid_cuda.DIRECT_SCAN_TILES])
 def test_scan_and_scatter_match_numpy(monkeypatch, direct_tiles):
     """Both scans (one launch up to DIRECT_SCAN_TILES tiles, tile sums + scan above) give
     cell_start = exclusive cumsum of the counts, a scatter that is a permutation grouping rows
     by cell, and counts zeroed for the next sort."""
     from numba import cuda
     from hetflow.cuda_graph import CudaContext
-    monkeypatch.setattr(grid, "DIRECT_SCAN_TILES", direct_tiles)
+    monkeypatch.setattr(grid_cuda, "DIRECT_SCAN_TILES", direct_tiles)
     rng = np.random.default_rng(5)
-    ncells = 2 * grid.SCAN_TILE + 77  # three tiles
+    ncells = 2 * grid_cuda.SCAN_TILE + 77  # three tiles
     key = rng.integers(0, ncells, 600).astype(np.int32)
     count = np.bincount(key, minlength=ncells).astype(np.int32)
     rank = np.zeros_like(key)
@@ -85,8 +85,8 @@ def test_scan_and_scatter_match_numpy(monkeypatch, direct_tiles):
     ctx = CudaContext(use_graphs=False)
     count_d, start_d = cuda.to_device(count), cuda.device_array(ncells + 1, np.int32)
     order_d = cuda.device_array(len(key), np.int32)
-    grid.scan_scatter_cuda(ctx, count_d, cuda.to_device(key), cuda.to_device(rank), start_d,
-                           order_d, "test")
+    grid_cuda.scan_scatter_cuda(ctx, count_d, cuda.to_device(key), cuda.to_device(rank),
+                                start_d, order_d, "test")
     start, order = start_d.copy_to_host(), order_d.copy_to_host()
     np.testing.assert_array_equal(start, np.concatenate([[0], np.cumsum(count)]))
     np.testing.assert_array_equal(np.sort(order), np.arange(len(key)))
@@ -227,7 +227,7 @@ def test_kernels_compile_to_float32_only():
     w = tiny_world("cuda")
     w.step()
     kernels = {}
-    for mod in ("grid", "sph", "integrate", "checks", "broadphase_cuda", "rigid_cuda",
+    for mod in ("grid_cuda", "sph", "integrate_cuda", "checks", "broadphase_cuda", "rigid_cuda",
                 "rigidgrid_cuda", "dem_cuda", "reduce_cuda", "boundary_cuda"):
         m = importlib.import_module(f"hetflow.systems.{mod}")
         kernels.update({f"{mod}.{k}": v for k, v in m.cuda_kernels().items()})
