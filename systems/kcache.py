@@ -19,6 +19,7 @@ so two processes starting at once can both write) and replaces three things:
 
 First-run compiles are announced on stderr (`announce`), one line per kernel.
 """
+import contextlib
 import hashlib
 import os
 import sys
@@ -253,10 +254,32 @@ def _save_keyed(cache_file, key, data):
     entry never names a file that is not there yet (both writes are temp + rename)."""
     name = cache_file._data_name(int(hashlib.sha256(repr(key).encode()).hexdigest()[:15], 16))
     cache_file._save_data(name, data)
-    overloads = cache_file._load_index()
-    if overloads.get(key) != name:
-        overloads[key] = name
-        cache_file._save_index(overloads)
+    with _folder_lock(cache_file._cache_path):  # read-modify-write: see _folder_lock
+        overloads = cache_file._load_index()
+        if overloads.get(key) != name:
+            overloads[key] = name
+            cache_file._save_index(overloads)
+
+
+@contextlib.contextmanager
+def _folder_lock(folder):
+    """An exclusive lock on the cache folder (flock on its `index.lock`) while an index is
+    read, extended and written back: one index holds every variant of a kernel (targets,
+    signatures), and two processes adding different ones at once (parallel test workers)
+    would otherwise each write back the index they read, losing the other's entry (only a
+    recompile later, never a wrong load). Where flock is missing (Windows) or the lock
+    file cannot be made, the update runs unlocked as numba's own does."""
+    try:
+        import fcntl
+        fd = os.open(os.path.join(folder, "index.lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
 
 
 _classes = {}

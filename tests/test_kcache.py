@@ -198,3 +198,41 @@ def test_a_source_edited_while_the_process_runs_is_not_trusted(tmp_path, monkeyp
     monkeypatch.setattr(kcache, "_STARTED_NS", f.stat().st_mtime_ns - 1)
     assert kcache.file_digest(f) != hashlib.sha256(b"x = 1\n").digest()
     assert str(f) in kcache._edited
+
+
+SAVER = """
+import sys
+from numba.core.caching import IndexDataCacheFile
+from hetflow.systems import kcache
+folder, who, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+index = IndexDataCacheFile(folder, "kernel-1.py311", "stamp")
+print("ready", flush=True)
+sys.stdin.readline()  # both start saving together
+for k in range(n):
+    kcache._save_keyed(index, ("sig", who, k), f"code {who} {k}")
+"""
+
+
+def test_two_processes_adding_variants_to_one_index_lose_none(tmp_path):
+    """One index file holds every variant of a kernel (targets, signatures): two processes
+    adding different variants at once (two test workers compiling) each read, extend and
+    write back the index. kcache locks the folder for that, so neither write drops the
+    other's entries (unlocked, 10-40 of the 300 were lost here)."""
+    from numba.core.caching import IndexDataCacheFile
+    n = 150
+    procs = [subprocess.Popen([sys.executable, "-c", SAVER, str(tmp_path), who, str(n)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+             for who in ("a", "b")]
+    for p in procs:
+        assert p.stdout.readline().strip() == "ready"
+    for p in procs:
+        p.stdin.write("go\n")
+        p.stdin.flush()
+    for p in procs:
+        p.stdin.close()
+        assert p.wait(timeout=300) == 0
+    index = IndexDataCacheFile(str(tmp_path), "kernel-1.py311", "stamp")
+    for who in ("a", "b"):
+        for k in (0, n // 2, n - 1):
+            assert index.load(("sig", who, k)) == f"code {who} {k}"
+    assert len(index._load_index()) == 2 * n
