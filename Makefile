@@ -24,8 +24,12 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/hetflow run dam-break --frames 200
 
+# Test processes (pytest-xdist): one per core by default. A file's tests stay in one process
+# (--dist loadfile): they share module fixtures (worlds run once) and compiled kernels; the
+# kernel cache on disk is shared by all of them (systems/kcache.py).
+TEST_JOBS ?= auto
 test: $(TEST_STAMP)
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --durations=15
 
 bench: $(STAMP)
 	$(VENV)/bin/hetflow bench fluid --particles 8192,65536
