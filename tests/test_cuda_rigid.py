@@ -66,6 +66,27 @@ def pair():
     return run("cpu"), run("cuda")
 
 
+@pytest.fixture(scope="module")
+def one_substep_snapshot():
+    """tiny_world("cuda") one substep in, as a snapshot (the simulator takes seconds per
+    substep): tests that go on with whole substeps each load a copy (`stepped`). A loaded
+    world rebuilds its CUDA context at its first substep, so tests that call one system's
+    launcher directly build their own world."""
+    import pickle
+    w = tiny_world("cuda")
+    dt = w.loop.stable_dt(0.2) * 0.5
+    w.substep(dt)
+    return pickle.dumps(w), dt
+
+
+@pytest.fixture()
+def stepped(one_substep_snapshot):
+    """(a fresh copy of tiny_world("cuda") after one substep, that substep's dt)."""
+    import pickle
+    blob, dt = one_substep_snapshot
+    return pickle.loads(blob), dt
+
+
 def test_every_rigid_system_has_a_cuda_path():
     w = tiny_world("cpu")
     missing = [s.name for s in w.scheduler.systems if s.cuda is None]
@@ -135,14 +156,12 @@ def test_physics_kernels_launch_no_checks_outside_the_debug_pass():
 
 @pytest.mark.parametrize("constant, system, column", [
     ("M_MASS", "sph_density", "fluid.rho"), ("M_MU", "sph_forces", "fluid.a")])
-def test_debug_check_names_the_sph_system(constant, system, column):
+def test_debug_check_names_the_sph_system(constant, system, column, stepped):
     """A NaN material constant makes SPH density (or forces) the first to go bad: the debug
     pass names it, not the systems downstream that read its rows."""
     from hetflow.systems import sph
-    w = tiny_world("cuda")
+    w, dt = stepped
     w.scheduler.debug_checks = True
-    dt = w.loop.stable_dt(0.2) * 0.5
-    w.substep(dt)
     mat = w.material.copy()
     mat[getattr(sph, constant)] = np.nan
     w.material = mat
