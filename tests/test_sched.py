@@ -39,15 +39,15 @@ def test_plan_hoists_the_fluid_sort_beside_the_cpu_broad_phase():
 
 
 def test_paper_layout_moves_only_what_is_read_and_matches_the_cpu():
-    """Steady state of the paper's layout: the CPU broad phase gets body.x and the fluid's
-    24-byte box, not fluid.x; nothing of active_body/active_particle goes up (no kernel
-    reads them); the bodies and fluid end where an all-CPU run puts them."""
+    """Steady state of the paper's layout (from the second substep on: the first moves every
+    column once): the CPU broad phase gets body.x and the fluid's 24-byte box, not fluid.x;
+    nothing of active_body/active_particle goes up (no kernel reads them); the bodies and
+    fluid end where an all-CPU run puts them."""
     w, c = tiny_world(PAPER), tiny_world("cpu")
     assert any(line.startswith("overlap: ") for line in w.scheduler.log)
     dt = w.loop.stable_dt(0.2) * 0.5
-    for _ in range(2):
-        w.substep(dt)
-        c.substep(dt)
+    w.substep(dt)
+    c.substep(dt)
     TRANSFERS.reset()
     w.substep(dt)
     c.substep(dt)
