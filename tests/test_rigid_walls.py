@@ -114,7 +114,7 @@ def test_cuda_matches_cpu_at_the_faces():
         # starts 3 mm into the +x face (its outer particles' centres 7 mm from it, R = 10 mm)
         w = walled(backend, position_m=(0.263, 0.045, 0.15), velocity_m_s=(0.1, -0.2, 0.0))
         dt = w.loop.stable_dt(0.5) * 0.5
-        for _ in range(6):
+        for _ in range(4):  # in contact with the face throughout (v_x turns at the second)
             w.substep(dt)
         out[backend] = state(w)
     np.testing.assert_allclose(out["cuda"][0], out["cpu"][0], rtol=0, atol=POSE_ATOL_M)
