@@ -1,28 +1,49 @@
-"""Broad phase (paper section 5.2, Fig. 6-7), on all CPU cores.
+"""Broad phase (paper section 5.2, Fig. 6-7): one algorithm on both devices, a uniform body
+grid.
 
 Each body's world AABB is its centre of mass +- its bounding-sphere radius (rotation
-invariant, so no particle is transformed to find it). In parallel over bodies (prange), each
-body is tested against the fluid's AABB (F), the static bodies' AABBs and, with
-BoxContainer.rigid_walls, the container faces (S), and against
-the other bodies (R) by sweep and prune: bodies sorted by aabb_min.x (stable), each scans
-forward only while the next interval starts before its own ends. A scan of the per-body
-pair counts gives each body's offset, a second prange pass writes the pairs (i < j), sorted,
-and a serial pass sets R on both bodies of each pair: flag array F=1 | R=2 | S=4.
-(flag_bodies_cpu/write_pairs_cpu are the O(N^2) all-pairs version, kept as a reference.) Then a serial compaction writes the paper's compacted arrays
-(Fig. 7) of only the flagged bodies: body row, offset of its first particle in the compacted
-particle arrays, particle count, and the list of their particles. Only those particles are
-transformed, sorted into the dynamic grid and narrow-phased; the rest integrate their
-centre of mass (and orientation) only.
+invariant, so no particle is transformed to find it). Each body is tested against the
+fluid's AABB (F), the static bodies' AABBs and, with BoxContainer.rigid_walls, the container
+faces (S), and against the other bodies (R) through a uniform hash grid of bodies:
+
+- cell = the smallest power of two above the widest AABB edge of all bodies (so x * 1/cell
+  is exact in floating point and every body spans at most two cells per axis);
+- every body is binned by the cell of its AABB's min corner (rigidgrid's hash, a bucket
+  table of at least twice the body count) with a counting sort;
+- body b visits the cells from its min corner's cell - 1 to its max corner's cell on each
+  axis (at most 27): any body j whose AABB overlaps b's has its min corner there, since
+  lo_j >= lo_b - cell and lo_j <= hi_b. A candidate counts only if its own cell is the
+  visited one (two cells sharing a bucket never count it twice).
+
+Every body finds all its overlaps itself (R without atomics); the pairs (b, j > b) of body
+b go to its slot range (a scan of the per-body counts), insertion-sorted by j, so the pair
+list is in (i, j) order whatever the order inside a bucket or of the threads: the CPU's
+counting sort is stable, the CUDA one (broadphase_cuda.py) is not, and both give the same
+flags, counts and pairs. The per-body functions are written once (`build_grid`) for
+numba.njit and numba.cuda.jit(device=True); this file holds the prange launchers.
+Flag array: F=1 | R=2 | S=4. Measured against the former forms (sweep and prune on the CPU,
+tiled all-pairs on CUDA): `hetflow bench broadphase` (tools/bench_broadphase.py).
+
+Then a serial compaction writes the paper's compacted arrays (Fig. 7) of only the flagged
+bodies: body row, offset of its first particle in the compacted particle arrays, particle
+count, and the list of their particles. Only those particles are transformed and
+narrow-phased; the rest integrate their centre of mass (and orientation) only.
 
 With culling off (world.rigid.culling = False) every body is flagged F|R|S: every rigid
 particle goes through every stage each step (the paper's GPU-bound baseline).
 """
+import math
+
 import numpy as np
 from numba import prange
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
+from . import rigidgrid
+from .grid import counting_sort_cpu
 from .jit import CPU_KERNEL, CPU_SERIAL, for_target
+
+CELL_LIMIT = 2.0 ** 62  # |cell index| clamp: int64 hashing of any finite coordinate
 
 
 def container_walls(world) -> np.ndarray:
@@ -77,33 +98,145 @@ def build(jit):
     return overlaps, fluid_static_flags, static_flag, in_box
 
 
+
+def build_grid(jit):
+    """The body grid's per-body functions (module doc), for `jit` = a CPU or CUDA target."""
+    overlaps = build(jit)[0]
+    hash_cell = rigidgrid.build(jit)[1]
+
+    @jit
+    def body_box(x, bound, b, lo, hi):
+        """lo[b], hi[b] = body b's AABB: its centre x[b] +- its bounding radius bound[b]."""
+        for d in range(3):
+            lo[b, d] = x[b, d] - bound[b]
+            hi[b, d] = x[b, d] + bound[b]
+
+    @jit
+    def widest(lo, hi, b):
+        """The longest AABB edge of body b (m)."""
+        return max(hi[b, 0] - lo[b, 0], max(hi[b, 1] - lo[b, 1], hi[b, 2] - lo[b, 2]))
+
+    @jit
+    def inv_cell(w):
+        """1 / cell for the widest AABB edge w (m): cell = the smallest power of two > w
+        (1 for w <= 0 or NaN: any cell holds points; inf for an infinite w: one cell),
+        so that v * (1 / cell) is exact."""
+        c = np.float32(1.0)
+        if not w > np.float32(0.0):
+            return c
+        for _ in range(300):
+            if c > w:
+                break
+            c *= np.float32(2.0)
+        for _ in range(300):
+            if c * np.float32(0.5) <= w:
+                break
+            c *= np.float32(0.5)
+        return np.float32(1.0) / c
+
+    @jit
+    def grid_cell(v, inv):
+        """floor(v / cell), clamped to +-CELL_LIMIT (monotone, so no overlap is lost)."""
+        f = min(max(v * inv, np.float32(-CELL_LIMIT)), np.float32(CELL_LIMIT))
+        return int(math.floor(f))
+
+    @jit
+    def body_key(lo, b, inv, mask):
+        """Hash bucket of body b: the cell of its AABB's min corner."""
+        return hash_cell(grid_cell(lo[b, 0], inv), grid_cell(lo[b, 1], inv),
+                         grid_cell(lo[b, 2], inv), mask)
+
+    @jit
+    def in_cell(lo, j, inv, cx, cy, cz):
+        return (grid_cell(lo[j, 0], inv) == cx and grid_cell(lo[j, 1], inv) == cy
+                and grid_cell(lo[j, 2], inv) == cz)
+
+    @jit
+    def insert_pair(pairs, first, c, b, j):
+        """pairs[first:first + c + 1] = the c sorted pairs of body b there and (b, j),
+        sorted by j (insertion: a body has few pairs)."""
+        m = first + c
+        while m > first and pairs[m - 1, 1] > j:
+            pairs[m, 0] = b
+            pairs[m, 1] = pairs[m - 1, 1]
+            m -= 1
+        pairs[m, 0] = b
+        pairs[m, 1] = j
+
+    @jit
+    def cell_span(lo_v, hi_v, inv):
+        """The cells a body's min corner can lie in to overlap [lo_v, hi_v] on one axis
+        (at most 3: hi_v - lo_v < cell)."""
+        c0 = grid_cell(lo_v, inv) - 1
+        return c0, min(grid_cell(hi_v, inv), c0 + 2)
+
+    @jit
+    def body_neighbours(lo, hi, b, order, start, inv, mask, pairs, first):
+        """(R hit, number of bodies j > b) over the bodies whose AABBs overlap body b's,
+        found through the grid (order, start: the counting sort by body_key). With
+        first >= 0 the pairs (b, j) are also written, sorted by j, from pairs[first]."""
+        hit = False
+        c = 0
+        x0, x1 = cell_span(lo[b, 0], hi[b, 0], inv)
+        y0, y1 = cell_span(lo[b, 1], hi[b, 1], inv)
+        z0, z1 = cell_span(lo[b, 2], hi[b, 2], inv)
+        for cz in range(z0, z1 + 1):
+            for cy in range(y0, y1 + 1):
+                for cx in range(x0, x1 + 1):
+                    h = hash_cell(cx, cy, cz, mask)
+                    for s in range(start[h], start[h + 1]):
+                        j = order[s]
+                        if (j != b and overlaps(lo, hi, b, lo, hi, j)
+                                and in_cell(lo, j, inv, cx, cy, cz)):
+                            hit = True
+                            if j > b:
+                                if first >= 0:
+                                    insert_pair(pairs, first, c, b, j)
+                                c += 1
+        return hit, c
+
+    return body_box, widest, inv_cell, body_key, body_neighbours
+
+
 overlaps, fluid_static_flags, _, _ = for_target(build, "cpu")
+body_box, widest, inv_cell, body_key, body_neighbours = for_target(build_grid, "cpu")
 NO_WALLS = np.zeros(7, np.float32)  # container faces hold no bodies
 
 
 @CPU_KERNEL
 def body_aabb_cpu(x, bound, lo, hi):
     for b in prange(x.shape[0]):
-        for d in range(3):
-            lo[b, d] = x[b, d] - bound[b]
-            hi[b, d] = x[b, d] + bound[b]
+        body_box(x, bound, b, lo, hi)
+
+
+@CPU_SERIAL
+def grid_inv_cpu(lo, hi):
+    """1 / cell of the body grid (inv_cell of the widest AABB edge)."""
+    w = np.float32(0.0)
+    for b in range(lo.shape[0]):
+        w = max(w, widest(lo, hi, b))
+    return inv_cell(w)
 
 
 @CPU_KERNEL
-def flag_bodies_cpu(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, walls, culling,
-                    # outputs
-                    flags, pair_count):
-    """flags[b] (F|R|S) and pair_count[b] = number of bodies j > b whose AABB overlaps b's.
-    Brute force over all bodies (reference for the sweep below; O(N^2))."""
-    n = lo.shape[0]
-    for b in prange(n):
+def body_keys_cpu(lo, inv, mask, key):
+    for b in prange(lo.shape[0]):
+        key[b] = body_key(lo, b, inv, mask)
+
+
+@CPU_KERNEL
+def grid_flags_cpu(lo, hi, order, start, inv, mask, fluid_lo, fluid_hi, static_lo,
+                   static_hi, walls, culling,
+                   # outputs
+                   flags, pair_count):
+    """flags[b] (F|R|S; all three with culling off) and pair_count[b] = the number of
+    bodies j > b whose AABB overlaps b's."""
+    none = np.empty((0, 2), np.int32)  # body_neighbours only counts
+    for b in prange(lo.shape[0]):
         f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
-        c = 0
-        for j in range(n):
-            if j != b and overlaps(lo, hi, b, lo, hi, j):
-                f |= BODY_R
-                if j > b:
-                    c += 1
+        hit, c = body_neighbours(lo, hi, b, order, start, inv, mask, none, -1)
+        if hit:
+            f |= BODY_R
         if not culling:
             f = BODY_F | BODY_R | BODY_S
         flags[b] = f
@@ -111,79 +244,29 @@ def flag_bodies_cpu(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, walls, cul
 
 
 @CPU_KERNEL
-def write_pairs_cpu(lo, hi, pair_start, pairs):
+def grid_pairs_cpu(lo, hi, order, start, inv, mask, pair_start, pairs):
+    for b in prange(lo.shape[0]):
+        body_neighbours(lo, hi, b, order, start, inv, mask, pairs, pair_start[b])
+
+
+def grid_pairs(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
+               walls=NO_WALLS):
+    """Flags (F|R|S) of all bodies and the overlapping body pairs (i < j, sorted), by the
+    body grid (module doc)."""
     n = lo.shape[0]
-    for b in prange(n):
-        k = pair_start[b]
-        for j in range(b + 1, n):
-            if overlaps(lo, hi, b, lo, hi, j):
-                pairs[k, 0] = b
-                pairs[k, 1] = j
-                k += 1
-
-
-@CPU_KERNEL
-def sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi, walls,
-                    # outputs
-                    flags, pair_count):
-    """Sweep and prune along x (bodies in `order` of aabb_min.x): slot a counts the bodies
-    after it in that order whose x-interval starts before its own ends and that overlap on
-    all axes. Also the F and S flags of every body."""
-    n = lo.shape[0]
-    for a in prange(n):
-        b = order[a]
-        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
-        flags[b] = f
-        c = 0
-        k = a + 1
-        while k < n and lo[order[k], 0] <= hi[b, 0]:
-            if overlaps(lo, hi, b, lo, hi, order[k]):
-                c += 1
-            k += 1
-        pair_count[a] = c
-
-
-@CPU_KERNEL
-def sweep_pairs_cpu(lo, hi, order, pair_start, pairs):
-    n = lo.shape[0]
-    for a in prange(n):
-        b = order[a]
-        m = pair_start[a]
-        k = a + 1
-        while k < n and lo[order[k], 0] <= hi[b, 0]:
-            j = order[k]
-            if overlaps(lo, hi, b, lo, hi, j):
-                pairs[m, 0] = min(b, j)
-                pairs[m, 1] = max(b, j)
-                m += 1
-            k += 1
-
-
-@CPU_SERIAL
-def flag_pairs_cpu(pairs, culling, flags):
-    for k in range(pairs.shape[0]):
-        flags[pairs[k, 0]] |= BODY_R
-        flags[pairs[k, 1]] |= BODY_R
-    if not culling:
-        for b in range(flags.shape[0]):
-            flags[b] = BODY_F | BODY_R | BODY_S
-
-
-def sweep_and_prune(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
-                    walls=NO_WALLS):
-    """Flags (F|R|S) and the overlapping body pairs (i < j, sorted) of all bodies."""
-    n = lo.shape[0]
-    order = np.argsort(lo[:, 0], kind="stable").astype(np.int32)
+    inv = grid_inv_cpu(lo, hi)
+    nb = rigidgrid.bucket_count(n)
+    key, order = np.empty(n, np.int32), np.empty(n, np.int32)
+    start = np.empty(nb + 1, np.int32)
+    body_keys_cpu(lo, inv, nb - 1, key)
+    counting_sort_cpu(key, start, order)
     pair_count = np.empty(n, np.int32)
-    sweep_count_cpu(lo, hi, order, fluid_lo, fluid_hi, static_lo, static_hi, walls, flags,
-                    pair_count)
+    grid_flags_cpu(lo, hi, order, start, inv, nb - 1, fluid_lo, fluid_hi, static_lo,
+                   static_hi, walls, culling, flags, pair_count)
     pair_start = np.zeros(n + 1, np.int64)
     np.cumsum(pair_count, out=pair_start[1:])
     pairs = np.empty((int(pair_start[-1]), 2), np.int32)
-    sweep_pairs_cpu(lo, hi, order, pair_start, pairs)
-    if len(pairs) > 1:
-        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
-    flag_pairs_cpu(pairs, culling, flags)
+    grid_pairs_cpu(lo, hi, order, start, inv, nb - 1, pair_start, pairs)
     return pairs
 
 
@@ -261,8 +344,8 @@ def broad_phase_cpu(world, dt_s):
     body_aabb_cpu(body["x"].host, body["bound_m"].host, lo, hi)
     flo, fhi = fluid_aabb(world, r.fluid_radius_m)
     flags = body["flags"].host
-    pairs = sweep_and_prune(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags,
-                            container_walls(world))
+    pairs = grid_pairs(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags,
+                       container_walls(world))
     world.tables["body_pair"]["bodies"].replace(pairs)
     narrow_box_cpu(world, flags, lo, hi)
     act = world.tables["active_body"]
