@@ -1,30 +1,41 @@
-"""Broad phase on CUDA (paper section 5.2): the same AABB tests as systems/broadphase.py
-(its `build` factory's `overlaps`), one thread per body, fixed launch shapes.
+"""Broad phase on CUDA (paper section 5.2): the body grid of systems/broadphase.py, its
+per-body functions (`build_grid`, `build`) compiled for CUDA, fixed launch shapes.
 
-Two launches: narrow.box emptied, then per body (the fluid AABB from fluid_box.box, the
-reduction systems/fluid_box.py makes where the fluid lives) its AABB and flags
-F|R|S, and the union AABB of the F bodies padded by the narrow phase's reach to the fluid
-(max of h and the DEM fluid radius; block min/max, one atomic per block and axis) into
-narrow.box (schema.NARROW), the box of fluid particles that look for rigid neighbours in
-dem_cuda and boundary_cuda. The compacted arrays of the CPU path (active_body, Fig. 7) are
-implicit on the GPU: every narrow-phase kernel runs over all rigid particles and skips those of
-unflagged bodies, so launch shapes never depend on how many bodies were flagged (the
-capturable form of the same culling). The pair list and per-stage counters are CPU-path
-statistics and are not produced here.
+Two launches per substep (as the tiled all-pairs form before it):
+- `bin_bodies_cuda`, one block: narrow.box emptied; every body's AABB; the cell size from
+  the widest AABB edge (block max); the bodies' hash buckets, counted with atomics;
+  an exclusive scan of the counts (a serial run per thread, one block scan of the runs);
+  the scatter (unstable inside a bucket: the flags, counts and pairs do not depend on it).
+  One block of BIN_THREADS touches each body a few times: cheap next to the query.
+- `flag_bodies_cuda`, one thread per body: F (vs the fluid AABB from fluid_box.box, the
+  reduction systems/fluid_box.py makes where the fluid lives), S (static AABBs, container
+  faces that hold bodies), R and the count of pairs (b, j > b) through the grid, then the
+  union AABB of the F bodies padded by the narrow phase's reach to the fluid (max of h and
+  the DEM fluid radius; block min/max, one atomic per block and axis) into narrow.box
+  (schema.NARROW), the box of fluid particles that look for rigid neighbours in dem_cuda and
+  boundary_cuda.
+
+The compacted arrays of the CPU path (active_body, Fig. 7) are implicit on the GPU: every
+narrow-phase kernel runs over all rigid particles and skips those of unflagged bodies, so
+launch shapes never depend on how many bodies were flagged (the capturable form of the same
+culling). The pair list is variable-length, so it is not made per substep: `pairs_cuda`
+makes it on request from the per-body counts (the same list as the CPU's, same order).
 """
 import dataclasses
-import math
+import os
 
 import numpy as np
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
-from . import broadphase, coop_cuda, fluid_box
+from . import broadphase, coop_cuda, fluid_box, rigidgrid
 from .broadphase import narrow_reach_m
 from .jit import cuda_kernel, for_target
 
-BLOCK = 256
-TILE = coop_cuda.BLOCK  # bodies per shared-memory tile of the R test (= the flags block)
+# The one block of bin_bodies_cuda (a power of two); smaller under the simulator, where
+# every thread is a Python thread.
+BIN_THREADS = 64 if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1" else 1024
+TILE = coop_cuda.BLOCK  # threads per block of the flags kernel (its box reduction's width)
 _cuda = {}
 
 
@@ -34,7 +45,8 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, _, static_flag_d, _ = for_target(broadphase.build, "cuda")
-    group_sum = coop_cuda.cuda_kernels()["group_sum"]
+    body_box, widest, inv_cell, body_key, body_neighbours = for_target(
+        broadphase.build_grid, "cuda")
     box_reduce = fluid_box.cuda_kernels()["box_reduce"]
 
     @cuda.jit(device=True)
@@ -46,30 +58,97 @@ def cuda_kernels():
     @cuda.jit(device=True)
     def empty_column(ub, t):
         for d in range(3):
-            ub[d, t] = np.float32(math.inf)
-            ub[3 + d, t] = np.float32(-math.inf)
+            ub[d, t] = np.float32(EMPTY_BOX[0])
+            ub[3 + d, t] = np.float32(EMPTY_BOX[3])
+
+    @cuda.jit(device=True)
+    def block_max(sh, t):
+        """sh[0] = max of sh[0:BIN_THREADS] (every thread calls it; ends synchronised)."""
+        cuda.syncthreads()
+        step = BIN_THREADS // 2
+        while step > 0:
+            if t < step:
+                sh[t] = max(sh[t], sh[t + step])
+            cuda.syncthreads()
+            step //= 2
+
+    @cuda.jit(device=True)
+    def block_exclusive_scan(sh, t):
+        """sh[t] := sum of sh[0:t] over the block (Hillis-Steele; ends synchronised)."""
+        own = sh[t]
+        cuda.syncthreads()
+        off = 1
+        while off < BIN_THREADS:
+            v = sh[t]
+            if t >= off:
+                v += sh[t - off]
+            cuda.syncthreads()
+            sh[t] = v
+            cuda.syncthreads()
+            off *= 2
+        sh[t] -= own
+        cuda.syncthreads()
+
+    @cuda.jit(device=True)
+    def scan_buckets(count, start, t):
+        """start[:nb] = exclusive scan of count: thread t sums its run of buckets, one block
+        scan of the runs, then each run is written."""
+        runs = cuda.shared.array(BIN_THREADS, np.int32)
+        nb = count.shape[0]
+        seg = (nb + BIN_THREADS - 1) // BIN_THREADS
+        h0, h1 = min(nb, t * seg), min(nb, (t + 1) * seg)
+        total = 0
+        for h in range(h0, h1):
+            total += count[h]
+        runs[t] = total
+        block_exclusive_scan(runs, t)
+        run = runs[t]
+        for h in range(h0, h1):
+            start[h] = run
+            run += count[h]
 
     @cuda_kernel
-    def reset_box_cuda(fbox):
-        """narrow.box := empty, for the flags kernel's atomics."""
-        reset_narrow_box(fbox, cuda.threadIdx.x)
+    def bin_bodies_cuda(x, bound, mask,
+                        # outputs
+                        lo, hi, fbox, inv_out, key, rank, count, start, order):
+        """One block: AABBs, cell size (inv_out[0] = 1 / cell), counting sort of the bodies
+        by body_key into (order, start); narrow.box emptied for the flags kernel's atomics."""
+        wmax = cuda.shared.array(BIN_THREADS, np.float32)
+        t = cuda.threadIdx.x
+        n = x.shape[0]
+        reset_narrow_box(fbox, t)
+        w = np.float32(0.0)
+        for b in range(t, n, BIN_THREADS):
+            body_box(x, bound, b, lo, hi)
+            w = max(w, widest(lo, hi, b))
+        wmax[t] = w
+        for h in range(t, count.shape[0], BIN_THREADS):
+            count[h] = 0
+        block_max(wmax, t)
+        inv = inv_cell(wmax[0])
+        if t == 0:
+            inv_out[0] = inv
+            start[count.shape[0]] = n
+        for b in range(t, n, BIN_THREADS):
+            k = body_key(lo, b, inv, mask)
+            key[b] = k
+            rank[b] = cuda.atomic.add(count, k, 1)
+        cuda.syncthreads()
+        scan_buckets(count, start, t)
+        cuda.syncthreads()
+        for b in range(t, n, BIN_THREADS):
+            order[start[key[b]] + rank[b]] = b
 
     @cuda_kernel
-    def flag_bodies_cuda(x, bound, part, pad, static_lo, static_hi, walls, culling, reach,
+    def flag_bodies_cuda(lo, hi, part, pad, static_lo, static_hi, walls, culling, reach,
+                         order, start, inv_cell_, mask, no_pairs,
                          # outputs
-                         lo, hi, flags, fbox, group):
-        """AABB of body b, then F (vs the padded fluid AABB), S (static AABBs, container
-        faces that hold bodies), R (others).
-        R tests every other body in tiles of TILE bodies staged in shared memory (every
-        thread of the block takes part in each tile, so no thread returns early). The fluid
-        AABB is `part`'s row(s) reduced (fluid_box.box: one row). Last, fbox =
-        union of the F bodies' AABBs padded by `reach`. `group` threads share a body
-        (coop_cuda): each tests every group-th body of a tile; the first writes."""
-        tx = cuda.shared.array((4, TILE), np.float32)
+                         flags, pair_count, fbox):
+        """Flags F|R|S and pair_count[b] of body b (one thread), then fbox = union of the F
+        bodies' AABBs padded by `reach`. The fluid AABB is `part`'s rows reduced (fluid_box
+        .box: one row) and padded by `pad`."""
         ub = cuda.shared.array((6, TILE), np.float32)
-        hit = cuda.shared.array((1, TILE), np.float32)
-        g, t = cuda.grid(1), cuda.threadIdx.x
-        b, lane = g // group, g % group
+        b, t = cuda.grid(1), cuda.threadIdx.x
         empty_column(ub, t)
         for k in range(t, part.shape[0], TILE):
             for d in range(3):
@@ -79,84 +158,109 @@ def cuda_kernels():
         flo0, flo1, flo2 = ub[0, 0] - pad, ub[1, 0] - pad, ub[2, 0] - pad
         fhi0, fhi1, fhi2 = ub[3, 0] + pad, ub[4, 0] + pad, ub[5, 0] + pad
         cuda.syncthreads()
-        n = x.shape[0]
-        live = b < n
-        head = live and lane == 0
         f = 0
-        x0 = np.float32(0.0)
-        x1 = np.float32(0.0)
-        x2 = np.float32(0.0)
-        rb = np.float32(0.0)
-        if live:
-            x0, x1, x2, rb = x[b, 0], x[b, 1], x[b, 2], bound[b]
-        if head:
-            for d in range(3):
-                lo[b, d] = x[b, d] - rb
-                hi[b, d] = x[b, d] + rb
-            if (flo0 <= x0 + rb and x0 - rb <= fhi0 and flo1 <= x1 + rb and x1 - rb <= fhi1
-                    and flo2 <= x2 + rb and x2 - rb <= fhi2):
+        if b < lo.shape[0]:
+            if (flo0 <= hi[b, 0] and lo[b, 0] <= fhi0 and flo1 <= hi[b, 1]
+                    and lo[b, 1] <= fhi1 and flo2 <= hi[b, 2] and lo[b, 2] <= fhi2):
                 f |= BODY_F
             f |= static_flag_d(lo, hi, b, static_lo, static_hi, walls)
-        found = False
-        for base in range(0, n, TILE):
-            j = base + t
-            if j < n:
-                tx[0, t], tx[1, t], tx[2, t], tx[3, t] = x[j, 0], x[j, 1], x[j, 2], bound[j]
-            cuda.syncthreads()
-            if live and not found:
-                for k in range(lane, min(TILE, n - base), group):
-                    if base + k != b:
-                        rj = tx[3, k]
-                        if (x0 - rb <= tx[0, k] + rj and tx[0, k] - rj <= x0 + rb
-                                and x1 - rb <= tx[1, k] + rj and tx[1, k] - rj <= x1 + rb
-                                and x2 - rb <= tx[2, k] + rj and tx[2, k] - rj <= x2 + rb):
-                            found = True
-                            break
-            cuda.syncthreads()
-        hit[0, t] = np.float32(1.0) if found else np.float32(0.0)
-        group_sum(hit, 1, t, group)  # the group's hits land in its first thread's column
-        if hit[0, t] > np.float32(0.0):
-            f |= BODY_R
-        if not culling:
-            f = BODY_F | BODY_R | BODY_S
-        if head:
+            hit, c = body_neighbours(lo, hi, b, order, start, inv_cell_[0], mask, no_pairs,
+                                     -1)
+            if hit:
+                f |= BODY_R
+            if not culling:
+                f = BODY_F | BODY_R | BODY_S
             flags[b] = f
+            pair_count[b] = c
         empty_column(ub, t)
-        if head and (f & BODY_F):
-            ub[0, t], ub[1, t], ub[2, t] = x0 - rb - reach, x1 - rb - reach, x2 - rb - reach
-            ub[3, t], ub[4, t], ub[5, t] = x0 + rb + reach, x1 + rb + reach, x2 + rb + reach
+        if f & BODY_F:
+            for d in range(3):
+                ub[d, t] = lo[b, d] - reach
+                ub[3 + d, t] = hi[b, d] + reach
         box_reduce(ub, t, TILE)
         if t < 3 and ub[t, 0] <= ub[3 + t, 0]:
             cuda.atomic.min(fbox, (0, t), ub[t, 0])
             cuda.atomic.max(fbox, (0, 3 + t), ub[3 + t, 0])
 
-    _cuda.update(reset_box=reset_box_cuda, flags=flag_bodies_cuda)
+    @cuda_kernel
+    def write_pairs_cuda(lo, hi, order, start, inv_cell_, mask, pair_start, pairs):
+        """The pairs (b, j > b) of body b, sorted by j, from pairs[pair_start[b]]."""
+        b = cuda.grid(1)
+        if b < lo.shape[0]:
+            body_neighbours(lo, hi, b, order, start, inv_cell_[0], mask, pairs,
+                            pair_start[b])
+
+    _cuda.update(bin=bin_bodies_cuda, flags=flag_bodies_cuda, pairs=write_pairs_cuda)
     return _cuda
+
+
+def _grid_scratch(ctx, n):
+    """The body grid's device scratch for n bodies (fixed shapes: re-capture on resize)."""
+    rows = max(n, 1)
+    nb = rigidgrid.bucket_count(n)
+    names = ("key", "rank", "order", "pair_count")
+    s = {k: ctx.scratch_array(f"broad.{k}", rows, np.int32) for k in names}
+    s["count"] = ctx.scratch_array("broad.count", nb, np.int32)
+    s["start"] = ctx.scratch_array("broad.start", nb + 1, np.int32)
+    s["inv"] = ctx.scratch_array("broad.inv", 1, np.float32)
+    s["mask"] = nb - 1  # a Python int: int64 on the GPU, exact (wrapping) in the simulator
+    return s
+
+
+def launch_grid(ctx, x, bound, part, fluid_pad, static_lo, static_hi, walls, culling, reach,
+                # outputs
+                lo, hi, flags, fbox):
+    """The two launches of the broad phase over device arrays (x, bound: the bodies; part:
+    fluid_box.box rows; static_lo/hi, walls: device constants); returns the grid scratch."""
+    k = cuda_kernels()
+    n = x.shape[0]
+    s = _grid_scratch(ctx, n)
+    ctx.launch_blocks(k["bin"], 1, BIN_THREADS, x, bound, s["mask"], lo, hi, fbox, s["inv"],
+                      s["key"], s["rank"], s["count"], s["start"], s["order"])
+    if n > 0:
+        ctx.launch(k["flags"], n, lo, hi, part, np.float32(fluid_pad), static_lo, static_hi,
+                   walls, bool(culling), np.float32(reach), s["order"], s["start"], s["inv"],
+                   s["mask"], ctx.const("broad.no_pairs", np.zeros((0, 2), np.int32)),
+                   flags, s["pair_count"], fbox, block=TILE)
+    return s
 
 
 def broad_phase_cuda(world, dt_s):
     ctx, r = world.cuda, world.rigid
-    k = cuda_kernels()
     body = world.tables["body"]
     n = len(body)
-    fbox = world.tables["narrow"]["box"].device_out((1, 6))
-    ctx.launch(k["reset_box"], 1, fbox, block=32)
-    part = world.tables["fluid_box"]["box"].on("cuda")  # the fluid AABB (systems/fluid_box.py)
+    launch_grid(ctx, body["x"].on("cuda"), body["bound_m"].on("cuda"),
+                world.tables["fluid_box"]["box"].on("cuda"), r.fluid_radius_m,
+                ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
+                ctx.const("static_hi", r.static_hi.reshape(-1, 3)),
+                ctx.const("container_walls", broadphase.container_walls(world)), r.culling,
+                narrow_reach_m(world), body["aabb_min"].device_out((n, 3)),
+                body["aabb_max"].device_out((n, 3)), body["flags"].device_out((n,)),
+                world.tables["narrow"]["box"].device_out((1, 6)))
+
+
+def pairs_cuda(ctx, lo, hi):
+    """The overlapping body pairs (i < j, sorted; host int32 (m, 2)) of the last CUDA broad
+    phase over the AABBs lo, hi (device), from its grid and per-body counts: the CPU path's
+    body_pair.bodies. On request (one copy of the counts, one launch), not per substep."""
+    n = lo.shape[0]
     if n == 0:
-        return
-    coop_cuda.launch(ctx, k["flags"], n, body["x"].on("cuda"), body["bound_m"].on("cuda"),
-                     part, np.float32(r.fluid_radius_m),
-                     ctx.const("static_lo", r.static_lo.reshape(-1, 3)),
-                     ctx.const("static_hi", r.static_hi.reshape(-1, 3)),
-                     ctx.const("container_walls", broadphase.container_walls(world)),
-                     bool(r.culling),
-                     np.float32(narrow_reach_m(world)), body["aabb_min"].device_out((n, 3)),
-                     body["aabb_max"].device_out((n, 3)), body["flags"].device_out((n,)), fbox)
+        return np.zeros((0, 2), np.int32)
+    s = _grid_scratch(ctx, n)
+    ctx.synchronize()
+    pair_start = np.zeros(n + 1, np.int64)
+    np.cumsum(s["pair_count"].copy_to_host()[:n], out=pair_start[1:])
+    m = int(pair_start[-1])
+    pairs = ctx.cuda.device_array((max(m, 1), 2), np.int32)
+    ctx.launch(cuda_kernels()["pairs"], n, lo, hi, s["order"], s["start"], s["inv"],
+               s["mask"], ctx.cuda.to_device(pair_start), pairs)
+    ctx.synchronize()
+    return pairs.copy_to_host()[:m]
 
 
 def system():
     """broadphase.BROAD_PHASE with this CUDA path (the compacted lists and the pair list
-    are CPU-path products)."""
+    are CPU-path products; pairs_cuda makes the list on request)."""
     s = broadphase.BROAD_PHASE
     omitted = tuple(w for w in s.writes
                     if w.split(".")[0] in ("active_body", "active_particle", "body_pair"))

@@ -26,56 +26,131 @@ def brute_flags(lo, hi, flo, fhi, slo, shi):
     return flags
 
 
-def run_kernels(lo, hi, flo, fhi, slo, shi, culling=True):
-    n = len(lo)
-    flags, count = np.empty(n, np.int32), np.empty(n, np.int32)
-    broadphase.flag_bodies_cpu(lo, hi, flo, fhi, slo, shi, broadphase.NO_WALLS, culling, flags,
-                               count)
-    start = np.zeros(n + 1, np.int64)
-    np.cumsum(count, out=start[1:])
-    pairs = np.empty((int(start[-1]), 2), np.int32)
-    broadphase.write_pairs_cpu(lo, hi, start, pairs)
-    return flags, pairs
+def cpu_broad(x, bound, flo, fhi, slo, shi, culling=True):
+    """The CPU broad phase's kernels: (lo, hi, flags, pairs) of bodies at x with radii bound."""
+    n = len(x)
+    lo, hi = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+    broadphase.body_aabb_cpu(x, bound, lo, hi)
+    flags = np.empty(n, np.int32)
+    pairs = broadphase.grid_pairs(lo, hi, flo, fhi, slo, shi, culling, flags)
+    return lo, hi, flags, pairs.reshape(-1, 2)
 
 
-boxes = st.integers(1, 60).flatmap(lambda n: st.tuples(
-    st.lists(st.tuples(*[st.floats(0, 1, width=32)] * 3), min_size=n, max_size=n),
-    st.lists(st.floats(0.0, 0.25, width=32), min_size=n, max_size=n)))
+def cuda_broad(x, bound, fluid_box, slo, shi, culling=True, pad=0.0, reach=0.0):
+    """The CUDA broad phase's two launches and the on-request pair list (simulator in CI):
+    (lo, hi, flags, pairs, narrow box)."""
+    from numba import cuda
+    from hetflow.cuda_graph import CudaContext
+    from hetflow.systems import broadphase_cuda
+    ctx, n = CudaContext(), len(x)
+    lo, hi = cuda.device_array((n, 3), np.float32), cuda.device_array((n, 3), np.float32)
+    flags = cuda.device_array(n, np.int32)
+    fbox = cuda.to_device(np.zeros((1, 6), np.float32))
+
+    def dev(a, shape):
+        return cuda.to_device(np.asarray(a, np.float32).reshape(shape))
+    broadphase_cuda.launch_grid(ctx, dev(x, (n, 3)), dev(bound, (n,)), dev(fluid_box, (-1, 6)),
+                                pad, dev(slo, (-1, 3)), dev(shi, (-1, 3)),
+                                dev(np.zeros(7), (7,)), culling, reach, lo, hi, flags, fbox)
+    pairs = broadphase_cuda.pairs_cuda(ctx, lo, hi)
+    return (lo.copy_to_host(), hi.copy_to_host(), flags.copy_to_host(), pairs,
+            fbox.copy_to_host()[0])
 
 
-@settings(max_examples=60, deadline=None)
-@given(boxes, st.booleans())
-def test_flags_and_pairs_equal_brute_force(data, with_fluid):
-    centres, half = data
-    c = np.array(centres, np.float32)
-    hw = np.array(half, np.float32)[:, None]
-    lo, hi = (c - hw).astype(np.float32), (c + hw).astype(np.float32)
+def bodies(draw_coord, draw_radius):
+    return st.integers(0, 60).flatmap(lambda n: st.tuples(
+        st.lists(st.tuples(*[draw_coord] * 3), min_size=n, max_size=n),
+        st.lists(draw_radius, min_size=n, max_size=n)))
+
+
+# Coordinates that make identical and exactly touching boxes (dyadic: exact in float32),
+# anywhere in the unit cube, or huge (cells of 2^30 and beyond, the int64 clamp).
+COORDS = st.one_of(st.floats(0, 1, width=32), st.sampled_from([0.0, 0.25, 0.5, 0.75]),
+                   st.sampled_from([3.0e9, -1.0e7, 1.0e30, -1.0e30]))
+RADII = st.one_of(st.floats(0.0, 0.25, width=32), st.sampled_from([0.0, 0.125, 0.25]))
+PLATES = (np.array([[0, 0, 0], [0.9, 0, 0]], np.float32),
+          np.array([[1, 0.05, 1], [1, 1, 1]], np.float32))
+
+
+@settings(max_examples=80, deadline=None)
+@given(bodies(COORDS, RADII), st.booleans())
+def test_grid_flags_and_pairs_equal_brute_force(data, with_fluid):
+    x = np.array(data[0], np.float32).reshape(-1, 3)
+    bound = np.array(data[1], np.float32)
     flo = np.array([[0.4, 0.4, 0.4]] if with_fluid else np.zeros((0, 3)), np.float32)
     fhi = np.array([[0.6, 0.6, 0.6]] if with_fluid else np.zeros((0, 3)), np.float32)
-    slo = np.array([[0, 0, 0], [0.9, 0, 0]], np.float32)
-    shi = np.array([[1, 0.05, 1], [1, 1, 1]], np.float32)
-    flags, pairs = run_kernels(lo, hi, flo, fhi, slo, shi)
-    np.testing.assert_array_equal(pairs, broadphase.brute_force_pairs(lo, hi))
-    np.testing.assert_array_equal(flags, brute_flags(lo, hi, flo, fhi, slo, shi))
-    sweep_flags = np.empty(len(lo), np.int32)
-    sweep_pairs = broadphase.sweep_and_prune(lo, hi, flo, fhi, slo, shi, True, sweep_flags)
-    np.testing.assert_array_equal(sweep_pairs.reshape(-1, 2),
-                                  broadphase.brute_force_pairs(lo, hi))
-    np.testing.assert_array_equal(sweep_flags, flags)
+    lo, hi, flags, pairs = cpu_broad(x, bound, flo, fhi, *PLATES)
+    np.testing.assert_array_equal(pairs, broadphase.brute_force_pairs(lo, hi).reshape(-1, 2))
+    np.testing.assert_array_equal(flags, brute_flags(lo, hi, flo, fhi, *PLATES))
 
 
 def test_touching_boxes_overlap_and_culling_off_flags_all():
-    lo = np.array([[0, 0, 0], [1, 0, 0], [5, 5, 5]], np.float32)
-    hi = np.array([[1, 1, 1], [2, 1, 1], [6, 6, 6]], np.float32)
+    x = np.array([[0.5, 0.5, 0.5], [1.5, 0.5, 0.5], [5.5, 5.5, 5.5]], np.float32)
+    bound = np.full(3, 0.5, np.float32)
     empty = np.zeros((0, 3), np.float32)
-    flags, pairs = run_kernels(lo, hi, empty, empty, empty, empty)
+    _, _, flags, pairs = cpu_broad(x, bound, empty, empty, empty, empty)
     assert pairs.tolist() == [[0, 1]]
     assert flags.tolist() == [BODY_R, BODY_R, 0]
-    flags, _ = run_kernels(lo, hi, empty, empty, empty, empty, culling=False)
+    _, _, flags, _ = cpu_broad(x, bound, empty, empty, empty, empty, culling=False)
     assert flags.tolist() == [BODY_F | BODY_R | BODY_S] * 3
-    sweep_flags = np.empty(3, np.int32)
-    pairs = broadphase.sweep_and_prune(lo, hi, empty, empty, empty, empty, True, sweep_flags)
-    assert pairs.tolist() == [[0, 1]] and sweep_flags.tolist() == [BODY_R, BODY_R, 0]
+
+
+def test_one_pile_of_identical_boxes_gives_every_pair_in_order():
+    n = 40
+    x = np.tile(np.float32([0.3, 0.3, 0.3]), (n, 1))
+    empty = np.zeros((0, 3), np.float32)
+    _, _, flags, pairs = cpu_broad(x, np.full(n, 0.1, np.float32), empty, empty, empty, empty)
+    i, j = np.triu_indices(n, 1)
+    assert pairs.tolist() == np.stack([i, j], 1).tolist()
+    assert (flags == BODY_R).all()
+
+
+def special_scenes():
+    """(name, x, bound): no body, one body, bodies far apart, huge coordinates, a pile of
+    identical boxes, and a jittered lattice of more bodies than one block of either kernel."""
+    rng = np.random.default_rng(3)
+    g = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    lattice = (g * 0.1 + rng.uniform(-0.02, 0.02, g.shape)).astype(np.float32)
+
+    def f32(a):
+        return np.array(a, np.float32)
+    return [("none", f32(np.zeros((0, 3))), f32([])),
+            ("one", f32([[0.5, 0.5, 0.5]]), f32([0.1])),
+            ("far", f32([[0, 0, 0], [1e3, 0, 0], [0, -1e3, 0], [0.15, 0, 0]]),
+             f32([0.1, 0.1, 0.1, 0.05])),
+            ("huge", f32([[3e9, 3e9, 0], [3e9, 3e9, 0], [1e30, 0, -1e30], [1e30, 0, -1e30],
+                          [-1e7, 0.5, 0.5], [-1e7 + 1.0, 0.5, 0.5], [0.5, 0.5, 0.5]]),
+             f32([0.5, 0.25, 0.5, 0.5, 0.5, 0.5, 0.25])),
+            ("pile", np.tile(f32([0.5, 0.5, 0.5]), (9, 1)), np.full(9, 0.05, np.float32)),
+            ("lattice", lattice, rng.uniform(0.02, 0.07, len(lattice)).astype(np.float32))]
+
+
+@pytest.mark.parametrize("name,x,bound", special_scenes(),
+                         ids=[s[0] for s in special_scenes()])
+def test_cuda_grid_equals_cpu_grid_and_brute_force(name, x, bound):
+    """The same AABBs, flags, pairs (same order) and narrow box on both devices, equal to
+    the brute force: the CUDA scatter's order inside a bucket (atomics) changes nothing."""
+    fluid = np.float32([[0.4, 0.4, 0.4, 0.5, 0.6, 0.55],   # two per-block partials of the
+                        [0.45, 0.4, 0.42, 0.6, 0.5, 0.6]])  # fluid AABB: [0.4, 0.6]^3
+    pad, reach = np.float32(0.01), np.float32(0.02)
+    flo = fluid[:, :3].min(0, keepdims=True) - pad
+    fhi = fluid[:, 3:].max(0, keepdims=True) + pad
+    lo, hi, flags, pairs = cpu_broad(x, bound, flo, fhi, *PLATES)
+    glo, ghi, gflags, gpairs, gbox = cuda_broad(x, bound, fluid, *PLATES, pad=pad, reach=reach)
+    np.testing.assert_array_equal(glo, lo)
+    np.testing.assert_array_equal(ghi, hi)
+    np.testing.assert_array_equal(gflags, flags)
+    np.testing.assert_array_equal(gpairs, pairs)
+    np.testing.assert_array_equal(pairs, broadphase.brute_force_pairs(lo, hi).reshape(-1, 2))
+    np.testing.assert_array_equal(flags, brute_flags(lo, hi, flo, fhi, *PLATES))
+    f = (flags & BODY_F) != 0
+    if f.any():
+        want = np.concatenate([lo[f].min(0) - reach, hi[f].max(0) + reach])
+        np.testing.assert_allclose(gbox, want, rtol=0, atol=1e-6)
+    else:
+        assert (gbox[:3] > gbox[3:]).all()  # empty
+    if name == "lattice":
+        assert len(x) > 128 and len(pairs) > 20 and f.sum() >= 2  # several blocks of both
 
 
 def scattered_world():

@@ -327,45 +327,6 @@ def test_cuda_systems_touch_only_declared_columns():
         assert outs <= set(system.writes), f"{system.name} writes undeclared {outs}"
 
 
-@pytest.mark.parametrize("group", [1, 2] + ([16] if REAL_GPU else []))
-def test_broad_phase_kernel_matches_brute_force_across_tiles(group):
-    """The tiled R test over more bodies than one shared-memory tile, `group` threads per
-    body, and the narrow box (padded union of the F bodies, reduced per block), against
-    numpy."""
-    from numba import cuda
-    from hetflow.cuda_graph import CudaContext
-    from hetflow.systems import broadphase, broadphase_cuda
-    rng = np.random.default_rng(2)
-    n = broadphase_cuda.TILE + 45
-    x = rng.uniform(0, 1, (n, 3)).astype(np.float32)
-    bound = rng.uniform(0.01, 0.06, n).astype(np.float32)
-    ctx = CudaContext()
-    k = broadphase_cuda.cuda_kernels()
-    # two per-block partials of the fluid AABB, whose union is [0.4, 0.6]^3
-    box = cuda.to_device(np.array([[0.4, 0.45, 0.4, 0.5, 0.6, 0.55],
-                                   [0.45, 0.4, 0.42, 0.6, 0.5, 0.6]], np.float32))
-    empty = cuda.to_device(np.zeros((0, 3), np.float32))
-    lo, hi = cuda.device_array((n, 3), np.float32), cuda.device_array((n, 3), np.float32)
-    flags = cuda.device_array(n, np.int32)
-    fbox = cuda.to_device(np.array([EMPTY_BOX], np.float32))
-    reach = np.float32(0.02)
-    ctx.launch(k["flags"], n * group, cuda.to_device(x), cuda.to_device(bound), box,
-               np.float32(0.01), empty, empty, cuda.to_device(np.zeros(7, np.float32)), True,
-               reach, lo, hi, flags, fbox, group,
-               block=broadphase_cuda.TILE)
-    got = flags.copy_to_host()
-    pairs = broadphase.brute_force_pairs(x - bound[:, None], x + bound[:, None])
-    want_r = np.zeros(n, bool)
-    want_r[pairs.ravel()] = True
-    np.testing.assert_array_equal((got & BODY_R) != 0, want_r)
-    want_f = np.all((x - bound[:, None] <= 0.61) & (x + bound[:, None] >= 0.39), axis=1)
-    np.testing.assert_array_equal((got & BODY_F) != 0, want_f)
-    assert want_f.sum() >= 2
-    want_box = np.concatenate([(x - bound[:, None])[want_f].min(0) - reach,
-                               (x + bound[:, None])[want_f].max(0) + reach])
-    np.testing.assert_allclose(fbox.copy_to_host()[0], want_box, rtol=0, atol=1e-6)
-
-
 def test_force_split_and_contact_points_match_cpu(pair):
     """The recording's per-body split (engine/recording_detail.py: fluid share vs contacts)
     and contact points from the CUDA path's declared rigid_particle.force_fluid column."""

@@ -47,13 +47,18 @@ def rigid_signatures():
     F32_3D = "float32[:, :, ::1]"
     U8 = "uint8[::1]"
     return {
-        "reset_box": (b["reset_box"], f"void({F32_2D})"),
+        "bin_bodies": (b["bin"], f"void({F32_2D}, {F32}, int64, {F32_2D}, {F32_2D}, {F32_2D}, "
+                                 f"{F32}, {I32}, {I32}, {I32}, {I32}, {I32})"),
         "fluid_box_partials": (fb["partials"], f"void({F32_2D}, {F32_2D})"),
         "fluid_box_finish": (fb["finish"], f"void({F32_2D}, {F32_2D})"),
         "fluid_box_empty": (fb["empty"], f"void({F32_2D})"),
-        "flag_bodies": (b["flags"], f"void({F32_2D}, {F32}, {F32_2D}, float32, {F32_2D}, "
-                                    f"{F32_2D}, {F32}, boolean, float32, {F32_2D}, {F32_2D}, {I32}, "
-                                    f"{F32_2D}, {GROUP})"),
+        # (lo, hi, fluid_box, pad, static lo/hi, walls, culling, reach, grid, inv, mask,
+        #  no_pairs, flags, pair_count, narrow box)
+        "flag_bodies": (b["flags"], f"void({F32_2D}, {F32_2D}, {F32_2D}, float32, {F32_2D}, "
+                                    f"{F32_2D}, {F32}, boolean, float32, {I32}, {I32}, {F32}, "
+                                    f"int64, {I32_2D}, {I32}, {I32}, {F32_2D})"),
+        "body_pairs": (b["pairs"], f"void({F32_2D}, {F32_2D}, {I32}, {I32}, {F32}, int64, "
+                                   f"{I64}, {I32_2D})"),
         "hash_count": (g["hash_count"], f"void({F32_2D}, {I32}, {I32}, {F32}, {I64}, {I32}, "
                                         f"{I32}, {I32})"),
         "gather_sorted": (g["gather_sorted"], f"void({I32}, {I32}, {I32}, int32, {F32_2D}, "
