@@ -10,10 +10,10 @@ faces (S), and against the other bodies (R) through a uniform hash grid of bodie
   is exact in floating point and every body spans at most two cells per axis);
 - every body is binned by the cell of its AABB's min corner (rigidgrid's hash, a bucket
   table of at least twice the body count) with a counting sort;
-- body b visits the cells from its min corner's cell - 1 to its max corner's cell on each
-  axis (at most 27): any body j whose AABB overlaps b's has its min corner there, since
-  lo_j >= lo_b - cell and lo_j <= hi_b. A candidate counts only if its own cell is the
-  visited one (two cells sharing a bucket never count it twice).
+- body b visits, on each axis, the cells from that of lo_b - reach (reach = the widest
+  edge, rounded up) to that of hi_b, at most 3 (mostly 2): any body j whose AABB overlaps
+  b's has its min corner there, since lo_j >= lo_b - reach and lo_j <= hi_b. A candidate counts only if its own
+  cell is the visited one (two cells sharing a bucket never count it twice).
 
 Every body finds all its overlaps itself (R without atomics); the pairs (b, j > b) of body
 b go to its slot range (a scan of the per-body counts), insertion-sorted by j, so the pair
@@ -135,19 +135,28 @@ def build_grid(jit):
         return np.float32(1.0) / c
 
     @jit
+    def set_grid(w, gridf):
+        """gridf = [1 / cell, reach] for the widest AABB edge w (float32, as computed):
+        reach = w + 8 ulp >= every body's exact AABB width."""
+        gridf[0] = inv_cell(w)
+        gridf[1] = w + w * np.float32(2.0 ** -20)
+
+    @jit
     def grid_cell(v, inv):
         """floor(v / cell), clamped to +-CELL_LIMIT (monotone, so no overlap is lost)."""
         f = min(max(v * inv, np.float32(-CELL_LIMIT)), np.float32(CELL_LIMIT))
         return int(math.floor(f))
 
     @jit
-    def body_key(lo, b, inv, mask):
+    def body_key(lo, b, gridf, mask):
         """Hash bucket of body b: the cell of its AABB's min corner."""
+        inv = gridf[0]
         return hash_cell(grid_cell(lo[b, 0], inv), grid_cell(lo[b, 1], inv),
                          grid_cell(lo[b, 2], inv), mask)
 
     @jit
     def in_cell(lo, j, inv, cx, cy, cz):
+        """Body j is binned in cell (cx, cy, cz) (not only in its bucket)."""
         return (grid_cell(lo[j, 0], inv) == cx and grid_cell(lo[j, 1], inv) == cy
                 and grid_cell(lo[j, 2], inv) == cz)
 
@@ -164,22 +173,27 @@ def build_grid(jit):
         pairs[m, 1] = j
 
     @jit
-    def cell_span(lo_v, hi_v, inv):
-        """The cells a body's min corner can lie in to overlap [lo_v, hi_v] on one axis
-        (at most 3: hi_v - lo_v < cell)."""
-        c0 = grid_cell(lo_v, inv) - 1
-        return c0, min(grid_cell(hi_v, inv), c0 + 2)
+    def cell_span(lo_v, hi_v, gridf):
+        """The cells a body's min corner can lie in to overlap [lo_v, hi_v] on one axis:
+        from the cell of lo_v - reach (reach >= its width, so that lo_j >= lo_v - reach)
+        to the cell of hi_v; each bound capped by the one cell >= width gives, so that at
+        most 3 cells are visited whatever the floats (mostly 2)."""
+        inv, reach = gridf[0], gridf[1]
+        c = grid_cell(lo_v, inv)
+        return max(grid_cell(lo_v - reach, inv), c - 1), min(grid_cell(hi_v, inv), c + 1)
 
     @jit
-    def body_neighbours(lo, hi, b, order, start, inv, mask, pairs, first):
+    def body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, first):
         """(R hit, number of bodies j > b) over the bodies whose AABBs overlap body b's,
-        found through the grid (order, start: the counting sort by body_key). With
-        first >= 0 the pairs (b, j) are also written, sorted by j, from pairs[first]."""
+        found through the grid (order, start: the counting sort by body_key; a body counts
+        only in its own cell, so never twice). With first >= 0 the pairs (b, j) are also written,
+        sorted by j, from pairs[first]."""
         hit = False
         c = 0
-        x0, x1 = cell_span(lo[b, 0], hi[b, 0], inv)
-        y0, y1 = cell_span(lo[b, 1], hi[b, 1], inv)
-        z0, z1 = cell_span(lo[b, 2], hi[b, 2], inv)
+        inv = gridf[0]
+        x0, x1 = cell_span(lo[b, 0], hi[b, 0], gridf)
+        y0, y1 = cell_span(lo[b, 1], hi[b, 1], gridf)
+        z0, z1 = cell_span(lo[b, 2], hi[b, 2], gridf)
         for cz in range(z0, z1 + 1):
             for cy in range(y0, y1 + 1):
                 for cx in range(x0, x1 + 1):
@@ -195,11 +209,11 @@ def build_grid(jit):
                                 c += 1
         return hit, c
 
-    return body_box, widest, inv_cell, body_key, body_neighbours
+    return body_box, widest, set_grid, body_key, body_neighbours
 
 
 overlaps, fluid_static_flags, _, _ = for_target(build, "cpu")
-body_box, widest, inv_cell, body_key, body_neighbours = for_target(build_grid, "cpu")
+body_box, widest, set_grid, body_key, body_neighbours = for_target(build_grid, "cpu")
 NO_WALLS = np.zeros(7, np.float32)  # container faces hold no bodies
 
 
@@ -210,22 +224,22 @@ def body_aabb_cpu(x, bound, lo, hi):
 
 
 @CPU_SERIAL
-def grid_inv_cpu(lo, hi):
-    """1 / cell of the body grid (inv_cell of the widest AABB edge)."""
+def bin_bodies_cpu(lo, hi, mask,
+                   # outputs
+                   gridf, key, start, order):
+    """The body grid: gridf = [1 / cell, reach] (set_grid of the widest AABB edge); key =
+    each body's bucket, (start, order) = the stable counting sort of the bodies by key."""
     w = np.float32(0.0)
     for b in range(lo.shape[0]):
         w = max(w, widest(lo, hi, b))
-    return inv_cell(w)
+    set_grid(w, gridf)
+    for b in range(lo.shape[0]):
+        key[b] = body_key(lo, b, gridf, mask)
+    counting_sort_cpu(key, start, order)
 
 
 @CPU_KERNEL
-def body_keys_cpu(lo, inv, mask, key):
-    for b in prange(lo.shape[0]):
-        key[b] = body_key(lo, b, inv, mask)
-
-
-@CPU_KERNEL
-def grid_flags_cpu(lo, hi, order, start, inv, mask, fluid_lo, fluid_hi, static_lo,
+def grid_flags_cpu(lo, hi, order, start, gridf, mask, fluid_lo, fluid_hi, static_lo,
                    static_hi, walls, culling,
                    # outputs
                    flags, pair_count):
@@ -234,7 +248,7 @@ def grid_flags_cpu(lo, hi, order, start, inv, mask, fluid_lo, fluid_hi, static_l
     none = np.empty((0, 2), np.int32)  # body_neighbours only counts
     for b in prange(lo.shape[0]):
         f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
-        hit, c = body_neighbours(lo, hi, b, order, start, inv, mask, none, -1)
+        hit, c = body_neighbours(lo, hi, b, order, start, gridf, mask, none, -1)
         if hit:
             f |= BODY_R
         if not culling:
@@ -244,29 +258,38 @@ def grid_flags_cpu(lo, hi, order, start, inv, mask, fluid_lo, fluid_hi, static_l
 
 
 @CPU_KERNEL
-def grid_pairs_cpu(lo, hi, order, start, inv, mask, pair_start, pairs):
+def grid_pairs_cpu(lo, hi, order, start, gridf, mask, pair_start, pairs):
     for b in prange(lo.shape[0]):
-        body_neighbours(lo, hi, b, order, start, inv, mask, pairs, pair_start[b])
+        if pair_start[b + 1] > pair_start[b]:  # most bodies have no pair j > b
+            body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, pair_start[b])
+
+
+# Few bodies: the same kernels compiled serially (a prange launch costs more than the loop).
+SERIAL_BELOW = 2048
+grid_flags_serial = CPU_SERIAL(grid_flags_cpu.py_func)
+grid_pairs_serial = CPU_SERIAL(grid_pairs_cpu.py_func)
 
 
 def grid_pairs(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
-               walls=NO_WALLS):
+               walls=NO_WALLS, serial_below=SERIAL_BELOW):
     """Flags (F|R|S) of all bodies and the overlapping body pairs (i < j, sorted), by the
     body grid (module doc)."""
     n = lo.shape[0]
-    inv = grid_inv_cpu(lo, hi)
     nb = rigidgrid.bucket_count(n)
     key, order = np.empty(n, np.int32), np.empty(n, np.int32)
-    start = np.empty(nb + 1, np.int32)
-    body_keys_cpu(lo, inv, nb - 1, key)
-    counting_sort_cpu(key, start, order)
+    start, gridf = np.empty(nb + 1, np.int32), np.empty(2, np.float32)
+    bin_bodies_cpu(lo, hi, nb - 1, gridf, key, start, order)
+    serial = n < serial_below
     pair_count = np.empty(n, np.int32)
-    grid_flags_cpu(lo, hi, order, start, inv, nb - 1, fluid_lo, fluid_hi, static_lo,
-                   static_hi, walls, culling, flags, pair_count)
+    (grid_flags_serial if serial else grid_flags_cpu)(
+        lo, hi, order, start, gridf, nb - 1, fluid_lo, fluid_hi, static_lo, static_hi, walls,
+        culling, flags, pair_count)
     pair_start = np.zeros(n + 1, np.int64)
     np.cumsum(pair_count, out=pair_start[1:])
     pairs = np.empty((int(pair_start[-1]), 2), np.int32)
-    grid_pairs_cpu(lo, hi, order, start, inv, nb - 1, pair_start, pairs)
+    if len(pairs):
+        (grid_pairs_serial if serial else grid_pairs_cpu)(lo, hi, order, start, gridf, nb - 1,
+                                                          pair_start, pairs)
     return pairs
 
 

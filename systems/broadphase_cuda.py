@@ -45,7 +45,7 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, _, static_flag_d, _ = for_target(broadphase.build, "cuda")
-    body_box, widest, inv_cell, body_key, body_neighbours = for_target(
+    body_box, widest, set_grid, body_key, body_neighbours = for_target(
         broadphase.build_grid, "cuda")
     box_reduce = fluid_box.cuda_kernels()["box_reduce"]
 
@@ -110,9 +110,10 @@ def cuda_kernels():
     @cuda_kernel
     def bin_bodies_cuda(x, bound, mask,
                         # outputs
-                        lo, hi, fbox, inv_out, key, rank, count, start, order):
-        """One block: AABBs, cell size (inv_out[0] = 1 / cell), counting sort of the bodies
-        by body_key into (order, start); narrow.box emptied for the flags kernel's atomics."""
+                        lo, hi, fbox, gridf, key, rank, count, start, order):
+        """One block: AABBs, cell size (gridf = [1 / cell, reach]: set_grid), counting sort
+        of the bodies by body_key into (order, start); narrow.box emptied for the flags
+        kernel's atomics."""
         wmax = cuda.shared.array(BIN_THREADS, np.float32)
         t = cuda.threadIdx.x
         n = x.shape[0]
@@ -125,12 +126,12 @@ def cuda_kernels():
         for h in range(t, count.shape[0], BIN_THREADS):
             count[h] = 0
         block_max(wmax, t)
-        inv = inv_cell(wmax[0])
         if t == 0:
-            inv_out[0] = inv
+            set_grid(wmax[0], gridf)
             start[count.shape[0]] = n
+        cuda.syncthreads()
         for b in range(t, n, BIN_THREADS):
-            k = body_key(lo, b, inv, mask)
+            k = body_key(lo, b, gridf, mask)
             key[b] = k
             rank[b] = cuda.atomic.add(count, k, 1)
         cuda.syncthreads()
@@ -141,7 +142,7 @@ def cuda_kernels():
 
     @cuda_kernel
     def flag_bodies_cuda(lo, hi, part, pad, static_lo, static_hi, walls, culling, reach,
-                         order, start, inv_cell_, mask, no_pairs,
+                         order, start, gridf, mask, no_pairs,
                          # outputs
                          flags, pair_count, fbox):
         """Flags F|R|S and pair_count[b] of body b (one thread), then fbox = union of the F
@@ -164,8 +165,7 @@ def cuda_kernels():
                     and lo[b, 1] <= fhi1 and flo2 <= hi[b, 2] and lo[b, 2] <= fhi2):
                 f |= BODY_F
             f |= static_flag_d(lo, hi, b, static_lo, static_hi, walls)
-            hit, c = body_neighbours(lo, hi, b, order, start, inv_cell_[0], mask, no_pairs,
-                                     -1)
+            hit, c = body_neighbours(lo, hi, b, order, start, gridf, mask, no_pairs, -1)
             if hit:
                 f |= BODY_R
             if not culling:
@@ -183,12 +183,11 @@ def cuda_kernels():
             cuda.atomic.max(fbox, (0, 3 + t), ub[3 + t, 0])
 
     @cuda_kernel
-    def write_pairs_cuda(lo, hi, order, start, inv_cell_, mask, pair_start, pairs):
+    def write_pairs_cuda(lo, hi, order, start, gridf, mask, pair_start, pairs):
         """The pairs (b, j > b) of body b, sorted by j, from pairs[pair_start[b]]."""
         b = cuda.grid(1)
-        if b < lo.shape[0]:
-            body_neighbours(lo, hi, b, order, start, inv_cell_[0], mask, pairs,
-                            pair_start[b])
+        if b < lo.shape[0] and pair_start[b + 1] > pair_start[b]:
+            body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, pair_start[b])
 
     _cuda.update(bin=bin_bodies_cuda, flags=flag_bodies_cuda, pairs=write_pairs_cuda)
     return _cuda
@@ -202,7 +201,7 @@ def _grid_scratch(ctx, n):
     s = {k: ctx.scratch_array(f"broad.{k}", rows, np.int32) for k in names}
     s["count"] = ctx.scratch_array("broad.count", nb, np.int32)
     s["start"] = ctx.scratch_array("broad.start", nb + 1, np.int32)
-    s["inv"] = ctx.scratch_array("broad.inv", 1, np.float32)
+    s["gridf"] = ctx.scratch_array("broad.gridf", 2, np.float32)
     s["mask"] = nb - 1  # a Python int: int64 on the GPU, exact (wrapping) in the simulator
     return s
 
@@ -215,11 +214,11 @@ def launch_grid(ctx, x, bound, part, fluid_pad, static_lo, static_hi, walls, cul
     k = cuda_kernels()
     n = x.shape[0]
     s = _grid_scratch(ctx, n)
-    ctx.launch_blocks(k["bin"], 1, BIN_THREADS, x, bound, s["mask"], lo, hi, fbox, s["inv"],
+    ctx.launch_blocks(k["bin"], 1, BIN_THREADS, x, bound, s["mask"], lo, hi, fbox, s["gridf"],
                       s["key"], s["rank"], s["count"], s["start"], s["order"])
     if n > 0:
         ctx.launch(k["flags"], n, lo, hi, part, np.float32(fluid_pad), static_lo, static_hi,
-                   walls, bool(culling), np.float32(reach), s["order"], s["start"], s["inv"],
+                   walls, bool(culling), np.float32(reach), s["order"], s["start"], s["gridf"],
                    s["mask"], ctx.const("broad.no_pairs", np.zeros((0, 2), np.int32)),
                    flags, s["pair_count"], fbox, block=TILE)
     return s
@@ -252,7 +251,7 @@ def pairs_cuda(ctx, lo, hi):
     np.cumsum(s["pair_count"].copy_to_host()[:n], out=pair_start[1:])
     m = int(pair_start[-1])
     pairs = ctx.cuda.device_array((max(m, 1), 2), np.int32)
-    ctx.launch(cuda_kernels()["pairs"], n, lo, hi, s["order"], s["start"], s["inv"],
+    ctx.launch(cuda_kernels()["pairs"], n, lo, hi, s["order"], s["start"], s["gridf"],
                s["mask"], ctx.cuda.to_device(pair_start), pairs)
     ctx.synchronize()
     return pairs.copy_to_host()[:m]

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
-from hetflow.rigid import box_shape, make_shape
+from hetflow.rigid import box_shape
 from hetflow.schema import BODY_F, BODY_R, BODY_S
 from hetflow.systems import broadphase
 from hetflow.world import World

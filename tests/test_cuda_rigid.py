@@ -13,7 +13,7 @@ from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParam
 from hetflow.rigid import ContactParams, DemParams, box_shape
 from hetflow.scenes.fluid import lattice_block
 from hetflow.scenes.rigid import plate
-from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
+from hetflow.schema import BODY_F, BODY_R, BODY_S
 from hetflow.table import CUDA
 from hetflow.world import World
 

@@ -16,6 +16,7 @@ BENCH_MODULES = (
     "hetflow.tools.bench_validate",  # dam-break convergence vs K&O, resting column (issue 14)
     "hetflow.tools.bench_peer",      # beside NVIDIA Warp's example_sph (issue 17)
     "hetflow.tools.bench_forms",     # CPU cost of alternative algorithms (issue 13)
+    "hetflow.tools.bench_broadphase",  # body grid vs the former broad-phase forms (issue 13)
 )
 
 
