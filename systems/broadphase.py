@@ -35,13 +35,12 @@ particle goes through every stage each step (the paper's GPU-bound baseline).
 import math
 
 import numpy as np
-from numba import prange
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 
 from . import rigidgrid
 from .grid import counting_sort_cpu
-from .jit import CPU_KERNEL, CPU_SERIAL, for_target
+from .jit import CPU_SERIAL, for_target, item_kernels
 
 CELL_LIMIT = 2.0 ** 62  # |cell index| clamp: int64 hashing of any finite coordinate
 
@@ -101,11 +100,11 @@ def build(jit):
 
 def build_grid(jit):
     """The body grid's per-body functions (module doc), for `jit` = a CPU or CUDA target."""
-    overlaps = build(jit)[0]
+    overlaps, fluid_static_flags = build(jit)[:2]
     hash_cell = rigidgrid.build(jit)[1]
 
     @jit
-    def body_box(x, bound, b, lo, hi):
+    def body_aabb(b, x, bound, lo, hi):
         """lo[b], hi[b] = body b's AABB: its centre x[b] +- its bounding radius bound[b]."""
         for d in range(3):
             lo[b, d] = x[b, d] - bound[b]
@@ -209,18 +208,48 @@ def build_grid(jit):
                                 c += 1
         return hit, c
 
-    return body_box, widest, set_grid, body_key, body_neighbours
+    @jit
+    def flag_body(b, lo, hi, order, start, gridf, mask, fluid_lo, fluid_hi, static_lo,
+                  static_hi, walls, culling, no_pairs,
+                  # outputs
+                  flags, pair_count):
+        """flags[b] (F|R|S; all three with culling off) and pair_count[b] = the number of
+        bodies j > b whose AABB overlaps b's (no_pairs: an empty (0, 2) int32 array)."""
+        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
+        hit, c = body_neighbours(lo, hi, b, order, start, gridf, mask, no_pairs, -1)
+        if hit:
+            f |= BODY_R
+        if not culling:
+            f = BODY_F | BODY_R | BODY_S
+        flags[b] = f
+        pair_count[b] = c
+
+    @jit
+    def body_pairs(b, lo, hi, order, start, gridf, mask, pair_start,
+                   # outputs
+                   pairs):
+        """Body b's pairs (b, j > b), sorted by j, into pairs[pair_start[b]:]."""
+        if pair_start[b + 1] > pair_start[b]:  # most bodies have no pair j > b
+            body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, pair_start[b])
+
+    return body_aabb, widest, set_grid, body_key, flag_body, body_pairs
 
 
 overlaps, fluid_static_flags, _, _ = for_target(build, "cpu")
-body_box, widest, set_grid, body_key, body_neighbours = for_target(build_grid, "cpu")
+_, widest, set_grid, body_key, _, _ = for_target(build_grid, "cpu")
 NO_WALLS = np.zeros(7, np.float32)  # container faces hold no bodies
 
 
-@CPU_KERNEL
-def body_aabb_cpu(x, bound, lo, hi):
-    for b in prange(x.shape[0]):
-        body_box(x, bound, b, lo, hi)
+# The per-body kernels, the prange loops generated from the argument names (jit.item_kernels;
+# broadphase_cuda launches BODY_PAIRS' CUDA twin).
+BODY_AABB = item_kernels(build_grid, "body_aabb", ("x", "bound", "lo", "hi"))
+FLAG_BODIES = item_kernels(build_grid, "flag_body", (
+    "lo", "hi", "order", "start", "gridf", "mask", "fluid_lo", "fluid_hi", "static_lo",
+    "static_hi", "walls", "culling", "no_pairs", "flags", "pair_count"))
+BODY_PAIRS = item_kernels(build_grid, "body_pairs", (
+    "lo", "hi", "order", "start", "gridf", "mask", "pair_start", "pairs"))
+body_aabb_cpu = BODY_AABB.cpu
+NO_PAIRS = np.zeros((0, 2), np.int32)
 
 
 @CPU_SERIAL
@@ -238,36 +267,7 @@ def bin_bodies_cpu(lo, hi, mask,
     counting_sort_cpu(key, start, order)
 
 
-@CPU_KERNEL
-def grid_flags_cpu(lo, hi, order, start, gridf, mask, fluid_lo, fluid_hi, static_lo,
-                   static_hi, walls, culling,
-                   # outputs
-                   flags, pair_count):
-    """flags[b] (F|R|S; all three with culling off) and pair_count[b] = the number of
-    bodies j > b whose AABB overlaps b's."""
-    none = np.empty((0, 2), np.int32)  # body_neighbours only counts
-    for b in prange(lo.shape[0]):
-        f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
-        hit, c = body_neighbours(lo, hi, b, order, start, gridf, mask, none, -1)
-        if hit:
-            f |= BODY_R
-        if not culling:
-            f = BODY_F | BODY_R | BODY_S
-        flags[b] = f
-        pair_count[b] = c
-
-
-@CPU_KERNEL
-def grid_pairs_cpu(lo, hi, order, start, gridf, mask, pair_start, pairs):
-    for b in prange(lo.shape[0]):
-        if pair_start[b + 1] > pair_start[b]:  # most bodies have no pair j > b
-            body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, pair_start[b])
-
-
-# Few bodies: the same kernels compiled serially (a prange launch costs more than the loop).
-SERIAL_BELOW = 2048
-grid_flags_serial = CPU_SERIAL(grid_flags_cpu.py_func)
-grid_pairs_serial = CPU_SERIAL(grid_pairs_cpu.py_func)
+SERIAL_BELOW = 2048  # fewer bodies: the loops compiled serially (a prange launch costs more)
 
 
 def grid_pairs(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
@@ -281,15 +281,15 @@ def grid_pairs(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
     bin_bodies_cpu(lo, hi, nb - 1, gridf, key, start, order)
     serial = n < serial_below
     pair_count = np.empty(n, np.int32)
-    (grid_flags_serial if serial else grid_flags_cpu)(
+    (FLAG_BODIES.serial if serial else FLAG_BODIES.cpu)(
         lo, hi, order, start, gridf, nb - 1, fluid_lo, fluid_hi, static_lo, static_hi, walls,
-        culling, flags, pair_count)
+        culling, NO_PAIRS, flags, pair_count)
     pair_start = np.zeros(n + 1, np.int64)
     np.cumsum(pair_count, out=pair_start[1:])
     pairs = np.empty((int(pair_start[-1]), 2), np.int32)
     if len(pairs):
-        (grid_pairs_serial if serial else grid_pairs_cpu)(lo, hi, order, start, gridf, nb - 1,
-                                                          pair_start, pairs)
+        (BODY_PAIRS.serial if serial else BODY_PAIRS.cpu)(lo, hi, order, start, gridf,
+                                                          nb - 1, pair_start, pairs)
     return pairs
 
 

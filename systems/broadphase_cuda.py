@@ -26,7 +26,7 @@ import os
 
 import numpy as np
 
-from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
+from hetflow.schema import BODY_F, EMPTY_BOX
 
 from . import broadphase, coop_cuda, fluid_box, rigidgrid
 from .broadphase import narrow_reach_m
@@ -44,9 +44,8 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    _, _, static_flag_d, _ = for_target(broadphase.build, "cuda")
-    body_box, widest, set_grid, body_key, body_neighbours = for_target(
-        broadphase.build_grid, "cuda")
+    body_aabb, widest, set_grid, body_key, flag_body, _ = for_target(broadphase.build_grid,
+                                                                     "cuda")
     box_reduce = fluid_box.cuda_kernels()["box_reduce"]
 
     @cuda.jit(device=True)
@@ -120,7 +119,7 @@ def cuda_kernels():
         reset_narrow_box(fbox, t)
         w = np.float32(0.0)
         for b in range(t, n, BIN_THREADS):
-            body_box(x, bound, b, lo, hi)
+            body_aabb(b, x, bound, lo, hi)
             w = max(w, widest(lo, hi, b))
         wmax[t] = w
         for h in range(t, count.shape[0], BIN_THREADS):
@@ -145,10 +144,12 @@ def cuda_kernels():
                          order, start, gridf, mask, no_pairs,
                          # outputs
                          flags, pair_count, fbox):
-        """Flags F|R|S and pair_count[b] of body b (one thread), then fbox = union of the F
-        bodies' AABBs padded by `reach`. The fluid AABB is `part`'s rows reduced (fluid_box
-        .box: one row) and padded by `pad`."""
+        """flag_body of body b (one thread: flags F|R|S, pair_count[b]), then fbox = union
+        of the F bodies' AABBs padded by `reach`. The fluid AABB is `part`'s rows reduced
+        (fluid_box.box: one row) and padded by `pad` (empty: lo > hi, never overlapped)."""
         ub = cuda.shared.array((6, TILE), np.float32)
+        flo = cuda.shared.array((1, 3), np.float32)
+        fhi = cuda.shared.array((1, 3), np.float32)
         b, t = cuda.grid(1), cuda.threadIdx.x
         empty_column(ub, t)
         for k in range(t, part.shape[0], TILE):
@@ -156,22 +157,14 @@ def cuda_kernels():
                 ub[d, t] = min(ub[d, t], part[k, d])
                 ub[3 + d, t] = max(ub[3 + d, t], part[k, 3 + d])
         box_reduce(ub, t, TILE)
-        flo0, flo1, flo2 = ub[0, 0] - pad, ub[1, 0] - pad, ub[2, 0] - pad
-        fhi0, fhi1, fhi2 = ub[3, 0] + pad, ub[4, 0] + pad, ub[5, 0] + pad
+        if t < 3:
+            flo[0, t], fhi[0, t] = ub[t, 0] - pad, ub[3 + t, 0] + pad
         cuda.syncthreads()
         f = 0
         if b < lo.shape[0]:
-            if (flo0 <= hi[b, 0] and lo[b, 0] <= fhi0 and flo1 <= hi[b, 1]
-                    and lo[b, 1] <= fhi1 and flo2 <= hi[b, 2] and lo[b, 2] <= fhi2):
-                f |= BODY_F
-            f |= static_flag_d(lo, hi, b, static_lo, static_hi, walls)
-            hit, c = body_neighbours(lo, hi, b, order, start, gridf, mask, no_pairs, -1)
-            if hit:
-                f |= BODY_R
-            if not culling:
-                f = BODY_F | BODY_R | BODY_S
-            flags[b] = f
-            pair_count[b] = c
+            flag_body(b, lo, hi, order, start, gridf, mask, flo, fhi, static_lo, static_hi,
+                      walls, culling, no_pairs, flags, pair_count)
+            f = flags[b]
         empty_column(ub, t)
         if f & BODY_F:
             for d in range(3):
@@ -182,14 +175,8 @@ def cuda_kernels():
             cuda.atomic.min(fbox, (0, t), ub[t, 0])
             cuda.atomic.max(fbox, (0, 3 + t), ub[3 + t, 0])
 
-    @cuda_kernel
-    def write_pairs_cuda(lo, hi, order, start, gridf, mask, pair_start, pairs):
-        """The pairs (b, j > b) of body b, sorted by j, from pairs[pair_start[b]]."""
-        b = cuda.grid(1)
-        if b < lo.shape[0] and pair_start[b + 1] > pair_start[b]:
-            body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, pair_start[b])
-
-    _cuda.update(bin=bin_bodies_cuda, flags=flag_bodies_cuda, pairs=write_pairs_cuda)
+    _cuda.update(bin=bin_bodies_cuda, flags=flag_bodies_cuda,
+                 pairs=broadphase.BODY_PAIRS.cuda())
     return _cuda
 
 
@@ -251,8 +238,8 @@ def pairs_cuda(ctx, lo, hi):
     np.cumsum(s["pair_count"].copy_to_host()[:n], out=pair_start[1:])
     m = int(pair_start[-1])
     pairs = ctx.cuda.device_array((max(m, 1), 2), np.int32)
-    ctx.launch(cuda_kernels()["pairs"], n, lo, hi, s["order"], s["start"], s["gridf"],
-               s["mask"], ctx.cuda.to_device(pair_start), pairs)
+    broadphase.BODY_PAIRS.launch_cuda(ctx, lo, hi, s["order"], s["start"], s["gridf"],
+                                      s["mask"], ctx.cuda.to_device(pair_start), pairs)
     ctx.synchronize()
     return pairs.copy_to_host()[:m]
 

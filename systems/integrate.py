@@ -4,9 +4,8 @@ v += dt (a + g + a_wall); x += dt v, inside an axis-aligned box with penalty wal
 Per-step constants travel as one float32 array (`pack_step`), indexed by the S_* names.
 """
 import numpy as np
-from numba import prange
 
-from .jit import CPU_KERNEL, cuda_kernel, for_target
+from .jit import for_target, item_kernels
 
 S_DT, S_GX, S_GY, S_GZ, S_LO, S_HI, S_KWALL, S_CWALL, S_MARGIN = 0, 1, 2, 3, 4, 7, 10, 11, 12
 STEP_SIZE = 13
@@ -40,17 +39,20 @@ def build(jit):
         v = v + s[S_DT] * acc
         return x + s[S_DT] * v, v
 
-    return wall_accel, euler_axis
-
-
-wall_accel, euler_axis = for_target(build, "cpu")
-
-
-@CPU_KERNEL
-def integrate_cpu(x, v, a, s):
-    for i in prange(x.shape[0]):
+    @jit
+    def integrate_at(i, x, v, a, s):
+        """Particle i, all three axes, in place (x and v are inputs and outputs)."""
         for d in range(3):
             x[i, d], v[i, d] = euler_axis(x[i, d], v[i, d], a[i, d], s, d)
+
+    return wall_accel, euler_axis, integrate_at
+
+
+wall_accel, euler_axis, _ = for_target(build, "cpu")
+# Both targets' loops generated from the argument names (jit.item_kernels); the CUDA one
+# without fastmath, as the CPU kernel rounds (memory-bound either way).
+INTEGRATE = item_kernels(build, "integrate_at", ("x", "v", "a", "s"), kernel="integrate")
+integrate_cpu = INTEGRATE.cpu
 
 
 def step_constants(world, dt_s):
@@ -68,20 +70,8 @@ _cuda = {}
 
 
 def cuda_kernels():
-    if _cuda:
-        return _cuda
-    global cuda
-    from numba import cuda
-    _, euler_axis_d = for_target(build, "cuda")
-
-    @cuda_kernel  # no fastmath: as the CPU kernel rounds (memory-bound either way)
-    def integrate_cuda(x, v, a, s):
-        i = cuda.grid(1)
-        if i < x.shape[0]:
-            for d in range(3):
-                x[i, d], v[i, d] = euler_axis_d(x[i, d], v[i, d], a[i, d], s, d)
-
-    _cuda.update(integrate=integrate_cuda)
+    if not _cuda:
+        _cuda.update(integrate=INTEGRATE.cuda())
     return _cuda
 
 
@@ -89,9 +79,8 @@ def integrate_system_cuda(world, dt_s):
     """dt and gravity come from world.cuda.step, refreshed by the scheduler each substep
     (from `step_constants`), so the launch is the same every step (graph replay)."""
     f = world.fluid
-    x = f["x"].on("cuda")
-    world.cuda.launch(cuda_kernels()["integrate"], x.shape[0], x, f["v"].on("cuda"),
-                      f["a"].on("cuda"), world.cuda.step)
+    INTEGRATE.launch_cuda(world.cuda, f["x"].on("cuda"), f["v"].on("cuda"), f["a"].on("cuda"),
+                          world.cuda.step)
 
 
 def _system():

@@ -62,3 +62,66 @@ def for_target(build, target):
             raise ValueError(f"unknown target {target!r}: use 'cpu', 'cpu_exact' or 'cuda'")
         _cache[key] = build(cuda_device if target == "cuda" else _JITS[target])
     return _cache[key]
+
+
+# --- one launcher for both targets (issue 13) ----------------------------------------------
+def _named(functions, name):
+    for fn in functions:
+        if getattr(fn, "py_func", fn).__name__ == name:
+            return fn
+    raise ValueError(f"the build factory makes no function named {name!r}")
+
+
+_LOOPS = {
+    "cpu": ("def {kernel}({args}):\n"
+            "    for i in prange({first}.shape[0]):\n"
+            "        fn(i, {args})\n"),
+    "cuda": ("def {kernel}({args}):\n"
+             "    i = cuda.grid(1)\n"
+             "    if i < {first}.shape[0]:\n"
+             "        fn(i, {args})\n"),
+}
+
+
+def _generate(target, kernel, args, fn, namespace):
+    """The loop of one target around fn(i, *args), as a function of the named arguments
+    (compiled under jit.py's file name, which the kernel cache digests)."""
+    src = _LOOPS[target].format(kernel=kernel, args=", ".join(args), first=args[0])
+    scope = dict(namespace, fn=fn, __name__=__name__)  # a module the disk cache can import
+    exec(compile(src, __file__, "exec"), scope)
+    return scope[kernel]
+
+
+class ItemKernels:
+    """One per-item function of a `build` factory, fn(i, *args) for every row i of args[0],
+    as the kernels of both targets, generated from the argument names (inputs, then
+    outputs): `cpu` (a prange loop), `serial` (the same loop compiled serially, for few
+    items) and `cuda()` (one thread per item, compiled on first use). Both targets run the
+    same loop body, so they cannot drift; `launch_cuda(ctx, *arrays)` launches it. The
+    kernels are named `kernel` (default: the function's name) + "_cpu" / "_cuda"."""
+
+    def __init__(self, build, name, args, kernel=None, cpu=None, cuda_options=None):
+        from numba import prange
+        self.name, self.args, self.kernel = name, tuple(args), kernel or name
+        self._build, self._cuda_options, self._cuda = build, cuda_options or {}, None
+        loop = _generate("cpu", f"{self.kernel}_cpu", self.args,
+                         _named(for_target(build, "cpu"), name), {"prange": prange})
+        self.cpu = (cpu or CPU_KERNEL)(loop)
+        self.serial = CPU_SERIAL(loop)
+
+    def cuda(self):
+        if self._cuda is None:
+            from numba import cuda
+            fn = _named(for_target(self._build, "cuda"), self.name)
+            loop = _generate("cuda", f"{self.kernel}_cuda", self.args, fn, {"cuda": cuda})
+            self._cuda = cuda_kernel(**self._cuda_options)(loop)
+        return self._cuda
+
+    def launch_cuda(self, ctx, *arrays, block=None):
+        kw = {} if block is None else {"block": block}
+        ctx.launch(self.cuda(), arrays[0].shape[0], *arrays, **kw)
+
+
+def item_kernels(build, name, args, **options):
+    """ItemKernels(build, name, args): the prange and CUDA kernels of a per-item function."""
+    return ItemKernels(build, name, args, **options)
