@@ -12,15 +12,17 @@ faces (S), and against the other bodies (R) through a uniform hash grid of bodie
   table of at least twice the body count) with a counting sort;
 - body b visits, on each axis, the cells from that of lo_b - reach (reach = the widest
   edge, rounded up) to that of hi_b, at most 3 (mostly 2): any body j whose AABB overlaps
-  b's has its min corner there, since lo_j >= lo_b - reach and lo_j <= hi_b. A candidate counts only if its own
-  cell is the visited one (two cells sharing a bucket never count it twice).
+  b's has its min corner there, since lo_j >= lo_b - reach and lo_j <= hi_b. A candidate
+  counts only if its own cell is the visited one (two cells sharing a bucket never count
+  it twice).
 
 Every body finds all its overlaps itself (R without atomics); the pairs (b, j > b) of body
 b go to its slot range (a scan of the per-body counts), insertion-sorted by j, so the pair
 list is in (i, j) order whatever the order inside a bucket or of the threads: the CPU's
 counting sort is stable, the CUDA one (broadphase_cuda.py) is not, and both give the same
 flags, counts and pairs. The per-body functions are written once (`build_grid`) for
-numba.njit and numba.cuda.jit(device=True); this file holds the prange launchers.
+numba.njit and numba.cuda.jit(device=True); the prange loops (and BODY_PAIRS' CUDA twin)
+are generated from them by jit.item_kernels.
 Flag array: F=1 | R=2 | S=4. Measured against the former forms (sweep and prune on the CPU,
 tiled all-pairs on CUDA): `hetflow bench broadphase` (tools/bench_broadphase.py).
 
@@ -111,9 +113,14 @@ def build_grid(jit):
             hi[b, d] = x[b, d] + bound[b]
 
     @jit
-    def widest(lo, hi, b):
-        """The longest AABB edge of body b (m)."""
-        return max(hi[b, 0] - lo[b, 0], max(hi[b, 1] - lo[b, 1], hi[b, 2] - lo[b, 2]))
+    def widest(lo, hi, b, w):
+        """max(w, the longest AABB edge of body b) (m); a NaN edge is passed over (the
+        state check names it), so that it cannot shrink the cell of the finite bodies."""
+        for d in range(3):
+            e = hi[b, d] - lo[b, d]
+            if e > w:
+                w = e
+        return w
 
     @jit
     def inv_cell(w):
@@ -142,8 +149,13 @@ def build_grid(jit):
 
     @jit
     def grid_cell(v, inv):
-        """floor(v / cell), clamped to +-CELL_LIMIT (monotone, so no overlap is lost)."""
-        f = min(max(v * inv, np.float32(-CELL_LIMIT)), np.float32(CELL_LIMIT))
+        """floor(v / cell), clamped to +-CELL_LIMIT (monotone, so no overlap is lost; NaN
+        goes to -CELL_LIMIT where the comparisons are kept, i.e. without fastmath)."""
+        f = v * inv
+        if not f > np.float32(-CELL_LIMIT):
+            f = np.float32(-CELL_LIMIT)
+        if f > np.float32(CELL_LIMIT):
+            f = np.float32(CELL_LIMIT)
         return int(math.floor(f))
 
     @jit
@@ -185,8 +197,8 @@ def build_grid(jit):
     def body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, first):
         """(R hit, number of bodies j > b) over the bodies whose AABBs overlap body b's,
         found through the grid (order, start: the counting sort by body_key; a body counts
-        only in its own cell, so never twice). With first >= 0 the pairs (b, j) are also written,
-        sorted by j, from pairs[first]."""
+        only in its own cell, so never twice). With first >= 0 the pairs (b, j) are also
+        written, sorted by j, from pairs[first]."""
         hit = False
         c = 0
         inv = gridf[0]
@@ -260,7 +272,7 @@ def bin_bodies_cpu(lo, hi, mask,
     each body's bucket, (start, order) = the stable counting sort of the bodies by key."""
     w = np.float32(0.0)
     for b in range(lo.shape[0]):
-        w = max(w, widest(lo, hi, b))
+        w = widest(lo, hi, b, w)
     set_grid(w, gridf)
     for b in range(lo.shape[0]):
         key[b] = body_key(lo, b, gridf, mask)

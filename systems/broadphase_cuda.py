@@ -66,8 +66,8 @@ def cuda_kernels():
         cuda.syncthreads()
         step = BIN_THREADS // 2
         while step > 0:
-            if t < step:
-                sh[t] = max(sh[t], sh[t + step])
+            if t < step and sh[t + step] > sh[t]:
+                sh[t] = sh[t + step]
             cuda.syncthreads()
             step //= 2
 
@@ -120,7 +120,7 @@ def cuda_kernels():
         w = np.float32(0.0)
         for b in range(t, n, BIN_THREADS):
             body_aabb(b, x, bound, lo, hi)
-            w = max(w, widest(lo, hi, b))
+            w = widest(lo, hi, b, w)
         wmax[t] = w
         for h in range(t, count.shape[0], BIN_THREADS):
             count[h] = 0

@@ -6,7 +6,7 @@ from hypothesis import given, settings, strategies as st
 
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
 from hetflow.rigid import box_shape
-from hetflow.schema import BODY_F, BODY_R, BODY_S
+from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
 from hetflow.systems import broadphase
 from hetflow.world import World
 
@@ -107,7 +107,8 @@ def test_one_pile_of_identical_boxes_gives_every_pair_in_order():
 
 def special_scenes():
     """(name, x, bound): no body, one body, bodies far apart, huge coordinates, a pile of
-    identical boxes, and a jittered lattice of more bodies than one block of either kernel."""
+    identical boxes, and a jittered lattice of more bodies than one block of
+    either kernel."""
     rng = np.random.default_rng(3)
     g = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3)
     lattice = (g * 0.1 + rng.uniform(-0.02, 0.02, g.shape)).astype(np.float32)
@@ -151,6 +152,21 @@ def test_cuda_grid_equals_cpu_grid_and_brute_force(name, x, bound):
         assert (gbox[:3] > gbox[3:]).all()  # empty
     if name == "lattice":
         assert len(x) > 128 and len(pairs) > 20 and f.sum() >= 2  # several blocks of both
+
+
+def test_nan_body_neither_hangs_the_grid_nor_hides_finite_pairs():
+    """A NaN position (the state check names it at the frame's end) must not loop forever
+    over cells nor shrink the cell below the widest finite box: bodies 0 and 1 (3 m wide)
+    still pair and are R on both devices. (What a NaN body itself gets is not specified:
+    the CPU's fastmath comparisons differ from CUDA's.)"""
+    x = np.float32([[0, 3, 0], [2.9, 3, 0], [np.nan, 0, 0], [0.5, np.nan, 0.5]])
+    bound = np.float32([1.5, 1.5, 0.1, 0.1])
+    empty = np.zeros((0, 3), np.float32)
+    _, _, flags, pairs = cpu_broad(x, bound, empty, empty, empty, empty)
+    _, _, gflags, gpairs, _ = cuda_broad(x, bound, np.float32([EMPTY_BOX]), empty, empty)
+    for f, p in ((flags, pairs), (gflags, gpairs)):
+        assert [q for q in p.tolist() if max(q) < 2] == [[0, 1]]
+        assert f[0] & BODY_R and f[1] & BODY_R
 
 
 def scattered_world():
