@@ -109,7 +109,7 @@ def cuda_forms(inputs, reps):
     from numba import cuda
     from hetflow.cuda_graph import CudaContext
     from hetflow.schema import EMPTY_BOX
-    from hetflow.systems import broadphase_cuda as bc
+    from hetflow.systems import broadphase as bp, broadphase_cuda as bc
     x, bound, flo, fhi, slo, shi, walls = inputs
     n = len(x)
     ctx = CudaContext()
@@ -132,6 +132,9 @@ def cuda_forms(inputs, reps):
                        flags["grid"], fbox)
     tiled(), grid()  # compile
     ctx.synchronize()
+    cpu_flags = np.zeros(n, np.int32)
+    cpu_pairs = bp.grid_pairs(x - bound[:, None], x + bound[:, None], flo, fhi, slo, shi, True,
+                              cpu_flags, walls).reshape(-1, 2)
     ms = {"tiled": [], "grid": []}
     launches = {}
     for r in range(reps):
@@ -144,10 +147,13 @@ def cuda_forms(inputs, reps):
             ms[name].append(sum(sum(v) for v in ctx.kernel_times_ms().values()))
     ctx.profile_kernels = None
     med = {k: float(np.median(v)) for k, v in ms.items()}
+    grid()
+    gpu_pairs = bc.pairs_cuda(ctx, lo, hi)
     return {"bodies": n, "ms": med, "launches": launches,
             "flags_equal": bool((flags["grid"].copy_to_host()
                                  == flags["tiled"].copy_to_host()).all()),
-            "pairs": len(bc.pairs_cuda(ctx, lo, hi)),
+            "pairs": len(gpu_pairs), "pairs_equal_cpu": bool(np.array_equal(gpu_pairs, cpu_pairs)),
+            "flags_equal_cpu": bool((flags["grid"].copy_to_host() == cpu_flags).all()),
             "grid_over_tiled": med["grid"] / med["tiled"]}
 
 
