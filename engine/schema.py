@@ -79,7 +79,7 @@ ACTIVE_BODY = {
 
 # The broad phase's other products (CPU path): the rigid_particle rows of the flagged
 # bodies, in body order (active_body.offset / count index into it), and the overlapping
-# body pairs (i < j, sorted) it found by sweep and prune.
+# body pairs (i < j, sorted) it found through the body grid.
 ACTIVE_PARTICLE = {
     "row": ColumnSpec(I32, (), "", "rigid_particle row of a flagged body's particle"),
 }
