@@ -4,9 +4,8 @@ v += dt (a + g + a_wall); x += dt v, inside an axis-aligned box with penalty wal
 Per-step constants travel as one float32 array (`pack_step`), indexed by the S_* names.
 """
 import numpy as np
-from numba import prange
 
-from .jit import CPU_KERNEL, for_target
+from .jit import for_target, item_kernels
 
 S_DT, S_GX, S_GY, S_GZ, S_LO, S_HI, S_KWALL, S_CWALL, S_MARGIN = 0, 1, 2, 3, 4, 7, 10, 11, 12
 STEP_SIZE = 13
@@ -40,17 +39,20 @@ def build(jit):
         v = v + s[S_DT] * acc
         return x + s[S_DT] * v, v
 
-    return wall_accel, euler_axis
-
-
-wall_accel, euler_axis = for_target(build, "cpu")
-
-
-@CPU_KERNEL
-def integrate_cpu(x, v, a, s):
-    for i in prange(x.shape[0]):
+    @jit
+    def integrate_at(i, x, v, a, s):
+        """Particle i, all three axes, in place (x and v are inputs and outputs)."""
         for d in range(3):
             x[i, d], v[i, d] = euler_axis(x[i, d], v[i, d], a[i, d], s, d)
+
+    return wall_accel, euler_axis, integrate_at
+
+
+wall_accel, euler_axis, _ = for_target(build, "cpu")
+# Both targets' loops generated from the argument names (jit.item_kernels); the CUDA one
+# without fastmath, as the CPU kernel rounds (memory-bound either way).
+INTEGRATE = item_kernels(build, "integrate_at", ("x", "v", "a", "s"), kernel="integrate")
+integrate_cpu = INTEGRATE.cpu
 
 
 def step_constants(world, dt_s):
