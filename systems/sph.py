@@ -6,10 +6,12 @@ Two passes over the sorted fluid: density (eq. 4 with the poly6 kernel) and pres
 F_i = (m_i / rho_i) f_i the pair forces are equal and opposite, so the internal forces
 conserve linear momentum.
 
-The container's faces act as fluid at rest density beyond them (their share of the kernel
-is added to the density, their pressure and no-slip viscosity to the force), so particles at
-a wall are not short of neighbours; the penalty walls of the integrate system only back
-this up.
+The container's faces are mirror planes (ghost particles, Takeda et al. 1994; Morris et al.
+1997): a particle within h of a face sees the mirror images of its own neighbours (itself
+included) across it, at the neighbour's density, the pressure carried hydrostatically across
+the face (Adami et al. 2012) and the reversed velocity (no slip), so a particle at a wall has
+the neighbourhood it would have inside the fluid, a free surface's included. The penalty
+walls of the integrate system only back this up.
 
 Material constants travel as one float32 array (`pack_material`), indexed by the M_* names.
 """
@@ -24,9 +26,9 @@ from .integrate import S_GX, S_GY, S_GZ
 from .jit import CPU_KERNEL, cuda_kernel, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
-M_WALL_LO, M_WALL_HI, M_WALL_SHIFT, M_WALL_MU = 10, 13, 16, 17  # container faces
-M_PGRAD = 18  # PRESSURE_GRADIENT_SCALE / lattice gradient normalisation
-MATERIAL_SIZE = 19
+M_WALL_LO, M_WALL_HI, M_WALL_MU = 10, 13, 16  # container faces (mirror planes)
+M_PGRAD = 17  # PRESSURE_GRADIENT_SCALE / lattice gradient normalisation
+MATERIAL_SIZE = 18
 NO_WALL_M = 1.0e30
 # Eq. 7 as printed, sum_j m (p_i + p_j) / (2 rho_j) grad W, tends to (p_i grad 1 + grad p) / 2
 # = grad p / 2 inside the fluid: it applies half the pressure gradient, and a column at rest
@@ -50,7 +52,6 @@ def pack_material(material, container=None) -> np.ndarray:
         45.0 / (math.pi * h ** 6),           # spiky: |grad W| = C (h - r)^2
         45.0 / (math.pi * h ** 6),           # viscosity: lap W = C (h - r)
         material.tension_scale, *lo, *hi,
-        wall_shift_m(material.particle_spacing_m, h),
         material.viscosity_pa_s if container is None or container.wall_viscosity_pa_s is None
         else container.wall_viscosity_pa_s,
         PRESSURE_GRADIENT_SCALE / lattice_gradient_sum(material.particle_spacing_m, h),
@@ -76,33 +77,11 @@ def lattice_gradient_sum(spacing_m, h_m):
     return float((volume * x[inside, 1] * dw * x[inside, 1] / r[inside]).sum())
 
 
-def _wall_volume(u):
-    """Share of the poly6 kernel beyond a face at distance u*h (the V of wall_face)."""
-    q = lambda t: t - 4 * t ** 3 / 3 + 6 * t ** 5 / 5 - 4 * t ** 7 / 7 + t ** 9 / 9
-    u = min(max(u, -1.0), 1.0)
-    return 315.0 / 256.0 * (q(1.0) - q(u))
-
-
-def wall_shift_m(spacing_m, h_m):
-    """How far outward the faces' virtual fluid must move so that a particle seeded at
-    spacing/2 from a face gets exactly the density share its missing mirror lattice would
-    give (the continuum half-space otherwise adds ~2.6% too much at h = 2 spacing)."""
-    x = _lattice(spacing_m, h_m)
-    r2 = (x * x).sum(1)
-    w = np.where(r2 < h_m * h_m, (h_m * h_m - r2) ** 3, 0.0)
-    missing = w[x[:, 1] + 0.5 * spacing_m < 0].sum() / w.sum()
-    lo, hi = -1.0, 1.0  # bisection on u: _wall_volume falls from 1 to 0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if _wall_volume(mid) > missing else (lo, mid)
-    return 0.5 * (lo + hi) * h_m - 0.5 * spacing_m
-
-
 def build(jit):
     """Per-particle SPH physics: the pair terms and the gathers folding them over the fluid
     grid (gather.py) or the CPU neighbour list; the CPU and CUDA kernels only choose i,
     finish the sum (density_from_sum, accel_from_sum) and store the result."""
-    zero, one, half = np.float32(0.0), np.float32(1.0), np.float32(0.5)
+    zero, one, half, two = np.float32(0.0), np.float32(1.0), np.float32(0.5), np.float32(2.0)
 
     @jit
     def poly6_sum_term(r2, h2):
@@ -121,8 +100,8 @@ def build(jit):
         return p
 
     @jit
-    def pair_force_density(dx, dy, dz, r2, dvx, dvy, dvz, p_i, p_j, rho_j, mat):
-        """Force density on i from j: eq. 7 (pressure) + eq. 8 (viscosity).
+    def pair_force_mu(dx, dy, dz, r2, dvx, dvy, dvz, p_i, p_j, rho_j, mu, mat):
+        """Force density on i from j: eq. 7 (pressure) + eq. 8 (viscosity mu).
         (dx, dy, dz) = x_i - x_j, (dvx, dvy, dvz) = v_j - v_i, 0 < r < h."""
         r = math.sqrt(r2)
         q = mat[M_H] - r
@@ -131,116 +110,111 @@ def build(jit):
         # times M_PGRAD (PRESSURE_GRADIENT_SCALE / lattice_gradient_sum)
         fp = m_over_rho * half * (p_i + p_j) * (mat[M_SPIKY] * mat[M_PGRAD]) * q * q / r
         # eq. 8: mu m (v_j - v_i) / rho_j lap W_visc, lap W = C (h - r)
-        fv = mat[M_MU] * m_over_rho * mat[M_VISC] * q
+        fv = mu * m_over_rho * mat[M_VISC] * q
         return fp * dx + fv * dvx, fp * dy + fv * dvy, fp * dz + fv * dvz
 
     @jit
-    def wall_face(d, h):
-        """A container face at distance d (> 0 inside) seen as a half-space of fluid at rest
-        density (the continuum limit of mirrored particles; see docs/physics.md):
-        (V, G, L) = (fraction of the poly6 kernel beyond the face, flux of the spiky kernel
-        through it in 1/m, integral of the viscosity Laplacian beyond it in 1/m^2)."""
-        if d >= h:
-            return zero, zero, zero
-        u = d / h
-        if u < -one:
-            u = -one
-        u2 = u * u
-        # V = (315/256) (Q(1) - Q(u)), Q(u) = u - 4u^3/3 + 6u^5/5 - 4u^7/7 + u^9/9
-        q_u = u * (one + u2 * (np.float32(-4.0 / 3.0) + u2 * (np.float32(6.0 / 5.0) + u2 * (
-            np.float32(-4.0 / 7.0) + u2 * np.float32(1.0 / 9.0)))))
-        vol = np.float32(315.0 / 256.0) * (np.float32(0.40634921) - q_u)
-        w = one - abs(u)  # G(d) = G(|d|): the flux through a plane is even in d
-        flux = np.float32(30.0) / h * w * w * w * w * (np.float32(0.25) - np.float32(0.2) * w)
-        ul = u if u > zero else zero
-        w = one - ul
-        lap = np.float32(7.5) / (h * h) * w * w * w * (one + ul)
-        return vol, flux, lap
+    def pair_force_density(dx, dy, dz, r2, dvx, dvy, dvz, p_i, p_j, rho_j, mat):
+        """pair_force_mu between two fluid particles (the fluid's viscosity)."""
+        return pair_force_mu(dx, dy, dz, r2, dvx, dvy, dvz, p_i, p_j, rho_j, mat[M_MU], mat)
 
     @jit
-    def wall_moments(d, h):
-        """(alpha, beta): the normal and tangential parts of the tensor
-        T = int_beyond C (h - r)^2 r (x) r / r dV of the spiky gradient (the SPH gradient of
-        a linear field, I over all space) over the half-space beyond a face at distance d:
-        T = alpha n n + beta (I - n n). A face's virtual fluid at the hydrostatic pressure
-        p_k = p_i + rho_i g . (x_k - x_i) (as boundary.boundary_pressure) pushes with the
-        extra force density -rho_i T g; alpha = 30 A(u), beta = 45 B(u), u = d / h."""
-        u = d / h
-        flip = u < zero  # beyond the face: T(d) = I - T(-d)
-        if flip:
-            u = -u
-        if u >= one:
-            a = zero
-            b = zero
-        else:
-            w = one - u
-            u3 = u * u * u
-            # P(r) = r^4/4 - 2 r^5/5 + r^6/6, Q(r) = r^3/3 - r^4/2 + r^5/5 (P(1) = 1/60,
-            # Q(1) = 1/30): A = P(1) - P(u) - u^3 w^3 / 3,
-            # B = 2/3 (P(1) - P(u)) - u (Q(1) - Q(u)) + u^3 w^3 / 9
-            pu = u3 * u * (np.float32(0.25) + u * (np.float32(-0.4) + u * np.float32(1.0 / 6.0)))
-            qu = u3 * (np.float32(1.0 / 3.0) + u * (np.float32(-0.5) + u * np.float32(0.2)))
-            dp = np.float32(1.0 / 60.0) - pu
-            uw3 = u3 * w * w * w
-            a = np.float32(30.0) * (dp - uw3 * np.float32(1.0 / 3.0))
-            b = np.float32(45.0) * (np.float32(2.0 / 3.0) * dp - u * (np.float32(1.0 / 30.0) - qu)
-                                    + uw3 * np.float32(1.0 / 9.0))
-        if flip:
-            a = one - a
-            b = one - b
-        return a, b
-
-    @jit
-    def wall_terms(px, py, pz, mat):
-        """Sum of wall_face over the six container faces: (V, G_x, G_y, G_z, L), with G as a
-        vector pointing into the fluid, and the diagonal of the faces' summed gradient
-        tensor T (wall_moments: T_xx, T_yy, T_zz)."""
+    def face_mask(xi, yi, zi, mat):
+        """Bits of the container faces within h of (xi, yi, zi): bit 2a the low face of axis
+        a, bit 2a + 1 the high one; 0 away from every face (no mirror images)."""
         h = mat[M_H]
-        vol = gx = gy = gz = lap = zero
-        txx = tyy = tzz = zero
-        for axis in range(3):
-            c = px if axis == 0 else (py if axis == 1 else pz)
-            for side in range(2):
-                d = c - mat[M_WALL_LO + axis] if side == 0 else mat[M_WALL_HI + axis] - c
-                fv, fg, fl = wall_face(d + mat[M_WALL_SHIFT], h)
-                ta, tb = wall_moments(d + mat[M_WALL_SHIFT], h)
-                vol += fv
-                lap += fl
-                if side == 1:
-                    fg = -fg
-                if axis == 0:
-                    gx += fg
-                    txx, tyy, tzz = txx + ta, tyy + tb, tzz + tb
-                elif axis == 1:
-                    gy += fg
-                    txx, tyy, tzz = txx + tb, tyy + ta, tzz + tb
-                else:
-                    gz += fg
-                    txx, tyy, tzz = txx + tb, tyy + tb, tzz + ta
-        return vol, gx, gy, gz, lap, txx, tyy, tzz
+        mask = 0
+        if xi - mat[M_WALL_LO] < h:
+            mask |= 1
+        if mat[M_WALL_HI] - xi < h:
+            mask |= 2
+        if yi - mat[M_WALL_LO + 1] < h:
+            mask |= 4
+        if mat[M_WALL_HI + 1] - yi < h:
+            mask |= 8
+        if zi - mat[M_WALL_LO + 2] < h:
+            mask |= 16
+        if mat[M_WALL_HI + 2] - zi < h:
+            mask |= 32
+        return mask
 
     @jit
-    def density_from_sum(poly6_sum, xi, yi, zi, mat):
-        """eq. 4 from sum_j (h^2 - r^2)^3, plus the container faces' share; eq. 9."""
-        vol = wall_terms(xi, yi, zi, mat)[0]
-        rho = mat[M_MASS] * mat[M_POLY6] * poly6_sum + mat[M_RHO0] * vol
+    def image_axis(c, side, mask, axis, mat):
+        """(coordinate c on `axis` mirrored, whether that face is in mask): side 0 leaves it,
+        1 mirrors it across the axis's low face, 2 across its high face."""
+        if side == 0:
+            return c, True
+        if side == 1:
+            return two * mat[M_WALL_LO + axis] - c, ((mask >> (2 * axis)) & 1) != 0
+        return two * mat[M_WALL_HI + axis] - c, ((mask >> (2 * axis + 1)) & 1) != 0
+
+    @jit
+    def image_poly6(s, xi, yi, zi, xj, yj, zj, mask, mat):
+        """s + (h^2 - r^2)^3 of the mirror images of a neighbour at (xj, yj, zj) across the
+        faces in mask (eq. 4 over the ghost particles): each combination of at most one face
+        per axis, so a corner of three faces gives the 7 images of a mirrored octant."""
+        h2 = mat[M_H2]
+        for c in range(1, 27):
+            mx, okx = image_axis(xj, c % 3, mask, 0, mat)
+            my, oky = image_axis(yj, (c // 3) % 3, mask, 1, mat)
+            mz, okz = image_axis(zj, c // 9, mask, 2, mat)
+            if okx and oky and okz:
+                rx, ry, rz = xi - mx, yi - my, zi - mz
+                s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
+        return s
+
+    @jit
+    def image_force(f, xi, yi, zi, vxi, vyi, vzi, p_i, xj, yj, zj, vxj, vyj, vzj, p_j, rho_j,
+                    mask, mat, step):
+        """f + the force density on i (eq. 7, 8) of the mirror images of neighbour j across
+        the faces in mask (the combinations of image_poly6). An image has j's density, the
+        pressure carried from j along the hydrostatic gradient, p_j + rho_j g . (x_image -
+        x_j) (Adami et al. 2012 with the wall at rest; eq. 9's tension scaling below zero;
+        a side face's image is at j's height, so p_j), and velocity -v_j: the wall, halfway
+        between, at rest (no slip, Morris et al. 1997), with the container's viscosity
+        M_WALL_MU. g is step[S_G*], the step's (ramped) gravity."""
+        fx, fy, fz = f
+        h2 = mat[M_H2]
+        for c in range(1, 27):
+            mx, okx = image_axis(xj, c % 3, mask, 0, mat)
+            my, oky = image_axis(yj, (c // 3) % 3, mask, 1, mat)
+            mz, okz = image_axis(zj, c // 9, mask, 2, mat)
+            if okx and oky and okz:
+                rx, ry, rz = xi - mx, yi - my, zi - mz
+                r2 = rx * rx + ry * ry + rz * rz
+                if r2 > zero and r2 < h2:
+                    pk = p_j + rho_j * (step[S_GX] * (mx - xj) + step[S_GY] * (my - yj)
+                                        + step[S_GZ] * (mz - zj))
+                    if pk < zero:
+                        pk = pk * mat[M_TENSION]
+                    gx, gy, gz = pair_force_mu(rx, ry, rz, r2, -vxj - vxi, -vyj - vyi,
+                                               -vzj - vzi, p_i, pk, rho_j, mat[M_WALL_MU], mat)
+                    fx, fy, fz = fx + gx, fy + gy, fz + gz
+        return fx, fy, fz
+
+    @jit
+    def images_at(f, i, j, x, v, p, rho, mask, mat, step):
+        """f + image_force of neighbour j (j = i too: a particle's own image) on particle i,
+        for j within h of i (an image is never nearer to i than j is, for particles inside
+        the box: so the images within h are those of i's neighbours)."""
+        rx, ry, rz = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1], x[i, 2] - x[j, 2]
+        if rx * rx + ry * ry + rz * rz >= mat[M_H2]:
+            return f
+        return image_force(f, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], p[i],
+                           x[j, 0], x[j, 1], x[j, 2], v[j, 0], v[j, 1], v[j, 2], p[j], rho[j],
+                           mask, mat, step)
+
+    @jit
+    def density_from_sum(poly6_sum, mat):
+        """eq. 4 from sum_j (h^2 - r^2)^3 (mirror images included); eq. 9."""
+        rho = mat[M_MASS] * mat[M_POLY6] * poly6_sum
         return rho, pressure(rho, mat)
 
     @jit
-    def accel_from_sum(fx, fy, fz, xi, yi, zi, vxi, vyi, vzi, p_i, rho_i, mat, step):
-        """Add the container faces to the pair force density sum, then eq. 10. The faces are
-        fluid at rest beyond them, at the particle's own pressure carried along the
-        hydrostatic gradient (eq. 7 with p_j = p_i + rho_i g . (x_j - x_i), integrated over
-        the half-space: p_i G and -rho_i T g, wall_moments) and velocity zero (eq. 8 with the
-        wall's viscosity: no slip). g is step[S_G*] (integrate.pack_step: the ramped
-        gravity)."""
-        _, gx, gy, gz, lap, txx, tyy, tzz = wall_terms(xi, yi, zi, mat)
-        visc = -mat[M_WALL_MU] * lap
-        pw = p_i * mat[M_PGRAD]
+    def accel_from_sum(fx, fy, fz, rho_i):
+        """eq. 10: a = f / rho from the force density sum (mirror images included)."""
         inv_rho = one / rho_i
-        return ((fx + pw * gx + visc * vxi) * inv_rho - txx * step[S_GX],
-                (fy + pw * gy + visc * vyi) * inv_rho - tyy * step[S_GY],
-                (fz + pw * gz + visc * vzi) * inv_rho - tzz * step[S_GZ])
+        return fx * inv_rho, fy * inv_rho, fz * inv_rho
 
     @jit
     def pair_at(i, j, x, v, p, rho, mat):
@@ -264,17 +238,25 @@ def build(jit):
 
     @jit
     def poly6_pair(s, j, env):
-        """s + (h^2 - r^2)^3 of neighbour j (the sum of eq. 4); env = (xi, yi, zi, x, h2)."""
-        xi, yi, zi, x, h2 = env
+        """s + (h^2 - r^2)^3 of neighbour j and of its mirror images across the faces in
+        mask (the sum of eq. 4); env = (xi, yi, zi, x, mask, mat)."""
+        xi, yi, zi, x, mask, mat = env
         rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-        return s + poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
+        term = poly6_sum_term(rx * rx + ry * ry + rz * rz, mat[M_H2])
+        if mask != 0 and term > zero:
+            return image_poly6(s + term, xi, yi, zi, x[j, 0], x[j, 1], x[j, 2], mask, mat)
+        return s + term
 
     @jit
     def force_pair(f, j, env):
-        """f + pair_at(i, j) (eq. 7, 8); env = (i, x, v, p, rho, mat)."""
-        i, x, v, p, rho, mat = env
+        """f + pair_at(i, j) (eq. 7, 8) + j's mirror images (images_at); env = (i, x, v, p,
+        rho, mask, mat, step)."""
+        i, x, v, p, rho, mask, mat, step = env
         gx, gy, gz = pair_at(i, j, x, v, p, rho, mat)
-        return f[0] + gx, f[1] + gy, f[2] + gz
+        f = (f[0] + gx, f[1] + gy, f[2] + gz)
+        if mask != 0:
+            return images_at(f, i, j, x, v, p, rho, mask, mat, step)
+        return f
 
     poly6_gather = gather.fluid_gather(jit, poly6_pair)
     force_gather = gather.fluid_gather(jit, force_pair)
@@ -285,25 +267,29 @@ def build(jit):
         rows lane, lane + lanes, ...)."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         return poly6_gather(zero, xi, yi, zi, cell_start, grid_f, grid_i,
-                            (xi, yi, zi, x, mat[M_H2]), lane, lanes)
+                            (xi, yi, zi, x, face_mask(xi, yi, zi, mat), mat), lane, lanes)
 
     @jit
-    def force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, lane, lanes):
-        """sum_j of pair_force_density on particle i over the 9 rows of its 27 neighbouring
-        cells (rows lane, lane + lanes, ...)."""
-        return force_gather((zero, zero, zero), x[i, 0], x[i, 1], x[i, 2], cell_start, grid_f,
-                            grid_i, (i, x, v, p, rho, mat), lane, lanes)
+    def force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, step, lane, lanes):
+        """sum_j of pair_force_density on particle i, mirror images included, over the 9 rows
+        of its 27 neighbouring cells (rows lane, lane + lanes, ...)."""
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        return force_gather((zero, zero, zero), xi, yi, zi, cell_start, grid_f, grid_i,
+                            (i, x, v, p, rho, face_mask(xi, yi, zi, mat), mat, step), lane,
+                            lanes)
 
-    return SphFunctions(poly6_sum_term, pressure, pair_force_density, wall_face,
-                        density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at,
-                        wall_moments)
+    return SphFunctions(poly6_sum_term, pressure, pair_force_density, face_mask, image_poly6,
+                        image_force, images_at, density_from_sum, accel_from_sum, pair_at,
+                        poly6_sum_at, force_sum_at)
 
 
 SphFunctions = namedtuple("SphFunctions", (
-    "poly6_sum_term", "pressure", "pair_force_density", "wall_face", "density_from_sum",
-    "accel_from_sum", "pair_at", "poly6_sum_at", "force_sum_at", "wall_moments"))
-(poly6_sum_term, pressure, pair_force_density, wall_face, density_from_sum, accel_from_sum,
- pair_at, poly6_sum_at, force_sum_at, wall_moments) = for_target(build, "cpu")
+    "poly6_sum_term", "pressure", "pair_force_density", "face_mask", "image_poly6",
+    "image_force", "images_at", "density_from_sum", "accel_from_sum", "pair_at",
+    "poly6_sum_at", "force_sum_at"))
+(poly6_sum_term, pressure, pair_force_density, face_mask, image_poly6, image_force, images_at,
+ density_from_sum, accel_from_sum, pair_at, poly6_sum_at, force_sum_at) = for_target(build,
+                                                                                     "cpu")
 
 
 # One density pass on both devices: the fluid-grid gather of poly6_pair, then eq. 4 and 9
@@ -339,6 +325,7 @@ def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
     for i in prange(x.shape[0]):
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         ix, iy, iz = grid.cell_coords(xi, yi, zi, grid_f, grid_i)
+        mask = face_mask(xi, yi, zi, mat)
         s = np.float32(0.0)
         c = 0
         for r in range(9):  # the 9 rows of gather.fluid_gather
@@ -348,12 +335,14 @@ def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
                 term = poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
                 if term > np.float32(0.0):
                     s += term
+                    if mask != 0:  # poly6_pair's mirror images
+                        s = image_poly6(s, xi, yi, zi, x[j, 0], x[j, 1], x[j, 2], mask, mat)
                     if j != i:
                         if c < width:
                             nbr[i, c] = j
                         c += 1
         nbr_count[i] = c
-        rho[i], p[i] = density_from_sum(s, xi, yi, zi, mat)
+        rho[i], p[i] = density_from_sum(s, mat)
 
 
 @CPU_KERNEL
@@ -364,30 +353,32 @@ def forces_list_cpu(x, v, rho, p, nbr, nbr_count, mat, step,
     written here, not by a gather, for the same reason as there (~35% slower as a gather)."""
     for i in prange(x.shape[0]):
         fx = fy = fz = np.float32(0.0)
+        mask = face_mask(x[i, 0], x[i, 1], x[i, 2], mat)
         for k in range(nbr_count[i]):
-            gx, gy, gz = pair_at(i, nbr[i, k], x, v, p, rho, mat)
+            j = nbr[i, k]
+            gx, gy, gz = pair_at(i, j, x, v, p, rho, mat)
             fx += gx
             fy += gy
             fz += gz
-        a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2],
-                                                   v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat,
-                                                   step)
+            if mask != 0:  # force_pair's mirror images
+                fx, fy, fz = images_at((fx, fy, fz), i, j, x, v, p, rho, mask, mat, step)
+        if mask != 0:  # the particle's own image (the list holds only j != i)
+            fx, fy, fz = images_at((fx, fy, fz), i, i, x, v, p, rho, mask, mat, step)
+        a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, rho[i])
 
 
 @CPU_KERNEL
 def density_cpu(x, cell_start, grid_f, grid_i, mat, rho, p):
     for i in prange(x.shape[0]):
         s = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, 0, 1)
-        rho[i], p[i] = density_from_sum(s, x[i, 0], x[i, 1], x[i, 2], mat)
+        rho[i], p[i] = density_from_sum(s, mat)
 
 
 @CPU_KERNEL
 def forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a):
     for i in prange(x.shape[0]):
-        fx, fy, fz = force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, 0, 1)
-        a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, x[i, 0], x[i, 1], x[i, 2],
-                                                   v[i, 0], v[i, 1], v[i, 2], p[i], rho[i], mat,
-                                                   step)
+        fx, fy, fz = force_sum_at(i, x, v, rho, p, cell_start, grid_f, grid_i, mat, step, 0, 1)
+        a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, rho[i])
 
 
 class NeighbourList:
@@ -463,7 +454,7 @@ def cuda_kernels():
             sh[0, t] = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, group)
         group_sum(sh, 1, t, group)
         if live and lane == 0:
-            rho[i], p[i] = density_from_sum(sh[0, t], x[i, 0], x[i, 1], x[i, 2], mat)
+            rho[i], p[i] = density_from_sum(sh[0, t], mat)
 
     @cuda_kernel(fastmath=True)
     def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a, group):
@@ -471,12 +462,10 @@ def cuda_kernels():
         i, lane, t, live = group_thread(sh, 3, group, x.shape[0])
         if live:
             sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, p, cell_start, grid_f,
-                                                        grid_i, mat, lane, group)
+                                                        grid_i, mat, step, lane, group)
         group_sum(sh, 3, t, group)
         if live and lane == 0:
-            a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(
-                sh[0, t], sh[1, t], sh[2, t], x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1],
-                v[i, 2], p[i], rho[i], mat, step)
+            a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(sh[0, t], sh[1, t], sh[2, t], rho[i])
 
     _cuda.update(density=density_cuda, forces=forces_cuda)
     return _cuda

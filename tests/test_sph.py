@@ -65,20 +65,100 @@ def test_coincident_fluid_particles_push_apart_oppositely():
     assert sph.pair_at(0, 0, x, v, p, rho, mat) == (0, 0, 0)
 
 
-WALL_MOMENT_ATOL = 2e-3  # closed-form face moments vs a midpoint-rule integral
+MIRROR_RHO_RTOL = 1e-5     # float32 sums vs float64 brute force
+MIRROR_ACC_TOL_OF_MAX = 2e-4
 
 
-@pytest.mark.parametrize("u", [0.0, 0.3, 0.7, -0.4])
-def test_wall_moments_match_the_integral(u):
-    """alpha, beta of sph.wall_moments against int_beyond C (h - r)^2 r_a r_b / r dV."""
-    h = 1.0
-    n = 120
-    g = (np.arange(n) + 0.5) / n * 2 - 1  # cell centres of [-1, 1]^3
-    x, y, z = np.meshgrid(g, g, g, indexing="ij")
-    r = np.sqrt(x * x + y * y + z * z)
-    w = np.where((r < h) & (z > u * h), 45 / np.pi * (h - r) ** 2 / np.maximum(r, 1e-12), 0)
-    dv = (2 / n) ** 3
-    alpha, beta = (w * z * z).sum() * dv, (w * x * x).sum() * dv
-    a, b = sph.build(lambda f: f)[-1](np.float32(u * h), np.float32(h))
-    assert a == pytest.approx(alpha, abs=WALL_MOMENT_ATOL)
-    assert b == pytest.approx(beta, abs=WALL_MOMENT_ATOL)
+def ghost_reference(world):
+    """rho and a of every particle from explicit ghost particles (float64): each particle
+    mirrored across every container face and every pair and triple of faces on different
+    axes, with its density, pressure p_j + rho_j g . (x_ghost - x_j) (tension scaled below
+    zero) and velocity -v_j; eq. 4, 7, 8, 10 over particles and ghosts within h."""
+    f, mat = world.fluid, world.material.astype(np.float64)
+    x, v = f.host("x").astype(np.float64), f.host("v").astype(np.float64)
+    rho, p = f.host("rho").astype(np.float64), f.host("p").astype(np.float64)
+    g = np.asarray(world.gravity_m_s2(), np.float64)
+    lo, hi = mat[sph.M_WALL_LO:sph.M_WALL_LO + 3], mat[sph.M_WALL_HI:sph.M_WALL_HI + 3]
+    h, m = mat[sph.M_H], mat[sph.M_MASS]
+    images = []  # (positions, velocities, pressures, viscosity) of the particles, the ghosts
+    for c in np.ndindex(3, 3, 3):
+        xg = x.copy()
+        for axis, side in enumerate(c):
+            if side:
+                xg[:, axis] = 2 * (lo if side == 1 else hi)[axis] - x[:, axis]
+        if any(c):
+            pg = p + rho * ((xg - x) @ g)
+            pg = np.where(pg < 0, pg * mat[sph.M_TENSION], pg)
+            images.append((xg, -v, pg, mat[sph.M_WALL_MU]))
+        else:
+            images.append((x, v, p, mat[sph.M_MU]))
+    n = len(x)
+    rho_ref, a_ref = np.zeros(n), np.zeros((n, 3))
+    for xg, vg, pg, mu in images:
+        d = x[:, None, :] - xg[None, :, :]
+        r2 = (d * d).sum(2)
+        near = r2 < h * h
+        rho_ref += m * mat[sph.M_POLY6] * np.where(near, (h * h - r2) ** 3, 0).sum(1)
+        near &= r2 > 0
+        r = np.sqrt(np.where(near, r2, 1.0))
+        q = np.where(near, h - r, 0.0)
+        fp = (m / rho[None]) * 0.5 * (p[:, None] + pg[None]) * mat[sph.M_SPIKY] \
+            * mat[sph.M_PGRAD] * q * q / r
+        fv = mu * (m / rho[None]) * mat[sph.M_VISC] * q
+        a_ref += (fp[:, :, None] * d + fv[:, :, None] * (vg[None] - v[:, None])).sum(1)
+    return rho_ref, a_ref / rho[:, None]
+
+
+def test_mirror_faces_equal_explicit_ghost_particles():
+    """The container faces' mirror images (face_mask, image_poly6, image_force: the CPU list
+    passes' and the cell scans' pair terms) give the density and acceleration of explicit
+    ghost particles across the faces, at a corner (three faces) too."""
+    world = scenes.make("dam-break", resolution=6, depth_cells=3, gravity_ramp_s=0.0)
+    rng = np.random.default_rng(11)
+    f = world.fluid
+    f.host("x")[:] += rng.uniform(-0.2, 0.2, f.host("x").shape).astype(np.float32) * \
+        world.scene_info["spacing_m"]
+    f.host("v")[:] = rng.normal(0, 0.1, f.host("v").shape).astype(np.float32)
+    for key in ("x", "v"):
+        f[key].written("cpu")
+    world.scheduler.systems[0].impl("cpu")(world, 0.0)  # sort
+    sph.density_system_cpu(world, 0.0)
+    rho_want, _ = ghost_reference(world)
+    np.testing.assert_allclose(f.host("rho"), rho_want, rtol=MIRROR_RHO_RTOL)
+    sph.forces_system_cpu(world, 0.0)
+    _, a_want = ghost_reference(world)
+    atol = MIRROR_ACC_TOL_OF_MAX * np.abs(a_want).max()
+    np.testing.assert_allclose(f.host("a"), a_want, rtol=0, atol=atol)
+    _, a_scan = scan_reference(world, density=False)
+    np.testing.assert_allclose(a_scan, a_want, rtol=0, atol=atol)
+
+
+FROZEN_UNIFORM_TOL = 1e-4  # rho / rho0 and a_y / g: a face's particles vs the interior's
+
+
+def test_a_particle_at_a_face_has_the_interior_s_neighbourhood():
+    """On the seeded lattice (particles spacing/2 from the faces) the faces' images continue
+    the lattice: every particle has the interior's density (the free surface layer too: the
+    same deficit at a face as in the middle, issue 14), and frozen at the hydrostatic
+    pressure each particle of a layer gets the same vertical acceleration, at a face, in a
+    corner or in the middle."""
+    world = scenes.make("column", gravity_ramp_s=0.0)
+    f = world.fluid
+    world.scheduler.systems[0].impl("cpu")(world, 0.0)
+    sph.density_system_cpu(world, 0.0)
+    x = f.host("x").astype(np.float64)
+    s, height = world.scene_info["spacing_m"], world.scene_info["height_m"]
+    layer = np.round(x[:, 1] / s - 0.5).astype(int)
+    rho0, k = world.params.fluid.rest_density_kg_m3, world.params.fluid.stiffness_m2_s2
+    rho = f.host("rho").astype(np.float64)
+    p = rho0 * 9.81 * (height - x[:, 1])
+    f.host("p")[:] = p
+    f.host("rho")[:] = rho0 + p / k
+    world.resources["sph.neighbours"].built_from = (f["x"].version, len(x))
+    sph.forces_system_cpu(world, 0.0)
+    ay = f.host("a")[:, 1].astype(np.float64) / 9.81
+    for lay in np.unique(layer):
+        m = layer == lay
+        assert np.ptp(rho[m]) / rho0 < FROZEN_UNIFORM_TOL, lay
+        assert np.ptp(ay[m]) < FROZEN_UNIFORM_TOL, lay
+    assert np.all(np.abs(rho[layer < layer.max()] / rho0 - 1) < FROZEN_UNIFORM_TOL)
