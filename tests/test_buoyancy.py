@@ -10,13 +10,13 @@ import pytest
 from hetflow.scenes import make
 
 # Archimedes' draft, in spacings (issue 14), from the level of the fluid the box floats in
-# (surrounding_level): measured +0.03, 0.00, +0.09 at 0.5, 0.65, 0.8 rho_f (frames 20-40,
+# (surrounding_level): measured -0.09, -0.11, 0.00 at 0.5, 0.65, 0.8 rho_f (frames 20-40,
 # docs/rigid.md).
 DRAFT_TOL_SPACINGS = 0.25
-# From the tank's mean volume level: +0.13, +0.10, +0.06 (the container faces' mirror images
+# From the tank's mean volume level: +0.02, -0.01, -0.01. The container faces' mirror images
 # give the fluid at a side face the interior's level; with the closed-form half-space faces
-# before, the fluid there held ~0.3 spacing less and the box sat 0.19-0.27 high).
-MEAN_LEVEL_DRAFT_SPACINGS = (-0.2, 0.2)
+# before, the fluid there held ~0.3 spacing less and the box sat 0.19-0.27 high.
+MEAN_LEVEL_DRAFT_SPACINGS = (-0.15, 0.15)
 WALL_BAND_SPACINGS = 2.0   # surrounding_level leaves out the fluid this close to a side face
 DRIFT_M_S = 0.03           # mean vertical velocity over the last frames: no net rise/sink
 # The body is averaged over the last frames: it jitters with the fluid's own noise

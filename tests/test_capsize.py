@@ -30,13 +30,13 @@ SPACING_M = 0.01
 DIMS = (4, 6, 2)            # particles along body x (width), y (length), z (thickness)
 
 
-def plank_world(density_kg_m3=500.0, width_cells=10, depth_cells=7):
+def plank_world(density_kg_m3=500.0, width_cells=10, depth_cells=7, wall_viscosity_pa_s=None):
     """The floating-box scene's tank and contact recipe (engine/scenes/rigid.py) with a
     plank placed on end at its upright draft, the fluid it displaces removed."""
     s, d = SPACING_M, depth_cells * SPACING_M
     mat = FluidMaterial.water(s, 2 * d, viscosity_pa_s=0.5)
     w = width_cells * s
-    box = BoxContainer((0, 0, 0), (w, 4 * d, w), wall_viscosity_pa_s=5.0,
+    box = BoxContainer((0, 0, 0), (w, 4 * d, w), wall_viscosity_pa_s=wall_viscosity_pa_s,
                        **_wall_params(s, mat.sound_speed_m_s))
     r = 0.5 * s
     m_p = density_kg_m3 * s ** 3

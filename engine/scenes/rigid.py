@@ -83,14 +83,14 @@ def box_stack(backend=None, zeta=0.5, gap_m=0.002, **solver):
 
 @scene("floating-box")
 def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cells=10,
-                 box_cells=8, viscosity_pa_s=0.5, wall_viscosity_pa_s=5.0, backend=None,
+                 box_cells=8, viscosity_pa_s=0.5, wall_viscosity_pa_s=None, backend=None,
                  **solver):
-    """A 64-particle box of density_kg_m3 placed on water in a penalty-walled tank; it floats
+    """A box of box_cells^3 particles of density_kg_m3 placed on water in a tank; it floats
     at the Archimedes draft if lighter than water and sinks otherwise. wall_viscosity_pa_s is
-    the no-slip friction of the tank faces and of the body's boundary particles
-    (systems/boundary.py): with the fluid's own 0.5 Pa s the box's heave, kicked by the seeded
-    lattice's start-up pressure wave, rings for seconds (+-2 spacings); 5 Pa s, as the
-    dam-break tank walls, settles it within the test's 80 frames."""
+    the no-slip friction of the tank faces (their mirror images, systems/sph.py) and of the
+    body's boundary particles (systems/boundary.py); None: the fluid's own. (Until the faces
+    were mirror planes the box's heave rang for seconds with the fluid's own and the scene
+    used 5 Pa s; with them it settles within ~20 frames, docs/rigid.md.)"""
     s = spacing_m
     depth = depth_cells * s
     mat = FluidMaterial.water(s, 2 * depth, viscosity_pa_s=viscosity_pa_s)

@@ -130,7 +130,7 @@ SCENE_OPTIONS = {
         Option("width_cells", "int", 4, 256, "particles", "tank width"),
         Option("depth_cells", "int", 2, 256, "particles", "fluid depth"),
         Option("box_cells", "int", 1, 64, "particles", "box side (< width_cells - 1)"),
-        VISCOSITY, WALL_VISCOSITY),
+        VISCOSITY, dataclasses.replace(WALL_VISCOSITY, none_ok=True)),
     **{f"paper-s{k}": PAPER for k in range(1, 5)},
 }
 
