@@ -8,9 +8,10 @@ s = 0.5. On end (H = L = 6, B <= 4): unstable. On its edge (H = B = 4, T = 2 acr
 unstable. Flat (H = T = 2, B = 4 or 6 across): 2 and 3, stable. So it comes to rest flat:
 thin axis vertical, long axis horizontal (a square section, B = T, would roll on to a
 diagonal-down pose instead: the classic floating log).
-Measured (684 fluid particles, spacing 1 cm, CPU): long axis 85 deg from the vertical at
-frame 30, thin axis 5.0 deg off the vertical at frame 30, 2.6-3.8 deg from frame 40 to 75
-(a +-0.5 deg rock, period ~15 frames); mean |v| 2-8 mm/s from frame 35 on."""
+Measured (684 fluid particles, spacing 1 cm, CPU; the tank faces mirror planes at the
+fluid's own viscosity, docs/physics.md): it lies down by frame 25; the thin axis 1.3-2.6 deg
+off the vertical from frame 35 to 75 (in a 14-cell tank, clear of the faces: 0.2-0.8 deg
+from frame 45); mean |v| 1.5-6 mm/s from frame 35 on."""
 import math
 
 import numpy as np
@@ -20,8 +21,10 @@ from hetflow.rigid import ContactParams, DemParams, box_shape, quat_matrix
 from hetflow.scenes.fluid import _wall_params, lattice_block
 from hetflow.world import World
 
-STABLE_ANGLE_TOL_DEG = 5.0  # thin axis vs the vertical (and long axis vs horizontal),
-#                             mean over the tail frames
+# thin axis vs the vertical (and long axis vs horizontal), mean over the tail frames: the
+# buoyancy draft's tolerance (a quarter spacing, tests/test_buoyancy.py) across the plank's
+# width of 4 spacings, 3.6 deg
+STABLE_ANGLE_TOL_DEG = math.degrees(math.atan(0.25 / 4))
 REST_TURN_DEG = 5.0         # rotation of the body from the tail's first to its last frame
 REST_SPEED_M_S = 0.02       # mean |v| over the tail (the fluid's own noise is ~1 cm/s)
 TILT_DEG = 15.0             # start: long axis this far off the vertical
