@@ -240,9 +240,10 @@ def _store_int(obj, owner, name, lo, hi):
 @dataclass(frozen=True)
 class BoxContainer:
     """Axis-aligned tank with penalty walls (until static bodies shape containers).
-    The faces act on the fluid as fluid at rest beyond them (systems/sph.py wall_terms), with
-    wall_viscosity_pa_s (default: the fluid's) in the no-slip term; the penalty force per unit
-    mass wall_stiffness_1_s2 * depth - wall_damping_1_s * v_normal backs them up.
+    The faces are mirror planes for the fluid (systems/sph.py: each particle within h of a
+    face sees its neighbours' mirror images), with wall_viscosity_pa_s (default: the fluid's)
+    in their no-slip term; the penalty force per unit mass wall_stiffness_1_s2 * depth -
+    wall_damping_1_s * v_normal backs them up.
     rigid_walls=True: the six faces hold the rigid bodies too (each body particle meets a
     face plane as a DEM rigid-static contact, systems/dem.py wall_at). On by default, so a
     body cannot leave the world through a face; a scene whose bodies live outside the fluid's

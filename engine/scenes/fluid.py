@@ -31,10 +31,10 @@ def dam_break(L_m=KO_L_M, resolution=16, depth_m=0.5 * KO_L_M, tank_length_m=4 *
     """Water column L wide and 2L high against the left wall of a tank tank_length_m long
     (Koshizuka & Oka: 4 L, the front reaches its end at T ~ 3.4), 3 L high and depth_m deep
     (round(depth_m / spacing) particles across it, so the depth stays in metres as the
-    resolution changes). The tank faces are a no-slip boundary condition (sph.wall_terms:
-    virtual fluid at rest beyond each face) with wall_viscosity_pa_s, by default the fluid's
-    own viscosity (docs/physics.md, dam break). depth_cells, where given, sets the depth in
-    particles instead (tiny test worlds)."""
+    resolution changes). The tank faces are a no-slip boundary condition (sph.py: mirror
+    images across each face, moving at minus the fluid's velocity) with wall_viscosity_pa_s,
+    by default the fluid's own viscosity (docs/physics.md, dam break). depth_cells, where
+    given, sets the depth in particles instead (tiny test worlds)."""
     if resolution < 4:
         raise SceneError("dam-break needs resolution >= 4")
     s = L_m / resolution
