@@ -139,28 +139,34 @@ def build(jit):
         return mask
 
     @jit
-    def image_axis(c, side, mask, axis, mat):
-        """(coordinate c on `axis` mirrored, whether that face is in mask): side 0 leaves it,
-        1 mirrors it across the axis's low face, 2 across its high face."""
-        if side == 0:
-            return c, True
-        if side == 1:
-            return two * mat[M_WALL_LO + axis] - c, ((mask >> (2 * axis)) & 1) != 0
-        return two * mat[M_WALL_HI + axis] - c, ((mask >> (2 * axis + 1)) & 1) != 0
+    def axis_options(mask, axis):
+        """1 + the number of `axis`'s faces in mask: an image's choices on that axis."""
+        code = (mask >> (2 * axis)) & 3
+        return 1 + (code & 1) + (code >> 1)
+
+    @jit
+    def image_coord(c, k, mask, axis, mat):
+        """Choice k of `axis` for coordinate c: 0 leaves it, k >= 1 mirrors it across the
+        k-th of the axis's faces in mask (the low one first)."""
+        if k == 0:
+            return c
+        if k == 1 and ((mask >> (2 * axis)) & 1) != 0:
+            return two * mat[M_WALL_LO + axis] - c
+        return two * mat[M_WALL_HI + axis] - c
 
     @jit
     def image_poly6(s, xi, yi, zi, xj, yj, zj, mask, mat):
         """s + (h^2 - r^2)^3 of the mirror images of a neighbour at (xj, yj, zj) across the
         faces in mask (eq. 4 over the ghost particles): each combination of at most one face
-        per axis, so a corner of three faces gives the 7 images of a mirrored octant."""
+        per axis (axis_options, image_coord), so a corner of three faces gives the 7 images of
+        a mirrored octant."""
         h2 = mat[M_H2]
-        for c in range(1, 27):
-            mx, okx = image_axis(xj, c % 3, mask, 0, mat)
-            my, oky = image_axis(yj, (c // 3) % 3, mask, 1, mat)
-            mz, okz = image_axis(zj, c // 9, mask, 2, mat)
-            if okx and oky and okz:
-                rx, ry, rz = xi - mx, yi - my, zi - mz
-                s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
+        nx, ny, nz = axis_options(mask, 0), axis_options(mask, 1), axis_options(mask, 2)
+        for k in range(1, nx * ny * nz):  # k = kx + nx (ky + ny kz); k = 0 is j itself
+            rx = xi - image_coord(xj, k % nx, mask, 0, mat)
+            ry = yi - image_coord(yj, (k // nx) % ny, mask, 1, mat)
+            rz = zi - image_coord(zj, k // (nx * ny), mask, 2, mat)
+            s += poly6_sum_term(rx * rx + ry * ry + rz * rz, h2)
         return s
 
     @jit
@@ -175,21 +181,21 @@ def build(jit):
         M_WALL_MU. g is step[S_G*], the step's (ramped) gravity."""
         fx, fy, fz = f
         h2 = mat[M_H2]
-        for c in range(1, 27):
-            mx, okx = image_axis(xj, c % 3, mask, 0, mat)
-            my, oky = image_axis(yj, (c // 3) % 3, mask, 1, mat)
-            mz, okz = image_axis(zj, c // 9, mask, 2, mat)
-            if okx and oky and okz:
-                rx, ry, rz = xi - mx, yi - my, zi - mz
-                r2 = rx * rx + ry * ry + rz * rz
-                if r2 > zero and r2 < h2:
-                    pk = p_j + rho_j * (step[S_GX] * (mx - xj) + step[S_GY] * (my - yj)
-                                        + step[S_GZ] * (mz - zj))
-                    if pk < zero:
-                        pk = pk * mat[M_TENSION]
-                    gx, gy, gz = pair_force_mu(rx, ry, rz, r2, -vxj - vxi, -vyj - vyi,
-                                               -vzj - vzi, p_i, pk, rho_j, mat[M_WALL_MU], mat)
-                    fx, fy, fz = fx + gx, fy + gy, fz + gz
+        nx, ny, nz = axis_options(mask, 0), axis_options(mask, 1), axis_options(mask, 2)
+        for k in range(1, nx * ny * nz):
+            mx = image_coord(xj, k % nx, mask, 0, mat)
+            my = image_coord(yj, (k // nx) % ny, mask, 1, mat)
+            mz = image_coord(zj, k // (nx * ny), mask, 2, mat)
+            rx, ry, rz = xi - mx, yi - my, zi - mz
+            r2 = rx * rx + ry * ry + rz * rz
+            if r2 > zero and r2 < h2:
+                pk = p_j + rho_j * (step[S_GX] * (mx - xj) + step[S_GY] * (my - yj)
+                                    + step[S_GZ] * (mz - zj))
+                if pk < zero:
+                    pk = pk * mat[M_TENSION]
+                gx, gy, gz = pair_force_mu(rx, ry, rz, r2, -vxj - vxi, -vyj - vyi,
+                                           -vzj - vzi, p_i, pk, rho_j, mat[M_WALL_MU], mat)
+                fx, fy, fz = fx + gx, fy + gy, fz + gz
         return fx, fy, fz
 
     @jit
