@@ -18,7 +18,6 @@ import functools
 
 from hetflow.systems import (boundary, broadphase, dem, fluid_box, grid, integrate, reduce,
                              rigid, rigidgrid, sph)
-from hetflow.systems.cuda_rigid import with_cuda  # CUDA twins (systems/*_cuda.py)
 
 
 @functools.cache
@@ -43,7 +42,7 @@ def fluid_pipeline():
 
 
 def rigid_pipeline():
-    return with_cuda([
+    return [
         fluid_box.FLUID_BOX,         # the fluid's AABB, reduced where the fluid lives
         broadphase.BROAD_PHASE,      # 5.2, Fig. 6-7: AABB flags F/R/S, compacted arrays
         rigid.TRANSFORM_BODIES,      # 5.3: flagged bodies' particles to world space
@@ -59,7 +58,7 @@ def rigid_pipeline():
         reduce.REDUCE_BODIES,        # 5.5: segmented reduction -> body force, torque
         integrate.INTEGRATE_FLUID,   # 5.5: fluid semi-implicit Euler
         rigid.INTEGRATE_BODIES,      # 5.5: bodies, quaternion update + renormalisation
-    ])
+    ]
 
 
 def _code_list(names):

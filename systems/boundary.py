@@ -374,6 +374,7 @@ def boundary_pressure_fluid_system_cpu(world, dt_s):
 
 def _systems():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     rigid_reads = ("rigid_sorted.x", "rigid_sorted.body", "rigid_grid.cell_start", "body.flags",
                    "body.radius_m", "body.aabb_min", "body.aabb_max", "static_particle.x",
                    "static_particle.radius_m", "static_grid.cell_start", "narrow.box")
@@ -381,12 +382,16 @@ def _systems():
     model = ("rigid", "params", "material", "fluid_grid_spec")
     return (System("boundary_density", reads=("fluid.x", "fluid.rho", "fluid.p") + rigid_reads,
                    writes=("fluid.rho", "fluid.p"), cpu=boundary_density_system_cpu,
-                   checks=("fluid.rho",), model=model, doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
+                   cuda=cuda_path("boundary_cuda", "boundary_density_cuda"),
+                   checks=("fluid.rho",), model=model,
+                   doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
             System("boundary_pressure_fluid",
                    reads=fluid_side + ("fluid.a", "fluid.f_rigid", "rigid_sorted.v")
                    + rigid_reads,
                    writes=("fluid.a", "fluid.f_rigid"), cpu=boundary_pressure_fluid_system_cpu,
-                   checks=("fluid.a",), model=model, doc="boundary pressure force on the fluid from rigid and static particles "
+                   cuda=cuda_path("boundary_cuda", "boundary_pressure_fluid_cuda"),
+                   checks=("fluid.a",), model=model,
+                   doc="boundary pressure force on the fluid from rigid and static particles "
                        "(Akinci 2012)"),
             System("boundary_pressure_rigid",
                    reads=fluid_side + ("fluid_grid.cell_start", "rigid_sorted.x",
@@ -394,7 +399,8 @@ def _systems():
                                        "rigid_sorted.particle", "body.flags", "body.radius_m",
                                        "rigid_particle.force", "rigid_particle.force_fluid"),
                    writes=("rigid_particle.force", "rigid_particle.force_fluid"),
-                   cpu=boundary_pressure_rigid_system_cpu, model=model,
+                   cpu=boundary_pressure_rigid_system_cpu,
+                   cuda=cuda_path("boundary_cuda", "boundary_pressure_rigid_cuda"), model=model,
                    doc="its opposite on the F bodies' particles (Akinci 2012)"))
 
 

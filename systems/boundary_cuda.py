@@ -7,8 +7,6 @@ opposite forces without atomics. Compiled without fastmath, like dem_cuda. Stati
 are queried where the fluid cell is marked within h of one (near_static_h), dynamic ones
 inside narrow.box: boundary.near_gates, the same gates as on the CPU.
 """
-import dataclasses
-
 import numpy as np
 
 from hetflow.schema import BODY_F
@@ -88,8 +86,9 @@ def cuda_kernels():
 
 
 def _rigid_args(world):
-    ctx, r = world.cuda, world.rigid
-    srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
+    ctx = world.cuda
+    srt, body = world.tables["rigid_sorted"], world.tables["body"]
+    st = world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     return dict(
         box=broadphase.narrow_box(world, "cuda"),
@@ -144,12 +143,3 @@ def boundary_pressure_fluid_cuda(world, dt_s):
                      g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
                      g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
                      g["mat"], ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
-
-
-def systems():
-    """The boundary systems with these CUDA paths."""
-    d = boundary.BOUNDARY_DENSITY
-    pf, pr = boundary.BOUNDARY_PRESSURE_FLUID, boundary.BOUNDARY_PRESSURE_RIGID
-    return (dataclasses.replace(d, cuda=boundary_density_cuda),
-            dataclasses.replace(pf, cuda=boundary_pressure_fluid_cuda),
-            dataclasses.replace(pr, cuda=boundary_pressure_rigid_cuda))

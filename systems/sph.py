@@ -21,9 +21,9 @@ from collections import namedtuple
 import numpy as np
 from numba import prange
 
-from . import coop_cuda, gather, grid, integrate
+from . import gather, grid, integrate
 from .integrate import S_GX, S_GY, S_GZ
-from .jit import CPU_KERNEL, cuda_kernel, for_target
+from .jit import CPU_KERNEL, for_target
 
 M_H, M_H2, M_MASS, M_RHO0, M_K, M_MU, M_POLY6, M_SPIKY, M_VISC, M_TENSION = range(10)
 M_WALL_LO, M_WALL_HI, M_WALL_MU = 10, 13, 16  # container faces (mirror planes)
@@ -436,83 +436,18 @@ def forces_system_cpu(world, dt_s):
         forces_cpu(x, v, rho, p, cell_start, grid_f, grid_i, world.material, step, a)
 
 
-# --- CUDA ------------------------------------------------------------------------------
-# coop_cuda.group_for(n, 9) threads per sorted particle, each taking every group-th of the 9
-# cell rows; the same physics functions, compiled by cuda.jit.
-_cuda = {}
-
-
-def cuda_kernels():
-    if _cuda:
-        return _cuda
-    global cuda
-    from numba import cuda
-    d = for_target(build, "cuda")
-    density_from_sum, accel_from_sum = d.density_from_sum, d.accel_from_sum
-    poly6_sum_at, force_sum_at = d.poly6_sum_at, d.force_sum_at
-    group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
-
-    @cuda_kernel(fastmath=True)
-    def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, group):
-        sh = cuda.shared.array((1, BLOCK), np.float32)
-        i, lane, t, live = group_thread(sh, 1, group, x.shape[0])
-        if live:
-            sh[0, t] = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, group)
-        group_sum(sh, 1, t, group)
-        if live and lane == 0:
-            rho[i], p[i] = density_from_sum(sh[0, t], mat)
-
-    @cuda_kernel(fastmath=True)
-    def forces_cuda(x, v, rho, p, cell_start, grid_f, grid_i, mat, step, a, group):
-        sh = cuda.shared.array((3, BLOCK), np.float32)
-        i, lane, t, live = group_thread(sh, 3, group, x.shape[0])
-        if live:
-            sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, p, cell_start, grid_f,
-                                                        grid_i, mat, step, lane, group)
-        group_sum(sh, 3, t, group)
-        if live and lane == 0:
-            a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(sh[0, t], sh[1, t], sh[2, t], rho[i])
-
-    _cuda.update(density=density_cuda, forces=forces_cuda)
-    return _cuda
-
-
-def _grid_args_cuda(world):
-    ctx = world.cuda
-    grid_f, grid_i = world.fluid_grid_spec.packed()
-    return (world.tables["fluid_grid"]["cell_start"].on("cuda"),
-            ctx.const("fluid.grid_f", grid_f), ctx.const("fluid.grid_i", grid_i),
-            ctx.const("fluid.material", world.material))
-
-
-def density_system_cuda(world, dt_s):
-    f = world.fluid
-    x = f["x"].on("cuda")
-    n = x.shape[0]
-    coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, x, *_grid_args_cuda(world),
-                     f["rho"].device_out((n,)), f["p"].device_out((n,)),
-                     rows=coop_cuda.FLUID_GRID_ROWS)
-
-
-def forces_system_cuda(world, dt_s):
-    f = world.fluid
-    x = f["x"].on("cuda")
-    n = x.shape[0]
-    coop_cuda.launch(world.cuda, cuda_kernels()["forces"], n, x, f["v"].on("cuda"),
-                     f["rho"].on("cuda"), f["p"].on("cuda"), *_grid_args_cuda(world),
-                     world.cuda.step, f["a"].device_out((n, 3)), rows=coop_cuda.FLUID_GRID_ROWS)
-
-
 def _systems():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     grid_cols = ("fluid_grid.cell_start",)
     return (System("sph_density", reads=("fluid.x",) + grid_cols, writes=("fluid.rho", "fluid.p"),
-                   cpu=density_system_cpu, cuda=density_system_cuda,
+                   cpu=density_system_cpu, cuda=cuda_path("sph_cuda", "density_system_cuda"),
                    checks=("fluid.rho",), model=("fluid_grid_spec", "material"),
                    resources=("sph.neighbours",),
                    doc="eq. 4 density, eq. 9 pressure"),
             System("sph_forces", reads=("fluid.x", "fluid.v", "fluid.rho", "fluid.p") + grid_cols,
-                   writes=("fluid.a",), cpu=forces_system_cpu, cuda=forces_system_cuda,
+                   writes=("fluid.a",), cpu=forces_system_cpu,
+                   cuda=cuda_path("sph_cuda", "forces_system_cuda"),
                    checks=("fluid.a",), model=("fluid_grid_spec", "material", "params"),
                    resources=("sph.neighbours",),
                    doc="eq. 7, 8, 10"))

@@ -11,7 +11,7 @@ import pytest
 from cuda_util import FLUID_PARTICLES, REAL_GPU, SUBSTEPS, gpu_only
 from hetflow.errors import FRAME_STEP, NonFiniteStateError
 from hetflow.scenes.fluid import fluid_block
-from hetflow.systems import grid, grid_cuda, sph
+from hetflow.systems import grid, grid_cuda, sph, sph_cuda
 from hetflow.table import CUDA, TRANSFERS
 
 # float32 on both sides; the kernels differ only in rounding (fastmath sqrt/div, FMA)
@@ -110,13 +110,13 @@ def test_density_and_forces_match_cpu_on_same_input(pair):
         gpu.fluid[key].replace(f.host(key).copy())
     gpu.tables["fluid_grid"]["cell_start"].replace(
         cpu.tables["fluid_grid"].host("cell_start").copy())
-    sph.forces_system_cuda(gpu, 0.0)
+    sph_cuda.forces_system_cuda(gpu, 0.0)
     gpu.fluid["a"].written(CUDA)
     a_c, a_g = f.host("a"), gpu.fluid.host("a")
     scale = np.abs(a_c).max()
     assert scale > 0
     np.testing.assert_allclose(a_g, a_c, atol=ACC_RTOL * scale)
-    sph.density_system_cuda(gpu, 0.0)
+    sph_cuda.density_system_cuda(gpu, 0.0)
     gpu.fluid["rho"].written(CUDA)
     np.testing.assert_allclose(gpu.fluid.host("rho"), rho_c, rtol=RHO_RTOL)
 
@@ -227,8 +227,8 @@ def test_kernels_compile_to_float32_only():
     w = tiny_world("cuda")
     w.step()
     kernels = {}
-    for mod in ("grid_cuda", "sph", "integrate_cuda", "checks", "broadphase_cuda", "rigid_cuda",
-                "rigidgrid_cuda", "dem_cuda", "reduce_cuda", "boundary_cuda"):
+    for mod in ("grid_cuda", "sph_cuda", "integrate_cuda", "checks", "broadphase_cuda",
+                "rigid_cuda", "rigidgrid_cuda", "dem_cuda", "reduce_cuda", "boundary_cuda"):
         m = importlib.import_module(f"hetflow.systems.{mod}")
         kernels.update({f"{mod}.{k}": v for k, v in m.cuda_kernels().items()})
     found = 0

@@ -15,9 +15,9 @@ GROUP = "int64"  # coop_cuda's threads per particle (a Python int)
 
 
 def signatures():
-    from hetflow.systems import checks, grid_cuda, integrate_cuda, sph
-    g, s, i, c = grid_cuda.cuda_kernels(), sph.cuda_kernels(), integrate_cuda.cuda_kernels(), \
-        checks.cuda_kernels()
+    from hetflow.systems import checks, grid_cuda, integrate_cuda, sph_cuda
+    g, s = grid_cuda.cuda_kernels(), sph_cuda.cuda_kernels()
+    i, c = integrate_cuda.cuda_kernels(), checks.cuda_kernels()
     return {
         "count_cells": (g["count"], f"void({F32_2D}, {F32}, {I32}, {I32}, {I32}, {I32})"),
         "tile_sums": (g["tile_sums"], f"void({I32}, {I32})"),
