@@ -102,7 +102,7 @@ def build(jit):
 
 def build_grid(jit):
     """The body grid's per-body functions (module doc), for `jit` = a CPU or CUDA target."""
-    overlaps, fluid_static_flags = build(jit)[:2]
+    fluid_static_flags = build(jit)[1]
     hash_cell = rigidgrid.build(jit)[1]
 
     @jit
@@ -172,6 +172,13 @@ def build_grid(jit):
                 and grid_cell(lo[j, 2], inv) == cz)
 
     @jit
+    def box_overlaps(l0, l1, l2, h0, h1, h2, lo, hi, j):
+        """overlaps() of the box [l, h] and body j's AABB, branch-free (most candidates
+        fail on some axis, unpredictably: `&` of the six tests, no early exit)."""
+        return ((lo[j, 0] <= h0) & (l0 <= hi[j, 0]) & (lo[j, 1] <= h1) & (l1 <= hi[j, 1])
+                & (lo[j, 2] <= h2) & (l2 <= hi[j, 2]))
+
+    @jit
     def insert_pair(pairs, first, c, b, j):
         """pairs[first:first + c + 1] = the c sorted pairs of body b there and (b, j),
         sorted by j (insertion: a body has few pairs)."""
@@ -202,16 +209,17 @@ def build_grid(jit):
         hit = False
         c = 0
         inv = gridf[0]
-        x0, x1 = cell_span(lo[b, 0], hi[b, 0], gridf)
-        y0, y1 = cell_span(lo[b, 1], hi[b, 1], gridf)
-        z0, z1 = cell_span(lo[b, 2], hi[b, 2], gridf)
+        l0, l1, l2, h0, h1, h2 = lo[b, 0], lo[b, 1], lo[b, 2], hi[b, 0], hi[b, 1], hi[b, 2]
+        x0, x1 = cell_span(l0, h0, gridf)
+        y0, y1 = cell_span(l1, h1, gridf)
+        z0, z1 = cell_span(l2, h2, gridf)
         for cz in range(z0, z1 + 1):
             for cy in range(y0, y1 + 1):
                 for cx in range(x0, x1 + 1):
                     h = hash_cell(cx, cy, cz, mask)
                     for s in range(start[h], start[h + 1]):
                         j = order[s]
-                        if (j != b and overlaps(lo, hi, b, lo, hi, j)
+                        if (box_overlaps(l0, l1, l2, h0, h1, h2, lo, hi, j) and j != b
                                 and in_cell(lo, j, inv, cx, cy, cz)):
                             hit = True
                             if j > b:
