@@ -83,28 +83,34 @@ _LOOPS = {
 }
 
 
-def _generate(target, kernel, args, fn, namespace):
-    """The loop of one target around fn(i, *args), as a function of the named arguments
-    (compiled under jit.py's file name, which the kernel cache digests)."""
-    src = _LOOPS[target].format(kernel=kernel, args=", ".join(args), first=args[0])
+def _generate(target, kernel, args, over, fn, namespace):
+    """The loop of one target around fn(i, *args) for every row i of the argument `over`,
+    as a function of the named arguments (compiled under jit.py's file name, which the
+    kernel cache digests)."""
+    src = _LOOPS[target].format(kernel=kernel, args=", ".join(args), first=over)
     scope = dict(namespace, fn=fn, __name__=__name__)  # a module the disk cache can import
     exec(compile(src, __file__, "exec"), scope)
     return scope[kernel]
 
 
 class ItemKernels:
-    """One per-item function of a `build` factory, fn(i, *args) for every row i of args[0],
-    as the kernels of both targets, generated from the argument names (inputs, then
+    """One per-item function of a `build` factory, fn(i, *args) for every row i of the
+    argument `over` (default: the first), as the kernels of both targets, generated from the argument names (inputs, then
     outputs): `cpu` (a prange loop), `serial` (the same loop compiled serially, for few
     items) and `cuda()` (one thread per item, compiled on first use). Both targets run the
     same loop body, so they cannot drift; `launch_cuda(ctx, *arrays)` launches it. The
     kernels are named `kernel` (default: the function's name) + "_cpu" / "_cuda"."""
 
-    def __init__(self, build, name, args, kernel=None, cpu=None, cuda_options=None):
+    def __init__(self, build, name, args, over=None, kernel=None, cpu=None,
+                 cuda_options=None):
         from numba import prange
         self.name, self.args, self.kernel = name, tuple(args), kernel or name
+        self.over = over or self.args[0]
+        if self.over not in self.args:
+            raise ValueError(f"{name}: the items' argument {self.over!r} is not among "
+                             f"its arguments {self.args}")
         self._build, self._cuda_options, self._cuda = build, cuda_options or {}, None
-        loop = _generate("cpu", f"{self.kernel}_cpu", self.args,
+        loop = _generate("cpu", f"{self.kernel}_cpu", self.args, self.over,
                          _named(for_target(build, "cpu"), name), {"prange": prange})
         self.cpu = (cpu or CPU_KERNEL)(loop)
         self.serial = CPU_SERIAL(loop)
@@ -113,13 +119,15 @@ class ItemKernels:
         if self._cuda is None:
             from numba import cuda
             fn = _named(for_target(self._build, "cuda"), self.name)
-            loop = _generate("cuda", f"{self.kernel}_cuda", self.args, fn, {"cuda": cuda})
+            loop = _generate("cuda", f"{self.kernel}_cuda", self.args, self.over, fn,
+                             {"cuda": cuda})
             self._cuda = cuda_kernel(**self._cuda_options)(loop)
         return self._cuda
 
     def launch_cuda(self, ctx, *arrays, block=None):
         kw = {} if block is None else {"block": block}
-        ctx.launch(self.cuda(), arrays[0].shape[0], *arrays, **kw)
+        items = arrays[self.args.index(self.over)].shape[0]
+        ctx.launch(self.cuda(), items, *arrays, **kw)
 
 
 def item_kernels(build, name, args, **options):
