@@ -416,12 +416,18 @@ def brute_force_pairs(lo, hi):
 
 def _system():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     return System("broad_phase", reads=("body.x", "body.bound_m", "body.first_particle",
                                         "body.particle_count", "fluid_box.box"),
                   writes=("body.flags", "body.aabb_min", "body.aabb_max", "narrow.box",
                           "active_body.body", "active_body.offset", "active_body.count",
                           "active_particle.row", "body_pair.bodies"),
                   cpu=broad_phase_cpu, own_group=True,
+                  cuda=cuda_path("broadphase_cuda", "broad_phase_cuda"), checks=(),
+                  # the compacted lists and the pair list are CPU-path products (the CUDA
+                  # kernels skip unflagged bodies; broadphase_cuda.pairs_cuda on request)
+                  cuda_omits=("active_body.body", "active_body.offset", "active_body.count",
+                              "active_particle.row", "body_pair.bodies"),
                   model=("rigid", "params"),
                   doc="AABB culling on all CPU cores; flags F/R/S and compacted arrays "
                       "(section 5.2, Fig. 6-7)")

@@ -21,7 +21,6 @@ launch shapes never depend on how many bodies were flagged (the capturable form 
 culling). The pair list is variable-length, so it is not made per substep: `pairs_cuda`
 makes it on request from the per-body counts (the same list as the CPU's, same order).
 """
-import dataclasses
 import os
 
 import numpy as np
@@ -242,12 +241,3 @@ def pairs_cuda(ctx, lo, hi):
                                       s["mask"], ctx.cuda.to_device(pair_start), pairs)
     ctx.synchronize()
     return pairs.copy_to_host()[:m]
-
-
-def system():
-    """broadphase.BROAD_PHASE with this CUDA path (the compacted lists and the pair list
-    are CPU-path products; pairs_cuda makes the list on request)."""
-    s = broadphase.BROAD_PHASE
-    omitted = tuple(w for w in s.writes
-                    if w.split(".")[0] in ("active_body", "active_particle", "body_pair"))
-    return dataclasses.replace(s, cuda=broad_phase_cuda, checks=(), cuda_omits=omitted)

@@ -7,8 +7,6 @@ forces without atomics; fluid particles outside narrow.box (the broad phase's pa
 of the F bodies) skip the rigid search. Compiled without fastmath, like the CPU kernels
 (both sides of a pair must round alike).
 """
-import dataclasses
-
 import numpy as np
 
 
@@ -26,7 +24,8 @@ def cuda_kernels():
     global cuda
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
-    group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
+    _, group_thread, _, BLOCK = coop_cuda.group_tools()
+    put_sum = coop_cuda.put_sum()
 
     @cuda_kernel
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
@@ -36,12 +35,10 @@ def cuda_kernels():
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         k, lane, t, live = group_thread(sh, 6, group, sx.shape[0])
-        if live:
-            put(sh, t, rigid_contacts_at(
-                k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
-                st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group))  # as the CPU path: step[S_DT] / 2
-        group_sum(sh, 6, t, group)
+        put_sum(sh, t, group, live, rigid_contacts_at(
+            k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
+            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+            np.float32(0.5) * step[0], lane, group))  # as the CPU path: step[S_DT] / 2
         if live and lane == 0:
             p = spart[k]
             pforce[p, 0], pforce[p, 1], pforce[p, 2] = sh[0, t], sh[1, t], sh[2, t]
@@ -56,12 +53,10 @@ def cuda_kernels():
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
-        if live:
-            put(sh, t, fluid_contacts_at(
-                i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
-                strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
-                np.float32(0.5) * step[0], lane, group))
-        group_sum(sh, 6, t, group)
+        put_sum(sh, t, group, live, fluid_contacts_at(
+            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
+            strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
+            np.float32(0.5) * step[0], lane, group))
         if not (live and lane == 0):
             return
         inv_m = dem_c[C_INV_MF]
@@ -140,9 +135,3 @@ def dem_fluid_cuda(world, dt_s):
                      brad, bmass, dyn_start, hashes, *c["st"],
                      ctx.const_ref("near_static", r.near_static), *c["fgrid"], c["dem"],
                      ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
-
-
-def systems():
-    """dem.DEM_RIGID and dem.DEM_FLUID with these CUDA paths."""
-    return (dataclasses.replace(dem.DEM_RIGID, cuda=dem_rigid_cuda),
-            dataclasses.replace(dem.DEM_FLUID, cuda=dem_fluid_cuda))

@@ -65,29 +65,12 @@ def integrate_system_cpu(world, dt_s):
     integrate_cpu(f["x"].host, f["v"].host, f["a"].host, step_constants(world, dt_s))
 
 
-# --- CUDA ------------------------------------------------------------------------------
-_cuda = {}
-
-
-def cuda_kernels():
-    if not _cuda:
-        _cuda.update(integrate=INTEGRATE.cuda())
-    return _cuda
-
-
-def integrate_system_cuda(world, dt_s):
-    """dt and gravity come from world.cuda.step, refreshed by the scheduler each substep
-    (from `step_constants`), so the launch is the same every step (graph replay)."""
-    f = world.fluid
-    INTEGRATE.launch_cuda(world.cuda, f["x"].on("cuda"), f["v"].on("cuda"), f["a"].on("cuda"),
-                          world.cuda.step)
-
-
 def _system():
     from hetflow.scheduler import System
+    from .cuda_path import cuda_path
     return System("integrate_fluid", reads=("fluid.x", "fluid.v", "fluid.a"),
                   writes=("fluid.x", "fluid.v"), cpu=integrate_system_cpu,
-                  cuda=integrate_system_cuda,
+                  cuda=cuda_path("integrate_cuda", "integrate_system_cuda"),
                   doc="semi-implicit Euler with gravity and penalty walls (section 5.5)",
                   model=("params",))
 
