@@ -4,6 +4,9 @@ Each benchmark module exposes `add_bench_cli(bench_subparsers)`. Every benchmark
 and then prints exactly one JSON object with its figures."""
 import importlib
 import json
+import time
+
+import numpy as np
 
 BENCH_MODULES = (
     "hetflow.tools.bench_fluid",     # fluid only, CPU or CUDA
@@ -38,3 +41,17 @@ def emit(out, as_json, header, row):
     for r in out["results"]:
         print(row(r))
     return 0
+
+
+def alternate(forms, reps):
+    """Median ms per call of each of `forms` (name -> callable), run `reps` times in
+    alternating order (forward, then backward), so that a drift of the machine's speed
+    falls on all of them alike."""
+    times = {k: [] for k in forms}
+    for r in range(reps):
+        order = list(forms.items()) if r % 2 == 0 else list(forms.items())[::-1]
+        for name, fn in order:
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(1e3 * (time.perf_counter() - t0))
+    return {k: float(np.median(v)) for k, v in times.items()}

@@ -17,9 +17,10 @@ its neighbours), `pile` (N bodies uniform in a cube 4 radii wide per body^(1/3):
 overlaps), and the paper scenes S1-S4 (the bodies' AABBs, the fluid box and the static
 bounds after one substep)."""
 import json
-import time
 
 import numpy as np
+
+from hetflow.tools.bench import alternate
 
 from . import bench_broadphase_former as former
 
@@ -33,17 +34,6 @@ def add_bench_cli(bench_sub):
     p.add_argument("--reps", type=int, default=9, help="alternating repetitions")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
-
-
-def _alternate(forms, reps):
-    times = {k: [] for k in forms}
-    for r in range(reps):
-        order = list(forms.items()) if r % 2 == 0 else list(forms.items())[::-1]
-        for name, fn in order:
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(1e3 * (time.perf_counter() - t0))
-    return {k: float(np.median(v)) for k, v in times.items()}
 
 
 NONE3 = np.zeros((0, 3), np.float32)
@@ -93,7 +83,7 @@ def cpu_forms(inputs, reps):
 
     def grid():
         pairs["grid"] = bp.grid_pairs(lo, hi, flo, fhi, slo, shi, True, out["grid"], walls)
-    ms = _alternate({"sweep": sweep, "all_pairs": all_pairs, "grid": grid}, reps)
+    ms = alternate({"sweep": sweep, "all_pairs": all_pairs, "grid": grid}, reps)
     return {"bodies": n, "pairs": len(pairs["grid"]), "ms": ms,
             "flags_equal": bool((out["grid"] == out["sweep"]).all()
                                 and (out["all_pairs"] == out["sweep"]).all()),

@@ -8,9 +8,10 @@ on one state in one process, alternating, medians.
 The broad phase's forms (sweep and prune, all-pairs, the body grid that replaced both):
 `hetflow bench broadphase` (tools/bench_broadphase.py)."""
 import json
-import time
 
 import numpy as np
+
+from hetflow.tools.bench import alternate
 
 
 def add_bench_cli(bench_sub):
@@ -19,17 +20,6 @@ def add_bench_cli(bench_sub):
     p.add_argument("--reps", type=int, default=8, help="alternating repetitions")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
-
-
-def _alternate(forms, reps):
-    times = {k: [] for k in forms}
-    for r in range(reps):
-        order = list(forms.items()) if r % 2 == 0 else list(forms.items())[::-1]
-        for name, fn in order:
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(1e3 * (time.perf_counter() - t0))
-    return {k: float(np.median(v)) for k, v in times.items()}
 
 
 def sph_forms(n, reps):
@@ -57,7 +47,7 @@ def sph_forms(n, reps):
     listed()
     rho_list = rho.copy()
     scanned()
-    ms = _alternate({"list": listed, "cell_scan": scanned}, reps)
+    ms = alternate({"list": listed, "cell_scan": scanned}, reps)
     return {"particles": len(x), "ms": ms, "cell_scan_over_list": ms["cell_scan"] / ms["list"],
             "rho_rel_diff": float(np.abs(rho - rho_list).max() / rho.max())}
 
