@@ -13,6 +13,9 @@
 #                                      scenes, render load 4 ms, overlap off), JSON in DIR
 #   tools/gpu_check.sh warp-stage     copy .gpu/warp.part0 (the first half of Warp) to /tmp
 #   tools/gpu_check.sh peer ARGS..     join it with .gpu/warp.part1, hetflow bench peer ARGS
+#   tools/gpu_check.sh first DIR       the call that resolves the most (<= 9 min): CUDA tests
+#                                      (with the broad phase's, access spy's, jit's), startup,
+#                                      S4 and 1M before/after (.gpu/base.tar.xz), broad phase
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
 #                                      step under its own time limit (<= 9 min in all), logs
 #                                      and JSON in DIR (e.g. $OUT), most important first
@@ -44,6 +47,18 @@ case "$what" in
     done
     HETFLOW_CUDA_LANES=0 step s4_one_stream 40 $self bench --fluid 8 --paper --scenes S4 \
       --steps 200 --no-profile --json --out "$out/s4_one_stream.json" ;;
+  first)
+    out=${1:?usage: $0 first DIR}; mkdir -p "$out"; t0=$(date +%s); self="bash $0"
+    step() { local name=$1 limit=$2; shift 2
+      timeout "$limit" "$@" > "$out/$name.log" 2>&1
+      echo "$name rc=$? at $(( $(date +%s) - t0 )) s"
+      grep -hE "steps/s|steps_per_s|ms_per|passed|failed|FAILED|compiled" "$out/$name.log" | tail -8 | cut -c1-220; }
+    nvidia-smi -L
+    step tests 200 $self tests -q tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    step startup 120 $self startup --scenes dam-break,paper-s4,paper-s1 --repeats 2 --json
+    step cmp_s4 80 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
+    step cmp_1m 110 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 200 --no-profile --json
+    step broad 30 python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'broadphase'] + sys.argv[1:]))" --backend cuda --bodies 10000 --scenes lattice,pile,S1,S4 --json ;;
   groups)  # threads per particle (coop_cuda.group_for) at the fluid sizes: the rule's check
     for g in 1 2 4 8 16; do
       echo "== HETFLOW_CUDA_MAX_GROUP=$g"
@@ -74,5 +89,5 @@ case "$what" in
       echo "== before (round $round)"; PYTHONPATH=/tmp/site:/tmp/base/hf bench "$@"
       echo "== after (round $round)"; bench "$@"
     done ;;
-  *) echo "usage: $0 tests|bench|startup|compare|sched|all ..."; exit 2 ;;
+  *) echo "usage: $0 tests|bench|startup|compare|groups|sched|warp-stage|peer|first|all ..."; exit 2 ;;
 esac
