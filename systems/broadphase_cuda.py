@@ -27,7 +27,7 @@ import numpy as np
 
 from hetflow.schema import BODY_F, EMPTY_BOX
 
-from . import broadphase, coop_cuda, fluid_box, rigidgrid
+from . import broadphase, coop_cuda, fluid_box_cuda, rigidgrid
 from .broadphase import narrow_reach_m
 from .jit import cuda_kernel, for_target
 
@@ -45,7 +45,7 @@ def cuda_kernels():
     from numba import cuda
     body_aabb, widest, set_grid, body_key, flag_body, _ = for_target(broadphase.build_grid,
                                                                      "cuda")
-    box_reduce = fluid_box.cuda_kernels()["box_reduce"]
+    box_reduce = fluid_box_cuda.cuda_kernels()["box_reduce"]
 
     @cuda.jit(device=True)
     def reset_narrow_box(fbox, t):

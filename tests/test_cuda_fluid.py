@@ -228,7 +228,8 @@ def test_kernels_compile_to_float32_only():
     w.step()
     kernels = {}
     for mod in ("grid_cuda", "sph_cuda", "integrate_cuda", "checks", "broadphase_cuda",
-                "rigid_cuda", "rigidgrid_cuda", "dem_cuda", "reduce_cuda", "boundary_cuda"):
+                "rigid_cuda", "rigidgrid_cuda", "dem_cuda", "reduce_cuda", "boundary_cuda",
+                "fluid_box_cuda"):
         m = importlib.import_module(f"hetflow.systems.{mod}")
         kernels.update({f"{mod}.{k}": v for k, v in m.cuda_kernels().items()})
     found = 0

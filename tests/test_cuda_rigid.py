@@ -88,9 +88,17 @@ def stepped(one_substep_snapshot):
 
 
 def test_every_rigid_system_has_a_cuda_path():
+    """Every system declares a CUDA launcher, and each named one (systems/cuda_path.py)
+    resolves to a function of its X_cuda module, so a misspelt name fails here, not at the
+    first CUDA step."""
+    from hetflow.systems.cuda_path import CudaPath
     w = tiny_world("cpu")
     missing = [s.name for s in w.scheduler.systems if s.cuda is None]
     assert missing == []
+    named = [s.cuda for s in w.scheduler.systems if isinstance(s.cuda, CudaPath)]
+    assert len(named) == len(w.scheduler.systems)
+    for path in named:
+        assert callable(path.launcher()) and path.launcher().__name__ == path.name
 
 
 def test_broad_phase_flags_match(pair):

@@ -72,7 +72,8 @@ def test_fluid_box_is_the_min_max_on_both_devices():
     box = w.tables["fluid_box"]["box"].on(CPU)[0]
     x = w.fluid.host("x")
     # the box was taken at the substep's start: compare with a fresh CPU reduction
-    from hetflow.systems.fluid_box import fluid_box_cpu, fluid_box_cuda
+    from hetflow.systems.fluid_box import fluid_box_cpu
+    from hetflow.systems.fluid_box_cuda import fluid_box_cuda
     fluid_box_cuda(w, 0.0)
     w.tables["fluid_box"]["box"].written(CUDA)
     np.testing.assert_array_equal(w.tables["fluid_box"]["box"].on(CPU)[0],

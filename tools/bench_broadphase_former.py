@@ -8,7 +8,7 @@ import numpy as np
 from numba import prange
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S, EMPTY_BOX
-from hetflow.systems import broadphase, coop_cuda, fluid_box
+from hetflow.systems import broadphase, coop_cuda, fluid_box_cuda
 from hetflow.systems.broadphase import fluid_static_flags, overlaps
 from hetflow.systems.jit import for_target
 
@@ -106,7 +106,7 @@ def tiled_kernels():
     from numba import cuda
     _, _, static_flag_d, _ = for_target(broadphase.build, "cuda")
     group_sum = coop_cuda.cuda_kernels()["group_sum"]
-    box_reduce = fluid_box.cuda_kernels()["box_reduce"]
+    box_reduce = fluid_box_cuda.cuda_kernels()["box_reduce"]
 
     @cuda.jit(device=True)
     def reset_narrow_box(fbox, t):

@@ -37,9 +37,9 @@ def signatures():
 
 
 def rigid_signatures():
-    from hetflow.systems import (boundary_cuda, broadphase_cuda, dem_cuda, fluid_box,
+    from hetflow.systems import (boundary_cuda, broadphase_cuda, dem_cuda, fluid_box_cuda,
                                  reduce_cuda, rigid_cuda, rigidgrid_cuda)
-    fb = fluid_box.cuda_kernels()
+    fb = fluid_box_cuda.cuda_kernels()
     b, d, r, t, g, k = (broadphase_cuda.cuda_kernels(), dem_cuda.cuda_kernels(),
                         reduce_cuda.cuda_kernels(), rigid_cuda.cuda_kernels(),
                         rigidgrid_cuda.cuda_kernels(), boundary_cuda.cuda_kernels())
