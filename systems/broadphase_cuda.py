@@ -21,9 +21,9 @@ launch shapes never depend on how many bodies were flagged (the capturable form 
 culling). The pair list is variable-length, so it is not made per substep: `pairs_cuda`
 makes it on request from the per-body counts (the same list as the CPU's, same order).
 """
-import os
-
 import numpy as np
+
+from hetflow.cuda_graph import simulator_enabled
 
 from hetflow.schema import BODY_F, EMPTY_BOX
 
@@ -33,7 +33,7 @@ from .jit import cuda_kernel, for_target
 
 # The one block of bin_bodies_cuda (a power of two); smaller under the simulator, where
 # every thread is a Python thread.
-BIN_THREADS = 64 if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1" else 1024
+BIN_THREADS = 64 if simulator_enabled() else 1024
 TILE = coop_cuda.BLOCK  # threads per block of the flags kernel (its box reduction's width)
 _cuda = {}
 
@@ -46,6 +46,8 @@ def cuda_kernels():
     body_aabb, widest, set_grid, body_key, flag_body, _ = for_target(broadphase.build_grid,
                                                                      "cuda")
     box_reduce = fluid_box_cuda.cuda_kernels()["box_reduce"]
+    rows_box = fluid_box_cuda.cuda_kernels()["rows_box"]
+    block_max = coop_cuda.cuda_kernels()["block_max"]
 
     @cuda.jit(device=True)
     def reset_narrow_box(fbox, t):
@@ -58,17 +60,6 @@ def cuda_kernels():
         for d in range(3):
             ub[d, t] = np.float32(EMPTY_BOX[0])
             ub[3 + d, t] = np.float32(EMPTY_BOX[3])
-
-    @cuda.jit(device=True)
-    def block_max(sh, t):
-        """sh[0] = max of sh[0:BIN_THREADS] (every thread calls it; ends synchronised)."""
-        cuda.syncthreads()
-        step = BIN_THREADS // 2
-        while step > 0:
-            if t < step and sh[t + step] > sh[t]:
-                sh[t] = sh[t + step]
-            cuda.syncthreads()
-            step //= 2
 
     @cuda.jit(device=True)
     def block_exclusive_scan(sh, t):
@@ -123,7 +114,7 @@ def cuda_kernels():
         wmax[t] = w
         for h in range(t, count.shape[0], BIN_THREADS):
             count[h] = 0
-        block_max(wmax, t)
+        block_max(wmax, t, BIN_THREADS)
         if t == 0:
             set_grid(wmax[0], gridf)
             start[count.shape[0]] = n
@@ -150,12 +141,7 @@ def cuda_kernels():
         flo = cuda.shared.array((1, 3), np.float32)
         fhi = cuda.shared.array((1, 3), np.float32)
         b, t = cuda.grid(1), cuda.threadIdx.x
-        empty_column(ub, t)
-        for k in range(t, part.shape[0], TILE):
-            for d in range(3):
-                ub[d, t] = min(ub[d, t], part[k, d])
-                ub[3 + d, t] = max(ub[3 + d, t], part[k, 3 + d])
-        box_reduce(ub, t, TILE)
+        rows_box(ub, t, part, TILE)
         if t < 3:
             flo[0, t], fhi[0, t] = ub[t, 0] - pad, ub[3 + t, 0] + pad
         cuda.syncthreads()

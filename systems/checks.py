@@ -177,6 +177,7 @@ def check_step_state(world):
 
 # --- device side -----------------------------------------------------------------------------
 
+from . import coop_cuda
 from .jit import cuda_kernel
 
 _cuda = {}
@@ -188,6 +189,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
+    block_max = coop_cuda.cuda_kernels()["block_max"]
 
     @cuda.jit(device=True)
     def flag_row(flags, slot, row, entity):
@@ -227,13 +229,7 @@ def cuda_kernels():
             else:
                 m = np.float32(math.inf)
         sh[t] = m
-        cuda.syncthreads()
-        step = BLOCK // 2
-        while step > 0:
-            if t < step and sh[t + step] > sh[t]:
-                sh[t] = sh[t + step]
-            cuda.syncthreads()
-            step //= 2
+        block_max(sh, t, BLOCK)
         if t == 0:
             cuda.atomic.max(out, 0, sh[0])
 

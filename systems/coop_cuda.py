@@ -87,6 +87,18 @@ def cuda_kernels():
             step //= 2
 
     @cuda.jit(device=True)
+    def block_max(sh, t, width):
+        """sh[0] := the max of sh[0:width] over the block's `width` threads (a power of two;
+        every thread calls it, after writing its own sh[t]; ends synchronised)."""
+        cuda.syncthreads()
+        step = width // 2
+        while step > 0:
+            if t < step and sh[t + step] > sh[t]:
+                sh[t] = sh[t + step]
+            cuda.syncthreads()
+            step //= 2
+
+    @cuda.jit(device=True)
     def group_thread(sh, nvals, group, n):
         """(particle, lane, thread of the block, live: particle < n) of this thread with
         `group` threads per particle of n; zeroes its column of rows 0..nvals-1 of the
@@ -112,7 +124,8 @@ def cuda_kernels():
             put(sh, t, vals)
         group_sum(sh, len(vals), t, group)
 
-    _cuda.update(group_sum=group_sum, group_thread=group_thread, put=put, put_sum=put_sum)
+    _cuda.update(group_sum=group_sum, group_thread=group_thread, put=put, put_sum=put_sum,
+                 block_max=block_max)
     return _cuda
 
 

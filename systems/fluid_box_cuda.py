@@ -35,6 +35,20 @@ def cuda_kernels():
             cuda.syncthreads()
             step //= 2
 
+    @cuda.jit(device=True)
+    def rows_box(ub, t, rows, width):
+        """ub[:3, 0] = min, ub[3:, 0] = max over the boxes rows ((m, 6): [min xyz, max
+        xyz]), the block's `width` threads striding over them (every thread calls it; ends
+        synchronised). EMPTY_BOX for no rows. Also the broad phase's (broadphase_cuda)."""
+        for d in range(3):
+            ub[d, t] = np.float32(EMPTY_BOX[0])
+            ub[3 + d, t] = np.float32(EMPTY_BOX[3])
+        for k in range(t, rows.shape[0], width):
+            for d in range(3):
+                ub[d, t] = min(ub[d, t], rows[k, d])
+                ub[3 + d, t] = max(ub[3 + d, t], rows[k, 3 + d])
+        box_reduce(ub, t, width)
+
     @cuda_kernel
     def box_partials_cuda(x, part):
         """part[block] = [min xyz, max xyz] of the block's rows of x."""
@@ -56,14 +70,7 @@ def cuda_kernels():
         """box[0] = the min / max over the partials (one block strides over them)."""
         ub = cuda.shared.array((6, BLOCK), np.float32)
         t = cuda.threadIdx.x
-        for d in range(3):
-            ub[d, t] = np.float32(math.inf)
-            ub[3 + d, t] = np.float32(-math.inf)
-        for k in range(t, part.shape[0], BLOCK):
-            for d in range(3):
-                ub[d, t] = min(ub[d, t], part[k, d])
-                ub[3 + d, t] = max(ub[3 + d, t], part[k, 3 + d])
-        box_reduce(ub, t, BLOCK)
+        rows_box(ub, t, part, BLOCK)
         if t < 6:
             box[0, t] = ub[t, 0]
 
@@ -75,7 +82,7 @@ def cuda_kernels():
             box[0, 3 + t] = np.float32(EMPTY_BOX[3])
 
     _cuda.update(partials=box_partials_cuda, finish=box_finish_cuda, empty=box_empty_cuda,
-                 box_reduce=box_reduce)
+                 box_reduce=box_reduce, rows_box=rows_box)
     return _cuda
 
 
