@@ -20,10 +20,8 @@ import math
 
 import numpy as np
 
-from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
-from hetflow.rigid import ContactParams, DemParams, box_shape, quat_matrix
-from hetflow.scenes.fluid import _wall_params, jittered, lattice_block
-from hetflow.world import World
+from hetflow.rigid import quat_matrix
+from hetflow.scenes import make
 
 # Flat within the drafts' resolution, mean over the tail frames and the realizations: each
 # edge of the plank floats within the buoyancy draft's tolerance (a quarter spacing,
@@ -47,37 +45,18 @@ RUNS = 3
 PERTURBATION_SPACINGS = 1e-6
 SPACING_M = 0.01
 DIMS = (4, 6, 2)            # particles along body x (width), y (length), z (thickness)
+DENSITY_KG_M3 = 500.0       # s = 0.5 of the fluid's
 
 
-def plank_world(density_kg_m3=500.0, width_cells=10, depth_cells=7, wall_viscosity_pa_s=None,
-                seed=0):
-    """The floating-box scene's tank and contact recipe (engine/scenes/rigid.py) with a
-    plank placed on end at its upright draft, the fluid it displaces removed; the fluid's
-    lattice jittered by PERTURBATION_SPACINGS unless seed is 0."""
-    s, d = SPACING_M, depth_cells * SPACING_M
-    mat = FluidMaterial.water(s, 2 * d, viscosity_pa_s=0.5)
-    w = width_cells * s
-    box = BoxContainer((0, 0, 0), (w, 4 * d, w), wall_viscosity_pa_s=wall_viscosity_pa_s,
-                       **_wall_params(s, mat.sound_speed_m_s))
-    r = 0.5 * s
-    m_p = density_kg_m3 * s ** 3
-    k_rf = 400.0 * mat.particle_mass_kg / 1e-3
-    dt = 0.4 * mat.smoothing_length_m / mat.sound_speed_m_s
-    k_rs = m_p * (math.pi / (10.5 * dt)) ** 2
-    dem = DemParams(fluid_rigid=ContactParams(k_rf, math.sqrt(k_rf * mat.particle_mass_kg)),
-                    rigid_static=ContactParams(k_rs, math.sqrt(k_rs * m_p)))
-    world = World(WorldParams(mat, box, SolverParams(gravity_ramp_s=0.1)), dem=dem)
-    a, n = math.radians(TILT_DEG), math.sin(math.radians(TILT_DEG) / 2) / math.sqrt(2)
-    q = np.array([math.cos(a / 2), n, 0.0, n])  # about (1, 0, 1) / sqrt 2
-    half = np.array(DIMS) * r
-    draft = density_kg_m3 / mat.rest_density_kg_m3 * 2 * half[1]
-    centre = np.array([0.5 * w, d - draft + half[1], 0.5 * w])
-    fluid = lattice_block((0, 0, 0), (width_cells, depth_cells, width_cells), s)
-    inside = np.all(np.abs((fluid - centre) @ quat_matrix(q)) < half + 0.25 * s, axis=1)
-    world.add_fluid_block(jittered(fluid[~inside], s, PERTURBATION_SPACINGS if seed else 0.0,
-                                   seed))
-    return world, world.add_body(box_shape(DIMS, r), centre, orientation=q,
-                                 density_kg_m3=density_kg_m3)
+def plank_world(seed=0, **options):
+    """The floating-plank scene (engine/scenes/rigid.py: the floating-box tank and contact
+    recipe, the plank on end at its upright draft, the fluid it displaces removed), its
+    fluid's lattice jittered by PERTURBATION_SPACINGS unless seed is 0; the world and the
+    plank's entity id."""
+    world = make("floating-plank", density_kg_m3=DENSITY_KG_M3, spacing_m=SPACING_M,
+                 plank_cells=DIMS, tilt_deg=TILT_DEG, seed=seed,
+                 jitter_spacings=PERTURBATION_SPACINGS if seed else 0.0, **options)
+    return world, int(world.tables["body"].host("entity")[0])
 
 
 def axis_tilt_deg(q, body_axis):

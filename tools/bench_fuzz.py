@@ -268,6 +268,8 @@ def expected_rows(name, o):
         return {"body": 1 if name == "box-drop" else 3}
     if name == "floating-box":
         return {"body": 1, "rigid_particle": o["box_cells"] ** 3}
+    if name == "floating-plank":
+        return {"body": 1, "rigid_particle": int(np.prod(o["plank_cells"]))}
     if name.startswith("paper-s"):
         from hetflow.scenes.rigid import PAPER_SCENES
         fluid, bodies = PAPER_SCENES[name[-2:].upper()]

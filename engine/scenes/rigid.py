@@ -8,13 +8,14 @@ import numpy as np
 
 from ..errors import SceneError
 from ..params import BoxContainer, FluidMaterial, SolverParams, WorldParams
-from ..rigid import ContactParams, DemParams, box_shape, teapot_shape
+from ..rigid import ContactParams, DemParams, box_shape, quat_matrix, teapot_shape
 from ..world import World
 from . import scene
-from .fluid import _wall_params, lattice_block
+from .fluid import _wall_params, jittered, lattice_block
 
 BOX_RADIUS_M = 0.01     # particle radius of the demo boxes (pitch 2 cm)
 BOX_COUNTS = (4, 4, 4)  # 8 cm boxes of 64 particles
+IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def plate(lo_m, hi_m, pitch_m, y_m):
@@ -115,35 +116,60 @@ def box_stack(backend=None, zeta=0.5, gap_m=0.002, **solver):
     return world
 
 
-@scene("floating-box")
-def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cells=10,
-                 box_cells=8, viscosity_pa_s=0.5, wall_viscosity_pa_s=None, backend=None,
-                 **solver):
-    """A box of box_cells^3 particles of density_kg_m3 placed on water in a tank; it floats
-    at the Archimedes draft if lighter than water and sinks otherwise. wall_viscosity_pa_s is
-    the no-slip friction of the tank faces (their mirror images, systems/sph.py) and of the
-    body's boundary particles (systems/boundary.py); None: the fluid's own. (Until the faces
-    were mirror planes the box's heave rang for seconds with the fluid's own and the scene
-    used 5 Pa s; with them it settles within ~20 frames, docs/rigid.md.)"""
+def _floating_tank(density_kg_m3, spacing_m, width_cells, depth_cells, viscosity_pa_s,
+                   wall_viscosity_pa_s, backend, solver):
+    """The floating scenes' world (no fluid or body yet): a width x 4 depth x width tank,
+    water of that spacing and viscosity, and the contact recipe for a body of density_kg_m3
+    made of particles at the fluid's spacing (no gap a fluid particle fits through)."""
     s = spacing_m
     depth = depth_cells * s
     mat = FluidMaterial.water(s, 2 * depth, viscosity_pa_s=viscosity_pa_s)
     w = width_cells * s
     box = BoxContainer((0, 0, 0), (w, 4 * depth, w), wall_viscosity_pa_s=wall_viscosity_pa_s,
                        **_wall_params(s, mat.sound_speed_m_s))
-    r = 0.5 * s  # body particles at the fluid's spacing: no gap a fluid particle fits through
-    m_p = density_kg_m3 * (2 * r) ** 3
+    m_p = density_kg_m3 * s ** 3
     k_rf = 400.0 * mat.particle_mass_kg / 1e-3  # ~400 N/m for 1 g fluid particles
     # the tank faces hold the box (rigid_walls): a contact of >= 10 of the fluid's CFL
     # substeps (as the paper scenes'), so the faces do not shorten the substep (a 1e4 N/m
     # face needed ~10x more substeps than the fluid)
     dt = 0.4 * mat.smoothing_length_m / mat.sound_speed_m_s
     k_rs = m_p * (math.pi / (10.5 * dt)) ** 2
-    dem = DemParams(fluid_rigid=ContactParams(k_rf, 2 * 0.5 * math.sqrt(k_rf * mat.particle_mass_kg)),
-                    rigid_static=ContactParams(k_rs, 2 * 0.5 * math.sqrt(k_rs * m_p)))
+    dem = DemParams(fluid_rigid=ContactParams(k_rf, math.sqrt(k_rf * mat.particle_mass_kg)),
+                    rigid_static=ContactParams(k_rs, math.sqrt(k_rs * m_p)))  # zeta 0.5
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend, dem=dem)
-    shape = box_shape((box_cells,) * 3, r)
-    half = box_cells * r
+    return world, mat
+
+
+def _float_in_tank(world, s, counts, centre_m, orientation, density_kg_m3, width_cells,
+                   depth_cells, jitter_spacings, seed):
+    """The tank's fluid (width x depth x width at spacing s on the lattice, the part within a
+    quarter spacing of the body removed, jittered) and the body, a box of `counts` particles
+    at the fluid's spacing; returns its entity id."""
+    fluid = lattice_block((0, 0, 0), (width_cells, depth_cells, width_cells), s)
+    half = np.array(counts) * (0.5 * s)
+    body_frame = (fluid - centre_m) @ quat_matrix(orientation)
+    inside = np.all(np.abs(body_frame) < half + 0.25 * s, axis=1)
+    world.add_fluid_block(jittered(fluid[~inside], s, jitter_spacings, seed))
+    return world.add_body(box_shape(counts, 0.5 * s), centre_m, orientation=orientation,
+                          density_kg_m3=density_kg_m3)
+
+
+@scene("floating-box")
+def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cells=10,
+                 box_cells=8, viscosity_pa_s=0.5, wall_viscosity_pa_s=None, backend=None,
+                 jitter_spacings=0.0, seed=0, **solver):
+    """A box of box_cells^3 particles of density_kg_m3 placed on water in a tank; it floats
+    at the Archimedes draft if lighter than water and sinks otherwise. wall_viscosity_pa_s is
+    the no-slip friction of the tank faces (their mirror images, systems/sph.py) and of the
+    body's boundary particles (systems/boundary.py); None: the fluid's own. (Until the faces
+    were mirror planes the box's heave rang for seconds with the fluid's own and the scene
+    used 5 Pa s; with them it settles within ~20 frames, docs/rigid.md.) jitter_spacings,
+    seed: another realization of the fluid's lattice (ensembles, tools/bench_validate.py)."""
+    s = spacing_m
+    world, mat = _floating_tank(density_kg_m3, s, width_cells, depth_cells, viscosity_pa_s,
+                                wall_viscosity_pa_s, backend, solver)
+    depth, w = depth_cells * s, width_cells * s
+    half = box_cells * 0.5 * s
     # start with the bottom near the expected draft (so it settles quickly), on the fluid's
     # lattice (bottom at a whole number of spacings: the fluid layer under it sits one spacing
     # from its particles, as fluid neighbours do), and the fluid it displaces removed, so the
@@ -153,12 +179,42 @@ def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cell
     draft = min(density_kg_m3 / mat.rest_density_kg_m3, 1.0) * 2 * half
     bottom = max(round((depth - draft) / s), 0) * s
     centre = np.array([0.5 * w, bottom + half, 0.5 * w])
-    fluid = lattice_block((0, 0, 0), (width_cells, depth_cells, width_cells), s)
-    inside = np.all(np.abs(fluid - centre) < half + 0.25 * s, axis=1)
-    world.add_fluid_block(fluid[~inside])
-    world.add_body(shape, centre, density_kg_m3=density_kg_m3)
+    _float_in_tank(world, s, (box_cells,) * 3, centre, IDENTITY_Q,
+                   density_kg_m3, width_cells, depth_cells, jitter_spacings, seed)
     world.scene_info = {"name": "floating-box", "spacing_m": s, "fluid_depth_m": depth,
                         "box_height_m": 2 * half, "density_ratio":
+                        density_kg_m3 / mat.rest_density_kg_m3}
+    return world
+
+
+@scene("floating-plank")
+def floating_plank(density_kg_m3=500.0, spacing_m=0.01, width_cells=10, depth_cells=7,
+                   plank_cells=(4, 6, 2), tilt_deg=15.0, viscosity_pa_s=0.5,
+                   wall_viscosity_pa_s=None, gravity_ramp_s=0.1, backend=None,
+                   jitter_spacings=0.0, seed=0, **solver):
+    """A plank of plank_cells particles (width, length, thickness along body x, y, z) of
+    density_kg_m3 released on end in the floating-box tank: its long axis tilt_deg off the
+    vertical (about the diagonal (1, 0, 1) / sqrt 2), centred at the upright draft, the fluid
+    it displaces removed. Lighter than water and flat enough it capsizes and comes to rest
+    lying flat (the metacentric criterion, tests/test_capsize.py). jitter_spacings, seed:
+    another realization of the fluid's lattice (the rest angle is chaotic)."""
+    s = spacing_m
+    world, mat = _floating_tank(density_kg_m3, s, width_cells, depth_cells, viscosity_pa_s,
+                                wall_viscosity_pa_s, backend,
+                                dict(solver, gravity_ramp_s=gravity_ramp_s))
+    dims = tuple(int(c) for c in plank_cells)
+    a = math.radians(tilt_deg)
+    n = math.sin(a / 2) / math.sqrt(2)
+    q = np.array([math.cos(a / 2), n, 0.0, n])
+    half = np.array(dims) * (0.5 * s)
+    depth, w = depth_cells * s, width_cells * s
+    draft = min(density_kg_m3 / mat.rest_density_kg_m3, 1.0) * 2 * half[1]
+    reach = float(np.linalg.norm(half))  # above the floor in any pose
+    centre = np.array([0.5 * w, max(depth - draft + half[1], reach), 0.5 * w])
+    _float_in_tank(world, s, dims, centre, q, density_kg_m3, width_cells,
+                   depth_cells, jitter_spacings, seed)
+    world.scene_info = {"name": "floating-plank", "spacing_m": s, "fluid_depth_m": depth,
+                        "plank_cells": dims, "density_ratio":
                         density_kg_m3 / mat.rest_density_kg_m3}
     return world
 

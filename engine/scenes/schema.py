@@ -135,7 +135,17 @@ SCENE_OPTIONS = {
         Option("width_cells", "int", 4, 256, "particles", "tank width"),
         Option("depth_cells", "int", 2, 256, "particles", "fluid depth"),
         Option("box_cells", "int", 1, 64, "particles", "box side (< width_cells - 1)"),
-        VISCOSITY, dataclasses.replace(WALL_VISCOSITY, none_ok=True)),
+        VISCOSITY, dataclasses.replace(WALL_VISCOSITY, none_ok=True), *JITTER),
+    "floating-plank": _opts(
+        Option("density_kg_m3", "float", 1.0, 1.0e5, "kg/m^3", "plank density"),
+        Option("spacing_m", "float", 1.0e-3, 0.1, "m", "fluid spacing (plank pitch)"),
+        Option("width_cells", "int", 4, 256, "particles", "tank width"),
+        Option("depth_cells", "int", 2, 256, "particles", "fluid depth"),
+        Option("plank_cells", "vec3", 1, 64, "particles",
+               "plank width, length, thickness (whole numbers)"),
+        Option("tilt_deg", "float", 0.0, 90.0, "deg", "long axis off the vertical at release"),
+        VISCOSITY, dataclasses.replace(WALL_VISCOSITY, none_ok=True), SOLVER["gravity_ramp_s"],
+        *JITTER),
     **{f"paper-s{k}": PAPER for k in range(1, 5)},
 }
 
@@ -155,6 +165,8 @@ SIZES = {
     "box-stack": lambda o: {"rigid": 192, "bodies": 3, "static": 256},
     "floating-box": lambda o: {"fluid": o["width_cells"] ** 2 * o["depth_cells"],
                                "rigid": o["box_cells"] ** 3, "bodies": 1},
+    "floating-plank": lambda o: {"fluid": o["width_cells"] ** 2 * o["depth_cells"],
+                                 "rigid": int(np.prod(o["plank_cells"])), "bodies": 1},
     "paper-s1": _paper_sizes(4096, 200), "paper-s2": _paper_sizes(4096, 400),
     "paper-s3": _paper_sizes(8192, 200), "paper-s4": _paper_sizes(8192, 400),
 }
@@ -167,8 +179,21 @@ def _floating_box_fits(o):
     return None
 
 
+def _plank_fits(o):
+    cells = o["plank_cells"]
+    if any(c != int(c) for c in cells):
+        return f"plank_cells must be whole numbers of particles, got {tuple(cells)}"
+    diagonal = float(np.sqrt(np.sum(np.square(cells))))
+    if diagonal > o["width_cells"] or diagonal > 3 * o["depth_cells"]:
+        return (f"plank_cells {tuple(int(c) for c in cells)} (diagonal {diagonal:.1f} "
+                f"particles) must fit in the tank in any pose: diagonal at most width_cells "
+                f"({o['width_cells']}) and 3 depth_cells ({3 * o['depth_cells']}, the tank is "
+                "4 depths high)")
+    return None
+
+
 # Checks across options: a function of the options returning an error message or None.
-CONSTRAINTS = {"floating-box": (_floating_box_fits,)}
+CONSTRAINTS = {"floating-box": (_floating_box_fits,), "floating-plank": (_plank_fits,)}
 
 
 def planned_bytes(sizes) -> float:
