@@ -20,11 +20,9 @@ particles by ~1.6-2x while the layers behind them also count, so it is not used.
 With p_k = p_i the pressure pair equals eq. 7 (x2: sph.M_PGRAD) between two fluid particles
 of the seeded lattice at the same pressure, so the body gets the hydrostatic push. S is the
 seeded lattice's gradient sum (sph.M_SLAT), the normalisation the body's own particles, voxels
-at the fluid's pitch, are made for, not the fluid particle's own S_i (sph.gradient_sum): next
-to a floating body's waterline the free surface cuts the fluid's supports, S_i falls, and a
-pair scaled by it pushed the body harder there; the plank of tests/test_capsize.py then came
-to rest 1.6-5.0 deg off flat (7 runs) instead of 0.6-4.5 with S (9 runs; docs/physics.md,
-section 4).
+at the fluid's pitch, are made for, not the fluid particle's own S_i (sph.gradient_sum):
+scaled by S_i the plank of tests/test_capsize.py came to rest 1.6-5.0 deg off flat (7 runs),
+with S 0.6-4.5 (9 runs; why S_i spreads it wider is not settled, docs/physics.md section 4).
 The fluid's S_i still counts the boundary particles' shares (boundary_density), so the
 fluid-fluid pairs near a body are normalised over the whole neighbourhood.
 

@@ -8,73 +8,21 @@ import numpy as np
 import pytest
 
 from hetflow.scenes import make
+from hetflow.tools.validate_floating import (DRAFT_TOL_SPACINGS, MEAN_LEVEL_DRAFT_SPACINGS,
+                                             run_floating)
 
-# Archimedes' draft, in spacings (issue 14), from the level of the fluid the box floats in
-# (surrounding_level): measured -0.09, -0.11, 0.00 at 0.5, 0.65, 0.8 rho_f (frames 20-40,
-# docs/rigid.md).
-DRAFT_TOL_SPACINGS = 0.25
-# From the tank's mean volume level: +0.02, -0.01, -0.01. The container faces' mirror images
+# Archimedes' draft within DRAFT_TOL_SPACINGS (a quarter spacing) of the level of the fluid the
+# box floats in (validate_floating.surrounding_level): measured -0.09, -0.11, 0.00 at 0.5, 0.65,
+# 0.8 rho_f (frames 20-40, docs/rigid.md). From the tank's mean volume level
+# (MEAN_LEVEL_DRAFT_SPACINGS, +-0.15): +0.02, -0.01, -0.01. The container faces' mirror images
 # give the fluid at a side face the interior's level; with the closed-form half-space faces
 # before, the fluid there held ~0.3 spacing less and the box sat 0.19-0.27 high.
-MEAN_LEVEL_DRAFT_SPACINGS = (-0.15, 0.15)
-WALL_BAND_SPACINGS = 2.0   # surrounding_level leaves out the fluid this close to a side face
 DRIFT_M_S = 0.03           # mean vertical velocity over the last frames: no net rise/sink
 # The body is averaged over the last frames: it jitters with the fluid's own noise
 # (SPH particles near a free surface move at a few cm/s to dm/s), so it is not still.
 LIFT_RTOL = 0.25           # mean fluid force on a floating body vs m g (SPH noise, float32)
 EXCHANGE_RTOL = 1e-4       # sum of fluid-rigid forces vs the sum of their magnitudes
-FRAMES, TAIL = 40, 20      # settled by frame ~20 (docs/rigid.md: frames 20-40)
 SINK_FRAMES = 25
-
-
-def mean_volume_level(world, info, bottom_m):
-    """The free surface from the fluid's volume (its mass at rest density: N s^3) over the
-    whole tank: level = (N s^3 - A_box bottom) / (A_tank - A_box) (robust to the splashes and
-    the heaped surface a particle percentile would read)."""
-    lo, hi = world.params.container.min_m, world.params.container.max_m
-    a_tank = (hi[0] - lo[0]) * (hi[2] - lo[2])
-    a_box = info["box_height_m"] ** 2
-    v_fluid = len(world.fluid) * info["spacing_m"] ** 3
-    return (v_fluid - a_box * max(bottom_m, 0.0)) / (a_tank - a_box)
-
-
-def surrounding_level(world, info, centre_m, band=WALL_BAND_SPACINGS):
-    """The free surface of the fluid around the box, by volume: the fluid above the box's
-    bottom plane, outside the box's columns and at least `band` spacings from the tank's side
-    faces, per unit of that area (N s^3 / area) over the bottom."""
-    s, half = info["spacing_m"], 0.5 * info["box_height_m"]
-    lo, hi = np.asarray(world.params.container.min_m), np.asarray(world.params.container.max_m)
-    x = world.fluid.host("x").astype(np.float64)
-    xz = x[:, [0, 2]]
-    away = np.all((xz >= lo[[0, 2]] + band * s) & (xz <= hi[[0, 2]] - band * s), axis=1)
-    outside = np.any(np.abs(xz - np.asarray(centre_m)[[0, 2]]) >= half, axis=1)
-    bottom = centre_m[1] - half
-    ring = np.prod(hi[[0, 2]] - lo[[0, 2]] - 2 * band * s) - (2 * half) ** 2
-    return bottom + (away & outside & (x[:, 1] >= bottom)).sum() * s ** 3 / ring
-
-
-def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL, **scene):
-    """Drafts (from surrounding_level and from mean_volume_level), mean vertical speed, mean
-    fluid force on the box over the last `tail` frames, m g, the box's last position."""
-    world = make("floating-box", density_kg_m3=density_kg_m3, gravity_ramp_s=0.1, **scene)
-    info = world.scene_info
-    eid = int(world.tables["body"].host("entity")[0])
-    speeds, lifts, drafts, mean_drafts = [], [], [], []
-    half = 0.5 * info["box_height_m"]
-    for f in range(frames):
-        world.step()
-        x, q, v, w = world.body_state(eid)
-        if f >= frames - tail:
-            bottom, top = x[1] - half, x[1] + half
-            drafts.append(min(surrounding_level(world, info, x), top) - bottom)
-            mean_drafts.append(min(mean_volume_level(world, info, bottom), top) - bottom)
-            speeds.append(v[1])
-            lifts.append(world.tables["rigid_particle"].host("force_fluid")[:, 1]
-                         .astype(float).sum())
-    mg = float(world.tables["body"].host("mass_kg")[0]) * 9.81
-    return {"world": world, "info": info, "draft": np.mean(drafts),
-            "mean_level_draft": np.mean(mean_drafts), "speed": np.mean(speeds),
-            "lift": np.mean(lifts), "mg": mg, "x": x}
 
 
 @pytest.mark.slow
@@ -82,7 +30,7 @@ def run_floating(density_kg_m3, frames=FRAMES, tail=TAIL, **scene):
 @pytest.mark.parametrize("density_kg_m3", [500.0, 800.0])
 def test_lighter_box_floats_at_archimedes_draft(density_kg_m3):
     r = run_floating(density_kg_m3)
-    expected = r["info"]["density_ratio"] * r["info"]["box_height_m"]
+    expected = r["archimedes"]
     s = r["info"]["spacing_m"]
     assert abs(r["draft"] - expected) <= DRAFT_TOL_SPACINGS * s
     lo, hi = MEAN_LEVEL_DRAFT_SPACINGS

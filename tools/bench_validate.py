@@ -1,8 +1,9 @@
 """`hetflow bench validate`: the physics validation studies too long for `make test`
 (validation.md): the dam-break surge front against Koshizuka & Oka 1996 at several
 resolutions (convergence: the finest two within CONVERGED_REL of each other at T = 1..2.5,
-each within KO_REL of the experiment), and the resting column's hydrostatic gradient and
-residual speed. Prints one JSON object (--json) or a table; results go in docs/physics.md.
+each within KO_REL of the experiment), the resting column's hydrostatic gradient and
+residual speed, and with --floating-runs the floating bodies' drafts and rest angles over
+realizations (tools/validate_floating.py). Prints one JSON object (--json) or a table; results go in docs/physics.md.
 
     hetflow bench validate --resolutions 16,20,24 --json
 
@@ -68,6 +69,10 @@ def add_bench_cli(bench_sub):
     p.add_argument("--column-seconds", type=float, default=3.0,
                    help="resting column: simulated seconds (0: skip)")
     p.add_argument("--skip-dam-break", action="store_true")
+    p.add_argument("--floating-runs", type=int, default=0,
+                   help="floating bodies: realizations of the floating-box drafts (at 500, "
+                   "650, 800 kg/m^3) and of the floating-plank's rest angles "
+                   "(tools/validate_floating.py; 0: skip)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -217,6 +222,28 @@ def run(args):
                 print(f"column t={c['t_s']:.2f} s: gradient {c['gradient']:.4f} rho0 g, rms "
                       f"{c['rms_speed']:.4f} sqrt(gH), bottom {c['bottom_pressure']:.3f}",
                       flush=True)
+    if args.floating_runs > 0:
+        from hetflow.tools.validate_floating import floating_study
+        out["floating"] = floating_study(args.floating_runs)
+        if not args.json:
+            _print_floating(out["floating"])
     if args.json:
         print(json.dumps(out, default=float))
     return 0
+
+
+def _print_floating(d):
+    tol = d["tolerances"]
+    for r in d["drafts"]:
+        print(f"floating box {r['density_kg_m3']:.0f} kg/m^3, run {r['run']}: draft - Archimedes "
+              f"{r['draft_spacings']:+.3f} spacings around the box (tolerance "
+              f"+-{tol['draft_spacings']}), {r['mean_level_draft_spacings']:+.3f} from the "
+              f"tank's mean level", flush=True)
+    for r in d["planks"]:
+        print(f"floating plank run {r['run']}: rests {r['roll_deg']:.2f} deg rolled, "
+              f"{r['pitch_deg']:.2f} deg pitched", flush=True)
+    print(f"floating plank over {len(d['planks'])} runs: roll "
+          f"{sum(r['roll_deg'] for r in d['planks']) / len(d['planks']):.2f} deg (tolerance "
+          f"{tol['roll_deg']:.1f}), pitch "
+          f"{sum(r['pitch_deg'] for r in d['planks']) / len(d['planks']):.2f} deg "
+          f"({tol['pitch_deg']:.1f}); drafts ok: {d['drafts_ok']}, plank ok: {d['plank_ok']}")
