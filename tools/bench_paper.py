@@ -5,7 +5,10 @@ Culling off flags every body every step, so every rigid particle is transformed,
 the dynamic grid and narrow-phased against fluid, bodies and static particles: the paper's
 GPU-bound baseline that "processes all elements in the scene at each frame". One step is
 one pass of every system (one substep of the stable size). The first (compiling) step and
-`--warmup` steps are not timed."""
+`--warmup` steps are not timed. By default the steps are the scene's first (bodies falling,
+most of them culled); `--settle-frames N` runs N frames first (untimed), so the steps time the
+scene once its bodies have reached the fluid and the floor (S4 at 30 frames, this 2-core CPU:
+~27 ms a step against ~7 at the start, docs/results.md)."""
 import json
 import platform
 import time
@@ -20,6 +23,9 @@ def add_bench_cli(bench_sub):
     p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated, e.g. S1,S4")
     p.add_argument("--steps", type=int, default=200, help="timed steps per run")
     p.add_argument("--warmup", type=int, default=20, help="untimed steps after compiling")
+    p.add_argument("--settle-frames", type=int, default=0,
+                   help="untimed frames before the warm-up: time the settled scene "
+                   "(bodies in the fluid and on the floor) instead of its start")
     p.add_argument("--backend", default=None,
                    help="cpu (default) or cuda; on CUDA the narrow-phase means are not "
                         "counted: `hetflow bench gpu --paper` is the GPU benchmark")
@@ -36,7 +42,7 @@ def add_bench_cli(bench_sub):
     p.set_defaults(func=run)
 
 
-def bench_scene(tag, culling, steps, warmup, backend=None):
+def bench_scene(tag, culling, steps, warmup, backend=None, settle_frames=0):
     from hetflow.scenes.rigid import PAPER_SCENES, paper_scene
     from hetflow.rigid import rigid_stats
     cf, rb = PAPER_SCENES[tag]
@@ -46,6 +52,8 @@ def bench_scene(tag, culling, steps, warmup, backend=None):
     t0 = time.perf_counter()
     world.loop._advance(dt)
     compile_s = time.perf_counter() - t0
+    for _ in range(settle_frames):
+        world.step()
     for _ in range(warmup):
         world.loop._advance(dt)
     for t in world.scheduler.timings.values():
@@ -79,22 +87,24 @@ def run(args):
         return run_placements(args)
     tags = [s.strip().upper() for s in str(args.scenes).split(",") if s.strip()]
     bad = [t for t in tags if t not in SCENES]
-    if not tags or bad or args.steps < 1 or args.warmup < 0:
+    settle = getattr(args, "settle_frames", 0)
+    if not tags or bad or args.steps < 1 or args.warmup < 0 or settle < 0:
         raise ParameterError(f"--scenes must list some of {SCENES} (got {bad or tags}); "
-                             "--steps >= 1, --warmup >= 0")
+                             "--steps >= 1, --warmup >= 0, --settle-frames >= 0")
     rows = []
     for tag in tags:
-        on = bench_scene(tag, True, args.steps, args.warmup, args.backend)
-        off = bench_scene(tag, False, args.steps, args.warmup, args.backend)
+        on = bench_scene(tag, True, args.steps, args.warmup, args.backend, settle)
+        off = bench_scene(tag, False, args.steps, args.warmup, args.backend, settle)
         rows.append({"scene": tag, "culling_on": on, "culling_off": off,
                      "speedup": on["steps_per_s"] / off["steps_per_s"]})
     out = {"bench": "paper", "machine": platform.node(), "processor": platform.processor(),
-           "steps": args.steps, "warmup": args.warmup, "results": rows}
+           "steps": args.steps, "warmup": args.warmup, "settle_frames": settle,
+           "results": rows}
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"paper scenes, {args.steps} timed steps after {args.warmup} warm-up "
-          f"(teapot: {rows[0]['culling_on']['teapot_shape']})")
+    print(f"paper scenes, {args.steps} timed steps after {settle} settling frames and "
+          f"{args.warmup} warm-up steps (teapot: {rows[0]['culling_on']['teapot_shape']})")
     head = (f"{'':<4}{'CF':>6}{'RB':>5}{'CRP':>7}{'TPS':>7} | {'culling on':^27} | "
             f"{'culling off':^18} | {'culled (mean/step)':^18} | {'speed-up':>8}")
     print(head)
