@@ -127,7 +127,8 @@ class CudaSegments:
 
 def lane_plan(group, max_lanes=4):
     """Greedy lane assignment: a system joins the lane whose last system is its latest
-    predecessor (or any lane ending in a predecessor), else opens a lane (at most
+    predecessor (or any lane ending in a predecessor, or a lane that already ran or waited
+    for its latest predecessor), else opens a lane (at most
     `max_lanes`; then it queues on the lane that went idle first). It waits for the
     predecessors on other lanes that are not already implied: each lane keeps a vector
     clock (per lane, the last system known finished), so an order already enforced through
@@ -136,10 +137,14 @@ def lane_plan(group, max_lanes=4):
     for k, system in enumerate(group):
         deps = [j for j in range(k) if system.must_follow(group[j])]
         ends = [L for L, t in enumerate(tails) if t in deps]
+        known = [L for L, t in enumerate(tails)
+                 if deps and t >= 0 and clocks[t].get(lane_of[max(deps)], -1) >= max(deps)]
         if deps and tails[lane_of[max(deps)]] == max(deps):
             lane = lane_of[max(deps)]
         elif ends:
             lane = ends[0]
+        elif known:
+            lane = known[0]
         elif len(tails) < max_lanes:
             lane = len(tails)
             tails.append(-1)

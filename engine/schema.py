@@ -25,6 +25,11 @@ FLUID = {
 GRID = {
     "cell_start": ColumnSpec(I32, (), "", "first sorted row of each cell; ncells + 1 entries"),
 }
+# the boundary queries' near-body gate (systems/near_body.py): a row per fluid-grid cell
+NEAR_BODY = {
+    "mark": ColumnSpec(I32, (), "", "1 where the fluid-grid cell holds a particle of an F "
+                       "body", derived=True),
+}
 
 # --- rigid bodies (paper section 3.2, 4, 5.2-5.5; docs/rigid.md) ----------------------------
 BODY_F, BODY_R, BODY_S = 1, 2, 4  # broad-phase flags: touches fluid, a body, a static body

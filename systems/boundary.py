@@ -47,7 +47,7 @@ from numba import prange
 
 from hetflow.schema import BODY_F
 
-from . import broadphase, gather, grid, sph
+from . import broadphase, gather, grid, near_body, sph
 from .integrate import step_constants
 from .jit import CPU_KERNEL_EXACT, for_target
 from .rigidgrid import flagged_rows
@@ -78,6 +78,7 @@ def build(jit):
     scaled_pressure = sph_fns.scaled_pressure
     _, cell_coords, linear_cell, _, _, _ = grid.build(jit)
     in_box = broadphase.build(jit)[3]
+    near_marked = near_body.build(jit)[2]
 
     @jit
     def boundary_psi(radius, mat):
@@ -212,14 +213,18 @@ def build(jit):
         pforce_fluid[q, 2] += uz
 
     @jit
-    def near_gates(fx, i, box, near_h, fgrid_f, fgrid_i):
+    def near_gates(fx, i, box, near_body, near_h, fgrid_f, fgrid_i):
         """(near_dynamic, near_static) of fluid particle i, the gates of its two boundary
         queries on both devices: inside `box` (narrow.box: the F bodies' union AABB padded
-        by the narrow reach, made by the broad phase), and in a fluid-grid cell marked
-        within h of a static particle (near_h: near_static_h, Model)."""
+        by the narrow reach, made by the broad phase) with an F body's particle in its own or
+        a neighbouring fluid-grid cell (near_body: near_body.mark, systems/near_body.py),
+        and in a fluid-grid cell marked within h of a static particle (near_h:
+        near_static_h, Model)."""
         c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
         c = linear_cell(c0, c1, c2, fgrid_i)
-        return in_box(box, fx, i), c < near_h.shape[0] and near_h[c] != 0
+        near_dynamic = in_box(box, fx, i) and near_marked(fx[i, 0], fx[i, 1], fx[i, 2],
+                                                          near_body, fgrid_f, fgrid_i)
+        return near_dynamic, c < near_h.shape[0] and near_h[c] != 0
 
     @jit
     def fluid_density_share(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
@@ -287,15 +292,15 @@ BoundaryFunctions = namedtuple("BoundaryFunctions", (
 
 
 @BOUNDARY_KERNEL
-def boundary_density_cpu(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
-                         strad, st_start, near_h, fgrid_f, fgrid_i, mat,
+def boundary_density_cpu(fx, box, near_dyn_cells, sx, sbody, bflags, bradius, dyn_start, hashes,
+                         stx, strad, st_start, near_h, fgrid_f, fgrid_i, mat,
                          # in/out
                          rho, p, moment, ps):
     """rho += the boundary share for fluid particles within h of a boundary particle (F
-    bodies' particles inside `box`, static particles where the fluid cell is marked
-    near_h: near_gates); p, the moment and p / S again."""
+    bodies' particles inside `box` in cells near_dyn_cells marks, static particles where
+    the fluid cell is marked near_h: near_gates); p, the moment and p / S again."""
     for i in prange(fx.shape[0]):
-        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+        near_dyn, near_st = near_gates(fx, i, box, near_dyn_cells, near_h, fgrid_f, fgrid_i)
         s = fluid_density_share(i, near_dyn, near_st, fx, sx, sbody, bflags, bradius,
                                 dyn_start, hashes, stx, strad, st_start, mat, 0, 1)
         if s[0] > 0:  # fluid away from boundary particles keeps rho, p, moment, ps bit for bit
@@ -303,15 +308,15 @@ def boundary_density_cpu(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes,
 
 
 @BOUNDARY_KERNEL
-def boundary_pressure_fluid_cpu(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
-                                dyn_start, hashes, stx, strad, st_start, near_h, fgrid_f,
-                                fgrid_i, mat, step,
+def boundary_pressure_fluid_cpu(fx, fv, p, rho, box, near_dyn_cells, sx, sv, sbody, bflags,
+                                bradius, dyn_start, hashes, stx, strad, st_start, near_h,
+                                fgrid_f, fgrid_i, mat, step,
                                 # in/out
                                 a, f_rigid):
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
     bodies' part (the fluid side of the fluid-rigid exchange)."""
     for i in prange(fx.shape[0]):
-        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+        near_dyn, near_st = near_gates(fx, i, box, near_dyn_cells, near_h, fgrid_f, fgrid_i)
         if near_dyn or near_st:
             ux, uy, uz, tx, ty, tz = fluid_pressure_share(
                 i, near_dyn, near_st, fx, fv, p, rho, sx, sv, sbody, bflags, bradius,
@@ -352,7 +357,8 @@ def near_static_h(world):
 def _common(world):
     srt, body, st = world.tables["rigid_sorted"], world.tables["body"], world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    return (broadphase.narrow_box(world, "cpu"), srt["x"].host, srt["body"].host, body["flags"].host,
+    return (broadphase.narrow_box(world, "cpu"), world.tables["near_body"]["mark"].host,
+            srt["x"].host, srt["body"].host, body["flags"].host,
             body["radius_m"].host, world.tables["rigid_grid"]["cell_start"].host,
             gather.hash_grids(world), st["x"].host, st["radius_m"].host,
             world.tables["static_grid"]["cell_start"].host, near_static_h(world), fgrid_f,
@@ -389,8 +395,8 @@ def boundary_pressure_fluid_system_cpu(world, dt_s):
     if len(f) == 0:
         return
     c = _common(world)
-    boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, c[0],
-                                c[1], world.tables["rigid_sorted"]["v"].host, *c[2:],
+    boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, *c[:3],
+                                world.tables["rigid_sorted"]["v"].host, *c[3:],
                                 step_constants(world, dt_s), f["a"].host, f["f_rigid"].host)
 
 
@@ -399,7 +405,8 @@ def _systems():
     from .cuda_path import cuda_path
     rigid_reads = ("rigid_sorted.x", "rigid_sorted.body", "rigid_grid.cell_start", "body.flags",
                    "body.radius_m", "body.aabb_min", "body.aabb_max", "static_particle.x",
-                   "static_particle.radius_m", "static_grid.cell_start", "narrow.box")
+                   "static_particle.radius_m", "static_grid.cell_start", "narrow.box",
+                   "near_body.mark")
     fluid_side = ("fluid.x", "fluid.v", "fluid.p", "fluid.rho")
     model = ("rigid", "params", "material", "fluid_grid_spec")
     return (System("boundary_density",

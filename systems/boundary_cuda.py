@@ -5,7 +5,8 @@ sorted rigid particle (the opposite pressure force), each thread taking every gr
 row; each pair is evaluated on the same inputs by `boundary_force`, so the two sides get
 opposite forces without atomics. Compiled without fastmath, like dem_cuda. Static particles
 are queried where the fluid cell is marked within h of one (near_static_h), dynamic ones
-inside narrow.box: boundary.near_gates, the same gates as on the CPU.
+inside narrow.box next to a cell holding an F body's particle (near_body.mark,
+systems/near_body.py): boundary.near_gates, the same gates as on the CPU.
 """
 import numpy as np
 
@@ -31,14 +32,14 @@ def cuda_kernels():
     group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel
-    def boundary_density_cuda(fx, box, sx, sbody, bflags, bradius, dyn_start, hashes, stx,
-                              strad, st_start, near_h, fgrid_f, fgrid_i, mat,
+    def boundary_density_cuda(fx, box, near_body, sx, sbody, bflags, bradius, dyn_start,
+                              hashes, stx, strad, st_start, near_h, fgrid_f, fgrid_i, mat,
                               # in/out
                               rho, p, moment, ps, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 2, group, fx.shape[0])
         if live:
-            near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+            near_dyn, near_st = near_gates(fx, i, box, near_body, near_h, fgrid_f, fgrid_i)
             sh[0, t], sh[1, t] = fluid_density_share(i, near_dyn, near_st, fx, sx, sbody,
                                                      bflags, bradius, dyn_start, hashes, stx,
                                                      strad, st_start, mat, lane, group)
@@ -48,15 +49,15 @@ def cuda_kernels():
                                                             (sh[0, t], sh[1, t]), mat)
 
     @cuda_kernel
-    def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, sx, sv, sbody, bflags, bradius,
-                                     dyn_start, hashes, stx, strad, st_start, near_h, fgrid_f,
-                                     fgrid_i, mat, step,
+    def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, near_body, sx, sv, sbody, bflags,
+                                     bradius, dyn_start, hashes, stx, strad, st_start, near_h,
+                                     fgrid_f, fgrid_i, mat, step,
                                      # in/out
                                      a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
         if live:
-            near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+            near_dyn, near_st = near_gates(fx, i, box, near_body, near_h, fgrid_f, fgrid_i)
             put(sh, t, fluid_pressure_share(
                 i, near_dyn, near_st, fx, fv, p, rho, sx, sv, sbody, bflags, bradius,
                 dyn_start, hashes, stx, strad, st_start, step, mat, lane, group))
@@ -93,6 +94,7 @@ def _rigid_args(world):
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     return dict(
         box=broadphase.narrow_box(world, "cuda"),
+        near_body=world.tables["near_body"]["mark"].on("cuda"),
         sx=srt["x"].on("cuda"), sbody=srt["body"].on("cuda"),
         flags=body["flags"].on("cuda"), brad=body["radius_m"].on("cuda"),
         dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
@@ -111,7 +113,7 @@ def boundary_density_cuda(world, dt_s):
         return
     g = _rigid_args(world)
     coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"],
-                     g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"],
+                     g["near_body"], g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"],
                      g["near_h"], *g["fgrid"], g["mat"], f["rho"].on("cuda"), f["p"].on("cuda"),
                      f["moment"].on("cuda"), f["ps"].on("cuda"))
 
@@ -142,6 +144,6 @@ def boundary_pressure_fluid_cuda(world, dt_s):
     g = _rigid_args(world)
     coop_cuda.launch(ctx, cuda_kernels()["pressure_fluid"], n, f["x"].on("cuda"),
                      f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"), g["box"],
-                     g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
+                     g["near_body"], g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
                      g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
                      g["mat"], ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
