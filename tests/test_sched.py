@@ -97,7 +97,8 @@ def sizes(fluid=FLUID_N, bodies=400, rigid=30400):
             rows = {"fluid": fluid, "fluid_grid": fluid, "body": bodies, "active_body": bodies,
                     "rigid_particle": rigid, "rigid_sorted": rigid, "active_particle": rigid,
                     "rigid_grid": rigid, "static_particle": 1000, "static_grid": 1000,
-                    "narrow": 1, "fluid_box": 1, "body_pair": 100}[table]
+                    "narrow": 1, "fluid_box": 1, "body_pair": 100,
+                    "near_body": fluid // 8}[table]
             width = 12 if col in ("x", "v", "a", "aabb_min", "aabb_max", "force", "torque",
                                   "f_rigid", "force_fluid", "offset", "w") else 4
             out[name] = rows * (24 if col == "box" else 16 if col == "q" else width)
