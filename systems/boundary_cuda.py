@@ -113,9 +113,9 @@ def boundary_density_cuda(world, dt_s):
         return
     g = _rigid_args(world)
     coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"],
-                     g["near_body"], g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"],
-                     g["near_h"], *g["fgrid"], g["mat"], f["rho"].on("cuda"), f["p"].on("cuda"),
-                     f["moment"].on("cuda"), f["ps"].on("cuda"))
+                     g["near_body"], g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"],
+                     *g["st"], g["near_h"], *g["fgrid"], g["mat"], f["rho"].on("cuda"),
+                     f["p"].on("cuda"), f["moment"].on("cuda"), f["ps"].on("cuda"))
 
 
 def boundary_pressure_rigid_cuda(world, dt_s):
@@ -144,6 +144,6 @@ def boundary_pressure_fluid_cuda(world, dt_s):
     g = _rigid_args(world)
     coop_cuda.launch(ctx, cuda_kernels()["pressure_fluid"], n, f["x"].on("cuda"),
                      f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"), g["box"],
-                     g["near_body"], g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"), g["sbody"],
-                     g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"], *g["fgrid"],
-                     g["mat"], ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
+                     g["near_body"], g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"),
+                     g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"],
+                     *g["fgrid"], g["mat"], ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))

@@ -3,7 +3,8 @@
 resolutions (convergence: the finest two within CONVERGED_REL of each other at T = 1..2.5,
 each within KO_REL of the experiment), the resting column's hydrostatic gradient and
 residual speed, and with --floating-runs the floating bodies' drafts and rest angles over
-realizations (tools/validate_floating.py). Prints one JSON object (--json) or a table; results go in docs/physics.md.
+realizations (tools/validate_floating.py). Prints one JSON object (--json) or a table;
+results go in docs/physics.md.
 
     hetflow bench validate --resolutions 16,20,24 --json
 

@@ -55,4 +55,4 @@ def _factory(name):
 
 def _load_all():
     from . import fluid  # noqa: F401  (registers dam-break, column, fluid-block)
-    from . import rigid  # noqa: F401  (box-drop, box-stack, floating-box, floating-plank, paper-s1..s4)
+    from . import rigid  # noqa: F401  (box-drop, box-stack, floating-*, paper-s1..s4)

@@ -169,7 +169,7 @@ def floating_box(density_kg_m3=500.0, spacing_m=0.01, width_cells=16, depth_cell
     world, mat = _floating_tank(density_kg_m3, s, width_cells, depth_cells, viscosity_pa_s,
                                 wall_viscosity_pa_s, backend, solver)
     depth, w = depth_cells * s, width_cells * s
-    half = box_cells * 0.5 * s
+    half = box_cells * (0.5 * s)
     # start with the bottom near the expected draft (so it settles quickly), on the fluid's
     # lattice (bottom at a whole number of spacings: the fluid layer under it sits one spacing
     # from its particles, as fluid neighbours do), and the fluid it displaces removed, so the
