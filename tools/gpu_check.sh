@@ -10,7 +10,8 @@
 #                                      alternating (before/after in one run, same card)
 #   tools/gpu_check.sh groups ARGS..   the fluid sizes at 1..16 threads per particle
 #   tools/gpu_check.sh sched DIR       issue 16: bench paper --placements (S1-S4, small
-#                                      scenes, render load 4 ms, overlap off), JSON in DIR
+#                                      scenes, render load 4 ms, overlap off), JSON in DIR;
+#                                      then S4 settled (30 frames) on CUDA
 #   tools/gpu_check.sh warp-stage     copy .gpu/warp.part0 (the first half of Warp) to /tmp
 #   tools/gpu_check.sh peer ARGS..     join it with .gpu/warp.part1, hetflow bench peer ARGS
 #   tools/gpu_check.sh first DIR       the call that resolves the most (<= 9 min): CUDA tests
@@ -77,7 +78,11 @@ case "$what" in
     run paper 110 --scenes S1,S2,S3,S4 --placements cpu,gpu-bound,paper,cuda,auto --steps 100 --warmup 10
     run small 50 --scenes 512x10,2048x20,8192x50 --placements cpu,paper,cuda,auto --steps 100 --warmup 10
     run render4 40 --scenes S4 --placements cpu,paper,cuda,auto --steps 60 --warmup 5 --render-load-ms 4
-    HETFLOW_OVERLAP=0 run paper_serial 25 --scenes S4 --placements paper --steps 100 --warmup 10 ;;
+    HETFLOW_OVERLAP=0 run paper_serial 25 --scenes S4 --placements paper --steps 100 --warmup 10
+    # S4 once its teapots lie in the fluid and on the floor (30 untimed frames), all-CUDA
+    timeout 60 python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'paper'] + sys.argv[1:]))" \
+      --backend cuda --scenes S4 --settle-frames 30 --steps 200 --json > "$out/s4_settled.json" 2> "$out/s4_settled.log"
+    echo "s4_settled rc=$? at $(( $(date +%s) - t0 )) s" ;;
   warp-stage)  # first of two calls that bring Warp (80 MB packed, over one call's carry)
     cp .gpu/warp.part0 /tmp/warp.part0 && ls -la /tmp/warp.part0 ;;
   peer)  # second call: join the halves into /tmp/site, then hetflow bench peer ARGS
