@@ -8,7 +8,7 @@ one pass of every system (one substep of the stable size). The first (compiling)
 `--warmup` steps are not timed. By default the steps are the scene's first (bodies falling,
 most of them culled); `--settle-frames N` runs N frames first (untimed), so the steps time the
 scene once its bodies have reached the fluid and the floor (S4 at 30 frames, this 2-core CPU:
-~27 ms a step against ~7 at the start, docs/results.md)."""
+28-41 ms a step against ~7 at the start, docs/results.md)."""
 import json
 import platform
 import time
