@@ -60,11 +60,9 @@ near_marked = for_target(build, "cpu")[2]
 
 
 def mark_near_bodies_cpu(world, dt_s):
-    srt, col = world.tables["rigid_sorted"], world.tables["near_body"]["mark"]
-    rows = world.fluid_grid_spec.ncells
-    if len(col.host) != rows:
-        col.replace(np.zeros(rows, np.int32))
-    near = col.host
+    srt, marks = world.tables["rigid_sorted"], world.tables["near_body"]
+    marks.resize(world.fluid_grid_spec.ncells)
+    near = marks["mark"].host
     CLEAR.cpu(near)
     flagged = flagged_rows(world.tables["rigid_grid"]["cell_start"].host)
     grid_f, grid_i = world.fluid_grid_spec.packed()

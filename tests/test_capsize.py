@@ -53,13 +53,15 @@ def test_bench_validate_floating_reports_each_run_against_the_tolerances(monkeyp
     the tests above run them)."""
     from hetflow.cli import main
     from hetflow.tools import validate_floating as vf
+    from hetflow.tools.bench_validate import ENSEMBLE_JITTER_SPACINGS
     seen = []
 
     def fake_floating(density_kg_m3, **options):
-        seen.append(("box", density_kg_m3, options["seed"], options["jitter_spacings"]))
+        seen.append(("box", density_kg_m3, options.get("seed", 0),
+                     options.get("jitter_spacings", 0.0)))
         s = 0.01
         return {"info": {"spacing_m": s}, "archimedes": 0.04,
-                "draft": 0.04 + (0.1 if options["seed"] else 0.3) * s,  # seed 0: 0.3 > 0.25
+                "draft": 0.04 + (0.1 if options.get("seed") else 0.3) * s,  # seed 0: 0.3 > 0.25
                 "mean_level_draft": 0.04}
 
     def fake_plank(seed):
@@ -71,7 +73,7 @@ def test_bench_validate_floating_reports_each_run_against_the_tolerances(monkeyp
     assert main(["bench", "validate", "--skip-dam-break", "--column-seconds", "0",
                  "--floating-runs", "2"]) == 0
     text = capsys.readouterr().out
-    assert seen == [("box", d, k, vf.ENSEMBLE_JITTER_SPACINGS if k else 0.0)
+    assert seen == [("box", d, k, ENSEMBLE_JITTER_SPACINGS if k else 0.0)
                     for d in vf.DENSITIES_KG_M3 for k in (0, 1)] + [("plank", 0), ("plank", 1)]
     assert text.count("floating box") == 6 and "+0.300 spacings" in text
     assert "roll 2.00 deg" in text and "pitch 1.50 deg" in text

@@ -8,6 +8,7 @@ import pytest
 from hetflow import scenes
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
 from hetflow.stats import fluid_stats
+from hetflow.tools.bench_validate import ensemble_options
 from hetflow.world import World
 
 MOMENTUM_REL_TOL = 1e-5        # |sum m a| / sum m |a| and |Δ sum m v| / sum m |v|, float32
@@ -55,7 +56,6 @@ GRADIENT_REL_TOL = 0.02        # issue 14: interior dp/dy within 2% of rho0 g
 COLUMN_RUNS = 4
 COLUMN_FRAMES = 120            # 2 s at the scene's 60 frames/s
 COLUMN_FIT_FRAMES = tuple(range(60, COLUMN_FRAMES + 1, 6))
-COLUMN_PERTURBATION_SPACINGS = 1e-6
 # Eq. 7's response to a linear pressure field on the settled packing, per unit gradient:
 # measured 0.995 with each particle's gradient sum S_i (the rest: S_yy / S_i of the packing's
 # slight anisotropy), 0.974 with the seeded lattice's S (docs/physics.md, resting column).
@@ -86,11 +86,10 @@ def column_rms(world):
 
 
 def settle_column(seed=0, fit_frames=COLUMN_FIT_FRAMES, rms_frames=(30, COLUMN_FRAMES)):
-    """The column scene with its defaults for COLUMN_FRAMES frames, its lattice jittered by
-    COLUMN_PERTURBATION_SPACINGS unless seed is 0; the gradient fits (column_gradients) at
+    """The column scene with its defaults for COLUMN_FRAMES frames, realization `seed` of its
+    lattice (bench_validate.ensemble_options: jittered by 1e-6 spacing unless seed is 0); the gradient fits (column_gradients) at
     fit_frames and the RMS speeds at rms_frames."""
-    jitter = {"jitter_spacings": COLUMN_PERTURBATION_SPACINGS, "seed": seed} if seed else {}
-    world = scenes.make("column", **jitter)
+    world = scenes.make("column", **ensemble_options(seed))
     world.fits, world.rms_history = [], []
     for f in range(1, COLUMN_FRAMES + 1):
         world.step()

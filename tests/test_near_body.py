@@ -8,6 +8,7 @@ import numpy as np
 
 from hetflow.rigid import box_shape
 from hetflow.scenes import make
+from hetflow.schema import BODY_F
 from hetflow.systems import boundary, broadphase, near_body
 
 
@@ -38,7 +39,7 @@ def test_marks_let_every_fluid_particle_near_a_body_through_and_skip_the_rest():
                        for p in x])
     srt = w.tables["rigid_sorted"]
     flags = w.tables["body"].host("flags")
-    f_rows = (flags[srt.host("body")] & 1) != 0  # BODY_F
+    f_rows = (flags[srt.host("body")] & BODY_F) != 0
     rp = srt.host("x")[f_rows].astype(np.float64)
     assert len(rp) == 2 * 64  # both boxes touch the fluid
     h = w.params.fluid.smoothing_length_m

@@ -87,7 +87,7 @@ def run(args):
         return run_placements(args)
     tags = [s.strip().upper() for s in str(args.scenes).split(",") if s.strip()]
     bad = [t for t in tags if t not in SCENES]
-    settle = getattr(args, "settle_frames", 0)
+    settle = args.settle_frames
     if not tags or bad or args.steps < 1 or args.warmup < 0 or settle < 0:
         raise ParameterError(f"--scenes must list some of {SCENES} (got {bad or tags}); "
                              "--steps >= 1, --warmup >= 0, --settle-frames >= 0")

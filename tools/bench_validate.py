@@ -243,8 +243,6 @@ def _print_floating(d):
     for r in d["planks"]:
         print(f"floating plank run {r['run']}: rests {r['roll_deg']:.2f} deg rolled, "
               f"{r['pitch_deg']:.2f} deg pitched", flush=True)
-    print(f"floating plank over {len(d['planks'])} runs: roll "
-          f"{sum(r['roll_deg'] for r in d['planks']) / len(d['planks']):.2f} deg (tolerance "
-          f"{tol['roll_deg']:.1f}), pitch "
-          f"{sum(r['pitch_deg'] for r in d['planks']) / len(d['planks']):.2f} deg "
+    print(f"floating plank over {len(d['planks'])} runs: roll {d['plank_roll_deg']:.2f} deg "
+          f"(tolerance {tol['roll_deg']:.1f}), pitch {d['plank_pitch_deg']:.2f} deg "
           f"({tol['pitch_deg']:.1f}); drafts ok: {d['drafts_ok']}, plank ok: {d['plank_ok']}")

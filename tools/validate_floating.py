@@ -11,6 +11,7 @@ import numpy as np
 
 from hetflow.rigid import quat_matrix
 from hetflow.scenes import make
+from hetflow.tools.bench_validate import ensemble_options
 
 # Archimedes' draft within a quarter spacing, from the level of the fluid the box floats in
 # (surrounding_level); from the tank's mean volume level within +-0.15 (issue 14)
@@ -26,14 +27,8 @@ PLANK_CELLS = (4, 6, 2)    # width, length, thickness in spacings (body x, y, z)
 ROLL_TOL_DEG = math.degrees(math.atan(2 * DRAFT_TOL_SPACINGS / PLANK_CELLS[0]))
 PITCH_TOL_DEG = math.degrees(math.atan(2 * DRAFT_TOL_SPACINGS / PLANK_CELLS[1]))
 PLANK_FRAMES, PLANK_TAIL = 60, 15   # it lies down in ~0.4 s (20-25 frames), settles by 45
-# a realization: seed 0 the seeded lattice, seed k >= 1 the lattice moved by up to this
-# (scenes.fluid.jittered)
-ENSEMBLE_JITTER_SPACINGS = 1e-6
-
-
-def realization(seed):
-    """Scene options of realization `seed`."""
-    return {"seed": seed, "jitter_spacings": ENSEMBLE_JITTER_SPACINGS if seed else 0.0}
+# A realization (bench_validate.ensemble_options): seed 0 the seeded lattice, seed k >= 1
+# the lattice moved by up to ENSEMBLE_JITTER_SPACINGS (scenes.fluid.jittered).
 
 
 def mean_volume_level(world, info, bottom_m):
@@ -103,7 +98,7 @@ def run_plank(seed=0, frames=PLANK_FRAMES, tail=PLANK_TAIL, **scene):
     """One floating-plank run (realization `seed`): over the last `tail` frames the long
     axis's angle off the horizontal (pitch), the thin axis's off the vertical (roll), the
     body's speed and orientation; the world."""
-    world = make("floating-plank", plank_cells=PLANK_CELLS, **realization(seed), **scene)
+    world = make("floating-plank", plank_cells=PLANK_CELLS, **ensemble_options(seed), **scene)
     eid = int(world.tables["body"].host("entity")[0])
     pitch, roll, speeds, poses = [], [], [], []
     for f in range(frames):
@@ -125,7 +120,7 @@ def floating_study(runs, densities=DENSITIES_KG_M3):
     drafts = []
     for d in densities:
         for seed in range(runs):
-            r = run_floating(d, **realization(seed))
+            r = run_floating(d, **ensemble_options(seed))
             s = r["info"]["spacing_m"]
             drafts.append({"density_kg_m3": d, "run": seed,
                            "draft_spacings": (r["draft"] - r["archimedes"]) / s,
@@ -137,11 +132,12 @@ def floating_study(runs, densities=DENSITIES_KG_M3):
         planks.append({"run": seed, "pitch_deg": float(r["pitch_deg"].mean()),
                        "roll_deg": float(r["roll_deg"].mean())})
     lo, hi = MEAN_LEVEL_DRAFT_SPACINGS
-    return {"drafts": drafts, "planks": planks,
+    pitch = float(np.mean([p["pitch_deg"] for p in planks]))
+    roll = float(np.mean([p["roll_deg"] for p in planks]))
+    return {"drafts": drafts, "planks": planks, "plank_pitch_deg": pitch, "plank_roll_deg": roll,
             "drafts_ok": all(abs(d["draft_spacings"]) <= DRAFT_TOL_SPACINGS
                              and lo <= d["mean_level_draft_spacings"] <= hi for d in drafts),
-            "plank_ok": (np.mean([p["pitch_deg"] for p in planks]) <= PITCH_TOL_DEG
-                         and np.mean([p["roll_deg"] for p in planks]) <= ROLL_TOL_DEG),
+            "plank_ok": pitch <= PITCH_TOL_DEG and roll <= ROLL_TOL_DEG,
             "tolerances": {"draft_spacings": DRAFT_TOL_SPACINGS,
                            "mean_level_draft_spacings": MEAN_LEVEL_DRAFT_SPACINGS,
                            "pitch_deg": PITCH_TOL_DEG, "roll_deg": ROLL_TOL_DEG}}

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import SceneError
 from ..params import BoxContainer, FluidMaterial, SolverParams, WorldParams
-from ..rigid import ContactParams, DemParams, box_shape, quat_matrix, teapot_shape
+from ..rigid import ContactParams, DemParams, box_shape, quat_about, quat_matrix, teapot_shape
 from ..world import World
 from . import scene
 from .fluid import _wall_params, jittered, lattice_block
@@ -203,9 +203,7 @@ def floating_plank(density_kg_m3=500.0, spacing_m=0.01, width_cells=10, depth_ce
                                 wall_viscosity_pa_s, backend,
                                 dict(solver, gravity_ramp_s=gravity_ramp_s))
     dims = tuple(int(c) for c in plank_cells)
-    a = math.radians(tilt_deg)
-    n = math.sin(a / 2) / math.sqrt(2)
-    q = np.array([math.cos(a / 2), n, 0.0, n])
+    q = quat_about((1.0, 0.0, 1.0), math.radians(tilt_deg))
     half = np.array(dims) * (0.5 * s)
     depth, w = depth_cells * s, width_cells * s
     draft = min(density_kg_m3 / mat.rest_density_kg_m3, 1.0) * 2 * half[1]
