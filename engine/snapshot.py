@@ -39,8 +39,10 @@ from .table import CPU
 FORMAT = "hetflow-snapshot"
 VERSION = 1
 # RigidState attributes rebuilt from the rest (closures, packed constants): never saved
-RIGID_DERIVED = ("dem", "packed", "dt_bound_named", "dt_bound_s", "fluid_static_start",
-                 "fluid_static_x", "fluid_static_radius_m")  # rebuilt (static_dirty) on load
+RIGID_DERIVED = ("dem", "packed", "dt_bound_named", "dt_bound_s",
+                 # rebuilt with the static grids on load (static_dirty, build_static_grid)
+                 "static_hash_f", "static_hash_i", "near_static", "near_static_h",
+                 "fluid_static_start", "fluid_static_x", "fluid_static_radius_m")
 
 
 def _jsonable(value):
