@@ -51,6 +51,9 @@ BODY = {
                         derived=True),
     "aabb_min": ColumnSpec(F32, (3,), "m", "world AABB, low corner", derived=True),
     "aabb_max": ColumnSpec(F32, (3,), "m", "world AABB, high corner", derived=True),
+    "overlap_box": ColumnSpec(F32, (6,), "m", "broad phase: [lo xyz, hi xyz] of the union of "
+                              "the AABB's overlaps with other bodies' (empty: lo > hi)",
+                              derived=True),
     "force": ColumnSpec(F32, (3,), "N", "contact force (segmented reduction)", derived=True),
     "torque": ColumnSpec(F32, (3,), "N m", "contact torque about the com", derived=True),
     "entity": ColumnSpec(I32, (), "", "owning body entity"),

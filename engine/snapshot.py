@@ -104,6 +104,21 @@ def to_bytes(world) -> bytes:
     return buf.getvalue()
 
 
+def _restore_table(table, tname, npz):
+    """The saved columns of one table; a derived column newer than the snapshot (not in it)
+    as zeros of the table's length: the next step fills it."""
+    missing, rows = [], 0
+    for cname, col in table.columns.items():
+        key = f"table/{tname}/{cname}"
+        if key not in npz and col.spec.derived:
+            missing.append(col)
+            continue
+        col.replace(np.array(npz[key]))
+        rows = len(col.host)
+    for col in missing:
+        col.replace(np.zeros((rows, *col.spec.row_shape), col.spec.dtype))
+
+
 def _tracker(world):
     return getattr(world, "_event_tracker", None)
 
@@ -185,11 +200,7 @@ def from_bytes(data, backend=None, source="snapshot"):
                                       mesh_vertices_m=_frozen(get("mesh_vertices_m")),
                                       mesh_faces=_frozen(get("mesh_faces"))))
         for tname, table in world.tables.items():
-            for cname, col in table.columns.items():
-                key = f"table/{tname}/{cname}"
-                if key not in npz and col.spec.derived:
-                    continue  # a derived table newer than the snapshot: the next step fills it
-                col.replace(np.array(npz[key]))
+            _restore_table(table, tname, npz)
         world.entities = {int(t[0]): Entity(int(t[0]), t[1], t[2], int(t[3]), int(t[4]))
                           for t in meta["entities"]}
         world.next_entity_id = meta["next_entity_id"]

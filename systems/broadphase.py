@@ -44,6 +44,10 @@ from . import rigidgrid
 from .grid import counting_sort_cpu
 from .jit import CPU_SERIAL, for_target, item_kernels
 
+# An empty box's corners (EMPTY_BOX: low > high, finite so fastmath keeps the comparisons);
+# swapped, the whole space
+EMPTY_LO, EMPTY_HI = np.float32(EMPTY_BOX[0]), np.float32(EMPTY_BOX[3])
+
 CELL_LIMIT = 2.0 ** 62  # |cell index| clamp: int64 hashing of any finite coordinate
 
 
@@ -202,15 +206,16 @@ def build_grid(jit):
 
     @jit
     def body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, first, last):
-        """(R hit, number of bodies j > b) over the bodies whose AABBs overlap body b's,
-        found through the grid (order, start: the counting sort by body_key; a body counts
-        only in its own cell, so never twice). With first >= 0 the pairs (b, j) are also
+        """(the number of bodies j > b whose AABBs overlap body b's, the box [lo xyz, hi xyz]
+        of the union of b's overlaps with every such j != b: EMPTY_BOX where none, b is not
+        R), found through the grid (order, start: the counting sort by body_key; a body
+        counts only in its own cell, so never twice). With first >= 0 the pairs (b, j) are also
         written, sorted by j, into pairs[first:last] (never past last, whatever the AABBs:
         slots counted over other AABBs than these cannot be overrun)."""
-        hit = False
         c = 0
         inv = gridf[0]
         l0, l1, l2, h0, h1, h2 = lo[b, 0], lo[b, 1], lo[b, 2], hi[b, 0], hi[b, 1], hi[b, 2]
+        u0, u1, u2, v0, v1, v2 = EMPTY_LO, EMPTY_LO, EMPTY_LO, EMPTY_HI, EMPTY_HI, EMPTY_HI
         x0, x1 = cell_span(l0, h0, gridf)
         y0, y1 = cell_span(l1, h1, gridf)
         z0, z1 = cell_span(l2, h2, gridf)
@@ -222,26 +227,39 @@ def build_grid(jit):
                         j = order[s]
                         if (box_overlaps(l0, l1, l2, h0, h1, h2, lo, hi, j) and j != b
                                 and in_cell(lo, j, inv, cx, cy, cz)):
-                            hit = True
+                            # the overlap box: max of the low corners, min of the high ones
+                            u0 = min(u0, max(l0, lo[j, 0]))
+                            u1 = min(u1, max(l1, lo[j, 1]))
+                            u2 = min(u2, max(l2, lo[j, 2]))
+                            v0 = max(v0, min(h0, hi[j, 0]))
+                            v1 = max(v1, min(h1, hi[j, 1]))
+                            v2 = max(v2, min(h2, hi[j, 2]))
                             if j > b:
                                 if first >= 0 and first + c < last:
                                     insert_pair(pairs, first, c, b, j)
                                 c += 1
-        return hit, c
+        return c, u0, u1, u2, v0, v1, v2
 
     @jit
     def flag_body(b, lo, hi, order, start, gridf, mask, fluid_lo, fluid_hi, static_lo,
                   static_hi, walls, culling, no_pairs,
                   # outputs
-                  flags, pair_count):
-        """flags[b] (F|R|S; all three with culling off) and pair_count[b] = the number of
-        bodies j > b whose AABB overlaps b's (no_pairs: an empty (0, 2) int32 array)."""
+                  flags, pair_count, obox):
+        """flags[b] (F|R|S; all three with culling off), pair_count[b] = the number of
+        bodies j > b whose AABB overlaps b's (no_pairs: an empty (0, 2) int32 array) and
+        obox[b] = the union of b's AABB overlaps with other bodies' (body.overlap_box: a
+        particle of b outside it, grown by the contact reach, touches no other body's; with
+        culling off the whole space)."""
         f = fluid_static_flags(lo, hi, b, fluid_lo, fluid_hi, static_lo, static_hi, walls)
-        hit, c = body_neighbours(lo, hi, b, order, start, gridf, mask, no_pairs, -1, -1)
-        if hit:
+        c, u0, u1, u2, v0, v1, v2 = body_neighbours(lo, hi, b, order, start, gridf, mask,
+                                                    no_pairs, -1, -1)
+        if u0 <= v0:  # some overlap: the box is not empty
             f |= BODY_R
         if not culling:
             f = BODY_F | BODY_R | BODY_S
+            u0, u1, u2, v0, v1, v2 = EMPTY_HI, EMPTY_HI, EMPTY_HI, EMPTY_LO, EMPTY_LO, EMPTY_LO
+        obox[b, 0], obox[b, 1], obox[b, 2] = u0, u1, u2
+        obox[b, 3], obox[b, 4], obox[b, 5] = v0, v1, v2
         flags[b] = f
         pair_count[b] = c
 
@@ -267,7 +285,7 @@ NO_WALLS = np.zeros(7, np.float32)  # container faces hold no bodies
 BODY_AABB = item_kernels(build_grid, "body_aabb", ("x", "bound", "lo", "hi"))
 FLAG_BODIES = item_kernels(build_grid, "flag_body", (
     "lo", "hi", "order", "start", "gridf", "mask", "fluid_lo", "fluid_hi", "static_lo",
-    "static_hi", "walls", "culling", "no_pairs", "flags", "pair_count"))
+    "static_hi", "walls", "culling", "no_pairs", "flags", "pair_count", "obox"))
 BODY_PAIRS = item_kernels(build_grid, "body_pairs", (
     "lo", "hi", "order", "start", "gridf", "mask", "pair_start", "pairs"))
 body_aabb_cpu = BODY_AABB.cpu
@@ -292,10 +310,10 @@ def bin_bodies_cpu(lo, hi, mask,
 SERIAL_BELOW = 2048  # fewer bodies: the loops compiled serially (a prange launch costs more)
 
 
-def grid_pairs(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
+def grid_pairs(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags, obox,
                walls=NO_WALLS, serial_below=SERIAL_BELOW):
-    """Flags (F|R|S) of all bodies and the overlapping body pairs (i < j, sorted), by the
-    body grid (module doc)."""
+    """Flags (F|R|S) and overlap boxes (flag_body) of all bodies into flags, obox, and the
+    overlapping body pairs (i < j, sorted), by the body grid (module doc)."""
     n = lo.shape[0]
     nb = rigidgrid.bucket_count(n)
     key, order = np.empty(n, np.int32), np.empty(n, np.int32)
@@ -305,7 +323,7 @@ def grid_pairs(lo, hi, fluid_lo, fluid_hi, static_lo, static_hi, culling, flags,
     pair_count = np.empty(n, np.int32)
     (FLAG_BODIES.serial if serial else FLAG_BODIES.cpu)(
         lo, hi, order, start, gridf, nb - 1, fluid_lo, fluid_hi, static_lo, static_hi, walls,
-        culling, NO_PAIRS, flags, pair_count)
+        culling, NO_PAIRS, flags, pair_count, obox)
     pair_start = np.zeros(n + 1, np.int64)
     np.cumsum(pair_count, out=pair_start[1:])
     pairs = np.empty((int(pair_start[-1]), 2), np.int32)
@@ -390,7 +408,7 @@ def broad_phase_cpu(world, dt_s):
     flo, fhi = fluid_aabb(world, r.fluid_radius_m)
     flags = body["flags"].host
     pairs = grid_pairs(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags,
-                       container_walls(world))
+                       body["overlap_box"].host, container_walls(world))
     world.tables["body_pair"]["bodies"].replace(pairs)
     narrow_box_cpu(world, flags, lo, hi)
     act = world.tables["active_body"]
@@ -421,7 +439,8 @@ def _system():
     from .cuda_path import cuda_path
     return System("broad_phase", reads=("body.x", "body.bound_m", "body.first_particle",
                                         "body.particle_count", "fluid_box.box"),
-                  writes=("body.flags", "body.aabb_min", "body.aabb_max", "narrow.box",
+                  writes=("body.flags", "body.aabb_min", "body.aabb_max", "body.overlap_box",
+                          "narrow.box",
                           "active_body.body", "active_body.offset", "active_body.count",
                           "active_particle.row", "body_pair.bodies"),
                   cpu=broad_phase_cpu, own_group=True,

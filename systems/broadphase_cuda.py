@@ -133,7 +133,7 @@ def cuda_kernels():
     def flag_bodies_cuda(lo, hi, part, pad, static_lo, static_hi, walls, culling, reach,
                          order, start, gridf, mask, no_pairs,
                          # outputs
-                         flags, pair_count, fbox):
+                         flags, pair_count, obox, fbox):
         """flag_body of body b (one thread: flags F|R|S, pair_count[b]), then fbox = union
         of the F bodies' AABBs padded by `reach`. The fluid AABB is `part`'s rows reduced
         (fluid_box.box: one row) and padded by `pad` (empty: lo > hi, never overlapped)."""
@@ -148,7 +148,7 @@ def cuda_kernels():
         f = 0
         if b < lo.shape[0]:
             flag_body(b, lo, hi, order, start, gridf, mask, flo, fhi, static_lo, static_hi,
-                      walls, culling, no_pairs, flags, pair_count)
+                      walls, culling, no_pairs, flags, pair_count, obox)
             f = flags[b]
         empty_column(ub, t)
         if f & BODY_F:
@@ -180,7 +180,7 @@ def _grid_scratch(ctx, n):
 
 def launch_grid(ctx, x, bound, part, fluid_pad, static_lo, static_hi, walls, culling, reach,
                 # outputs
-                lo, hi, flags, fbox):
+                lo, hi, flags, obox, fbox):
     """The two launches of the broad phase over device arrays (x, bound: the bodies; part:
     fluid_box.box rows; static_lo/hi, walls: device constants); returns the grid scratch."""
     k = cuda_kernels()
@@ -192,7 +192,7 @@ def launch_grid(ctx, x, bound, part, fluid_pad, static_lo, static_hi, walls, cul
         ctx.launch(k["flags"], n, lo, hi, part, np.float32(fluid_pad), static_lo, static_hi,
                    walls, bool(culling), np.float32(reach), s["order"], s["start"], s["gridf"],
                    s["mask"], ctx.const("broad.no_pairs", np.zeros((0, 2), np.int32)),
-                   flags, s["pair_count"], fbox, block=TILE)
+                   flags, s["pair_count"], obox, fbox, block=TILE)
     return s
 
 
@@ -207,6 +207,7 @@ def broad_phase_cuda(world, dt_s):
                 ctx.const("container_walls", broadphase.container_walls(world)), r.culling,
                 narrow_reach_m(world), body["aabb_min"].device_out((n, 3)),
                 body["aabb_max"].device_out((n, 3)), body["flags"].device_out((n,)),
+                body["overlap_box"].device_out((n, 6)),
                 world.tables["narrow"]["box"].device_out((1, 6)))
 
 

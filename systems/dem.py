@@ -201,17 +201,30 @@ def build(jit):
     fluid_rigid_gather = gather.hash_gather(jit, fluid_rigid_pair, gather.accept_f_bodies(jit))
 
     @jit
-    def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, hashes, bradius, bmass, dem,
+    def near_overlap(obox, b, xi, yi, zi, pad):
+        """The point lies within pad of body b's overlap box (body.overlap_box, the union of
+        its AABB's overlaps with other bodies'): a particle of b farther out touches no other
+        body's, whose AABB it would have to reach."""
+        return (obox[b, 0] - pad <= xi and xi <= obox[b, 3] + pad
+                and obox[b, 1] - pad <= yi and yi <= obox[b, 4] + pad
+                and obox[b, 2] - pad <= zi and zi <= obox[b, 5] + pad)
+
+    @jit
+    def rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, hashes, obox, bradius, bmass, dem,
                        half_dt, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on sorted rigid particle k from other bodies'
-        particles in the dynamic grid (rigid_rigid_pair); cell rows lane, lane + lanes, ..."""
+        particles in the dynamic grid (rigid_rigid_pair), searched only near its body's
+        overlap box; cell rows lane, lane + lanes, ..."""
         xi, yi, zi = sx[k, 0], sx[k, 1], sx[k, 2]
         b = sbody[k]
         ri = bradius[b]
+        reach = ri + dem[C_RMAX]
+        if not near_overlap(obox, b, xi, yi, zi, reach):
+            return ax, ay, az
         env = (sbody, b, spart[k], xi, yi, zi, sv[k, 0], sv[k, 1], sv[k, 2], ri,
                one / bmass[b], sx, sv, spart, bradius, bmass, dem, half_dt)
-        return rigid_rigid_gather((ax, ay, az), xi, yi, zi, ri + dem[C_RMAX], sx, dyn_start,
-                                  hashes, H_DYNAMIC, env, lane, lanes)
+        return rigid_rigid_gather((ax, ay, az), xi, yi, zi, reach, sx, dyn_start, hashes,
+                                  H_DYNAMIC, env, lane, lanes)
 
     @jit
     def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, hashes, dem, kind,
@@ -259,12 +272,12 @@ def build(jit):
                                   fgrid_i, env, lane, lanes)
 
     @jit
-    def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius,
+    def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius,
                           bmass, stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem,
                           half_dt, lane, lanes):
         """Total DEM force on sorted rigid particle k and the fluid's part of it (6 values),
-        each kind of neighbour only where the body's broad-phase flag has it; cell rows
-        lane, lane + lanes, ... of each query."""
+        each kind of neighbour only where the body's broad-phase flag has it (other bodies
+        only near its overlap box, obox); cell rows lane, lane + lanes, ... of each query."""
         b = sbody[k]
         flags = bflags[b]
         ax = zero
@@ -273,7 +286,7 @@ def build(jit):
         if flags == 0:
             return ax, ay, az, ax, ay, az
         if flags & BODY_R:
-            ax, ay, az = rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, hashes,
+            ax, ay, az = rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, hashes, obox,
                                         bradius, bmass, dem, half_dt, ax, ay, az, lane, lanes)
         if flags & BODY_S:
             ax, ay, az = static_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1], sv[k, 2],
@@ -333,7 +346,7 @@ contact_force, rigid_contacts_at, fluid_contacts_at = for_target(build, "cpu_exa
 
 
 @DEM_KERNEL
-def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
+def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius, bmass,
                        stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem, step,
                        # outputs
                        pforce, pforce_fluid):
@@ -347,9 +360,9 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius,
         p = spart[k]
         (pforce[p, 0], pforce[p, 1], pforce[p, 2], pforce_fluid[p, 0], pforce_fluid[p, 1],
          pforce_fluid[p, 2]) = rigid_contacts_at(
-            k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
-            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem, np.float32(0.5) * step[S_DT],
-            0, 1)
+            k, sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius, bmass, stx,
+            strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem,
+            np.float32(0.5) * step[S_DT], 0, 1)
     zero = np.float32(0.0)
     for k in prange(n_flagged, sx.shape[0]):  # culled: rigid_contacts_at's flags == 0
         p = spart[k]
@@ -396,8 +409,8 @@ def dem_rigid_cpu(world, dt_s):
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     rigid_contacts_cpu(srt["x"].host, srt["v"].host, srt["body"].host, srt["particle"].host,
                        world.tables["rigid_grid"]["cell_start"].host,
-                       gather.hash_grids(world), body["flags"].host, body["radius_m"].host,
-                       damper_mass_kg(body), st["x"].host, st["radius_m"].host,
+                       gather.hash_grids(world), body["flags"].host,
+                       body["overlap_box"].host, body["radius_m"].host, damper_mass_kg(body), st["x"].host, st["radius_m"].host,
                        world.tables["static_grid"]["cell_start"].host, f["x"].host, f["v"].host,
                        world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
                        r.packed, step_constants(world, dt_s), rp["force"].host,
@@ -431,8 +444,8 @@ def _systems():
     statics = ("static_particle.x", "static_particle.radius_m")
     return (System("dem_rigid",
                    reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",
-                          "rigid_sorted.particle", "fluid.x", "fluid.v") + grids + bodies
-                   + statics,
+                          "rigid_sorted.particle", "fluid.x", "fluid.v", "body.overlap_box")
+                   + grids + bodies + statics,
                    writes=("rigid_particle.force", "rigid_particle.force_fluid"),
                    cpu=dem_rigid_cpu, cuda=cuda_path("dem_cuda", "dem_rigid_cuda"),
                    model=("rigid", "fluid_grid_spec", "params"),

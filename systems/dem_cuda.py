@@ -28,16 +28,16 @@ def cuda_kernels():
     put_sum = coop_cuda.put_sum()
 
     @cuda_kernel
-    def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass,
-                            stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
-                            step,
+    def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius,
+                            bmass, stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i,
+                            dem_c, step,
                             # outputs
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         k, lane, t, live = group_thread(sh, 6, group, sx.shape[0])
         put_sum(sh, t, group, live, rigid_contacts_at(
-            k, sx, sv, sbody, spart, dyn_start, hashes, bflags, bradius, bmass, stx, strad,
-            st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+            k, sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius, bmass, stx,
+            strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
             np.float32(0.5) * step[0], lane, group))  # as the CPU path: step[S_DT] / 2
         if live and lane == 0:
             p = spart[k]
@@ -115,7 +115,8 @@ def dem_rigid_cuda(world, dt_s):
     (dyn_start, hashes), (flags, brad, bmass) = c["dyn"], c["bodies"]
     coop_cuda.launch(ctx, cuda_kernels()["rigid_contacts"], len(srt), srt["x"].on("cuda"),
                      srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
-                     dyn_start, hashes, flags, brad, bmass, *c["st"], f["x"].on("cuda"),
+                     dyn_start, hashes, flags, world.tables["body"]["overlap_box"].on("cuda"),
+                     brad, bmass, *c["st"], f["x"].on("cuda"),
                      f["v"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
                      rp["force_fluid"].on("cuda"))

@@ -26,35 +26,53 @@ def brute_flags(lo, hi, flo, fhi, slo, shi):
     return flags
 
 
+def brute_overlap_box(lo, hi, culling=True):
+    """body.overlap_box by numpy: per body, the bounding box of its AABB's intersections
+    with every other overlapping AABB; empty (lo > hi) for none; everything with culling off."""
+    n = len(lo)
+    out = np.tile(np.float32(EMPTY_BOX), (n, 1))
+    if not culling:
+        return np.tile(np.float32(EMPTY_BOX[3:] + EMPTY_BOX[:3]), (n, 1))
+    for b in range(n):
+        ov = np.all((lo[b] <= hi) & (lo <= hi[b]), axis=1)
+        ov[b] = False
+        if ov.any():
+            out[b, :3] = np.maximum(lo[b], lo[ov]).min(0)
+            out[b, 3:] = np.minimum(hi[b], hi[ov]).max(0)
+    return out
+
+
 def cpu_broad(x, bound, flo, fhi, slo, shi, culling=True):
-    """The CPU broad phase's kernels: (lo, hi, flags, pairs) of bodies at x with radii bound."""
+    """The CPU broad phase's kernels: (lo, hi, flags, pairs, overlap boxes) of bodies at x
+    with radii bound."""
     n = len(x)
     lo, hi = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
     broadphase.body_aabb_cpu(x, bound, lo, hi)
-    flags = np.empty(n, np.int32)
-    pairs = broadphase.grid_pairs(lo, hi, flo, fhi, slo, shi, culling, flags)
-    return lo, hi, flags, pairs.reshape(-1, 2)
+    flags, obox = np.empty(n, np.int32), np.empty((n, 6), np.float32)
+    pairs = broadphase.grid_pairs(lo, hi, flo, fhi, slo, shi, culling, flags, obox)
+    return lo, hi, flags, pairs.reshape(-1, 2), obox
 
 
 def cuda_broad(x, bound, fluid_box, slo, shi, culling=True, pad=0.0, reach=0.0):
     """The CUDA broad phase's two launches and the on-request pair list (simulator in CI):
-    (lo, hi, flags, pairs, narrow box)."""
+    (lo, hi, flags, pairs, narrow box, overlap boxes)."""
     from numba import cuda
     from hetflow.cuda_graph import CudaContext
     from hetflow.systems import broadphase_cuda
     ctx, n = CudaContext(), len(x)
     lo, hi = cuda.device_array((n, 3), np.float32), cuda.device_array((n, 3), np.float32)
-    flags = cuda.device_array(n, np.int32)
+    flags, obox = cuda.device_array(n, np.int32), cuda.device_array((n, 6), np.float32)
     fbox = cuda.to_device(np.zeros((1, 6), np.float32))
 
     def dev(a, shape):
         return cuda.to_device(np.asarray(a, np.float32).reshape(shape))
     broadphase_cuda.launch_grid(ctx, dev(x, (n, 3)), dev(bound, (n,)), dev(fluid_box, (-1, 6)),
                                 pad, dev(slo, (-1, 3)), dev(shi, (-1, 3)),
-                                dev(np.zeros(7), (7,)), culling, reach, lo, hi, flags, fbox)
+                                dev(np.zeros(7), (7,)), culling, reach, lo, hi, flags, obox,
+                                fbox)
     pairs = broadphase_cuda.pairs_cuda(ctx, lo, hi)
     return (lo.copy_to_host(), hi.copy_to_host(), flags.copy_to_host(), pairs,
-            fbox.copy_to_host()[0])
+            fbox.copy_to_host()[0], obox.copy_to_host())
 
 
 def bodies(draw_coord, draw_radius):
@@ -79,27 +97,32 @@ def test_grid_flags_and_pairs_equal_brute_force(data, with_fluid):
     bound = np.array(data[1], np.float32)
     flo = np.array([[0.4, 0.4, 0.4]] if with_fluid else np.zeros((0, 3)), np.float32)
     fhi = np.array([[0.6, 0.6, 0.6]] if with_fluid else np.zeros((0, 3)), np.float32)
-    lo, hi, flags, pairs = cpu_broad(x, bound, flo, fhi, *PLATES)
+    lo, hi, flags, pairs, obox = cpu_broad(x, bound, flo, fhi, *PLATES)
     np.testing.assert_array_equal(pairs, broadphase.brute_force_pairs(lo, hi).reshape(-1, 2))
     np.testing.assert_array_equal(flags, brute_flags(lo, hi, flo, fhi, *PLATES))
+    np.testing.assert_array_equal(obox, brute_overlap_box(lo, hi))
 
 
 def test_touching_boxes_overlap_and_culling_off_flags_all():
     x = np.array([[0.5, 0.5, 0.5], [1.5, 0.5, 0.5], [5.5, 5.5, 5.5]], np.float32)
     bound = np.full(3, 0.5, np.float32)
     empty = np.zeros((0, 3), np.float32)
-    _, _, flags, pairs = cpu_broad(x, bound, empty, empty, empty, empty)
+    _, _, flags, pairs, obox = cpu_broad(x, bound, empty, empty, empty, empty)
     assert pairs.tolist() == [[0, 1]]
     assert flags.tolist() == [BODY_R, BODY_R, 0]
-    _, _, flags, _ = cpu_broad(x, bound, empty, empty, empty, empty, culling=False)
+    assert obox[0].tolist() == obox[1].tolist() == [1, 0, 0, 1, 1, 1]  # the shared face
+    assert (obox[2, :3] > obox[2, 3:]).all()
+    _, _, flags, _, obox = cpu_broad(x, bound, empty, empty, empty, empty, culling=False)
     assert flags.tolist() == [BODY_F | BODY_R | BODY_S] * 3
+    assert (obox[:, :3] < -1e38).all() and (obox[:, 3:] > 1e38).all()  # the whole space
 
 
 def test_one_pile_of_identical_boxes_gives_every_pair_in_order():
     n = 40
     x = np.tile(np.float32([0.3, 0.3, 0.3]), (n, 1))
     empty = np.zeros((0, 3), np.float32)
-    _, _, flags, pairs = cpu_broad(x, np.full(n, 0.1, np.float32), empty, empty, empty, empty)
+    _, _, flags, pairs, _ = cpu_broad(x, np.full(n, 0.1, np.float32), empty, empty, empty,
+                                      empty)
     i, j = np.triu_indices(n, 1)
     assert pairs.tolist() == np.stack([i, j], 1).tolist()
     assert (flags == BODY_R).all()
@@ -154,12 +177,15 @@ def test_cuda_grid_equals_cpu_grid_and_brute_force(name, x, bound):
     pad, reach = np.float32(0.01), np.float32(0.02)
     flo = fluid[:, :3].min(0, keepdims=True) - pad
     fhi = fluid[:, 3:].max(0, keepdims=True) + pad
-    lo, hi, flags, pairs = cpu_broad(x, bound, flo, fhi, *PLATES)
-    glo, ghi, gflags, gpairs, gbox = cuda_broad(x, bound, fluid, *PLATES, pad=pad, reach=reach)
+    lo, hi, flags, pairs, obox = cpu_broad(x, bound, flo, fhi, *PLATES)
+    glo, ghi, gflags, gpairs, gbox, gobox = cuda_broad(x, bound, fluid, *PLATES, pad=pad,
+                                                      reach=reach)
     np.testing.assert_array_equal(glo, lo)
     np.testing.assert_array_equal(ghi, hi)
     np.testing.assert_array_equal(gflags, flags)
     np.testing.assert_array_equal(gpairs, pairs)
+    np.testing.assert_array_equal(gobox, obox)
+    np.testing.assert_array_equal(obox, brute_overlap_box(lo, hi))
     np.testing.assert_array_equal(pairs, broadphase.brute_force_pairs(lo, hi).reshape(-1, 2))
     np.testing.assert_array_equal(flags, brute_flags(lo, hi, flo, fhi, *PLATES))
     f = (flags & BODY_F) != 0
@@ -180,8 +206,8 @@ def test_nan_body_neither_hangs_the_grid_nor_hides_finite_pairs():
     x = np.float32([[0, 3, 0], [2.9, 3, 0], [np.nan, 0, 0], [0.5, np.nan, 0.5]])
     bound = np.float32([1.5, 1.5, 0.1, 0.1])
     empty = np.zeros((0, 3), np.float32)
-    _, _, flags, pairs = cpu_broad(x, bound, empty, empty, empty, empty)
-    _, _, gflags, gpairs, _ = cuda_broad(x, bound, np.float32([EMPTY_BOX]), empty, empty)
+    _, _, flags, pairs, _ = cpu_broad(x, bound, empty, empty, empty, empty)
+    _, _, gflags, gpairs, _, _ = cuda_broad(x, bound, np.float32([EMPTY_BOX]), empty, empty)
     for f, p in ((flags, pairs), (gflags, gpairs)):
         assert [q for q in p.tolist() if max(q) < 2] == [[0, 1]]
         assert f[0] & BODY_R and f[1] & BODY_R

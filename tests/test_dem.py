@@ -7,7 +7,9 @@ import pytest
 
 from hetflow.errors import ParameterError
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
-from hetflow.rigid import ContactParams, DemParams, make_shape
+from hetflow.rigid import ContactParams, DemParams, box_shape, make_shape, quat_about
+from hetflow.schema import BODY_R, EMPTY_BOX
+from hetflow.systems import dem
 from hetflow.systems.dem import K_RR, contact_force, pack_dem
 from hetflow.world import World
 
@@ -190,3 +192,43 @@ def test_coincident_separation_on_cuda_matches_cpu():
         out[backend] = np.concatenate([world.body_state(a)[2], world.body_state(b)[2]])
     assert np.abs(out["cpu"]).max() > 0
     np.testing.assert_allclose(out["cuda"], out["cpu"], rtol=1e-5, atol=1e-7)
+
+
+def tilted_pile():
+    """9 pairs of boxes of 3x3x3 particles, the two of a pair closer than their width along
+    x, each box turned a little, the pairs apart: each box touches its partner's face, and
+    its AABB overlaps only its partner's, on one side."""
+    params = WorldParams(FluidMaterial(smoothing_length_m=0.05, particle_spacing_m=0.025),
+                         BoxContainer((0, 0, 0), (0.3, 0.3, 0.3)),
+                         SolverParams(gravity_m_s2=(0, 0, 0)))
+    world = World(params)
+    shape = box_shape((3, 3, 3), 0.005)  # 0.03 m wide
+    rng = np.random.default_rng(5)
+    for i, j, k in np.ndindex(2, 3, 3):
+        world.add_body(shape, (0.1 + 0.029 * i, 0.06 + 0.08 * j, 0.06 + 0.08 * k),
+                       orientation=quat_about(rng.normal(size=3), rng.uniform(0.0, 0.1)))
+    return world
+
+
+def test_overlap_box_gate_drops_no_rigid_contact():
+    """dem_rigid searches other bodies only near its body's overlap box (body.overlap_box):
+    the forces equal those of the search everywhere (the box as the whole space), bit for
+    bit, while the gate leaves out a good share of the R particles."""
+    world = tilted_pile()
+    dt = world.loop.stable_dt(0.0)
+    world.substep(dt)
+    body, rp = world.tables["body"], world.tables["rigid_particle"]
+    assert (body.host("flags") & BODY_R).all()
+    dem.dem_rigid_cpu(world, dt)
+    gated = rp.host("force").copy()
+    obox = body.host("overlap_box")
+    srt = world.tables["rigid_sorted"]
+    b, x = srt.host("body"), srt.host("x")
+    pad = 2 * 0.005
+    inside = ((obox[b, :3] - pad <= x) & (x <= obox[b, 3:] + pad)).all(1)
+    obox[:, :3], obox[:, 3:] = EMPTY_BOX[3], EMPTY_BOX[0]  # the whole space
+    dem.dem_rigid_cpu(world, dt)
+    touched = np.abs(rp.host("force")).max(1) > 0
+    np.testing.assert_array_equal(gated, rp.host("force"))
+    assert touched.sum() > 100  # face contacts in every pair
+    assert (~inside).mean() > 0.2  # the gate skips these

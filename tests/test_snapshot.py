@@ -66,6 +66,23 @@ def test_snapshot_at_frame_k_then_replay_equals_the_uninterrupted_run(tmp_path):
     assert loaded.frame == ref.frame and loaded.rigid.dem == ref.rigid.dem
 
 
+def test_a_snapshot_older_than_a_derived_column_loads_and_continues(tmp_path):
+    """A derived column added after the snapshot was made (here body.overlap_box, dropped
+    from the file) loads as zeros of its table's length; the next step fills it, and the
+    continued run equals the uninterrupted one."""
+    ref = small_world()
+    drive(ref, 3)
+    path = ref.save(tmp_path / "k3.npz")
+    with np.load(path) as npz:
+        older = {k: npz[k] for k in npz.files if k != "table/body/overlap_box"}
+    np.savez(tmp_path / "older.npz", **older)
+    loaded = World.load(tmp_path / "older.npz")
+    assert loaded.tables["body"].host("overlap_box").shape == (3, 6)
+    drive(ref, 2)
+    drive(loaded, 2)
+    assert state_hash(loaded) == state_hash(ref)
+
+
 def test_same_inputs_give_the_same_bytes():
     a, b = small_world(), small_world()
     drive(a, 3)

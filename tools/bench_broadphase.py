@@ -72,6 +72,7 @@ def cpu_forms(inputs, reps):
     lo, hi = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
     bp.body_aabb_cpu(x, bound, lo, hi)
     out = {k: np.zeros(n, np.int32) for k in ("sweep", "all_pairs", "grid")}
+    obox = np.empty((n, 6), np.float32)
     pairs = {}
 
     def sweep():
@@ -82,7 +83,8 @@ def cpu_forms(inputs, reps):
         former.all_pairs_flags_cpu(lo, hi, flo, fhi, slo, shi, walls, out["all_pairs"])
 
     def grid():
-        pairs["grid"] = bp.grid_pairs(lo, hi, flo, fhi, slo, shi, True, out["grid"], walls)
+        pairs["grid"] = bp.grid_pairs(lo, hi, flo, fhi, slo, shi, True, out["grid"], obox,
+                                      walls)
     ms = alternate({"sweep": sweep, "all_pairs": all_pairs, "grid": grid}, reps)
     return {"bodies": n, "pairs": len(pairs["grid"]), "ms": ms,
             "flags_equal": bool((out["grid"] == out["sweep"]).all()
@@ -112,6 +114,7 @@ def cuda_forms(inputs, reps):
     lo, hi = cuda.device_array((n, 3), np.float32), cuda.device_array((n, 3), np.float32)
     fbox = cuda.device_array((1, 6), np.float32)
     flags = {k: cuda.device_array(n, np.int32) for k in ("tiled", "grid")}
+    obox = cuda.device_array((n, 6), np.float32)
 
     def tiled():
         former.launch_tiled_cuda(ctx, dx, db, part, 0.0, dslo, dshi, dwalls, True, 0.0,
@@ -119,12 +122,12 @@ def cuda_forms(inputs, reps):
 
     def grid():
         bc.launch_grid(ctx, dx, db, part, 0.0, dslo, dshi, dwalls, True, 0.0, lo, hi,
-                       flags["grid"], fbox)
+                       flags["grid"], obox, fbox)
     tiled(), grid()  # compile
     ctx.synchronize()
     cpu_flags = np.zeros(n, np.int32)
     cpu_pairs = bp.grid_pairs(x - bound[:, None], x + bound[:, None], flo, fhi, slo, shi, True,
-                              cpu_flags, walls).reshape(-1, 2)
+                              cpu_flags, np.empty((n, 6), np.float32), walls).reshape(-1, 2)
     ms = {"tiled": [], "grid": []}
     launches = {}
     for r in range(reps):
