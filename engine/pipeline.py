@@ -16,8 +16,8 @@ integrators (5.5) advance.
 """
 import functools
 
-from hetflow.systems import (boundary, broadphase, dem, fluid_box, grid, integrate,
-                             near_body, reduce, rigid, rigidgrid, sph)
+from hetflow.systems import (body_bins, boundary, broadphase, dem, fluid_box, grid,
+                             integrate, reduce, rigid, rigidgrid, sph)
 
 
 @functools.cache
@@ -48,7 +48,7 @@ def rigid_pipeline():
         rigid.TRANSFORM_BODIES,      # 5.3: flagged bodies' particles to world space
         grid.SORT_FLUID,             # section 4: fluid grid, cell h
         rigidgrid.SORT_RIGID,        # section 4: dynamic rigid grid (+ static grid if changed)
-        near_body.MARK_NEAR_BODIES,  # the boundary queries' gate: cells holding F bodies
+        body_bins.BIN_BODY_PARTICLES,  # F bodies' particles by fluid cell (boundary queries)
         sph.DENSITY,                 # eq. 4, 9
         boundary.BOUNDARY_DENSITY,   # Akinci 2012: += rigid/static share of rho; eq. 9 again
         sph.FORCES,                  # eq. 7, 8, 10 -> fluid.a

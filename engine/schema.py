@@ -25,10 +25,16 @@ FLUID = {
 GRID = {
     "cell_start": ColumnSpec(I32, (), "", "first sorted row of each cell; ncells + 1 entries"),
 }
-# the boundary queries' near-body gate (systems/near_body.py): a row per fluid-grid cell
-NEAR_BODY = {
-    "mark": ColumnSpec(I32, (), "", "1 where the fluid-grid cell holds a particle of an F "
-                       "body", derived=True),
+# the F bodies' particles by fluid-grid cell (systems/body_bins.py), the boundary queries'
+# dynamic neighbours: a row per sorted rigid slot, the F ones first
+BODY_BIN = {
+    "x": ColumnSpec(F32, (3,), "m", "position of an F body's particle", derived=True),
+    "v": ColumnSpec(F32, (3,), "m/s", "its velocity", derived=True),
+    "radius_m": ColumnSpec(F32, (), "m", "its radius", derived=True),
+}
+BODY_BIN_GRID = {
+    "cell_start": ColumnSpec(I32, (), "", "first body_bin row of each fluid-grid cell; "
+                             "ncells + 2 entries (the sentinel bucket last)", derived=True),
 }
 
 # --- rigid bodies (paper section 3.2, 4, 5.2-5.5; docs/rigid.md) ----------------------------

@@ -97,7 +97,8 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
                            ("body_pair", schema.BODY_PAIR),
                            ("rigid_sorted", schema.RIGID_SORTED),
                            ("rigid_grid", schema.GRID), ("static_grid", schema.GRID),
-                           ("near_body", schema.NEAR_BODY), ("narrow", schema.NARROW),
+                           ("body_bin", schema.BODY_BIN), ("body_bin_grid", schema.BODY_BIN_GRID),
+                           ("narrow", schema.NARROW),
                            ("fluid_box", schema.FLUID_BOX)):
             self.tables[name] = Table(name, spec)
         self.tables["narrow"].append(1, box=[schema.EMPTY_BOX])

@@ -35,16 +35,14 @@ Each pressure pair is one pure function (`boundary_force`) of (x_i - x_k, p_i, r
 evaluated by the fluid gather and the rigid gather on the same inputs (no fastmath in these
 kernels), so the two sides get exactly opposite forces without atomics, as in dem.py.
 
-Where the boundary particles are found: the F bodies' in the dynamic hash grid (cells of a
-body particle's diameter), the static ones in the fluid grid's own cells (the static
-particles within h of the fluid, binned once by fluid-grid cell: rigidgrid.
-bin_static_by_fluid_cell, Model), so a fluid particle's static query reads its 9 rows of
-contiguous cells like its fluid query.
+Where the boundary particles are found: both sets binned by fluid-grid cell, so a fluid
+particle reads its 9 rows of contiguous cells of each, like its fluid query
+(gather.fluid_reach_gather): the F bodies' particles each substep (body_bin,
+systems/body_bins.py), the static particles within h of the fluid once (rigidgrid.
+bin_static_by_fluid_cell, Model). The rigid side gathers the fluid from the fluid grid.
 
 Constants: one float32 array (`pack_boundary`), sph's material array (h, poly6, spiky,
-M_PGRAD, mass, eq. 9) followed by B_PSI = m_f / s^3: Psi_k = B_PSI (2 r_k)^3. The two rigid
-hash grids' parameters travel as one array too (gather.pack_hash_grids; the static grid's
-part is the DEM's, the rigid particles' static contacts).
+M_PGRAD, mass, eq. 9) followed by B_PSI = m_f / s^3: Psi_k = B_PSI (2 r_k)^3.
 """
 import math
 from collections import namedtuple
@@ -54,14 +52,13 @@ from numba import prange
 
 from hetflow.schema import BODY_F
 
-from . import broadphase, gather, grid, near_body, sph
+from . import broadphase, gather, grid, sph
 from .integrate import step_constants
 from .jit import CPU_KERNEL_EXACT, for_target
 from .rigidgrid import flagged_rows
 from .integrate import S_GX, S_GY, S_GZ
 from .sph import (M_SLAT, M_H, M_H2, M_MASS, M_PGRAD, M_POLY6, M_RHO0, M_SPIKY, M_TENSION, M_VISC,
                   M_WALL_MU, MATERIAL_SIZE)
-from .gather import H_DYNAMIC
 
 B_PSI = MATERIAL_SIZE  # after sph's material constants (pack_boundary)
 BOUNDARY_SIZE = MATERIAL_SIZE + 1
@@ -85,7 +82,6 @@ def build(jit):
     scaled_pressure = sph_fns.scaled_pressure
     _, cell_coords, linear_cell, _, _, _ = grid.build(jit)
     in_box = broadphase.build(jit)[3]
-    near_marked = near_body.build(jit)[2]
 
     @jit
     def boundary_psi(radius, mat):
@@ -140,19 +136,12 @@ def build(jit):
         return rho, p, moment, scaled_pressure(p, rho, moment, mat)
 
     @jit
-    def dynamic_density_pair(s, j, env):
-        """s + boundary_density_term of F-body particle j; env = (sbody, bflags, xi, yi, zi,
-        sx, bradius, mat)."""
-        sbody, _, xi, yi, zi, sx, bradius, mat = env
-        return boundary_density_term(s, xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                     boundary_psi(bradius[sbody[j]], mat), mat)
-
-    @jit
-    def static_density_pair(s, j, env):
-        """s + boundary_density_term of static particle j; env = (xi, yi, zi, stx, strad, mat)."""
-        xi, yi, zi, stx, strad, mat = env
-        return boundary_density_term(s, xi - stx[j, 0], yi - stx[j, 1], zi - stx[j, 2],
-                                     boundary_psi(strad[j], mat), mat)
+    def density_pair(s, j, env):
+        """s + boundary_density_term of binned boundary particle j (an F body's or a static
+        one); env = (xi, yi, zi, bx, brad, mat): the set's positions and radii."""
+        xi, yi, zi, bx, brad, mat = env
+        return boundary_density_term(s, xi - bx[j, 0], yi - bx[j, 1], zi - bx[j, 2],
+                                     boundary_psi(brad[j], mat), mat)
 
     @jit
     def fluid_side_force(u, dx, dy, dz, dvx, dvy, dvz, psi, fluid):
@@ -165,12 +154,12 @@ def build(jit):
 
     @jit
     def dynamic_pressure_pair(u, j, env):
-        """u + boundary_force on fluid particle i from F-body particle j; env = (sbody,
-        bflags, xi, yi, zi, sx, sv, bradius, mat, fluid) (fluid: fluid_side_force's)."""
-        sbody, _, xi, yi, zi, sx, sv, bradius, mat, fluid = env
-        return fluid_side_force(u, xi - sx[j, 0], yi - sx[j, 1], zi - sx[j, 2],
-                                sv[j, 0] - fluid[0], sv[j, 1] - fluid[1], sv[j, 2] - fluid[2],
-                                boundary_psi(bradius[sbody[j]], mat), fluid)
+        """u + boundary_force on fluid particle i from F-body particle j (body_bin); env =
+        (xi, yi, zi, bx, bv, brad, mat, fluid) (fluid: fluid_side_force's)."""
+        xi, yi, zi, bx, bv, brad, mat, fluid = env
+        return fluid_side_force(u, xi - bx[j, 0], yi - bx[j, 1], zi - bx[j, 2],
+                                bv[j, 0] - fluid[0], bv[j, 1] - fluid[1], bv[j, 2] - fluid[2],
+                                boundary_psi(brad[j], mat), fluid)
 
     @jit
     def static_pressure_pair(t, j, env):
@@ -190,10 +179,8 @@ def build(jit):
                                     rho[j], psi, step[S_GX], step[S_GY], step[S_GZ], mat)
         return u[0] - gx, u[1] - gy, u[2] - gz
 
-    f_bodies = gather.accept_f_bodies(jit)
-    dynamic_density_gather = gather.hash_gather(jit, dynamic_density_pair, f_bodies)
-    static_density_gather = gather.fluid_reach_gather(jit, static_density_pair)
-    dynamic_pressure_gather = gather.hash_gather(jit, dynamic_pressure_pair, f_bodies)
+    density_gather = gather.fluid_reach_gather(jit, density_pair)
+    dynamic_pressure_gather = gather.fluid_reach_gather(jit, dynamic_pressure_pair)
     static_pressure_gather = gather.fluid_reach_gather(jit, static_pressure_pair)
     rigid_pressure_gather = gather.fluid_reach_gather(jit, rigid_pressure_pair)
 
@@ -220,53 +207,49 @@ def build(jit):
         pforce_fluid[q, 2] += uz
 
     @jit
-    def near_gates(fx, i, box, near_body, near_h, fgrid_f, fgrid_i):
+    def near_gates(fx, i, box, near_h, fgrid_f, fgrid_i):
         """(near_dynamic, near_static) of fluid particle i, the gates of its two boundary
         queries on both devices: inside `box` (narrow.box: the F bodies' union AABB padded
-        by the narrow reach, made by the broad phase) with an F body's particle in its own or
-        a neighbouring fluid-grid cell (near_body: near_body.mark, systems/near_body.py),
-        and in a fluid-grid cell marked within h of a static particle (near_h:
-        near_static_h, Model)."""
+        by the narrow reach, made by the broad phase; where no F particle lies in its 27
+        cells the query reads 9 empty rows), and in a fluid-grid cell marked within h of a
+        static particle (near_h: near_static_h, Model)."""
         c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
         c = linear_cell(c0, c1, c2, fgrid_i)
-        near_dynamic = in_box(box, fx, i) and near_marked(fx[i, 0], fx[i, 1], fx[i, 2],
-                                                          near_body, fgrid_f, fgrid_i)
-        return near_dynamic, c < near_h.shape[0] and near_h[c] != 0
+        return in_box(box, fx, i), c < near_h.shape[0] and near_h[c] != 0
 
     @jit
-    def fluid_density_share(i, near_dynamic, near_static, fx, sx, sbody, bflags, bradius,
-                            dyn_start, hashes, stx, strad, st_start, fgrid_f, fgrid_i, mat,
-                            lane, lanes):
+    def fluid_density_share(i, near_dynamic, near_static, fx, bx, brad, b_start, stx, strad,
+                            st_start, fgrid_f, fgrid_i, mat, lane, lanes):
         """Fluid particle i's boundary (density, moment) sums (boundary_density_term) over
-        the F bodies' particles (dynamic grid) and/or the static ones within h, as the
-        caller's gate says, over cell rows lane, lane + lanes, ... (lane 0 of 1: all)."""
+        the F bodies' particles (body_bin: bx, brad, b_start) and/or the static ones within
+        h, as the caller's gate says, over cell rows lane, lane + lanes, ... (lane 0 of 1:
+        all)."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         h = mat[M_H]
         s = (zero, zero)
         if near_dynamic:
-            s = dynamic_density_gather(s, xi, yi, zi, h, sx, dyn_start, hashes, H_DYNAMIC,
-                                       (sbody, bflags, xi, yi, zi, sx, bradius, mat),
-                                       lane, lanes)
+            s = density_gather(s, xi, yi, zi, h, b_start, fgrid_f, fgrid_i,
+                               (xi, yi, zi, bx, brad, mat), lane, lanes)
         if near_static:
-            s = static_density_gather(s, xi, yi, zi, h, st_start, fgrid_f, fgrid_i,
-                                      (xi, yi, zi, stx, strad, mat), lane, lanes)
+            s = density_gather(s, xi, yi, zi, h, st_start, fgrid_f, fgrid_i,
+                               (xi, yi, zi, stx, strad, mat), lane, lanes)
         return s
 
     @jit
-    def fluid_pressure_share(i, near_dynamic, near_static, fx, fv, p, rho, sx, sv, sbody,
-                             bflags, bradius, dyn_start, hashes, stx, strad, st_start, fgrid_f,
-                             fgrid_i, step, mat, lane, lanes):
-        """Boundary pressure force on fluid particle i from the dynamic (u) and the static
-        (t) particles within h, as the caller's gate says, over cell rows lane, lane +
-        lanes, ..."""
+    def fluid_pressure_share(i, near_dynamic, near_static, fx, fv, p, rho, bx, bv, brad,
+                             b_start, stx, strad, st_start, fgrid_f, fgrid_i, step, mat, lane,
+                             lanes):
+        """Boundary pressure force on fluid particle i from the dynamic (u: body_bin) and
+        the static (t) particles within h, as the caller's gate says, over cell rows lane,
+        lane + lanes, ..."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         h = mat[M_H]
         fluid = (fv[i, 0], fv[i, 1], fv[i, 2], p[i], rho[i], step, mat)
         ux = uy = uz = tx = ty = tz = zero
         if near_dynamic:
             ux, uy, uz = dynamic_pressure_gather(
-                (zero, zero, zero), xi, yi, zi, h, sx, dyn_start, hashes, H_DYNAMIC,
-                (sbody, bflags, xi, yi, zi, sx, sv, bradius, mat, fluid), lane, lanes)
+                (zero, zero, zero), xi, yi, zi, h, b_start, fgrid_f, fgrid_i,
+                (xi, yi, zi, bx, bv, brad, mat, fluid), lane, lanes)
         if near_static:
             tx, ty, tz = static_pressure_gather(
                 (zero, zero, zero), xi, yi, zi, h, st_start, fgrid_f, fgrid_i,
@@ -300,36 +283,34 @@ BoundaryFunctions = namedtuple("BoundaryFunctions", (
 
 
 @BOUNDARY_KERNEL
-def boundary_density_cpu(fx, box, near_dyn_cells, sx, sbody, bflags, bradius, dyn_start, hashes,
-                         stx, strad, st_start, near_h, fgrid_f, fgrid_i, mat,
+def boundary_density_cpu(fx, box, bx, brad, b_start, stx, strad, st_start, near_h, fgrid_f,
+                         fgrid_i, mat,
                          # in/out
                          rho, p, moment, ps):
     """rho += the boundary share for fluid particles within h of a boundary particle (F
-    bodies' particles inside `box` in cells near_dyn_cells marks, static particles where
-    the fluid cell is marked near_h: near_gates); p, the moment and p / S again."""
+    bodies' particles inside `box`, static particles where the fluid cell is marked
+    near_h: near_gates); p, the moment and p / S again."""
     for i in prange(fx.shape[0]):
-        near_dyn, near_st = near_gates(fx, i, box, near_dyn_cells, near_h, fgrid_f, fgrid_i)
-        s = fluid_density_share(i, near_dyn, near_st, fx, sx, sbody, bflags, bradius,
-                                dyn_start, hashes, stx, strad, st_start, fgrid_f, fgrid_i,
-                                mat, 0, 1)
+        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+        s = fluid_density_share(i, near_dyn, near_st, fx, bx, brad, b_start, stx, strad,
+                                st_start, fgrid_f, fgrid_i, mat, 0, 1)
         if s[0] > 0:  # fluid away from boundary particles keeps rho, p, moment, ps bit for bit
             rho[i], p[i], moment[i], ps[i] = finish_density(rho[i], moment[i], s, mat)
 
 
 @BOUNDARY_KERNEL
-def boundary_pressure_fluid_cpu(fx, fv, p, rho, box, near_dyn_cells, sx, sv, sbody, bflags,
-                                bradius, dyn_start, hashes, stx, strad, st_start, near_h,
-                                fgrid_f, fgrid_i, mat, step,
+def boundary_pressure_fluid_cpu(fx, fv, p, rho, box, bx, bv, brad, b_start, stx, strad,
+                                st_start, near_h, fgrid_f, fgrid_i, mat, step,
                                 # in/out
                                 a, f_rigid):
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
     bodies' part (the fluid side of the fluid-rigid exchange)."""
     for i in prange(fx.shape[0]):
-        near_dyn, near_st = near_gates(fx, i, box, near_dyn_cells, near_h, fgrid_f, fgrid_i)
+        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
         if near_dyn or near_st:
             ux, uy, uz, tx, ty, tz = fluid_pressure_share(
-                i, near_dyn, near_st, fx, fv, p, rho, sx, sv, sbody, bflags, bradius,
-                dyn_start, hashes, stx, strad, st_start, fgrid_f, fgrid_i, step, mat, 0, 1)
+                i, near_dyn, near_st, fx, fv, p, rho, bx, bv, brad, b_start, stx, strad,
+                st_start, fgrid_f, fgrid_i, step, mat, 0, 1)
             add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid)
 
 
@@ -371,13 +352,14 @@ def fluid_static(world):
 
 
 def _common(world):
-    srt, body = world.tables["rigid_sorted"], world.tables["body"]
+    """(narrow.box, body_bin x, radius, cell_start, the static set, near_static_h, the fluid
+    grid, the constants): the fluid-side boundary kernels' arguments; the pressure pass
+    adds body_bin.v after x."""
+    bins = world.tables["body_bin"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    return (broadphase.narrow_box(world, "cpu"), world.tables["near_body"]["mark"].host,
-            srt["x"].host, srt["body"].host, body["flags"].host,
-            body["radius_m"].host, world.tables["rigid_grid"]["cell_start"].host,
-            gather.hash_grids(world), *fluid_static(world), near_static_h(world), fgrid_f,
-            fgrid_i, packed(world))
+    return (broadphase.narrow_box(world, "cpu"), bins["x"].host, bins["radius_m"].host,
+            world.tables["body_bin_grid"]["cell_start"].host, *fluid_static(world),
+            near_static_h(world), fgrid_f, fgrid_i, packed(world))
 
 
 def boundary_density_system_cpu(world, dt_s):
@@ -410,17 +392,16 @@ def boundary_pressure_fluid_system_cpu(world, dt_s):
     if len(f) == 0:
         return
     c = _common(world)
-    boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, *c[:3],
-                                world.tables["rigid_sorted"]["v"].host, *c[3:],
+    boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, *c[:2],
+                                world.tables["body_bin"]["v"].host, *c[2:],
                                 step_constants(world, dt_s), f["a"].host, f["f_rigid"].host)
 
 
 def _systems():
     from hetflow.scheduler import System
     from .cuda_path import cuda_path
-    rigid_reads = ("rigid_sorted.x", "rigid_sorted.body", "rigid_grid.cell_start", "body.flags",
-                   "body.radius_m", "body.aabb_min", "body.aabb_max", "narrow.box",
-                   "near_body.mark")  # the static particles: Model (fluid_static)
+    rigid_reads = ("body_bin.x", "body_bin.radius_m", "body_bin_grid.cell_start",
+                   "narrow.box")  # the static particles: Model (fluid_static)
     fluid_side = ("fluid.x", "fluid.v", "fluid.p", "fluid.rho")
     model = ("rigid", "params", "material", "fluid_grid_spec")
     return (System("boundary_density",
@@ -432,7 +413,7 @@ def _systems():
                    checks=("fluid.rho",), model=model,
                    doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
             System("boundary_pressure_fluid",
-                   reads=fluid_side + ("fluid.a", "fluid.f_rigid", "rigid_sorted.v")
+                   reads=fluid_side + ("fluid.a", "fluid.f_rigid", "body_bin.v")
                    + rigid_reads,
                    writes=("fluid.a", "fluid.f_rigid"), cpu=boundary_pressure_fluid_system_cpu,
                    cuda=cuda_path("boundary_cuda", "boundary_pressure_fluid_cuda"),

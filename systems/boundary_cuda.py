@@ -3,17 +3,18 @@ over boundary.build's gathers (for_target(boundary.build, "cuda")), a group of
 coop_cuda.group_for threads per fluid particle (density; pressure on the fluid) and per
 sorted rigid particle (the opposite pressure force), each thread taking every group-th cell
 row; each pair is evaluated on the same inputs by `boundary_force`, so the two sides get
-opposite forces without atomics. Compiled without fastmath, like dem_cuda. Static particles
-(the fluid-binned set, boundary.fluid_static: Model constants, uploaded when rebuilt) are
-queried where the fluid cell is marked within h of one (near_static_h), dynamic ones
-inside narrow.box next to a cell holding an F body's particle (near_body.mark,
-systems/near_body.py): boundary.near_gates, the same gates as on the CPU.
+opposite forces without atomics. Compiled without fastmath, like dem_cuda. Both boundary
+sets are binned by fluid-grid cell, so every query is a fluid-grid gather (9 rows): the
+static particles (boundary.fluid_static: Model constants, uploaded when rebuilt), queried
+where the fluid cell is marked within h of one (near_static_h), and the F bodies' particles
+(body_bin, systems/body_bins.py), queried inside narrow.box: boundary.near_gates, the same
+gates as on the CPU.
 """
 import numpy as np
 
 from hetflow.schema import BODY_F
 
-from . import boundary, broadphase, coop_cuda, gather
+from . import boundary, broadphase, coop_cuda
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -33,37 +34,34 @@ def cuda_kernels():
     group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel
-    def boundary_density_cuda(fx, box, near_body, sx, sbody, bflags, bradius, dyn_start,
-                              hashes, stx, strad, st_start, near_h, fgrid_f, fgrid_i, mat,
+    def boundary_density_cuda(fx, box, bx, brad, b_start, stx, strad, st_start, near_h,
+                              fgrid_f, fgrid_i, mat,
                               # in/out
                               rho, p, moment, ps, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 2, group, fx.shape[0])
         if live:
-            near_dyn, near_st = near_gates(fx, i, box, near_body, near_h, fgrid_f, fgrid_i)
-            sh[0, t], sh[1, t] = fluid_density_share(i, near_dyn, near_st, fx, sx, sbody,
-                                                     bflags, bradius, dyn_start, hashes, stx,
-                                                     strad, st_start, fgrid_f, fgrid_i, mat,
-                                                     lane, group)
+            near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+            sh[0, t], sh[1, t] = fluid_density_share(i, near_dyn, near_st, fx, bx, brad,
+                                                     b_start, stx, strad, st_start, fgrid_f,
+                                                     fgrid_i, mat, lane, group)
         group_sum(sh, 2, t, group)
         if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else all stay bit for bit
             rho[i], p[i], moment[i], ps[i] = finish_density(rho[i], moment[i],
                                                             (sh[0, t], sh[1, t]), mat)
 
     @cuda_kernel
-    def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, near_body, sx, sv, sbody, bflags,
-                                     bradius, dyn_start, hashes, stx, strad, st_start, near_h,
-                                     fgrid_f, fgrid_i, mat, step,
+    def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, bx, bv, brad, b_start, stx, strad,
+                                     st_start, near_h, fgrid_f, fgrid_i, mat, step,
                                      # in/out
                                      a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
         if live:
-            near_dyn, near_st = near_gates(fx, i, box, near_body, near_h, fgrid_f, fgrid_i)
+            near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
             put(sh, t, fluid_pressure_share(
-                i, near_dyn, near_st, fx, fv, p, rho, sx, sv, sbody, bflags, bradius,
-                dyn_start, hashes, stx, strad, st_start, fgrid_f, fgrid_i, step, mat, lane,
-                group))
+                i, near_dyn, near_st, fx, fv, p, rho, bx, bv, brad, b_start, stx, strad,
+                st_start, fgrid_f, fgrid_i, step, mat, lane, group))
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,
@@ -92,16 +90,13 @@ def cuda_kernels():
 
 def _rigid_args(world):
     ctx = world.cuda
-    srt, body = world.tables["rigid_sorted"], world.tables["body"]
+    bins = world.tables["body_bin"]
     stx, strad, st_start = boundary.fluid_static(world)
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     return dict(
-        box=broadphase.narrow_box(world, "cuda"),
-        near_body=world.tables["near_body"]["mark"].on("cuda"),
-        sx=srt["x"].on("cuda"), sbody=srt["body"].on("cuda"),
-        flags=body["flags"].on("cuda"), brad=body["radius_m"].on("cuda"),
-        dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
-             ctx.const("rigid.hashes", gather.hash_grids(world))),
+        box=broadphase.narrow_box(world, "cuda"), bx=bins["x"].on("cuda"),
+        brad=bins["radius_m"].on("cuda"),
+        b_start=world.tables["body_bin_grid"]["cell_start"].on("cuda"),
         st=(ctx.const_ref("fluid_static.x", stx), ctx.const_ref("fluid_static.radius_m", strad),
             ctx.const_ref("fluid_static.start", st_start)),
         near_h=ctx.const_ref("near_static_h", boundary.near_static_h(world)),
@@ -116,9 +111,9 @@ def boundary_density_cuda(world, dt_s):
         return
     g = _rigid_args(world)
     coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, f["x"].on("cuda"), g["box"],
-                     g["near_body"], g["sx"], g["sbody"], g["flags"], g["brad"], *g["dyn"],
-                     *g["st"], g["near_h"], *g["fgrid"], g["mat"], f["rho"].on("cuda"),
-                     f["p"].on("cuda"), f["moment"].on("cuda"), f["ps"].on("cuda"))
+                     g["bx"], g["brad"], g["b_start"], *g["st"], g["near_h"], *g["fgrid"],
+                     g["mat"], f["rho"].on("cuda"), f["p"].on("cuda"), f["moment"].on("cuda"),
+                     f["ps"].on("cuda"), rows=coop_cuda.FLUID_GRID_ROWS)  # fluid-grid gathers
 
 
 def boundary_pressure_rigid_cuda(world, dt_s):
@@ -147,6 +142,7 @@ def boundary_pressure_fluid_cuda(world, dt_s):
     g = _rigid_args(world)
     coop_cuda.launch(ctx, cuda_kernels()["pressure_fluid"], n, f["x"].on("cuda"),
                      f["v"].on("cuda"), f["p"].on("cuda"), f["rho"].on("cuda"), g["box"],
-                     g["near_body"], g["sx"], world.tables["rigid_sorted"]["v"].on("cuda"),
-                     g["sbody"], g["flags"], g["brad"], *g["dyn"], *g["st"], g["near_h"],
-                     *g["fgrid"], g["mat"], ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
+                     g["bx"], world.tables["body_bin"]["v"].on("cuda"), g["brad"],
+                     g["b_start"], *g["st"], g["near_h"], *g["fgrid"], g["mat"], ctx.step,
+                     f["a"].on("cuda"), f["f_rigid"].on("cuda"),
+                     rows=coop_cuda.FLUID_GRID_ROWS)  # fluid-grid gathers

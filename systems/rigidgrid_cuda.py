@@ -27,23 +27,19 @@ def cuda_kernels():
     sort_key = for_target(rigidgrid.build, "cuda")[4]
     stable_row = grid_cuda.cuda_kernels()["stable_row"]
 
-    @cuda_kernel
-    def hash_count_cuda(x, pbody, flags, hash_f, hash_i, key, rank, count):
-        """Bucket and atomic rank of each particle. Culled particles all share the sentinel
-        bucket: they are counted in shared memory first and reserve their block's range
-        with one global atomic (one counter hit by every culled particle would serialise)."""
+    @cuda.jit(device=True)
+    def rank_with_sentinel(p, k, live, sentinel, count, rank):
+        """rank[p] = particle p's atomic slot in bucket k's count (every thread of the block
+        calls it; live: p is a particle). The sentinel bucket's members are counted in shared
+        memory first and reserve their block's range with one global atomic (one counter hit
+        by every culled particle would serialise)."""
         block_culled = cuda.shared.array(2, np.int32)
-        p = cuda.grid(1)
         t = cuda.threadIdx.x
         if t == 0:
             block_culled[0] = 0
         cuda.syncthreads()
-        inv, mask = hash_f[0], hash_i[0]
-        sentinel = mask + 1
         local = -1
-        if p < x.shape[0]:
-            k = sort_key(x, p, pbody, flags, inv, mask)
-            key[p] = k
+        if live:
             if k != sentinel:
                 rank[p] = cuda.atomic.add(count, k, 1)
             else:
@@ -54,6 +50,28 @@ def cuda_kernels():
         cuda.syncthreads()
         if local >= 0:
             rank[p] = block_culled[1] + local
+
+    @cuda_kernel
+    def hash_count_cuda(x, pbody, flags, hash_f, hash_i, key, rank, count):
+        """Bucket (sort_key) and atomic rank of each particle (rank_with_sentinel)."""
+        p = cuda.grid(1)
+        inv, mask = hash_f[0], hash_i[0]
+        k = mask + 1
+        live = p < x.shape[0]
+        if live:
+            k = sort_key(x, p, pbody, flags, inv, mask)
+            key[p] = k
+        rank_with_sentinel(p, k, live, mask + 1, count, rank)
+
+    @cuda_kernel
+    def key_count_cuda(key, sentinel, rank, count):
+        """Atomic rank of each row in its key's bucket (rank_with_sentinel)."""
+        p = cuda.grid(1)
+        live = p < key.shape[0]
+        k = sentinel
+        if live:
+            k = key[p]
+        rank_with_sentinel(p, k, live, sentinel, count, rank)
 
     @cuda_kernel
     def gather_sorted_cuda(order, key, cell_start, sentinel, px, pv, pbody,
@@ -71,7 +89,8 @@ def cuda_kernels():
             spart[r] = i
             sbody[r] = pbody[i]
 
-    _cuda.update(hash_count=hash_count_cuda, gather_sorted=gather_sorted_cuda)
+    _cuda.update(hash_count=hash_count_cuda, key_count=key_count_cuda,
+                 gather_sorted=gather_sorted_cuda)
     return _cuda
 
 

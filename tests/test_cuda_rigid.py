@@ -198,7 +198,7 @@ def test_cpu_broad_phase_with_cuda_narrow_phase_matches_cpu(pair):
     run puts them."""
     cpu, _ = pair
     w = tiny_world({"broad_phase": "cpu", **{s: "cuda" for s in (
-        "transform_bodies", "sort_fluid", "sort_rigid", "mark_near_bodies", "sph_density",
+        "transform_bodies", "sort_fluid", "sort_rigid", "bin_body_particles", "sph_density",
         "boundary_density",
         "sph_forces", "dem_fluid", "boundary_pressure_fluid", "dem_rigid",
         "boundary_pressure_rigid", "reduce_bodies", "integrate_fluid", "integrate_bodies")}})

@@ -64,8 +64,7 @@ def test_keeps_the_static_particles_within_h_of_the_fluid_each_in_its_cell():
 def test_boundary_density_share_is_the_brute_force_share_of_every_static_particle():
     w = world_with_far_static()
     c = boundary._common(w)
-    box, marks, sx, sbody, bflags, brad, dyn_start, hashes, stx, strad, st_start, near_h, \
-        grid_f, grid_i, mat = c
+    box, bx, brad, b_start, stx, strad, st_start, near_h, grid_f, grid_i, mat = c
     st = w.tables["static_particle"]
     every, radius = st.host("x").astype(np.float64), st.host("radius_m")
     fx = w.fluid.host("x")
@@ -77,13 +76,12 @@ def test_boundary_density_share_is_the_brute_force_share_of_every_static_particl
     for i in range(len(fx)):
         r2 = ((every - fx[i]) ** 2).sum(1)
         want = float((psi * np.maximum(h2 - r2, 0.0) ** 3).sum())
-        _, gate = boundary.near_gates(fx, i, box, marks, near_h, grid_f, grid_i)
+        _, gate = boundary.near_gates(fx, i, box, near_h, grid_f, grid_i)
         if want == 0.0:
             continue
         assert gate, i  # the near_static_h gate lets every particle with a share through
-        got = boundary.fluid_density_share(i, False, True, fx, sx, sbody, bflags, brad,
-                                           dyn_start, hashes, stx, strad, st_start, grid_f,
-                                           grid_i, mat, 0, 1)[0]
+        got = boundary.fluid_density_share(i, False, True, fx, bx, brad, b_start, stx, strad,
+                                           st_start, grid_f, grid_i, mat, 0, 1)[0]
         np.testing.assert_allclose(got, want, rtol=SHARE_RTOL, err_msg=f"fluid row {i}")
         checked.append(i)
     assert len(checked) > 50 and outside[0] in checked  # the clamped particle has its share

@@ -12,7 +12,7 @@ from hetflow.systems.rigidgrid import counting_sort_sentinel_cpu, flagged_rows
 # Placement of the mixed run: the rigid sort on the CPU (culled tail's x, v left stale),
 # the narrow phase that reads rigid_sorted on CUDA (fixed launch shapes: every slot).
 CPU_SORT_CUDA_NARROW = {
-    **{s: "cpu" for s in ("broad_phase", "transform_bodies", "sort_rigid", "mark_near_bodies")},
+    **{s: "cpu" for s in ("broad_phase", "transform_bodies", "sort_rigid", "bin_body_particles")},
     **{s: "cuda" for s in ("sort_fluid", "sph_density", "boundary_density", "sph_forces",
                            "dem_fluid", "boundary_pressure_fluid", "dem_rigid",
                            "boundary_pressure_rigid", "reduce_bodies", "integrate_fluid",

@@ -53,7 +53,7 @@ def test_paper_layout_moves_only_what_is_read_and_matches_the_cpu():
     c.substep(dt)
     moved = set(TRANSFERS.by_column)
     assert moved == {("body.x", CPU), ("fluid_box.box", CPU), ("body.flags", CUDA),
-                     ("body.aabb_min", CUDA), ("body.aabb_max", CUDA), ("narrow.box", CUDA)}
+                     ("body.overlap_box", CUDA), ("narrow.box", CUDA)}
     nb = len(w.tables["body"])
     assert TRANSFERS.bytes_to_host == 12 * nb + 24
     np.testing.assert_allclose(w.tables["body"].host("x"), c.tables["body"].host("x"),
@@ -98,10 +98,11 @@ def sizes(fluid=FLUID_N, bodies=400, rigid=30400):
                     "rigid_particle": rigid, "rigid_sorted": rigid, "active_particle": rigid,
                     "rigid_grid": rigid, "static_particle": 1000, "static_grid": 1000,
                     "narrow": 1, "fluid_box": 1, "body_pair": 100,
-                    "near_body": fluid // 8}[table]
+                    "body_bin": rigid, "body_bin_grid": fluid // 8}[table]
             width = 12 if col in ("x", "v", "a", "aabb_min", "aabb_max", "force", "torque",
                                   "f_rigid", "force_fluid", "offset", "w") else 4
-            out[name] = rows * (24 if col == "box" else 16 if col == "q" else width)
+            out[name] = rows * (24 if col in ("box", "overlap_box") else 16 if col == "q"
+                                else width)
     return out
 
 
@@ -122,9 +123,9 @@ def test_model_counts_the_crossings_of_each_layout():
     paper = m.predict(PAPER)
     crossed = {(c[0], c[1]) for c in paper.crossings}
     assert crossed == {("body.x", "to cpu"), ("fluid_box.box", "to cpu"),
-                       ("body.flags", "to cuda"), ("body.aabb_min", "to cuda"),
-                       ("body.aabb_max", "to cuda"), ("narrow.box", "to cuda")}
-    assert paper.bytes == 12 * 400 + 24 + 4 * 400 + 2 * 12 * 400 + 24
+                       ("body.flags", "to cuda"), ("body.overlap_box", "to cuda"),
+                       ("narrow.box", "to cuda")}
+    assert paper.bytes == 12 * 400 + 24 + 4 * 400 + 24 * 400 + 24
     assert m.predict(ALL_CUDA).crossings == [] and m.predict(ALL_CPU).crossings == []
     assert m.predict(ALL_CPU).wall_s == pytest.approx(1e-3 * len(NAMES))
 

@@ -23,7 +23,7 @@ import tempfile
 # Factories that make the CUDA kernels (modules with cuda_kernels(), and those below).
 FACTORY_MODULES = ("grid_cuda", "sph_cuda", "integrate_cuda", "checks", "broadphase_cuda",
                    "rigid_cuda", "rigidgrid_cuda", "dem_cuda", "reduce_cuda", "boundary_cuda",
-                   "fluid_box_cuda", "near_body_cuda")
+                   "fluid_box_cuda", "body_bins_cuda")
 
 
 def launch_worlds():
