@@ -31,6 +31,7 @@ BODY_BIN = {
     "x": ColumnSpec(F32, (3,), "m", "position of an F body's particle", derived=True),
     "v": ColumnSpec(F32, (3,), "m/s", "its velocity", derived=True),
     "radius_m": ColumnSpec(F32, (), "m", "its radius", derived=True),
+    "body": ColumnSpec(I32, (), "", "its body row", derived=True),
 }
 BODY_BIN_GRID = {
     "cell_start": ColumnSpec(I32, (), "", "first body_bin row of each fluid-grid cell; "

@@ -47,12 +47,15 @@ def build(jit):
             key[k] = grid_i[0] * grid_i[1] * grid_i[2]
 
     @jit
-    def put_bin_row(r, k, sx, sv, sbody, bradius, bx, bv, brad):
-        """body_bin row r := sorted rigid slot k (x, v, its body's particle radius)."""
+    def put_bin_row(r, k, sx, sv, sbody, bradius, bx, bv, brad, bbody):
+        """body_bin row r := sorted rigid slot k (x, v, its body's particle radius, its
+        body)."""
         for d in range(3):
             bx[r, d] = sx[k, d]
             bv[r, d] = sv[k, d]
-        brad[r] = bradius[sbody[k]]
+        b = sbody[k]
+        brad[r] = bradius[b]
+        bbody[r] = b
 
     return bin_key, put_bin_row
 
@@ -64,10 +67,10 @@ put_bin_row = for_target(build, "cpu")[1]
 @CPU_KERNEL
 def gather_bins_cpu(order, rows, sx, sv, sbody, bradius,
                     # outputs
-                    bx, bv, brad):
+                    bx, bv, brad, bbody):
     """body_bin rows 0 .. rows - 1 from the sorted slots order[0 .. rows - 1]."""
     for r in prange(rows):
-        put_bin_row(r, order[r], sx, sv, sbody, bradius, bx, bv, brad)
+        put_bin_row(r, order[r], sx, sv, sbody, bradius, bx, bv, brad, bbody)
 
 
 def bin_body_particles_cpu(world, dt_s):
@@ -87,7 +90,7 @@ def bin_body_particles_cpu(world, dt_s):
     bins.resize(n)
     gather_bins_cpu(order, int(cells["cell_start"].host[ncells]), srt["x"].host,
                     srt["v"].host, srt["body"].host, body["radius_m"].host, bins["x"].host,
-                    bins["v"].host, bins["radius_m"].host)
+                    bins["v"].host, bins["radius_m"].host, bins["body"].host)
 
 
 def _system():
@@ -96,7 +99,7 @@ def _system():
     return System("bin_body_particles",
                   reads=("rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body",
                          "rigid_grid.cell_start", "body.flags", "body.radius_m"),
-                  writes=("body_bin.x", "body_bin.v", "body_bin.radius_m",
+                  writes=("body_bin.x", "body_bin.v", "body_bin.radius_m", "body_bin.body",
                           "body_bin_grid.cell_start"),
                   cpu=bin_body_particles_cpu,
                   cuda=cuda_path("body_bins_cuda", "bin_body_particles_cuda"),

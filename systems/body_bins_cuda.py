@@ -24,12 +24,12 @@ def cuda_kernels():
     @cuda_kernel
     def gather_bins_cuda(order, key, cell_start, sentinel, sx, sv, sbody, bradius,
                          # outputs
-                         bx, bv, brad):
+                         bx, bv, brad, bbody):
         """Each F slot (key != sentinel) to its stable row of body_bin."""
         k = cuda.grid(1)
         if k < order.shape[0] and key[order[k]] != sentinel:
             i, r = stable_row(order, key, cell_start, k)
-            put_bin_row(r, i, sx, sv, sbody, bradius, bx, bv, brad)
+            put_bin_row(r, i, sx, sv, sbody, bradius, bx, bv, brad, bbody)
 
     _cuda.update(key=KEY.cuda(), gather=gather_bins_cuda)
     return _cuda
@@ -43,7 +43,7 @@ def bin_body_particles_cuda(world, dt_s):
     cell_start = world.tables["body_bin_grid"]["cell_start"].device_out((ncells + 2,))
     bins = world.tables["body_bin"]
     bx, bv = bins["x"].device_out((n, 3)), bins["v"].device_out((n, 3))
-    brad = bins["radius_m"].device_out((n,))
+    brad, bbody = bins["radius_m"].device_out((n,)), bins["body"].device_out((n,))
     if n == 0:
         return
     grid_f, grid_i = spec.packed()
@@ -58,4 +58,4 @@ def bin_body_particles_cuda(world, dt_s):
     ctx.launch(rigidgrid_cuda.cuda_kernels()["key_count"], n, key, sentinel, rank, count)
     grid_cuda.scan_scatter_cuda(ctx, count, key, rank, cell_start, order, "body_bin")
     ctx.launch(cuda_kernels()["gather"], n, order, key, cell_start, sentinel, sx,
-               srt["v"].on("cuda"), sbody, body["radius_m"].on("cuda"), bx, bv, brad)
+               srt["v"].on("cuda"), sbody, body["radius_m"].on("cuda"), bx, bv, brad, bbody)

@@ -14,8 +14,9 @@ opposite forces (Newton's third law) without any scatter or atomics: each partic
 its own sum in parallel.
 
 Per-particle physics (`build`, shared with systems/dem_cuda.py): rigid_contacts_at (one
-sorted dynamic particle: dynamic grid R, static grid S, fluid grid F, each queried only if
-the body's broad-phase flag has it) and fluid_contacts_at (one fluid particle: dynamic grid
+sorted dynamic particle: dynamic grid R near the body's overlap box, static grid S, fluid
+grid F, each queried only if the body's broad-phase flag has it) and fluid_contacts_at (one
+fluid particle: the F bodies' particles by fluid-grid cell, body_bin (systems/body_bins.py),
 inside narrow.box, the broad phase's padded union of the F bodies; static grid where the
 fluid cell is marked near a static particle). Two systems, one per gather, with no hazard
 between them (they may run side by side on CUDA lanes): dem_rigid (rigid_contacts ->
@@ -184,21 +185,20 @@ def build(jit):
 
     @jit
     def fluid_rigid_pair(a, j, env):
-        """a + the force on fluid particle i from F-body particle j, the rigid particle being
-        a of the pair (K_FR); env = (sbody, bflags, xi, yi, zi, vxi, vyi, vzi, rf, sx, sv,
-        bradius, bmass, dem, half_dt)."""
-        sbody, _, xi, yi, zi, vxi, vyi, vzi, rf, sx, sv, bradius, bmass, dem, half_dt = env
-        bj = sbody[j]
-        gx, gy, gz = contact_force(sx[j, 0] - xi, sx[j, 1] - yi, sx[j, 2] - zi,
-                                   vxi - sv[j, 0], vyi - sv[j, 1], vzi - sv[j, 2],
-                                   bradius[bj] + rf, dem, K_FR,
-                                   half_dt * (one / bmass[bj] + dem[C_INV_MF]))
+        """a + the force on fluid particle i from F-body particle j (body_bin row), the
+        rigid particle being a of the pair (K_FR); env = (xi, yi, zi, vxi, vyi, vzi, rf, bx,
+        bv, brad, bbody, bmass, dem, half_dt)."""
+        xi, yi, zi, vxi, vyi, vzi, rf, bx, bv, brad, bbody, bmass, dem, half_dt = env
+        gx, gy, gz = contact_force(bx[j, 0] - xi, bx[j, 1] - yi, bx[j, 2] - zi,
+                                   vxi - bv[j, 0], vyi - bv[j, 1], vzi - bv[j, 2],
+                                   brad[j] + rf, dem, K_FR,
+                                   half_dt * (one / bmass[bbody[j]] + dem[C_INV_MF]))
         return a[0] - gx, a[1] - gy, a[2] - gz
 
     rigid_rigid_gather = gather.hash_gather(jit, rigid_rigid_pair, other_body)
     static_gather = gather.hash_gather(jit, static_pair)
     rigid_fluid_gather = gather.fluid_reach_gather(jit, rigid_fluid_pair)
-    fluid_rigid_gather = gather.hash_gather(jit, fluid_rigid_pair, gather.accept_f_bodies(jit))
+    fluid_rigid_gather = gather.fluid_reach_gather(jit, fluid_rigid_pair)
 
     @jit
     def near_overlap(obox, b, xi, yi, zi, pad):
@@ -305,28 +305,28 @@ def build(jit):
         return ax + ux, ay + uy, az + uz, ux, uy, uz
 
     @jit
-    def fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                       hashes, dem, half_dt, lane, lanes):
-        """Force on fluid particle i from the F-flagged bodies' particles (dynamic grid,
-        fluid_rigid_pair), zero outside `box` (their union AABB); cell rows lane, lane +
-        lanes, ..."""
+    def fluid_rigid_at(i, fx, fv, box, bx, bv, brad, bbody, bmass, b_start, fgrid_f, fgrid_i,
+                       dem, half_dt, lane, lanes):
+        """Force on fluid particle i from the F-flagged bodies' particles (body_bin, by
+        fluid-grid cell: fluid_rigid_pair), zero outside `box` (their union AABB); cell rows
+        lane, lane + lanes, ..."""
         if not in_box(box, fx, i):
             return zero, zero, zero
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         rf = dem[C_RF]
-        env = (sbody, bflags, xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], rf, sx, sv, bradius,
-               bmass, dem, half_dt)
-        return fluid_rigid_gather((zero, zero, zero), xi, yi, zi, rf + dem[C_RMAX], sx,
-                                  dyn_start, hashes, H_DYNAMIC, env, lane, lanes)
+        env = (xi, yi, zi, fv[i, 0], fv[i, 1], fv[i, 2], rf, bx, bv, brad, bbody, bmass, dem,
+               half_dt)
+        return fluid_rigid_gather((zero, zero, zero), xi, yi, zi, rf + dem[C_RMAX], b_start,
+                                  fgrid_f, fgrid_i, env, lane, lanes)
 
     @jit
-    def fluid_contacts_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                          hashes, stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem,
-                          half_dt, lane, lanes):
+    def fluid_contacts_at(i, fx, fv, box, bx, bv, brad, bbody, bmass, b_start, hashes, stx,
+                          strad, st_start, near_static, fgrid_f, fgrid_i, dem, half_dt, lane,
+                          lanes):
         """DEM force on fluid particle i from rigid and from static particles (6 values);
         static ones only from fluid cells marked near one; cell rows lane, lane + lanes..."""
-        ux, uy, uz = fluid_rigid_at(i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass,
-                                    dyn_start, hashes, dem, half_dt, lane, lanes)
+        ux, uy, uz = fluid_rigid_at(i, fx, fv, box, bx, bv, brad, bbody, bmass, b_start,
+                                    fgrid_f, fgrid_i, dem, half_dt, lane, lanes)
         tx = zero
         ty = zero
         tz = zero
@@ -372,8 +372,8 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, br
 
 
 @DEM_KERNEL
-def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes,
-                       stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem, step,
+def fluid_contacts_cpu(fx, fv, box, bx, bv, brad, bbody, bmass, b_start, hashes, stx, strad,
+                       st_start, near_static, fgrid_f, fgrid_i, dem, step,
                        # outputs
                        a, f_rigid):
     """DEM acceleration of each fluid particle from rigid (F-flagged bodies inside `box`,
@@ -381,9 +381,8 @@ def fluid_contacts_cpu(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_s
     inv_m = dem[C_INV_MF]
     for i in prange(fx.shape[0]):
         ux, uy, uz, tx, ty, tz = fluid_contacts_at(
-            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
-            strad, st_start, near_static, fgrid_f, fgrid_i, dem, np.float32(0.5) * step[S_DT],
-            0, 1)
+            i, fx, fv, box, bx, bv, brad, bbody, bmass, b_start, hashes, stx, strad,
+            st_start, near_static, fgrid_f, fgrid_i, dem, np.float32(0.5) * step[S_DT], 0, 1)
         f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
         a[i, 0] += (ux + tx) * inv_m
         a[i, 1] += (uy + ty) * inv_m
@@ -424,13 +423,13 @@ def dem_fluid_cpu(world, dt_s):
     r, f = world.rigid, world.fluid
     if len(f) == 0:
         return
-    srt, body, st = world.tables["rigid_sorted"], world.tables["body"], \
+    bins, body, st = world.tables["body_bin"], world.tables["body"], \
         world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     fluid_contacts_cpu(f["x"].host, f["v"].host, broadphase.narrow_box(world, "cpu"),
-                       srt["x"].host, srt["v"].host, srt["body"].host, body["flags"].host,
-                       body["radius_m"].host, damper_mass_kg(body),
-                       world.tables["rigid_grid"]["cell_start"].host,
+                       bins["x"].host, bins["v"].host, bins["radius_m"].host,
+                       bins["body"].host, damper_mass_kg(body),
+                       world.tables["body_bin_grid"]["cell_start"].host,
                        gather.hash_grids(world), st["x"].host, st["radius_m"].host,
                        world.tables["static_grid"]["cell_start"].host, r.near_static, fgrid_f,
                        fgrid_i, r.packed, step_constants(world, dt_s), f["a"].host,
@@ -453,9 +452,10 @@ def _systems():
                    doc="DEM forces on rigid particles from bodies, static and fluid particles, "
                        "eq. 12-13 (section 5.4)"),
             System("dem_fluid",
-                   reads=("fluid.x", "fluid.v", "fluid.a", "narrow.box",
-                          "rigid_sorted.x", "rigid_sorted.v", "rigid_sorted.body") + grids
-                   + bodies + statics,
+                   reads=("fluid.x", "fluid.v", "fluid.a", "narrow.box", "body_bin.x",
+                          "body_bin.v", "body_bin.radius_m", "body_bin.body",
+                          "body_bin_grid.cell_start", "static_grid.cell_start",
+                          "body.mass_kg", "body.kinematic") + statics,
                    writes=("fluid.a", "fluid.f_rigid"), cpu=dem_fluid_cpu,
                    cuda=cuda_path("dem_cuda", "dem_fluid_cuda"),
                    model=("rigid", "fluid_grid_spec", "params"),

@@ -46,16 +46,15 @@ def cuda_kernels():
                                                                           sh[5, t])
 
     @cuda_kernel
-    def fluid_contacts_cuda(fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start,
-                            hashes, stx, strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
-                            step,
+    def fluid_contacts_cuda(fx, fv, box, bx, bv, brad, bbody, bmass, b_start, hashes, stx,
+                            strad, st_start, near_static, fgrid_f, fgrid_i, dem_c, step,
                             # outputs
                             a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 6, group, fx.shape[0])
         put_sum(sh, t, group, live, fluid_contacts_at(
-            i, fx, fv, box, sx, sv, sbody, bflags, bradius, bmass, dyn_start, hashes, stx,
-            strad, st_start, near_static, fgrid_f, fgrid_i, dem_c,
+            i, fx, fv, box, bx, bv, brad, bbody, bmass, b_start, hashes, stx, strad,
+            st_start, near_static, fgrid_f, fgrid_i, dem_c,
             np.float32(0.5) * step[0], lane, group))
         if not (live and lane == 0):
             return
@@ -90,20 +89,18 @@ def _damper_mass(world, system):
     return out
 
 
-def _common(world, system):
+def _common(world):
+    """The two DEM kernels' shared arguments: both hash grids' constants, the static
+    particles and grid, the fluid grid, the DEM constants."""
     ctx, r = world.cuda, world.rigid
-    body, st = world.tables["body"], world.tables["static_particle"]
+    st = world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    packed = r.packed
     return dict(
-        dyn=(world.tables["rigid_grid"]["cell_start"].on("cuda"),
-             ctx.const("rigid.hashes", gather.hash_grids(world))),
-        bodies=(body["flags"].on("cuda"), body["radius_m"].on("cuda"),
-                _damper_mass(world, system)),
+        hashes=ctx.const("rigid.hashes", gather.hash_grids(world)),
         st=(st["x"].on("cuda"), st["radius_m"].on("cuda"),
             world.tables["static_grid"]["cell_start"].on("cuda")),
         fgrid=(ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)),
-        dem=ctx.const("dem", packed))
+        dem=ctx.const("dem", r.packed))
 
 
 def dem_rigid_cuda(world, dt_s):
@@ -111,12 +108,14 @@ def dem_rigid_cuda(world, dt_s):
     f, srt, rp = world.fluid, world.tables["rigid_sorted"], world.tables["rigid_particle"]
     if len(rp) == 0:
         return
-    c = _common(world, "dem_rigid")
-    (dyn_start, hashes), (flags, brad, bmass) = c["dyn"], c["bodies"]
+    c = _common(world)
+    body = world.tables["body"]
     coop_cuda.launch(ctx, cuda_kernels()["rigid_contacts"], len(srt), srt["x"].on("cuda"),
                      srt["v"].on("cuda"), srt["body"].on("cuda"), srt["particle"].on("cuda"),
-                     dyn_start, hashes, flags, world.tables["body"]["overlap_box"].on("cuda"),
-                     brad, bmass, *c["st"], f["x"].on("cuda"),
+                     world.tables["rigid_grid"]["cell_start"].on("cuda"), c["hashes"],
+                     body["flags"].on("cuda"), body["overlap_box"].on("cuda"),
+                     body["radius_m"].on("cuda"), _damper_mass(world, "dem_rigid"), *c["st"],
+                     f["x"].on("cuda"),
                      f["v"].on("cuda"), world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
                      rp["force_fluid"].on("cuda"))
@@ -124,15 +123,16 @@ def dem_rigid_cuda(world, dt_s):
 
 def dem_fluid_cuda(world, dt_s):
     ctx, r = world.cuda, world.rigid
-    f, srt = world.fluid, world.tables["rigid_sorted"]
+    f, bins = world.fluid, world.tables["body_bin"]
     nf = len(f)
     if nf == 0:
         return
-    c = _common(world, "dem_fluid")
-    (dyn_start, hashes), (flags, brad, bmass) = c["dyn"], c["bodies"]
+    c = _common(world)
     coop_cuda.launch(ctx, cuda_kernels()["fluid_contacts"], nf, f["x"].on("cuda"),
                      f["v"].on("cuda"), broadphase.narrow_box(world, "cuda"),
-                     srt["x"].on("cuda"), srt["v"].on("cuda"), srt["body"].on("cuda"), flags,
-                     brad, bmass, dyn_start, hashes, *c["st"],
-                     ctx.const_ref("near_static", r.near_static), *c["fgrid"], c["dem"],
-                     ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"))
+                     bins["x"].on("cuda"), bins["v"].on("cuda"), bins["radius_m"].on("cuda"),
+                     bins["body"].on("cuda"), _damper_mass(world, "dem_fluid"),
+                     world.tables["body_bin_grid"]["cell_start"].on("cuda"), c["hashes"],
+                     *c["st"], ctx.const_ref("near_static", r.near_static), *c["fgrid"],
+                     c["dem"], ctx.step, f["a"].on("cuda"), f["f_rigid"].on("cuda"),
+                     rows=coop_cuda.FLUID_GRID_ROWS)  # the F bodies' part: fluid-grid rows

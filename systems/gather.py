@@ -20,8 +20,6 @@ inlining on both targets), so each gather compiles to the hand-written loop it r
 """
 import numpy as np
 
-from hetflow.schema import BODY_F
-
 from . import grid, rigidgrid
 
 
@@ -62,16 +60,6 @@ def fluid_reach_gather(jit, pair):
         return acc
 
     return gather
-
-
-def accept_f_bodies(jit):
-    """accept(j, env) of a dynamic-grid gather: candidate j is a particle of an F-flagged
-    body (the fluid sees only those); env starts (sbody, bflags, ...)."""
-    @jit
-    def accept(j, env):
-        sbody, bflags = env[0], env[1]
-        return (bflags[sbody[j]] & BODY_F) != 0
-    return accept
 
 
 def accept_all(jit):

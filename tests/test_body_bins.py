@@ -56,8 +56,10 @@ def test_bins_hold_every_f_particle_once_in_its_cell_in_slot_order():
     m = len(slots)
     np.testing.assert_array_equal(bins.host("x")[:m], srt.host("x")[want])
     np.testing.assert_array_equal(bins.host("v")[:m], srt.host("v")[want])
-    radius = w.tables["body"].host("radius_m")[srt.host("body")[want]]
-    np.testing.assert_array_equal(bins.host("radius_m")[:m], radius)
+    body = srt.host("body")[want]
+    np.testing.assert_array_equal(bins.host("body")[:m], body)
+    np.testing.assert_array_equal(bins.host("radius_m")[:m],
+                                  w.tables["body"].host("radius_m")[body])
     for row, c in enumerate(np.sort(cell, kind="stable")):
         assert start[c] <= row < start[c + 1]
 
