@@ -15,10 +15,11 @@ particle with no F particle in its 27 cells reads 9 empty rows: no separate gate
 Clamping keeps a particle within h of a fluid particle in its 27 cells, inside the grid or
 out.
 
-The key and the gather are per-slot functions of `build`; the CPU sorts serially (stable
-counting sort of grid.py), CUDA with body_bins_cuda.py's atomic ranks and stable rows. The
-table keeps one row per sorted slot so the CUDA launch shapes are fixed; rows past the F
-prefix are never read.
+The key and the gather are per-slot functions of `build`; the CPU sorts the rigid sort's
+flagged prefix serially (stable counting sort of grid.py; the culled tail belongs to the
+sentinel bucket), CUDA every slot with body_bins_cuda.py's atomic ranks and stable rows.
+The table keeps one row per sorted slot so the CUDA launch shapes are fixed; rows past the
+F prefix are never read.
 """
 import numpy as np
 from numba import prange
@@ -78,14 +79,17 @@ def bin_body_particles_cpu(world, dt_s):
     spec = world.fluid_grid_spec
     grid_f, grid_i = spec.packed()
     n, ncells = len(srt), spec.ncells
-    key = np.full(n, ncells, np.int32)
-    flagged = flagged_rows(world.tables["rigid_grid"]["cell_start"].host)  # F ones among them
+    # the F ones are among the flagged prefix; the culled tail joins the sentinel bucket
+    flagged = flagged_rows(world.tables["rigid_grid"]["cell_start"].host)
+    key = np.empty(flagged, np.int32)
     KEY.cpu(srt["x"].host[:flagged], srt["body"].host[:flagged], body["flags"].host, grid_f,
-            grid_i, key[:flagged])
+            grid_i, key)
     bins, cells = world.tables["body_bin"], world.tables["body_bin_grid"]
     cells.resize(ncells + 2)
-    order = np.empty(n, np.int32)
-    counting_sort_cpu(key, cells["cell_start"].host, order)
+    order = np.empty(flagged, np.int32)
+    start = cells["cell_start"].host
+    counting_sort_cpu(key, start, order)
+    start[ncells + 1] = n
     cells["cell_start"].written("cpu")
     bins.resize(n)
     gather_bins_cpu(order, int(cells["cell_start"].host[ncells]), srt["x"].host,
