@@ -1,13 +1,14 @@
-"""The F bodies' particles by fluid-grid cell (systems/body_bins.py) on CUDA: the key of
-body_bins' `build` (one definition for both targets), the rigid sort's atomic ranks with a
-sentinel bucket (rigidgrid_cuda.key_count), the fluid sort's scan and scatter, then each F
-slot copied to its stable row (grid_cuda.stable_row: slot order inside a cell, as the CPU's
-counting sort). Every sorted slot is keyed (the culled and non-F ones get the sentinel), so
-the launch shapes are fixed (graph replay)."""
+"""The F bodies' particles by fluid-grid cell (systems/body_bins.py) on CUDA, in four
+launches: the key of body_bins' `build` (one definition for both targets) with the rigid
+sort's atomic ranks and sentinel bucket (rigidgrid_cuda's rank_with_sentinel) in one kernel,
+the fluid sort's scan and scatter, then each F slot copied to its stable row
+(grid_cuda.stable_row: slot order inside a cell, as the CPU's counting sort). Every sorted
+slot is keyed (the culled and non-F ones get the sentinel), so the launch shapes are fixed
+(graph replay)."""
 import numpy as np
 
 from . import grid_cuda, rigidgrid_cuda
-from .body_bins import KEY, build
+from .body_bins import build
 from .jit import cuda_kernel, for_target
 
 _cuda = {}
@@ -18,8 +19,23 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    put_bin_row = for_target(build, "cuda")[1]
+    bin_key, put_bin_row = for_target(build, "cuda")
     stable_row = grid_cuda.cuda_kernels()["stable_row"]
+    rank_with_sentinel = rigidgrid_cuda.cuda_kernels()["rank_with_sentinel"]
+
+    @cuda_kernel
+    def bin_count_cuda(sx, sbody, bflags, grid_f, grid_i,
+                       # outputs
+                       key, rank, count):
+        """bin_key of each sorted slot and its atomic rank in that bucket."""
+        k = cuda.grid(1)
+        live = k < sx.shape[0]
+        sentinel = grid_i[0] * grid_i[1] * grid_i[2]
+        c = sentinel
+        if live:
+            bin_key(k, sx, sbody, bflags, grid_f, grid_i, key)
+            c = key[k]
+        rank_with_sentinel(k, c, live, sentinel, count, rank)
 
     @cuda_kernel
     def gather_bins_cuda(order, key, cell_start, sentinel, sx, sv, sbody, bradius,
@@ -31,7 +47,7 @@ def cuda_kernels():
             i, r = stable_row(order, key, cell_start, k)
             put_bin_row(r, i, sx, sv, sbody, bradius, bx, bv, brad, bbody)
 
-    _cuda.update(key=KEY.cuda(), gather=gather_bins_cuda)
+    _cuda.update(count=bin_count_cuda, gather=gather_bins_cuda)
     return _cuda
 
 
@@ -52,10 +68,10 @@ def bin_body_particles_cuda(world, dt_s):
     rank = ctx.scratch_array("body_bin.rank", n, np.int32)
     order = ctx.scratch_array("body_bin.order", n, np.int32)
     count = grid_cuda.zeroed_counts(ctx, ncells + 1, "body_bin")
-    KEY.launch_cuda(ctx, sx, sbody, body["flags"].on("cuda"),
-                    ctx.const("fluid.grid_f", grid_f), ctx.const("fluid.grid_i", grid_i), key)
-    sentinel = np.int32(ncells)
-    ctx.launch(rigidgrid_cuda.cuda_kernels()["key_count"], n, key, sentinel, rank, count)
+    k = cuda_kernels()
+    ctx.launch(k["count"], n, sx, sbody, body["flags"].on("cuda"),
+               ctx.const("fluid.grid_f", grid_f), ctx.const("fluid.grid_i", grid_i), key, rank,
+               count)
     grid_cuda.scan_scatter_cuda(ctx, count, key, rank, cell_start, order, "body_bin")
-    ctx.launch(cuda_kernels()["gather"], n, order, key, cell_start, sentinel, sx,
+    ctx.launch(k["gather"], n, order, key, cell_start, np.int32(ncells), sx,
                srt["v"].on("cuda"), sbody, body["radius_m"].on("cuda"), bx, bv, brad, bbody)

@@ -64,16 +64,6 @@ def cuda_kernels():
         rank_with_sentinel(p, k, live, mask + 1, count, rank)
 
     @cuda_kernel
-    def key_count_cuda(key, sentinel, rank, count):
-        """Atomic rank of each row in its key's bucket (rank_with_sentinel)."""
-        p = cuda.grid(1)
-        live = p < key.shape[0]
-        k = sentinel
-        if live:
-            k = key[p]
-        rank_with_sentinel(p, k, live, sentinel, count, rank)
-
-    @cuda_kernel
     def gather_sorted_cuda(order, key, cell_start, sentinel, px, pv, pbody,
                            sx, sv, spart, sbody):
         k = cuda.grid(1)
@@ -89,8 +79,8 @@ def cuda_kernels():
             spart[r] = i
             sbody[r] = pbody[i]
 
-    _cuda.update(hash_count=hash_count_cuda, key_count=key_count_cuda,
-                 gather_sorted=gather_sorted_cuda)
+    _cuda.update(hash_count=hash_count_cuda, gather_sorted=gather_sorted_cuda,
+                 rank_with_sentinel=rank_with_sentinel)
     return _cuda
 
 
