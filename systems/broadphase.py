@@ -16,7 +16,9 @@ faces (S), and against the other bodies (R) through a uniform hash grid of bodie
   counts only if its own cell is the visited one (two cells sharing a bucket never count
   it twice).
 
-Every body finds all its overlaps itself (R without atomics); the pairs (b, j > b) of body
+Every body finds all its overlaps itself (R without atomics) and bounds them in its overlap
+box (body.overlap_box: the union of its AABB's intersections with the others'; dem_rigid
+searches other bodies only near it); the pairs (b, j > b) of body
 b go to its slot range (a scan of the per-body counts), insertion-sorted by j, so the pair
 list is in (i, j) order whatever the order inside a bucket or of the threads: the CPU's
 counting sort is stable, the CUDA one (broadphase_cuda.py) is not, and both give the same
@@ -31,8 +33,9 @@ bodies: body row, offset of its first particle in the compacted particle arrays,
 count, and the list of their particles. Only those particles are transformed and
 narrow-phased; the rest integrate their centre of mass (and orientation) only.
 
-With culling off (world.rigid.culling = False) every body is flagged F|R|S: every rigid
-particle goes through every stage each step (the paper's GPU-bound baseline).
+With culling off (world.rigid.culling = False) every body is flagged F|R|S and its overlap
+box is all space: every rigid particle goes through every stage each step (the paper's
+GPU-bound baseline).
 """
 import math
 
@@ -206,12 +209,13 @@ def build_grid(jit):
 
     @jit
     def body_neighbours(lo, hi, b, order, start, gridf, mask, pairs, first, last):
-        """(the number of bodies j > b whose AABBs overlap body b's, the box [lo xyz, hi xyz]
-        of the union of b's overlaps with every such j != b: EMPTY_BOX where none, b is not
-        R), found through the grid (order, start: the counting sort by body_key; a body
-        counts only in its own cell, so never twice). With first >= 0 the pairs (b, j) are also
-        written, sorted by j, into pairs[first:last] (never past last, whatever the AABBs:
-        slots counted over other AABBs than these cannot be overrun)."""
+        """(the number of bodies j > b whose AABBs overlap body b's, then the box [lo xyz,
+        hi xyz] bounding b's AABB's overlaps with every other body's it meets: EMPTY_BOX
+        where none, b is not R), found through the grid (order, start: the counting sort by
+        body_key; a body counts only in its own cell, so never twice). With first >= 0 the
+        pairs (b, j) are also written, sorted by j, into pairs[first:last] (never past last,
+        whatever the AABBs: slots counted over other AABBs than these cannot be
+        overrun)."""
         c = 0
         inv = gridf[0]
         l0, l1, l2, h0, h1, h2 = lo[b, 0], lo[b, 1], lo[b, 2], hi[b, 0], hi[b, 1], hi[b, 2]
