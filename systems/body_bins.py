@@ -1,19 +1,20 @@
 """The F bodies' particles binned by fluid-grid cell each substep, for the fluid's boundary
-queries (systems/boundary.py): the dynamic twin of the static particles near the fluid
-(rigidgrid.bin_static_by_fluid_cell, Model).
+queries (systems/boundary.py) and its DEM contacts with bodies (dem.py's fluid side): the
+dynamic twin of the static particles near the fluid (rigidgrid.bin_static_by_fluid_cell,
+Model).
 
 Every sorted rigid slot gets a key (`bin_key`): the fluid-grid cell (cell = h, clamped into
 the border cells as in grid.py) of its particle if its body is F, else the sentinel ncells,
 which no query visits. A counting sort by key (count, scan, stable scatter: the slot order
 inside a cell, on both devices) puts the F particles first, as body_bin rows 0 ..
-body_bin_grid.cell_start[ncells] - 1, with their x, v and radius; cell_start has ncells + 2
-entries (the sentinel bucket last). A fluid particle then reads its boundary neighbours
-from the 9 rows of contiguous cells around it (gather.fluid_reach_gather, as its fluid and
-static queries) instead of a sphere of h over the dynamic hash grid, whose cells are a body
-particle's diameter (S4 settled: ~80 hash buckets per query for ~5 neighbours). A fluid
-particle with no F particle in its 27 cells reads 9 empty rows: no separate gate is needed.
-Clamping keeps a particle within h of a fluid particle in its 27 cells, inside the grid or
-out.
+body_bin_grid.cell_start[ncells] - 1, with their x, v, radius and body row; cell_start has
+ncells + 2 entries (the sentinel bucket last). A fluid particle then reads its boundary
+neighbours from the 9 rows of contiguous cells around it (gather.fluid_reach_gather, as its
+fluid and static queries) instead of a sphere of h over the dynamic hash grid, whose cells
+are a body particle's diameter (S4 settled: ~80 hash buckets per query for ~5
+neighbours). A fluid particle with no F particle in its 27 cells reads 9 empty rows: no
+separate gate is needed. Clamping keeps a particle within h of a fluid particle in its 27
+cells, inside the grid or out.
 
 The key and the gather are per-slot functions of `build`; the CPU sorts the rigid sort's
 flagged prefix serially (stable counting sort of grid.py; the culled tail belongs to the
@@ -92,7 +93,7 @@ def bin_body_particles_cpu(world, dt_s):
     start[ncells + 1] = n
     cells["cell_start"].written("cpu")
     bins.resize(n)
-    gather_bins_cpu(order, int(cells["cell_start"].host[ncells]), srt["x"].host,
+    gather_bins_cpu(order, int(start[ncells]), srt["x"].host,
                     srt["v"].host, srt["body"].host, body["radius_m"].host, bins["x"].host,
                     bins["v"].host, bins["radius_m"].host, bins["body"].host)
 
