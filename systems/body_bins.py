@@ -37,16 +37,21 @@ def build(jit):
     _, cell_coords, linear_cell, _, _, _ = grid.build(jit)
 
     @jit
+    def sentinel_key(grid_i):
+        """The key of a slot no query reads (not an F body's): ncells, past every cell."""
+        return grid_i[0] * grid_i[1] * grid_i[2]
+
+    @jit
     def bin_key(k, sx, sbody, bflags, grid_f, grid_i,
                 # outputs
                 key):
         """key[k] = the fluid-grid cell of sorted rigid particle k if its body is F, else
-        the sentinel ncells."""
+        sentinel_key."""
         if (bflags[sbody[k]] & BODY_F) != 0:
             ix, iy, iz = cell_coords(sx[k, 0], sx[k, 1], sx[k, 2], grid_f, grid_i)
             key[k] = linear_cell(ix, iy, iz, grid_i)
         else:
-            key[k] = grid_i[0] * grid_i[1] * grid_i[2]
+            key[k] = sentinel_key(grid_i)
 
     @jit
     def put_bin_row(r, k, sx, sv, sbody, bradius, bx, bv, brad, bbody):
@@ -59,11 +64,11 @@ def build(jit):
         brad[r] = bradius[b]
         bbody[r] = b
 
-    return bin_key, put_bin_row
+    return sentinel_key, bin_key, put_bin_row
 
 
 KEY = item_kernels(build, "bin_key", ("sx", "sbody", "bflags", "grid_f", "grid_i", "key"))
-put_bin_row = for_target(build, "cpu")[1]
+put_bin_row = for_target(build, "cpu")[2]
 
 
 @CPU_KERNEL

@@ -19,7 +19,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    bin_key, put_bin_row = for_target(build, "cuda")
+    sentinel_key, bin_key, put_bin_row = for_target(build, "cuda")
     stable_row = grid_cuda.cuda_kernels()["stable_row"]
     rank_with_sentinel = rigidgrid_cuda.cuda_kernels()["rank_with_sentinel"]
 
@@ -30,7 +30,7 @@ def cuda_kernels():
         """bin_key of each sorted slot and its atomic rank in that bucket."""
         k = cuda.grid(1)
         live = k < sx.shape[0]
-        sentinel = grid_i[0] * grid_i[1] * grid_i[2]
+        sentinel = sentinel_key(grid_i)
         c = sentinel
         if live:
             bin_key(k, sx, sbody, bflags, grid_f, grid_i, key)

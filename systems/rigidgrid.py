@@ -239,12 +239,11 @@ def bin_static_by_fluid_cell(world, reach_m):
     gather.fluid_reach_gather instead of 8-27 buckets of the hash grid of all static
     particles: a fluid particle inside the world has within h only static particles kept
     here, and clamping into the border cells keeps those within h of it in its 27 cells
-    (grid.py). Settled S4 (53,877
-    static particles, 7,976 kept): boundary_density's static part 4.1 -> 1.4 ms on the
-    2-core CPU (docs/results.md). The DEM's static contacts keep the hash grid: the rigid
-    particles roam the whole static geometry, and the fluid's contact reach (~0.4 h) is
-    better served by its cells of twice that reach (measured: dem_fluid 2.5-3.1 -> 5.0 ms
-    through the fluid grid's 27 cells of h)."""
+    (grid.py). Settled S4 (53,877 static particles, 7,976 kept): boundary_density's static
+    part 4.1 -> 1.4 ms on the 2-core CPU (docs/results.md). The DEM's static contacts keep
+    the hash grid: the rigid particles roam the whole static geometry, and the fluid's
+    contact reach (~0.4 h) is better served by its cells of twice that reach (measured:
+    dem_fluid 2.5-3.1 -> 5.0 ms through the fluid grid's 27 cells of h)."""
     spec = world.fluid_grid_spec
     grid_f, grid_i = spec.packed()
     st = world.tables["static_particle"]

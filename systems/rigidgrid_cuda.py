@@ -56,12 +56,13 @@ def cuda_kernels():
         """Bucket (sort_key) and atomic rank of each particle (rank_with_sentinel)."""
         p = cuda.grid(1)
         inv, mask = hash_f[0], hash_i[0]
-        k = mask + 1
+        sentinel = mask + 1
+        k = sentinel
         live = p < x.shape[0]
         if live:
             k = sort_key(x, p, pbody, flags, inv, mask)
             key[p] = k
-        rank_with_sentinel(p, k, live, mask + 1, count, rank)
+        rank_with_sentinel(p, k, live, sentinel, count, rank)
 
     @cuda_kernel
     def gather_sorted_cuda(order, key, cell_start, sentinel, px, pv, pbody,
