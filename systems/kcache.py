@@ -40,7 +40,8 @@ SYSTEMS_DIR = Path(__file__).resolve().parent
 CONFIG_FILES = ("jit.py",)
 KEY_SCHEME = 3  # bump when the key below changes meaning
 _registered = []      # every cached dispatcher, for the compile count
-_compiled = {"count": 0, "seconds": 0.0, "announced": False}
+_compiled = {"count": 0, "seconds": 0.0, "announced": False, "started": 0, "open": 0,
+             "line": None}  # line: the compile whose "..." line is the last one written
 
 
 def _numba_cuda_version():
@@ -237,7 +238,7 @@ def _cache_class(cache_base, impl_base, locator_base):
             data = super().load_overload(sig, target_context)
             if data is None:
                 self._started = time.perf_counter()
-                announce_compile(self._py_func.__name__)
+                self._number = announce_compile(self._py_func.__name__)
             return data
 
         def save_overload(self, sig, data):
@@ -245,7 +246,8 @@ def _cache_class(cache_base, impl_base, locator_base):
                 super().save_overload(sig, data)
             started = getattr(self, "_started", None)
             if started is not None:
-                finish_compile(self._py_func.__name__, time.perf_counter() - started)
+                finish_compile(self._py_func.__name__, time.perf_counter() - started,
+                               self._number)
                 self._started = None
     return HetflowCache
 
@@ -344,21 +346,39 @@ def quiet() -> bool:
 
 
 def announce_compile(name):
+    """Say on stderr that kernel `name` compiles; returns its number for finish_compile.
+    A kernel may compile the kernels it calls inside its own compile (numba compiles a
+    called dispatcher on first use): the open line is ended first, so each gets a line."""
     if not _compiled["announced"]:
         _compiled["announced"] = True
         if not quiet():
             print(f"hetflow: compiling kernels for this machine, first run only (later "
                   f"starts load them from {cache_dir()})", file=sys.stderr, flush=True)
+    _compiled["started"] += 1
+    _compiled["open"] += 1
+    number = _compiled["started"]
     if not quiet():
-        print(f"hetflow:   [{_compiled['count'] + 1}] {name} ...", end="", file=sys.stderr,
-              flush=True)
+        if _compiled["line"] is not None:  # an outer kernel's line waits for its time
+            print(file=sys.stderr)
+        print(f"hetflow:   [{number}] {name} ...", end="", file=sys.stderr, flush=True)
+    _compiled["line"] = number
+    return number
 
 
-def finish_compile(name, seconds):
+def finish_compile(name, seconds, number):
+    """Kernel `number` (announce_compile's) compiled in `seconds`; only the outermost
+    compile's seconds count in compile_s (a nested one's are inside them)."""
     _compiled["count"] += 1
-    _compiled["seconds"] += seconds
+    _compiled["open"] -= 1
+    if _compiled["open"] == 0:
+        _compiled["seconds"] += seconds
     if not quiet():
-        print(f" {seconds:.1f} s", file=sys.stderr, flush=True)
+        if _compiled["line"] == number:
+            print(f" {seconds:.1f} s", file=sys.stderr, flush=True)
+        else:  # kernels it called were announced since: its own line again
+            print(f"hetflow:   [{number}] {name} done {seconds:.1f} s", file=sys.stderr,
+                  flush=True)
+    _compiled["line"] = None
 
 
 def folders() -> list:

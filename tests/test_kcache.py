@@ -106,6 +106,41 @@ def test_two_processes_starting_at_once_share_the_cache(tree, tmp_path):
     assert not leftovers  # every write went through its temporary and a rename
 
 
+NESTED = """
+import numba
+from hetflow.systems import kcache
+def _inner(x):
+    return x + 1
+inner = kcache.on_disk(numba.njit(_inner))
+def _outer(x):
+    return inner(x) * 2
+outer = kcache.on_disk(numba.njit(_outer))
+"""
+
+
+def test_a_kernel_compiling_the_kernels_it_calls_gets_a_line_each(tmp_path):
+    """numba compiles a called kernel inside its caller's compile: the progress lines stay
+    whole (the caller's own line again with its time after the callee's), numbered apart,
+    and compile_s counts the outer compile's seconds once."""
+    (tmp_path / "nested_kernels.py").write_text(NESTED)
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("HETFLOW_QUIET_COMPILE", None)
+    env.pop("HETFLOW_KERNEL_CACHE", None)
+    code = ("import json, nested_kernels as n; from hetflow.systems import kcache; "
+            "print(json.dumps([n.outer(3), kcache.compile_stats()]))")
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    value, stats = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert value == 8 and stats["compiled"] == 2
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("hetflow:   [")]
+    assert lines[0] == "hetflow:   [1] _outer ..."
+    assert lines[1].startswith("hetflow:   [2] _inner ... ") and lines[1].endswith(" s")
+    assert lines[2].startswith("hetflow:   [1] _outer done ") and lines[2].endswith(" s")
+    inner_s, outer_s = float(lines[1].split()[-2]), float(lines[2].split()[-2])
+    assert inner_s <= outer_s + 0.05 and stats["compile_s"] <= outer_s + 0.05
+
+
 def test_key_is_stable_across_processes_and_tells_builds_apart():
     """numba's own closure key pickles dispatchers with a per-process id: never a hit."""
     probe = ("from hetflow.systems import dem, kcache; "
