@@ -317,6 +317,12 @@ class RigidState:
         self.dyn_hash_for = None  # (rigid particles, cell) the dynamic hash was made for
         self.near_static = np.zeros(1, np.uint8)  # fluid-grid cells within reach of static
         self.near_static_h = np.zeros(1, np.uint8)  # ... within h (boundary particles)
+        # the rigid-static search's gate: hashed cells near static particles (rigidgrid.
+        # near_static_marks), its [1/cell] and [slots - 1], and the reach it was made for
+        self.static_marks = np.zeros(64, np.uint8)
+        self.static_marks_f = np.array([1.0], np.float32)
+        self.static_marks_i = np.array([63], np.int64)
+        self.static_marks_for = None
         # the static particles within h of the fluid by fluid-grid cell (rigidgrid.
         # bin_static_by_fluid_cell): the boundary passes' static queries
         self.fluid_static_start = np.zeros(1, np.int32)

@@ -42,8 +42,8 @@ from numba import prange
 
 from hetflow.schema import BODY_F, BODY_R, BODY_S
 
-from . import broadphase, gather, grid
-from .gather import H_DYNAMIC, H_STATIC
+from . import broadphase, gather, grid, rigidgrid
+from .gather import H_DYNAMIC, H_STATIC, H_STATIC_MARKS
 from .integrate import S_DT, step_constants
 from .jit import CPU_KERNEL_EXACT, for_target
 from .rigidgrid import flagged_rows
@@ -91,6 +91,7 @@ def build(jit):
     one = np.float32(1.0)
     _, cell_coords, linear_cell, _, _, _ = grid.build(jit)
     in_box = broadphase.build(jit)[3]
+    cell_of, hash_cell = rigidgrid.build(jit)[:2]
 
     @jit
     def normal_contact(nx, ny, nz, r, dvx, dvy, dvz, t_rad, dem, kind, h_over_m):
@@ -227,6 +228,14 @@ def build(jit):
                                   H_DYNAMIC, env, lane, lanes)
 
     @jit
+    def near_static_cell(marks, hashes, xi, yi, zi):
+        """The point's cell is marked in the static marks (rigidgrid.near_static_marks): else
+        no static particle lies within a rigid particle's contact reach of it."""
+        inv, mask = hashes[H_STATIC_MARKS], int(hashes[H_STATIC_MARKS + 1]) - 1
+        return marks[hash_cell(cell_of(xi, inv), cell_of(yi, inv), cell_of(zi, inv),
+                               mask)] != 0
+
+    @jit
     def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, hashes, dem, kind,
                   h_over_m, ax, ay, az, lane, lanes):
         """(ax, ay, az) plus the force on a particle at x (velocity v, radius ri) from the
@@ -273,11 +282,12 @@ def build(jit):
 
     @jit
     def rigid_contacts_at(k, sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius,
-                          bmass, stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem,
-                          half_dt, lane, lanes):
+                          bmass, stx, strad, st_start, marks, fx, fv, f_start, fgrid_f,
+                          fgrid_i, dem, half_dt, lane, lanes):
         """Total DEM force on sorted rigid particle k and the fluid's part of it (6 values),
         each kind of neighbour only where the body's broad-phase flag has it (other bodies
-        only near its overlap box, obox); cell rows lane, lane + lanes, ... of each query."""
+        only near its overlap box, obox; static particles only from a cell of the static
+        marks); cell rows lane, lane + lanes, ... of each query."""
         b = sbody[k]
         flags = bflags[b]
         ax = zero
@@ -289,9 +299,11 @@ def build(jit):
             ax, ay, az = rigid_rigid_at(k, sx, sv, sbody, spart, dyn_start, hashes, obox,
                                         bradius, bmass, dem, half_dt, ax, ay, az, lane, lanes)
         if flags & BODY_S:
-            ax, ay, az = static_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1], sv[k, 2],
-                                   bradius[b], stx, strad, st_start, hashes, dem, K_RS,
-                                   half_dt * (one / bmass[b]), ax, ay, az, lane, lanes)
+            if near_static_cell(marks, hashes, sx[k, 0], sx[k, 1], sx[k, 2]):
+                ax, ay, az = static_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1],
+                                       sv[k, 2], bradius[b], stx, strad, st_start, hashes,
+                                       dem, K_RS, half_dt * (one / bmass[b]), ax, ay, az,
+                                       lane, lanes)
             if lane == 0:  # once per particle, not once per thread of its group
                 ax, ay, az = wall_at(sx[k, 0], sx[k, 1], sx[k, 2], sv[k, 0], sv[k, 1],
                                      sv[k, 2], bradius[b], dem, half_dt * (one / bmass[b]),
@@ -347,7 +359,8 @@ contact_force, rigid_contacts_at, fluid_contacts_at = for_target(build, "cpu_exa
 
 @DEM_KERNEL
 def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius, bmass,
-                       stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem, step,
+                       stx, strad, st_start, marks, fx, fv, f_start, fgrid_f, fgrid_i, dem,
+                       step,
                        # outputs
                        pforce, pforce_fluid):
     """Total DEM force on each rigid particle (sorted slot k -> rigid_particle row), and
@@ -361,7 +374,7 @@ def rigid_contacts_cpu(sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, br
         (pforce[p, 0], pforce[p, 1], pforce[p, 2], pforce_fluid[p, 0], pforce_fluid[p, 1],
          pforce_fluid[p, 2]) = rigid_contacts_at(
             k, sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius, bmass, stx,
-            strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem,
+            strad, st_start, marks, fx, fv, f_start, fgrid_f, fgrid_i, dem,
             np.float32(0.5) * step[S_DT], 0, 1)
     zero = np.float32(0.0)
     for k in prange(n_flagged, sx.shape[0]):  # culled: rigid_contacts_at's flags == 0
@@ -411,9 +424,9 @@ def dem_rigid_cpu(world, dt_s):
                        gather.hash_grids(world), body["flags"].host,
                        body["overlap_box"].host, body["radius_m"].host, damper_mass_kg(body),
                        st["x"].host, st["radius_m"].host,
-                       world.tables["static_grid"]["cell_start"].host, f["x"].host, f["v"].host,
-                       world.tables["fluid_grid"]["cell_start"].host, fgrid_f, fgrid_i,
-                       r.packed, step_constants(world, dt_s), rp["force"].host,
+                       world.tables["static_grid"]["cell_start"].host, r.static_marks,
+                       f["x"].host, f["v"].host, world.tables["fluid_grid"]["cell_start"].host,
+                       fgrid_f, fgrid_i, r.packed, step_constants(world, dt_s), rp["force"].host,
                        rp["force_fluid"].host)
 
 

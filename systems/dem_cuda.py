@@ -29,15 +29,15 @@ def cuda_kernels():
 
     @cuda_kernel
     def rigid_contacts_cuda(sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius,
-                            bmass, stx, strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i,
-                            dem_c, step,
+                            bmass, stx, strad, st_start, marks, fx, fv, f_start, fgrid_f,
+                            fgrid_i, dem_c, step,
                             # outputs
                             pforce, pforce_fluid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
         k, lane, t, live = group_thread(sh, 6, group, sx.shape[0])
         put_sum(sh, t, group, live, rigid_contacts_at(
             k, sx, sv, sbody, spart, dyn_start, hashes, bflags, obox, bradius, bmass, stx,
-            strad, st_start, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
+            strad, st_start, marks, fx, fv, f_start, fgrid_f, fgrid_i, dem_c,
             np.float32(0.5) * step[0], lane, group))  # as the CPU path: step[S_DT] / 2
         if live and lane == 0:
             p = spart[k]
@@ -115,7 +115,7 @@ def dem_rigid_cuda(world, dt_s):
                      world.tables["rigid_grid"]["cell_start"].on("cuda"), c["hashes"],
                      body["flags"].on("cuda"), body["overlap_box"].on("cuda"),
                      body["radius_m"].on("cuda"), _damper_mass(world, "dem_rigid"), *c["st"],
-                     f["x"].on("cuda"), f["v"].on("cuda"),
+                     ctx.const_ref("static_marks", world.rigid.static_marks), f["x"].on("cuda"), f["v"].on("cuda"),
                      world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
                      rp["force_fluid"].on("cuda"))

@@ -70,19 +70,23 @@ def accept_all(jit):
 
 
 H_DYNAMIC, H_STATIC = 0, 2  # the two rigid hash grids in pack_hash_grids' array
+H_STATIC_MARKS = 4  # ... and the static marks' table (rigidgrid.near_static_marks)
 
 
-def pack_hash_grids(dyn_f, dyn_i, static_f, static_i):
-    """One float32 kernel argument for both rigid hash grids (rigidgrid.pack_hash's
+def pack_hash_grids(dyn_f, dyn_i, static_f, static_i, marks_f, marks_i):
+    """One float32 kernel argument for the rigid hash tables (rigidgrid.pack_hash's
     [1/cell], [mask] pairs): [1/cell, buckets] of the dynamic grid at H_DYNAMIC, of the
-    static grid at H_STATIC. The bucket count is a power of two: exact in float32."""
-    return np.array([dyn_f[0], dyn_i[0] + 1, static_f[0], static_i[0] + 1], np.float32)
+    static grid at H_STATIC, of the static marks at H_STATIC_MARKS. The bucket counts are
+    powers of two: exact in float32."""
+    return np.array([dyn_f[0], dyn_i[0] + 1, static_f[0], static_i[0] + 1, marks_f[0],
+                     marks_i[0] + 1], np.float32)
 
 
 def hash_grids(world):
-    """pack_hash_grids of the world's dynamic and static rigid grids (host side)."""
+    """pack_hash_grids of the world's dynamic and static rigid grids and static marks."""
     r = world.rigid
-    return pack_hash_grids(r.dyn_hash_f, r.dyn_hash_i, r.static_hash_f, r.static_hash_i)
+    return pack_hash_grids(r.dyn_hash_f, r.dyn_hash_i, r.static_hash_f, r.static_hash_i,
+                           r.static_marks_f, r.static_marks_i)
 
 
 def hash_gather(jit, pair, accept=None):

@@ -186,13 +186,16 @@ def sort_into_hash(x, pbody, flags, hash_f, hash_i, grid_table):
 def refresh_model(world):
     """Model upkeep between substeps (what the systems read and never write): the dynamic
     grid's hash constants for the current rigid particle count (bucket_count of all of
-    them on both devices), and the static grid when static bodies or its cell changed."""
+    them on both devices), the static grid when static bodies or its cell changed, and the
+    static marks (near_static_marks) when the rigid-static contact reach changed."""
     r, n = world.rigid, len(world.tables["rigid_particle"])
     if (n, r.dyn_cell_m) != r.dyn_hash_for:
         r.dyn_hash_f, r.dyn_hash_i = pack_hash(r.dyn_cell_m, bucket_count(n))
         r.dyn_hash_for = (n, r.dyn_cell_m)
     if r.static_dirty:
         build_static_grid(world)
+    elif r.static_marks_for != static_marks_reach_m(world):
+        build_static_marks(world)
 
 
 @CPU_SERIAL
@@ -206,6 +209,46 @@ def mark_near_static_cpu(sx, reach, grid_f, grid_i, near):
             for cy in range(max(iy - n, 0), min(iy + n, grid_i[1] - 1) + 1):
                 for cx in range(max(ix - n, 0), min(ix + n, grid_i[0] - 1) + 1):
                     near[cx + grid_i[0] * (cy + grid_i[1] * cz)] = 1
+
+
+@CPU_SERIAL
+def mark_static_cells_cpu(sx, inv, mask, marks):
+    """marks[hash_cell(c')] = 1 for the 27 cells c' (of 1 / inv) around each static
+    particle's cell c (sx's rows in any order)."""
+    for s in range(sx.shape[0]):
+        ix, iy, iz = cell_of(sx[s, 0], inv), cell_of(sx[s, 1], inv), cell_of(sx[s, 2], inv)
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    marks[hash_cell(ix + dx, iy + dy, iz + dz, mask)] = 1
+
+
+MARK_FILL = 32  # mark-table slots per occupied static cell: few false marks (below)
+# cells a little wider than the reach: a pair within it is less than a cell apart even after
+# float32 rounding of x / cell (~1e-4 cell at 10 m), so never two cells apart
+MARK_MARGIN = 1.001
+
+
+def near_static_marks(static_x, reach_m):
+    """The DEM's gate of the rigid-static search (Model, with the static grid): a hash table
+    over cells of reach_m (a little more: MARK_MARGIN), uint8, 1 wherever a cell lies within
+    one cell of a static particle's (the 27 cells around it). A rigid particle touches a static one only
+    within reach_m (the largest rigid radius plus the largest static one, dem C_RMAX +
+    C_SMAX), so from a neighbouring cell at most: a particle whose cell is unmarked has no
+    static particle within reach, and its 27-bucket search of the static grid would find
+    nothing. Two cells sharing a slot only add marks (a search that finds nothing). The
+    table has MARK_FILL slots per occupied static cell or more (a power of two): a thin
+    layer of cells marks ~3 per occupied one, so ~10% of unmarked slots read as marked.
+    Returns (marks, [1/cell] float32, [slots - 1] int64). Settled S4: 1,209 of the 28,728
+    S-flagged bodies' particles lie in marked cells (the others skip 27 empty buckets)."""
+    cell = float(reach_m) * MARK_MARGIN if reach_m > 0 else 1.0  # 0: no static, no rigid
+    inv = np.float32(1.0 / cell)
+    x = np.asarray(static_x, np.float32)
+    occupied = len(np.unique(np.floor(x * inv).astype(np.int64), axis=0)) if len(x) else 0
+    slots = max(HASH_MIN_BUCKETS, 1 << int(math.ceil(math.log2(max(MARK_FILL * occupied, 1)))))
+    marks = np.zeros(slots, np.uint8)
+    mark_static_cells_cpu(x, inv, np.int64(slots - 1), marks)
+    return marks, np.array([inv], np.float32), np.array([slots - 1], np.int64)
 
 
 def build_static_grid(world):
@@ -223,11 +266,29 @@ def build_static_grid(world):
         gather_rows_cpu(order, src, dst)
         col.replace(dst)
     r.near_static = near_cells(world, r.fluid_radius_m + r.static_radius_max_m)
+    build_static_marks(world)
     r.fluid_static_start, r.fluid_static_x, r.fluid_static_radius_m = bin_static_by_fluid_cell(
         world, world.params.fluid.smoothing_length_m)
     # cells within h of a static particle: the boundary density/pressure (systems/boundary.py)
     r.near_static_h = near_cells(world, world.params.fluid.smoothing_length_m)
     r.static_dirty = False
+
+
+def static_marks_reach_m(world):
+    """The rigid-static contact reach the marks are made for: largest rigid radius plus
+    largest static radius (what dem.rigid_contacts_at's static search reaches at most)."""
+    r = world.rigid
+    return float(r.rigid_radius_max_m) + float(r.static_radius_max_m)
+
+
+def build_static_marks(world):
+    """near_static_marks of the static particles for the current contact reach (on a static
+    change, and when a larger rigid particle joins: refresh_model)."""
+    r = world.rigid
+    reach = static_marks_reach_m(world)
+    r.static_marks, r.static_marks_f, r.static_marks_i = near_static_marks(
+        world.tables["static_particle"].host("x"), reach)
+    r.static_marks_for = reach
 
 
 def bin_static_by_fluid_cell(world, reach_m):

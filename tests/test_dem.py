@@ -4,12 +4,16 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hetflow.errors import ParameterError
 from hetflow.params import BoxContainer, FluidMaterial, SolverParams, WorldParams
 from hetflow.rigid import ContactParams, DemParams, box_shape, make_shape, quat_about
-from hetflow.schema import BODY_R, EMPTY_BOX
+from hetflow.scenes.rigid import plate
+from hetflow.schema import BODY_R, BODY_S, EMPTY_BOX
 from hetflow.systems import dem
+from hetflow.systems.rigidgrid import hash_cell, near_static_marks
 from hetflow.systems.dem import K_RR, contact_force, pack_dem
 from hetflow.world import World
 
@@ -232,3 +236,63 @@ def test_overlap_box_gate_drops_no_rigid_contact():
     np.testing.assert_array_equal(gated, rp.host("force"))
     assert touched.sum() > 100  # face contacts in every pair
     assert (~inside).mean() > 0.2  # the gate skips these
+
+
+def standing_boxes():
+    """Boxes of 3x8x3 particles standing on a static plate, each turned a little, their
+    lowest particles pressed into it: contacts at their feet only."""
+    params = WorldParams(FluidMaterial(smoothing_length_m=0.05, particle_spacing_m=0.025),
+                         BoxContainer((0, -0.1, 0), (0.4, 0.3, 0.4), rigid_walls=False),
+                         SolverParams(gravity_m_s2=(0, 0, 0)))
+    world = World(params)
+    world.add_static(plate((0.02, 0.02), (0.38, 0.38), 0.01, 0.0), 0.005)
+    shape = box_shape((3, 8, 3), 0.005)  # 0.08 m tall
+    rng = np.random.default_rng(11)
+    for i, k in np.ndindex(4, 4):
+        world.add_body(shape, (0.06 + 0.09 * i, 0.0445, 0.06 + 0.09 * k),
+                       orientation=quat_about(rng.normal(size=3), rng.uniform(0.0, 0.05)))
+    return world
+
+
+def test_static_marks_gate_drops_no_static_contact():
+    """dem_rigid searches the static grid only from cells of the static marks
+    (rigidgrid.near_static_marks): the forces equal those of the search everywhere (every
+    cell marked), bit for bit, while the gate leaves out most of the S particles."""
+    world = standing_boxes()
+    dt = world.loop.stable_dt(0.0)
+    world.substep(dt)
+    body, rp, r = world.tables["body"], world.tables["rigid_particle"], world.rigid
+    assert (body.host("flags") & BODY_S).all()
+    dem.dem_rigid_cpu(world, dt)
+    gated = rp.host("force").copy()
+    srt = world.tables["rigid_sorted"]
+    inv, mask = r.static_marks_f[0], r.static_marks_i[0]
+    x = srt.host("x")
+    cells = np.floor(x * inv).astype(np.int64)
+    marked = np.array([r.static_marks[hash_cell(*c, mask)] != 0 for c in cells])
+    r.static_marks = np.ones_like(r.static_marks)
+    dem.dem_rigid_cpu(world, dt)
+    touched = np.abs(rp.host("force")).max(1) > 0
+    np.testing.assert_array_equal(gated, rp.host("force"))
+    assert len(np.unique(rp.host("body")[touched])) == 16  # every box stands on the plate
+    assert (~marked).mean() > 0.5  # the gate skips these
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), far=st.sampled_from([0.0, 40.0, -300.0]),
+       reach=st.floats(0.002, 0.05))
+def test_static_marks_hold_every_point_within_reach(seed, far, reach):
+    """Brute force: every point within `reach` of a static particle lies in a marked cell,
+    near the origin and far from it (float32 rounding), down to a hair inside the reach."""
+    rng = np.random.default_rng(seed)
+    static_x = (far + rng.uniform(-0.2, 0.2, (60, 3))).astype(np.float32)
+    marks, marks_f, marks_i = near_static_marks(static_x, reach)
+    assert 1.0 / marks_f[0] >= reach
+    d = rng.normal(size=(600, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    u = np.concatenate([rng.uniform(0, 1, 300), 1 - 10.0 ** -rng.uniform(3, 7, 300)])
+    q = (static_x[rng.integers(0, 60, 600)] + d * (u * reach)[:, None]).astype(np.float32)
+    near = np.linalg.norm(q[:, None, :].astype(np.float64) - static_x[None], axis=2).min(1)
+    q = q[near < reach]
+    cells = np.floor(q * marks_f[0]).astype(np.int64)
+    assert all(marks[hash_cell(*c, marks_i[0])] for c in cells)
