@@ -293,6 +293,14 @@ def contact_dt_bound(k, eta, m_eff, steps):
 
 
 # --- world-level rigid state ---------------------------------------------------------------
+# The dynamic grid's cell in rigid particle diameters. The paper (section 4) takes one: a
+# contact query (reach one diameter) then visits 3 x 3 x 3 buckets for ~1 candidate each;
+# at two it visits 2 x 2 x 2 for ~8 (mostly of the particle's own body, turned away by one
+# integer compare), and the bucket lookups are what costs: settled S4, dem_rigid's R part
+# 5.2-5.5 -> 2.2-2.4 ms on the 2-core CPU (three diameters: 2.4-2.5; docs/results.md).
+DYNAMIC_CELL_DIAMETERS = 2.0
+
+
 class RigidState:
     """The rigid Model: what the rigid systems read and never write (contact constants,
     grid cells and hash constants, the static bodies' bounds and near-cell masks). The world
@@ -304,7 +312,7 @@ class RigidState:
         self.dem = dem
         self.culling = True
         self.fluid_radius_m = float(fluid_radius_m)
-        self.dyn_cell_m = 2.0 * self.fluid_radius_m
+        self.dyn_cell_m = DYNAMIC_CELL_DIAMETERS * 2.0 * self.fluid_radius_m
         self.static_cell_m = 2.0 * self.fluid_radius_m
         self.static_dirty = True
         self.static_lo = np.zeros((0, 3), np.float32)
@@ -329,6 +337,12 @@ class RigidState:
         self.fluid_static_x = np.zeros((0, 3), np.float32)
         self.fluid_static_radius_m = np.zeros(0, np.float32)
         self.dt_bound_s = (math.inf, math.inf)  # (without fluid, with fluid)
+
+    def add_rigid_radius(self, radius_m):
+        """A body of particles of radius_m joins: the largest rigid radius and the dynamic
+        grid's cell (DYNAMIC_CELL_DIAMETERS of its diameter) follow it."""
+        self.rigid_radius_max_m = max(self.rigid_radius_max_m, radius_m)
+        self.dyn_cell_m = DYNAMIC_CELL_DIAMETERS * 2.0 * self.rigid_radius_max_m
 
 
 class RigidCounters:

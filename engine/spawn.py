@@ -61,9 +61,7 @@ class SpawnMixin:
         from .world import Entity
         for k, eid in enumerate(eids):
             self.entities[eid] = Entity(eid, "body", "body", row0 + k, 1)
-        r = self.rigid
-        r.rigid_radius_max_m = max(r.rigid_radius_max_m, shape.radius_m)
-        r.dyn_cell_m = 2.0 * r.rigid_radius_max_m
+        self.rigid.add_rigid_radius(shape.radius_m)
         self._rigid_changed()
         return eids
 
@@ -86,7 +84,7 @@ class SpawnMixin:
                 self.entities[eid] = replace(other, start=other.start - by)
 
     def _despawn_body(self, e):
-        body, rp, r = self.tables["body"], self.tables["rigid_particle"], self.rigid
+        body, rp = self.tables["body"], self.tables["rigid_particle"]
         row = e.start
         first = int(body.host("first_particle")[row])
         count = int(body.host("particle_count")[row])

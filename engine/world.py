@@ -192,9 +192,7 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         self.entities[eid] = Entity(eid, "body", "body", row, 1)
         if grow_frames:
             self.grow_body(eid, grow_frames)
-        r = self.rigid
-        r.rigid_radius_max_m = max(r.rigid_radius_max_m, shape.radius_m)
-        r.dyn_cell_m = 2.0 * r.rigid_radius_max_m
+        self.rigid.add_rigid_radius(shape.radius_m)
         self._rigid_changed()
         return eid
 
