@@ -327,7 +327,7 @@ class RigidState:
         self.near_static_h = np.zeros(1, np.uint8)  # ... within h (boundary particles)
         # the rigid-static search's gate: hashed cells near static particles (rigidgrid.
         # near_static_marks), its [1/cell] and [slots - 1], and the reach it was made for
-        self.static_marks = np.zeros(64, np.uint8)
+        self.static_marks = np.zeros(2, np.uint32)  # 64 bits
         self.static_marks_f = np.array([1.0], np.float32)
         self.static_marks_i = np.array([63], np.int64)
         self.static_marks_for = None

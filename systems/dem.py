@@ -232,8 +232,8 @@ def build(jit):
         """The point's cell is marked in the static marks (rigidgrid.near_static_marks): else
         no static particle lies within a rigid particle's contact reach of it."""
         inv, mask = hashes[H_STATIC_MARKS], int(hashes[H_STATIC_MARKS + 1]) - 1
-        return marks[hash_cell(cell_of(xi, inv), cell_of(yi, inv), cell_of(zi, inv),
-                               mask)] != 0
+        h = hash_cell(cell_of(xi, inv), cell_of(yi, inv), cell_of(zi, inv), mask)
+        return (marks[h >> 5] >> (h & 31)) & 1 != 0  # bit h of the uint32 words
 
     @jit
     def static_at(xi, yi, zi, vxi, vyi, vzi, ri, stx, strad, st_start, hashes, dem, kind,

@@ -214,14 +214,20 @@ def mark_near_static_cpu(sx, reach, grid_f, grid_i, near):
 
 @CPU_SERIAL
 def mark_static_cells_cpu(sx, inv, mask, marks):
-    """marks[hash_cell(c')] = 1 for the 27 cells c' (of 1 / inv) around each static
-    particle's cell c (sx's rows in any order)."""
+    """Sets the bit hash_cell(c') of `marks` (uint32 words) for the 27 cells c' (of 1 / inv)
+    around each static particle's cell c (sx's rows in any order)."""
     for s in range(sx.shape[0]):
         ix, iy, iz = cell_of(sx[s, 0], inv), cell_of(sx[s, 1], inv), cell_of(sx[s, 2], inv)
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
-                    marks[hash_cell(ix + dx, iy + dy, iz + dz, mask)] = 1
+                    h = hash_cell(ix + dx, iy + dy, iz + dz, mask)
+                    marks[h >> 5] |= np.uint32(1) << np.uint32(h & 31)
+
+
+def marked(marks, h):
+    """Bit h of the static marks (host side; dem.near_static_cell in the kernels)."""
+    return bool((int(marks[h >> 5]) >> (h & 31)) & 1)
 
 
 MARK_FILL = 32  # mark-table slots per occupied static cell: few false marks (below)
@@ -231,23 +237,27 @@ MARK_MARGIN = 1.001
 
 
 def near_static_marks(static_x, reach_m):
-    """The DEM's gate of the rigid-static search (Model, with the static grid): a hash table
-    over cells of reach_m (a little more: MARK_MARGIN), uint8, 1 wherever a cell lies within
-    one cell of a static particle's (the 27 cells around it). A rigid particle touches a static one only
-    within reach_m (the largest rigid radius plus the largest static one, dem C_RMAX +
-    C_SMAX), so from a neighbouring cell at most: a particle whose cell is unmarked has no
-    static particle within reach, and its 27-bucket search of the static grid would find
-    nothing. Two cells sharing a slot only add marks (a search that finds nothing). The
-    table has MARK_FILL slots per occupied static cell or more (a power of two): a thin
-    layer of cells marks ~3 per occupied one, so ~10% of unmarked slots read as marked.
-    Returns (marks, [1/cell] float32, [slots - 1] int64). Settled S4: 1,209 of the 28,728
-    S-flagged bodies' particles lie in marked cells (the others skip 27 empty buckets)."""
+    """The DEM's gate of the rigid-static search (Model, with the static grid): a hashed
+    bit table over cells of reach_m (a little more: MARK_MARGIN), a bit set wherever a cell
+    lies within one cell of a static particle's (the 27 cells around it). A rigid particle
+    touches a static one only within reach_m (the largest rigid radius plus the largest
+    static one, dem C_RMAX + C_SMAX), so from a neighbouring cell at most: a particle whose
+    cell is unmarked has no static particle within reach, and its 27-bucket search of the
+    static grid would find nothing. Two cells sharing a slot only add marks (a search that
+    finds nothing). The table has MARK_FILL slots per occupied static cell or more (a power
+    of two): a thin layer of cells marks ~3 per occupied one, so ~10% of unmarked slots read
+    as marked. Bits, not bytes: each rigid particle reads one slot at random, and the table
+    stays in cache (S4: 2M slots, 256 KB; as bytes, 2 MB, dem_rigid's S part took 1.33-1.40
+    ms against 0.76-1.29, and all of it 6.1-6.2 against 3.4-5.7, alternating runs).
+    Returns (marks: uint32 words, [1/cell] float32, [slots - 1] int64). Settled S4: 1,209 of
+    the 28,728 S-flagged bodies' particles lie in marked cells (the others skip 27 empty
+    buckets)."""
     cell = float(reach_m) * MARK_MARGIN if reach_m > 0 else 1.0  # 0: no static, no rigid
     inv = np.float32(1.0 / cell)
     x = np.asarray(static_x, np.float32)
     occupied = len(np.unique(np.floor(x * inv).astype(np.int64), axis=0)) if len(x) else 0
     slots = max(HASH_MIN_BUCKETS, 1 << int(math.ceil(math.log2(max(MARK_FILL * occupied, 1)))))
-    marks = np.zeros(slots, np.uint8)
+    marks = np.zeros(slots // 32, np.uint32)
     mark_static_cells_cpu(x, inv, np.int64(slots - 1), marks)
     return marks, np.array([inv], np.float32), np.array([slots - 1], np.int64)
 

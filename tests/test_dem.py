@@ -13,7 +13,7 @@ from hetflow.rigid import ContactParams, DemParams, box_shape, make_shape, quat_
 from hetflow.scenes.rigid import plate
 from hetflow.schema import BODY_R, BODY_S, EMPTY_BOX
 from hetflow.systems import dem
-from hetflow.systems.rigidgrid import hash_cell, near_static_marks
+from hetflow.systems.rigidgrid import hash_cell, marked, near_static_marks
 from hetflow.systems.dem import K_RR, contact_force, pack_dem
 from hetflow.world import World
 
@@ -269,13 +269,13 @@ def test_static_marks_gate_drops_no_static_contact():
     inv, mask = r.static_marks_f[0], r.static_marks_i[0]
     x = srt.host("x")
     cells = np.floor(x * inv).astype(np.int64)
-    marked = np.array([r.static_marks[hash_cell(*c, mask)] != 0 for c in cells])
-    r.static_marks = np.ones_like(r.static_marks)
+    gate = np.array([marked(r.static_marks, hash_cell(*c, mask)) for c in cells])
+    r.static_marks = np.full_like(r.static_marks, 0xFFFFFFFF)
     dem.dem_rigid_cpu(world, dt)
     touched = np.abs(rp.host("force")).max(1) > 0
     np.testing.assert_array_equal(gated, rp.host("force"))
     assert len(np.unique(rp.host("body")[touched])) == 16  # every box stands on the plate
-    assert (~marked).mean() > 0.5  # the gate skips these
+    assert (~gate).mean() > 0.5  # the gate skips these
 
 
 @settings(max_examples=40, deadline=None)
@@ -295,4 +295,4 @@ def test_static_marks_hold_every_point_within_reach(seed, far, reach):
     near = np.linalg.norm(q[:, None, :].astype(np.float64) - static_x[None], axis=2).min(1)
     q = q[near < reach]
     cells = np.floor(q * marks_f[0]).astype(np.int64)
-    assert all(marks[hash_cell(*c, marks_i[0])] for c in cells)
+    assert all(marked(marks, hash_cell(*c, marks_i[0])) for c in cells)
