@@ -115,7 +115,8 @@ def dem_rigid_cuda(world, dt_s):
                      world.tables["rigid_grid"]["cell_start"].on("cuda"), c["hashes"],
                      body["flags"].on("cuda"), body["overlap_box"].on("cuda"),
                      body["radius_m"].on("cuda"), _damper_mass(world, "dem_rigid"), *c["st"],
-                     ctx.const_ref("static_marks", world.rigid.static_marks), f["x"].on("cuda"), f["v"].on("cuda"),
+                     ctx.const_ref("static_marks", world.rigid.static_marks),
+                     f["x"].on("cuda"), f["v"].on("cuda"),
                      world.tables["fluid_grid"]["cell_start"].on("cuda"),
                      *c["fgrid"], c["dem"], ctx.step, rp["force"].on("cuda"),
                      rp["force_fluid"].on("cuda"))

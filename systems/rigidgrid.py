@@ -6,8 +6,8 @@ bucket table (at least twice the particle count), and particles are counting-sor
 (count, exclusive scan, stable scatter: deterministic). A query visits every cell that a
 sphere of the contact distance d can touch, so the cell size (the dynamic grid's: two rigid
 particle diameters, engine/rigid.py DYNAMIC_CELL_DIAMETERS) is independent of h and of the
-querying particle's radius; a candidate is accepted only if its
-own cell is the visited cell, so two cells sharing a bucket never count a particle twice.
+querying particle's radius; a candidate is accepted only if its own cell is the visited
+cell, so two cells sharing a bucket never count a particle twice.
 The boundary passes read the static particles near the fluid from a third, dense form made
 with the static grid: binned by fluid-grid cell (bin_static_by_fluid_cell).
 

@@ -33,7 +33,12 @@ step() {  # step NAME SECONDS COMMAND...: run it under its limit, log to $out/NA
 }
 self="bash $0"
 case "$what" in
-  tests) python3 -m pytest -q -p no:cacheprovider tests/test_cuda_*.py "$@" ;;
+  tests)  # one process per test file, 8 at once where pytest-xdist travelled in the site
+    # archive: a bare machine compiles every kernel first (13 fluid tests took ~180 s in one
+    # process on an H100, 2026-12-24), and the compiles are CPU-bound; the kernel cache in
+    # $NUMBA_CACHE_DIR is shared by the processes (systems/kcache.py)
+    jobs=""; python3 -c "import xdist" 2>/dev/null && jobs="-n ${GPU_TEST_JOBS:-8} --dist loadfile"
+    python3 -m pytest -q -p no:cacheprovider $jobs tests/test_cuda_*.py "$@" ;;
   bench) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'gpu'] + sys.argv[1:]))" "$@" ;;
   startup) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'startup', '--backend', 'cuda'] + sys.argv[1:]))" "$@" ;;
   all)
