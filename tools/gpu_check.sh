@@ -11,13 +11,15 @@
 #   tools/gpu_check.sh groups ARGS..   the fluid sizes at 1..16 threads per particle
 #   tools/gpu_check.sh sched DIR       issue 16: bench paper --placements (S1-S4, small
 #                                      scenes, render load 4 ms, overlap off), JSON in DIR;
-#                                      then S4 settled (30 frames) on CUDA
+#                                      then the body-grid broad phase and S4 settled (30
+#                                      frames) on CUDA
 #   tools/gpu_check.sh warp-stage     copy .gpu/warp.part0 (the first half of Warp) to /tmp
 #   tools/gpu_check.sh peer ARGS..     join it with .gpu/warp.part1, hetflow bench peer ARGS
-#   tools/gpu_check.sh first DIR       the call that resolves the most (<= 9 min): CUDA tests
+#   tools/gpu_check.sh first DIR       the call that resolves the most (<= 9.5 min): CUDA tests
 #                                      (with the broad phase's, access spy's, jit's), startup,
-#                                      S4 and 1M before/after (.gpu/base.tar.xz), broad phase
-#   tools/gpu_check.sh short DIR       `first` in ~7.5 min (no broad phase bench, fewer steps)
+#                                      S4 and 1M before/after (.gpu/base.tar.xz)
+#   tools/gpu_check.sh short DIR       `first` in ~7.8 min (paper-s4's start left out, fewer
+#                                      steps)
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
 #                                      step under its own time limit (<= 9 min in all), logs
 #                                      and JSON in DIR (e.g. $OUT), most important first
@@ -57,24 +59,25 @@ case "$what" in
   first)
     out=${1:?usage: $0 first DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
-    step tests 200 $self tests -q tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
-    step startup 120 $self startup --scenes dam-break,paper-s4,paper-s1 --repeats 2 --json
+    # a bare machine compiles every kernel first: the tests get the most time (2026-12-24: 13
+    # fluid tests took ~180 s in one process); the broad phase bench went to `sched`
+    step tests 300 $self tests -q tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    step startup 90 $self startup --scenes dam-break,paper-s4,paper-s1 --repeats 2 --json
     step cmp_s4 80 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
-    step cmp_1m 110 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 200 --no-profile --json
-    step broad 30 python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'broadphase'] + sys.argv[1:]))" --backend cuda --bodies 10000 --scenes lattice,pile,S1,S4 --json ;;
+    step cmp_1m 100 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 100 --no-profile --json ;;
   short)  # `first` within ~8 min of device time left: tests, startup, S4 and 1M before/after
     out=${1:?usage: $0 short DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
-    step tests 190 $self tests -q -x tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
-    step startup 80 $self startup --scenes dam-break,paper-s1 --repeats 2 --json
+    step tests 260 $self tests -q -x tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    step startup 60 $self startup --scenes dam-break,paper-s1 --repeats 2 --json
     step cmp_s4 70 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
-    step cmp_1m 100 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 100 --no-profile --json ;;
+    step cmp_1m 80 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 50 --no-profile --json ;;
   groups)  # threads per particle (coop_cuda.group_for) at the fluid sizes: the rule's check
     for g in 1 2 4 8 16; do
       echo "== HETFLOW_CUDA_MAX_GROUP=$g"
       HETFLOW_CUDA_MAX_GROUP=$g HETFLOW_CUDA_FILL_THREADS=1000000000 bash "$0" bench --fluid 65536,262144 --steps 200 --no-profile "$@"
     done ;;
-  sched)  # issue 16: every placement of S1-S4, small scenes and the render load (< 4 min)
+  sched)  # issue 16: every placement of S1-S4, small scenes and the render load (< 6 min)
     out=${1:?usage: $0 sched DIR}; mkdir -p "$out"; t0=$(date +%s)
     run() { local name=$1 limit=$2; shift 2
       timeout "$limit" python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'paper'] + sys.argv[1:]))" "$@" --out "$out/$name.json" > "$out/$name.log" 2>&1
@@ -84,6 +87,9 @@ case "$what" in
     run small 50 --scenes 512x10,2048x20,8192x50 --placements cpu,paper,cuda,auto --steps 100 --warmup 10
     run render4 40 --scenes S4 --placements cpu,paper,cuda,auto --steps 60 --warmup 5 --render-load-ms 4
     HETFLOW_OVERLAP=0 run paper_serial 25 --scenes S4 --placements paper --steps 100 --warmup 10
+    timeout 30 python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'broadphase'] + sys.argv[1:]))" \
+      --backend cuda --bodies 10000 --scenes lattice,pile,S1,S4 --json > "$out/broad.json" 2> "$out/broad.log"
+    echo "broad rc=$? at $(( $(date +%s) - t0 )) s"
     # S4 once its teapots lie in the fluid and on the floor (30 untimed frames), all-CUDA
     timeout 60 python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'paper'] + sys.argv[1:]))" \
       --backend cuda --scenes S4 --settle-frames 30 --steps 200 --json > "$out/s4_settled.json" 2> "$out/s4_settled.log"
