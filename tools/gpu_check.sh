@@ -68,7 +68,7 @@ case "$what" in
   short)  # `first` within ~8 min of device time left: tests, startup, S4 and 1M before/after
     out=${1:?usage: $0 short DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
-    step tests 260 $self tests -q -x tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    step tests 245 $self tests -q -x tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
     step startup 60 $self startup --scenes dam-break,paper-s1 --repeats 2 --json
     step cmp_s4 70 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
     step cmp_1m 80 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 50 --no-profile --json ;;
