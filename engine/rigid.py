@@ -336,6 +336,9 @@ class RigidState:
         self.fluid_static_start = np.zeros(1, np.int32)
         self.fluid_static_x = np.zeros((0, 3), np.float32)
         self.fluid_static_radius_m = np.zeros(0, np.float32)
+        # ... and (start, x, radius_m) of those within h of the world, for fluid off the grid
+        self.fluid_static_wide = (np.zeros(1, np.int32), np.zeros((0, 3), np.float32),
+                                  np.zeros(0, np.float32))
         self.dt_bound_s = (math.inf, math.inf)  # (without fluid, with fluid)
 
     def add_rigid_radius(self, radius_m):

@@ -43,6 +43,7 @@ RIGID_DERIVED = ("dem", "packed", "dt_bound_named", "dt_bound_s",
                  # rebuilt with the static grids on load (static_dirty, build_static_grid)
                  "static_hash_f", "static_hash_i", "near_static", "near_static_h",
                  "fluid_static_start", "fluid_static_x", "fluid_static_radius_m",
+                 "fluid_static_wide",
                  "static_marks", "static_marks_f", "static_marks_i", "static_marks_for")
 
 

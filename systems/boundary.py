@@ -207,41 +207,60 @@ def build(jit):
         pforce_fluid[q, 2] += uz
 
     @jit
+    def inside_grid(px, py, pz, grid_f, grid_i):
+        """The point lies in the fluid grid's box (no coordinate clamped by cell_coords); the
+        bounds compared as float32, as grid.clamp_cell does (no float64 on the GPU)."""
+        inv = grid_f[3]
+        qx, qy, qz = (px - grid_f[0]) * inv, (py - grid_f[1]) * inv, (pz - grid_f[2]) * inv
+        return (zero <= qx and qx < np.float32(grid_i[0]) and zero <= qy
+                and qy < np.float32(grid_i[1]) and zero <= qz and qz < np.float32(grid_i[2]))
+
+    @jit
     def near_gates(fx, i, box, near_h, fgrid_f, fgrid_i):
         """(near_dynamic, near_static) of fluid particle i, the gates of its two boundary
         queries on both devices: inside `box` (narrow.box: the F bodies' union AABB padded
         by the narrow reach, made by the broad phase; where no F particle lies in its 27
         cells the query reads 9 empty rows), and in a fluid-grid cell marked within h of a
-        static particle (near_h: near_static_h, Model)."""
-        c0, c1, c2 = cell_coords(fx[i, 0], fx[i, 1], fx[i, 2], fgrid_f, fgrid_i)
+        static particle (near_h: near_static_h, Model): near_static is 0 (no), 1 (inside
+        the grid's box: the compact static set) or 2 (outside it: the wide set;
+        rigidgrid.bin_static_by_fluid_cell)."""
+        px, py, pz = fx[i, 0], fx[i, 1], fx[i, 2]
+        c0, c1, c2 = cell_coords(px, py, pz, fgrid_f, fgrid_i)
         c = linear_cell(c0, c1, c2, fgrid_i)
-        return in_box(box, fx, i), c < near_h.shape[0] and near_h[c] != 0
+        near = 0
+        if c < near_h.shape[0] and near_h[c] != 0:
+            near = 1 if inside_grid(px, py, pz, fgrid_f, fgrid_i) else 2
+        return in_box(box, fx, i), near
 
     @jit
     def fluid_density_share(i, near_dynamic, near_static, fx, bx, brad, b_start, stx, strad,
-                            st_start, fgrid_f, fgrid_i, mat, lane, lanes):
+                            st_start, wx, wrad, w_start, fgrid_f, fgrid_i, mat, lane, lanes):
         """Fluid particle i's boundary (density, moment) sums (boundary_density_term) over
         the F bodies' particles (body_bin: bx, brad, b_start) and/or the static ones within
-        h, as the caller's gate says, over cell rows lane, lane + lanes, ... (lane 0 of 1:
-        all)."""
+        h (the compact set stx, strad, st_start, or for near_static 2 the wide set wx, wrad,
+        w_start), as the caller's gate says, over cell rows lane, lane + lanes, ... (lane 0
+        of 1: all)."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         h = mat[M_H]
         s = (zero, zero)
         if near_dynamic:
             s = density_gather(s, xi, yi, zi, h, b_start, fgrid_f, fgrid_i,
                                (xi, yi, zi, bx, brad, mat), lane, lanes)
-        if near_static:
+        if near_static == 1:
             s = density_gather(s, xi, yi, zi, h, st_start, fgrid_f, fgrid_i,
                                (xi, yi, zi, stx, strad, mat), lane, lanes)
+        elif near_static == 2:
+            s = density_gather(s, xi, yi, zi, h, w_start, fgrid_f, fgrid_i,
+                               (xi, yi, zi, wx, wrad, mat), lane, lanes)
         return s
 
     @jit
     def fluid_pressure_share(i, near_dynamic, near_static, fx, fv, p, rho, bx, bv, brad,
-                             b_start, stx, strad, st_start, fgrid_f, fgrid_i, step, mat, lane,
-                             lanes):
+                             b_start, stx, strad, st_start, wx, wrad, w_start, fgrid_f,
+                             fgrid_i, step, mat, lane, lanes):
         """Boundary pressure force on fluid particle i from the dynamic (u: body_bin) and
-        the static (t) particles within h, as the caller's gate says, over cell rows lane,
-        lane + lanes, ..."""
+        the static (t: the compact set, or the wide one for near_static 2) particles within
+        h, as the caller's gate says, over cell rows lane, lane + lanes, ..."""
         xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
         h = mat[M_H]
         fluid = (fv[i, 0], fv[i, 1], fv[i, 2], p[i], rho[i], step, mat)
@@ -250,10 +269,14 @@ def build(jit):
             ux, uy, uz = dynamic_pressure_gather(
                 (zero, zero, zero), xi, yi, zi, h, b_start, fgrid_f, fgrid_i,
                 (xi, yi, zi, bx, bv, brad, mat, fluid), lane, lanes)
-        if near_static:
+        if near_static == 1:
             tx, ty, tz = static_pressure_gather(
                 (zero, zero, zero), xi, yi, zi, h, st_start, fgrid_f, fgrid_i,
                 (xi, yi, zi, stx, strad, mat, fluid), lane, lanes)
+        elif near_static == 2:
+            tx, ty, tz = static_pressure_gather(
+                (zero, zero, zero), xi, yi, zi, h, w_start, fgrid_f, fgrid_i,
+                (xi, yi, zi, wx, wrad, mat, fluid), lane, lanes)
         return ux, uy, uz, tx, ty, tz
 
     @jit
@@ -283,8 +306,8 @@ BoundaryFunctions = namedtuple("BoundaryFunctions", (
 
 
 @BOUNDARY_KERNEL
-def boundary_density_cpu(fx, box, bx, brad, b_start, stx, strad, st_start, near_h, fgrid_f,
-                         fgrid_i, mat,
+def boundary_density_cpu(fx, box, bx, brad, b_start, stx, strad, st_start, wx, wrad, w_start,
+                         near_h, fgrid_f, fgrid_i, mat,
                          # in/out
                          rho, p, moment, ps):
     """rho += the boundary share for fluid particles within h of a boundary particle (F
@@ -293,14 +316,15 @@ def boundary_density_cpu(fx, box, bx, brad, b_start, stx, strad, st_start, near_
     for i in prange(fx.shape[0]):
         near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
         s = fluid_density_share(i, near_dyn, near_st, fx, bx, brad, b_start, stx, strad,
-                                st_start, fgrid_f, fgrid_i, mat, 0, 1)
+                                st_start, wx, wrad, w_start, fgrid_f, fgrid_i, mat, 0, 1)
         if s[0] > 0:  # fluid away from boundary particles keeps rho, p, moment, ps bit for bit
             rho[i], p[i], moment[i], ps[i] = finish_density(rho[i], moment[i], s, mat)
 
 
 @BOUNDARY_KERNEL
 def boundary_pressure_fluid_cpu(fx, fv, p, rho, box, bx, bv, brad, b_start, stx, strad,
-                                st_start, near_h, fgrid_f, fgrid_i, mat, step,
+                                st_start, wx, wrad, w_start, near_h, fgrid_f, fgrid_i, mat,
+                                step,
                                 # in/out
                                 a, f_rigid):
     """Boundary pressure force on each fluid particle: a += F / m; f_rigid += the dynamic
@@ -310,7 +334,7 @@ def boundary_pressure_fluid_cpu(fx, fv, p, rho, box, bx, bv, brad, b_start, stx,
         if near_dyn or near_st:
             ux, uy, uz, tx, ty, tz = fluid_pressure_share(
                 i, near_dyn, near_st, fx, fv, p, rho, bx, bv, brad, b_start, stx, strad,
-                st_start, fgrid_f, fgrid_i, step, mat, 0, 1)
+                st_start, wx, wrad, w_start, fgrid_f, fgrid_i, step, mat, 0, 1)
             add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid)
 
 
@@ -345,10 +369,12 @@ def near_static_h(world):
 
 
 def fluid_static(world):
-    """(x, radius_m, cell_start) of the static particles near the fluid, by fluid-grid cell
-    (Model: rigidgrid.bin_static_by_fluid_cell), what the fluid's static queries read."""
+    """(x, radius_m, cell_start) of the static particles near the fluid grid, then of those
+    near the world (x, radius_m, cell_start), by fluid-grid cell (Model:
+    rigidgrid.bin_static_by_fluid_cell), what the fluid's static queries read."""
     r = world.rigid
-    return r.fluid_static_x, r.fluid_static_radius_m, r.fluid_static_start
+    w_start, wx, wrad = r.fluid_static_wide
+    return r.fluid_static_x, r.fluid_static_radius_m, r.fluid_static_start, wx, wrad, w_start
 
 
 def _common(world):

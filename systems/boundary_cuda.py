@@ -34,8 +34,8 @@ def cuda_kernels():
     group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
 
     @cuda_kernel
-    def boundary_density_cuda(fx, box, bx, brad, b_start, stx, strad, st_start, near_h,
-                              fgrid_f, fgrid_i, mat,
+    def boundary_density_cuda(fx, box, bx, brad, b_start, stx, strad, st_start, wx, wrad,
+                              w_start, near_h, fgrid_f, fgrid_i, mat,
                               # in/out
                               rho, p, moment, ps, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
@@ -43,8 +43,9 @@ def cuda_kernels():
         if live:
             near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
             sh[0, t], sh[1, t] = fluid_density_share(i, near_dyn, near_st, fx, bx, brad,
-                                                     b_start, stx, strad, st_start, fgrid_f,
-                                                     fgrid_i, mat, lane, group)
+                                                     b_start, stx, strad, st_start, wx, wrad,
+                                                     w_start, fgrid_f, fgrid_i, mat, lane,
+                                                     group)
         group_sum(sh, 2, t, group)
         if live and lane == 0 and sh[0, t] > np.float32(0.0):  # else all stay bit for bit
             rho[i], p[i], moment[i], ps[i] = finish_density(rho[i], moment[i],
@@ -52,7 +53,8 @@ def cuda_kernels():
 
     @cuda_kernel
     def boundary_pressure_fluid_cuda(fx, fv, p, rho, box, bx, bv, brad, b_start, stx, strad,
-                                     st_start, near_h, fgrid_f, fgrid_i, mat, step,
+                                     st_start, wx, wrad, w_start, near_h, fgrid_f, fgrid_i,
+                                     mat, step,
                                      # in/out
                                      a, f_rigid, group):
         sh = cuda.shared.array((6, BLOCK), np.float32)
@@ -61,7 +63,7 @@ def cuda_kernels():
             near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
             put(sh, t, fluid_pressure_share(
                 i, near_dyn, near_st, fx, fv, p, rho, bx, bv, brad, b_start, stx, strad,
-                st_start, fgrid_f, fgrid_i, step, mat, lane, group))
+                st_start, wx, wrad, w_start, fgrid_f, fgrid_i, step, mat, lane, group))
         group_sum(sh, 6, t, group)
         if live and lane == 0:
             add_pressure(i, sh[0, t], sh[1, t], sh[2, t], sh[3, t], sh[4, t], sh[5, t], mat,
@@ -91,14 +93,17 @@ def cuda_kernels():
 def _rigid_args(world):
     ctx = world.cuda
     bins = world.tables["body_bin"]
-    stx, strad, st_start = boundary.fluid_static(world)
+    stx, strad, st_start, wx, wrad, w_start = boundary.fluid_static(world)
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
     return dict(
         box=broadphase.narrow_box(world, "cuda"), bx=bins["x"].on("cuda"),
         brad=bins["radius_m"].on("cuda"),
         b_start=world.tables["body_bin_grid"]["cell_start"].on("cuda"),
         st=(ctx.const_ref("fluid_static.x", stx), ctx.const_ref("fluid_static.radius_m", strad),
-            ctx.const_ref("fluid_static.start", st_start)),
+            ctx.const_ref("fluid_static.start", st_start),
+            ctx.const_ref("fluid_static.wide_x", wx),
+            ctx.const_ref("fluid_static.wide_radius_m", wrad),
+            ctx.const_ref("fluid_static.wide_start", w_start)),
         near_h=ctx.const_ref("near_static_h", boundary.near_static_h(world)),
         fgrid=(ctx.const("fluid.grid_f", fgrid_f), ctx.const("fluid.grid_i", fgrid_i)),
         mat=ctx.const("boundary.material", boundary.packed(world)))

@@ -278,8 +278,10 @@ def build_static_grid(world):
         col.replace(dst)
     r.near_static = near_cells(world, r.fluid_radius_m + r.static_radius_max_m)
     build_static_marks(world)
+    h = world.params.fluid.smoothing_length_m
     r.fluid_static_start, r.fluid_static_x, r.fluid_static_radius_m = bin_static_by_fluid_cell(
-        world, world.params.fluid.smoothing_length_m)
+        world, h, wide=False)
+    r.fluid_static_wide = bin_static_by_fluid_cell(world, h, wide=True)
     # cells within h of a static particle: the boundary density/pressure (systems/boundary.py)
     r.near_static_h = near_cells(world, world.params.fluid.smoothing_length_m)
     r.static_dirty = False
@@ -302,17 +304,26 @@ def build_static_marks(world):
     r.static_marks_for = reach
 
 
-def bin_static_by_fluid_cell(world, reach_m):
-    """The static grid of the fluid's boundary queries (Model, made with the static grid):
-    the static particles inside the box holding the fluid grid and the world's bounds grown
-    by reach_m (h) on every side, counting-sorted by fluid-grid cell (cell h), as
-    (cell_start: ncells + 1 entries, x, radius_m). The boundary density and pressure passes
-    (systems/boundary.py) read a fluid particle's 9 rows of contiguous cells through
-    gather.fluid_reach_gather instead of 8-27 buckets of the hash grid of all static
-    particles: a fluid particle inside the world has within h only static particles kept
-    here, and clamping into the border cells keeps those within h of it in its 27 cells
-    (grid.py). Settled S4 (53,877 static particles, 7,976 kept): boundary_density's static
-    part 4.1 -> 1.4 ms on the 2-core CPU (docs/results.md). The DEM's static contacts keep
+COMPACT_MARGIN = 1.01  # the compact set's reach past h: float32 rounding of the inside test
+
+
+def bin_static_by_fluid_cell(world, reach_m, wide):
+    """The static grids of the fluid's boundary queries (Model, made with the static grid):
+    static particles counting-sorted by fluid-grid cell (cell h), as (cell_start: ncells + 1
+    entries, x, radius_m). The boundary density and pressure passes (systems/boundary.py)
+    read a fluid particle's 9 rows of contiguous cells through gather.fluid_reach_gather
+    instead of 8-27 buckets of the hash grid of all static particles. Two sets:
+    - compact (wide=False): the static particles within reach_m (h, COMPACT_MARGIN more) of
+      the fluid grid's box, for fluid particles inside that box (boundary.near_gates tells):
+      those within h of such a particle are kept, and clamping a kept particle outside the
+      box into a border cell keeps it in the 27 cells around it (grid.py);
+    - wide: those within reach_m of the box holding the fluid grid and the world's bounds, for
+      a fluid particle outside the grid (clamped into a border cell itself), which the
+      faces seldom let out.
+    Why two: at settled S4 the world's bounds hold the whole floor (2.4 x 2.4 m), so all 53,877
+    static particles were kept and 46,072 of them, outside the grid, piled into its border
+    cells: a fluid particle by the tank's wall read 128.5 static candidates for 7.7 within h;
+    the compact set keeps those within h of the grid only. The DEM's static contacts keep
     the hash grid: the rigid particles roam the whole static geometry, and the fluid's
     contact reach (~0.4 h) is better served by its cells of twice that reach (measured:
     dem_fluid 2.5-3.1 -> 5.0 ms through the fluid grid's 27 cells of h)."""
@@ -320,10 +331,13 @@ def bin_static_by_fluid_cell(world, reach_m):
     grid_f, grid_i = spec.packed()
     st = world.tables["static_particle"]
     x, radius = st.host("x"), st.host("radius_m")
-    wlo, whi = world_bounds_m(world.params)
     glo = np.asarray(spec.origin_m)
-    lo = np.minimum(wlo, glo) - reach_m
-    hi = np.maximum(whi, glo + np.asarray(spec.dims) * spec.cell_m) + reach_m
+    ghi = glo + np.asarray(spec.dims) * spec.cell_m
+    if wide:
+        wlo, whi = world_bounds_m(world.params)
+        lo, hi = np.minimum(wlo, glo) - reach_m, np.maximum(whi, ghi) + reach_m
+    else:
+        lo, hi = glo - reach_m * COMPACT_MARGIN, ghi + reach_m * COMPACT_MARGIN
     keep = np.flatnonzero(((x >= lo) & (x <= hi)).all(axis=1))
     cells = np.empty(len(keep), np.int64)
     cell_index_cpu(np.ascontiguousarray(x[keep]), grid_f, grid_i, cells)

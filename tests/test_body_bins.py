@@ -94,8 +94,8 @@ def test_dynamic_density_share_and_pressure_force_are_the_brute_force_sums():
     w, dt = two_boxes()
     share, force = brute_force(w, dt)
     f, bins = w.fluid, w.tables["body_bin"]
-    box, bx, brad, b_start, stx, strad, st_start, near_h, grid_f, grid_i, mat = \
-        boundary._common(w)
+    box, bx, brad, b_start, stx, strad, st_start, wx, wrad, w_start, near_h, grid_f, grid_i, \
+        mat = boundary._common(w)
     fx, fv, p, rho = (f.host(k) for k in ("x", "v", "p", "rho"))
     step = boundary.step_constants(w, dt)
     in_box = np.all((fx >= box[:3]) & (fx <= box[3:]), axis=1)
@@ -104,13 +104,14 @@ def test_dynamic_density_share_and_pressure_force_are_the_brute_force_sums():
     assert (in_box & (share == 0)).sum() > 100  # fluid in the box with 9 empty rows
     top = share.max()  # a pair at r ~ h: (h^2 - r^2)^3 cancels in float32, so relative to it
     for i in range(len(fx)):
-        got = boundary.fluid_density_share(i, True, False, fx, bx, brad, b_start, stx, strad,
-                                           st_start, grid_f, grid_i, mat, 0, 1)[0]
+        got = boundary.fluid_density_share(i, True, 0, fx, bx, brad, b_start, stx, strad,
+                                           st_start, wx, wrad, w_start, grid_f, grid_i, mat,
+                                           0, 1)[0]
         np.testing.assert_allclose(got, share[i], rtol=SHARE_RTOL, atol=SHARE_RTOL * top,
                                    err_msg=f"fluid row {i}")
-        u = boundary.fluid_pressure_share(i, True, False, fx, fv, p, rho, bx, bins.host("v"),
-                                          brad, b_start, stx, strad, st_start, grid_f, grid_i,
-                                          step, mat, 0, 1)[:3]
+        u = boundary.fluid_pressure_share(i, True, 0, fx, fv, p, rho, bx, bins.host("v"),
+                                          brad, b_start, stx, strad, st_start, wx, wrad,
+                                          w_start, grid_f, grid_i, step, mat, 0, 1)[:3]
         np.testing.assert_allclose(u, force[i], rtol=SHARE_RTOL, atol=FORCE_ATOL_N,
                                    err_msg=f"fluid row {i}")
     assert np.abs(force).max() > 100 * FORCE_ATOL_N  # forces well above the tolerance
