@@ -38,9 +38,12 @@ case "$what" in
   tests)  # one process per test file, 8 at once where pytest-xdist travelled in the site
     # archive: a bare machine compiles every kernel first (13 fluid tests took ~180 s in one
     # process on an H100, 2026-12-24), and the compiles are CPU-bound; the kernel cache in
-    # $NUMBA_CACHE_DIR is shared by the processes (systems/kcache.py)
+    # $NUMBA_CACHE_DIR is shared by the processes (systems/kcache.py). The sm_90 PTX check is
+    # left to CI: it compiles every kernel with NVVM alone (~1 min), which the card's own
+    # compiles in the other tests repeat, and its float64 scan is of the code, not the card.
     jobs=""; python3 -c "import xdist" 2>/dev/null && jobs="-n ${GPU_TEST_JOBS:-8} --dist loadfile"
-    python3 -m pytest -q -p no:cacheprovider $jobs tests/test_cuda_*.py "$@" ;;
+    python3 -m pytest -q -p no:cacheprovider $jobs tests/test_cuda_*.py \
+      --deselect tests/test_cuda_fluid.py::test_every_launched_kernel_compiles_for_sm90_without_float64 "$@" ;;
   bench) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'gpu'] + sys.argv[1:]))" "$@" ;;
   startup) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'startup', '--backend', 'cuda'] + sys.argv[1:]))" "$@" ;;
   all)
