@@ -143,6 +143,16 @@ def build(jit):
         return sbody[j] != b
 
     @jit
+    def own_bucket(lo, hi, env):
+        """skip of the rigid-rigid gather: the bucket's rows lo .. hi - 1 hold only body
+        b's particles; env = (sbody, b, ...). A body's particles are one block of
+        rigid_particle rows and a bucket keeps row order (rigidgrid), so its particles of b
+        are one run: first and last of b means all of b. Settled S4: most of the buckets a
+        rigid particle's search visits are its own body's."""
+        sbody, b = env[0], env[1]
+        return lo < hi and sbody[lo] == b and sbody[hi - 1] == b
+
+    @jit
     def rigid_rigid_pair(a, j, env):
         """a + the force on sorted rigid particle k (row p, body b) from particle j of
         another body, the pair in canonical order (lower rigid_particle row is a); env =
@@ -196,7 +206,7 @@ def build(jit):
                                    half_dt * (one / bmass[bbody[j]] + dem[C_INV_MF]))
         return a[0] - gx, a[1] - gy, a[2] - gz
 
-    rigid_rigid_gather = gather.hash_gather(jit, rigid_rigid_pair, other_body)
+    rigid_rigid_gather = gather.hash_gather(jit, rigid_rigid_pair, other_body, own_bucket)
     static_gather = gather.hash_gather(jit, static_pair)
     rigid_fluid_gather = gather.fluid_reach_gather(jit, rigid_fluid_pair)
     fluid_rigid_gather = gather.fluid_reach_gather(jit, fluid_rigid_pair)

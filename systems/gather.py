@@ -89,16 +89,25 @@ def hash_grids(world):
                            r.static_marks_f, r.static_marks_i)
 
 
-def hash_gather(jit, pair, accept=None):
+def skip_none(jit):
+    @jit
+    def skip(lo, hi, env):
+        return False
+    return skip
+
+
+def hash_gather(jit, pair, accept=None, skip=None):
     """gather(acc, px, py, pz, reach_m, gx, start, hashes, grid, env, lane, lanes) over a
     rigid hash grid (rigidgrid.py: buckets of cell (ix, iy, iz), bucket rows start[b] ..
     start[b + 1] of the gridded positions gx; hashes[grid], hashes[grid + 1] its 1/cell and
     bucket count: pack_hash_grids): every cell a sphere of reach_m about the point
-    can touch; a candidate j counts if `accept(j, env)` (read first: e.g. its body's flag)
-    and it lies in the visited cell itself (two cells sharing a bucket never count it
-    twice)."""
+    can touch; a bucket of rows lo .. hi - 1 is passed over if `skip(lo, hi, env)` (it
+    must then hold no candidate that `accept` takes); a candidate j counts if
+    `accept(j, env)` (read first: e.g. its body's flag) and it lies in the visited cell
+    itself (two cells sharing a bucket never count it twice)."""
     _, hash_cell, same_cell, hash_rows, _ = rigidgrid.build(jit)
     accept = accept or accept_all(jit)
+    skip = skip or skip_none(jit)
 
     @jit
     def gather(acc, px, py, pz, reach_m, gx, start, hashes, grid, env, lane, lanes):
@@ -108,7 +117,10 @@ def hash_gather(jit, pair, accept=None):
             cy, cz = y0 + r % ny, z0 + r // ny
             for cx in range(x0, x1 + 1):
                 h = hash_cell(cx, cy, cz, mask)
-                for j in range(start[h], start[h + 1]):
+                lo, hi = start[h], start[h + 1]
+                if skip(lo, hi, env):
+                    continue
+                for j in range(lo, hi):
                     if accept(j, env) and same_cell(gx[j, 0], gx[j, 1], gx[j, 2], inv, cx,
                                                     cy, cz):
                         acc = pair(acc, j, env)

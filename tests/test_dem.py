@@ -238,6 +238,47 @@ def test_overlap_box_gate_drops_no_rigid_contact():
     assert (~inside).mean() > 0.2  # the gate skips these
 
 
+def test_rigid_rigid_forces_are_the_brute_force_pair_sums():
+    """dem_rigid's rigid-rigid part (buckets of the particle's own body passed over,
+    dem.own_bucket; the overlap-box gate) against every pair of particles of two bodies,
+    summed in float64 in canonical order (the lower row is a, Newton's third law): the
+    tilted pile with a body despawned and two spawned touching others, so that rows and
+    buckets mix bodies in more than one order."""
+    world = tilted_pile()
+    world.despawn([e for e, ent in world.entities.items() if ent.kind == "body"][4])
+    shape = box_shape((3, 3, 3), 0.005)
+    for pos in ((0.1 + 0.029 * 2, 0.06, 0.06), (0.1, 0.06 + 0.08 * 2 + 0.029, 0.06)):
+        world.add_body(shape, pos, orientation=quat_about((0.3, 1.0, 0.2), 0.07))
+    dt = world.loop.stable_dt(0.0)
+    world.substep(dt)
+    body, rp, srt = world.tables["body"], world.tables["rigid_particle"], \
+        world.tables["rigid_sorted"]
+    flags = body.host("flags")
+    flags &= BODY_R  # the rigid-rigid part alone
+    dem.dem_rigid_cpu(world, dt)
+    got = rp.host("force").astype(np.float64)
+    spart, sbody = srt.host("particle"), srt.host("body")
+    n = len(spart)
+    x, v, owner = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, int)
+    x[spart], v[spart], owner[spart] = srt.host("x"), srt.host("v"), sbody
+    radius, mass = body.host("radius_m")[owner], dem.damper_mass_kg(body)[owner]
+    packed, half_dt = world.rigid.packed, np.float32(0.5 * dt)
+    want = np.zeros((n, 3))
+    d = np.linalg.norm(x[:, None].astype(np.float64) - x[None], axis=2)
+    pairs = 0
+    for a, b in zip(*np.nonzero(d < 1.01 * (radius[:, None] + radius[None]))):
+        if a >= b or owner[a] == owner[b] or not (flags[owner[a]] and flags[owner[b]]):
+            continue
+        hm = half_dt * (np.float32(1) / mass[a] + np.float32(1) / mass[b])
+        g = np.array(contact_force(*(x[a] - x[b]), *(v[b] - v[a]), radius[a] + radius[b],
+                                   packed, K_RR, hm))
+        want[a] += g
+        want[b] -= g
+        pairs += np.abs(g).max() > 0
+    assert pairs > 60  # face contacts in every pair of boxes, the spawned ones too
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5 * np.abs(want).max())
+
+
 def standing_boxes():
     """Boxes of 3x8x3 particles standing on a static plate, each turned a little, their
     lowest particles pressed into it: contacts at their feet only."""
