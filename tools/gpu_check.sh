@@ -50,7 +50,7 @@ case "$what" in
     out=${1:?usage: $0 all DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
     step paper 90 $self bench --fluid 8 --paper --steps 200 --json --out "$out/paper.json"
-    step tests 200 $self tests -q
+    step tests 200 $self tests -v
     step fluid 120 $self bench --fluid 65536,262144,1048576 --teapots 0,1000,10000 \
       --steps 200 --json --out "$out/fluid.json"
     for g in 1 4; do
@@ -63,15 +63,16 @@ case "$what" in
     out=${1:?usage: $0 first DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
     # a bare machine compiles every kernel first: the tests get the most time (2026-12-24: 13
-    # fluid tests took ~180 s in one process); the broad phase bench went to `sched`
-    step tests 300 $self tests -q tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    # fluid tests took ~180 s in one process); the broad phase bench went to `sched`. -v: a
+    # line per test as it ends, so a run cut off by its limit still says what passed
+    step tests 300 $self tests -v tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
     step startup 90 $self startup --scenes dam-break,paper-s4,paper-s1 --repeats 2 --json
     step cmp_s4 80 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
     step cmp_1m 100 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 100 --no-profile --json ;;
   short)  # `first` within ~8 min of device time left: tests, startup, S4 and 1M before/after
     out=${1:?usage: $0 short DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
-    step tests 245 $self tests -q -x tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    step tests 245 $self tests -v -x tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
     step startup 60 $self startup --scenes dam-break,paper-s1 --repeats 2 --json
     step cmp_s4 70 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
     step cmp_1m 80 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 50 --no-profile --json ;;
