@@ -140,9 +140,15 @@ def run_scene(args):
     for line in result["placement_log"]:
         print(line)
     print("physics:")
-    for key, value in stats.items():
-        print(f"  {key:<22} {value:.6g}" if isinstance(value, float) else f"  {key:<22} {value}")
+    print(stats_table(stats))
     return 0
+
+
+def stats_table(stats):
+    """`hetflow run`'s physics lines: the values in one column past the longest name."""
+    width = max(map(len, stats), default=0)
+    return "\n".join(f"  {key:<{width}} {value:.6g}" if isinstance(value, float)
+                     else f"  {key:<{width}} {value}" for key, value in stats.items())
 
 
 def _kernel_cache_dir():

@@ -88,6 +88,14 @@ def test_timing_table_columns_align_for_long_names():
     assert len(starts) == 1 and lines[0].index("device") in starts
 
 
+def test_physics_lines_align_for_long_names():
+    from hetflow.commands import stats_table
+    lines = stats_table({"culling": True, "broad_phase_particles_mean": 15200.5,
+                         "dt_s": 2.25e-4}).splitlines()
+    assert len({len(ln) - len(ln.split()[-1]) for ln in lines}) == 1  # values start together
+    assert lines[1].split() == ["broad_phase_particles_mean", "15200.5"]
+
+
 def test_voxelize_json_and_output_suffix(tmp_path, capsys):
     trimesh = pytest.importorskip("trimesh")
     mesh = tmp_path / "cube.obj"
