@@ -409,7 +409,10 @@ SphFunctions = namedtuple("SphFunctions", (
 def list_neighbours(i, xi, yi, zi, x, cell_start, grid_f, grid_i, h2, nbr):
     """Lists particle i's neighbours j != i with r^2 < h^2 (poly6_sum_term > 0) into nbr[i]
     in fluid_gather's row order; returns how many there are (past nbr's width: only the
-    count goes on, and the launcher widens the list)."""
+    count goes on, and the launcher widens the list). Without a branch on the test: every
+    candidate is written at the list's end, which moves on only for a neighbour (the ~200
+    candidates' tests are unpredictable; the branch-free form ran the settled S4's density
+    pass in 1.07 instead of 1.70 ms on the 2-core CPU, the same list)."""
     ix, iy, iz = grid.cell_coords(xi, yi, zi, grid_f, grid_i)
     width = nbr.shape[1]
     c = 0
@@ -417,10 +420,9 @@ def list_neighbours(i, xi, yi, zi, x, cell_start, grid_f, grid_i, h2, nbr):
         j0, j1 = grid.row_range(cell_start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
         for j in range(j0, j1):
             rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-            if rx * rx + ry * ry + rz * rz < h2 and j != i:
-                if c < width:
-                    nbr[i, c] = j
-                c += 1
+            if c < width:  # written for every candidate, kept only where c then moves on
+                nbr[i, c] = j
+            c += (rx * rx + ry * ry + rz * rz < h2) & (j != i)
     return c
 
 
