@@ -383,9 +383,10 @@ SphFunctions = namedtuple("SphFunctions", (
 # One density pass on both devices: the fluid-grid gather of poly6_pair, then eq. 4 and 9
 # (density_from_sum). On the CPU it also lists each particle's neighbours (r < h), so the
 # force pass visits ~30 neighbours instead of the ~200 candidates of 27 cells (3-4x faster
-# there; the GPU scans the cells again instead of writing and reading a list). A particle
-# with more than the list's width gets a count above it: the launcher then widens the list
-# and runs the pass again, nothing is dropped. density_cpu / forces_cpu are the CUDA path's
+# there; the GPU scans the cells again instead of writing and reading a list). The list
+# holds its width less one (list_within's last place takes the writes past it): a particle
+# with as many neighbours or more makes the launcher widen the list and run the pass again,
+# nothing is dropped. density_cpu / forces_cpu are the CUDA path's
 # cell scans on the CPU (forces_cpu where the density ran on the GPU).
 #
 # The CPU's list passes are the gathers not folded through gather.py: numba's parfors
@@ -408,21 +409,41 @@ SphFunctions = namedtuple("SphFunctions", (
 @CPU_DEVICE
 def list_neighbours(i, xi, yi, zi, x, cell_start, grid_f, grid_i, h2, nbr):
     """Lists particle i's neighbours j != i with r^2 < h^2 (poly6_sum_term > 0) into nbr[i]
-    in fluid_gather's row order; returns how many there are (past nbr's width: only the
-    count goes on, and the launcher widens the list). Without a branch on the test: every
-    candidate is written at the list's end, which moves on only for a neighbour (the ~200
-    candidates' tests are unpredictable; the branch-free form ran the settled S4's density
-    pass in 1.07 instead of 1.70 ms on the 2-core CPU, the same list)."""
+    in fluid_gather's row order; returns how many there are (from nbr's width less one on,
+    only the count is right, and the launcher widens the list). No branch on the distance
+    test (list_within) and none for j != i (i's row is read as the two runs around i): in a
+    disordered fluid the test of each of the ~200 candidates is unpredictable. Measured on
+    the 2-core CPU, the same list: settled S4's density pass 1.70 -> 1.09 ms; the 65k block
+    8.87 -> 8.94 ms on its seeded lattice (where the branch predicts well), 12.0 -> 9.4 ms
+    after 400 substeps."""
     ix, iy, iz = grid.cell_coords(xi, yi, zi, grid_f, grid_i)
-    width = nbr.shape[1]
-    c = 0
+    row = nbr[i]
+    last = np.uint64(nbr.shape[1] - 1)
+    c = np.uint64(0)
     for r in range(9):  # the 9 rows of gather.fluid_gather
         j0, j1 = grid.row_range(cell_start, grid_i, ix, iy + r % 3 - 1, iz + r // 3 - 1)
+        c = list_within(xi, yi, zi, x, j0, min(j1, i), h2, row, last, c)  # i itself left out
+        c = list_within(xi, yi, zi, x, max(j0, i + 1), j1, h2, row, last, c)
+    return np.int64(c)
+
+
+@CPU_DEVICE
+def list_within(xi, yi, zi, x, j0, j1, h2, row, last, c):
+    """Rows j0 .. j1 - 1 within h appended to `row` from its c-th place (c unsigned: no
+    index wraparound code): every candidate is written at the next place, which moves on
+    only for a neighbour; past `last` the writes go to `last`."""
+    if j1 <= j0:
+        return c
+    if c + np.uint64(j1 - j0) <= last:  # room for every candidate: no clamp of the place
         for j in range(j0, j1):
             rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
-            if c < width:  # written for every candidate, kept only where c then moves on
-                nbr[i, c] = j
-            c += (rx * rx + ry * ry + rz * rz < h2) & (j != i)
+            row[c] = j
+            c += np.uint64(rx * rx + ry * ry + rz * rz < h2)
+        return c
+    for j in range(j0, j1):
+        rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+        row[min(c, last)] = j
+        c += np.uint64(rx * rx + ry * ry + rz * rz < h2)
     return c
 
 
@@ -457,13 +478,14 @@ def density_list_cpu(x, cell_start, grid_f, grid_i, mat,
     the pair terms over the list (list_neighbours, listed_sums): the moment's r = sqrt(r^2)
     is taken for the ~30 neighbours in a loop of its own (measured: 1.2x faster than in
     the branch of the ~200-candidate scan, issue 13; LLVM vectorises that loop). Past the
-    list's width the sums are short, and the launcher runs the pass again on a wider list."""
+    list's places the sums are short, and the launcher runs the pass again on a wider list."""
     h2 = mat[M_H2]
     width = nbr.shape[1]
     for i in prange(x.shape[0]):
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         c = list_neighbours(i, xi, yi, zi, x, cell_start, grid_f, grid_i, h2, nbr)
-        s = listed_sums(i, xi, yi, zi, x, nbr, min(c, width), face_mask(xi, yi, zi, mat), mat)
+        s = listed_sums(i, xi, yi, zi, x, nbr, min(c, width - 1), face_mask(xi, yi, zi, mat),
+                        mat)
         nbr_count[i] = c
         rho[i], p[i], moment[i], ps[i] = density_from_sum(s, mat)
 
@@ -542,8 +564,8 @@ def density_system_cpu(world, dt_s):
     nl.ensure(len(x))
     density_list_cpu(x, cell_start, grid_f, grid_i, world.material, *out, nl.nbr, nl.count)
     widest = int(nl.count.max()) if len(x) else 0
-    if widest > nl.nbr.shape[1]:  # some particle has more neighbours than the list holds
-        nl.ensure(len(x), width=1 << (widest - 1).bit_length())
+    if widest >= nl.nbr.shape[1]:  # the list holds width - 1 (list_within's last place)
+        nl.ensure(len(x), width=1 << widest.bit_length())
         density_list_cpu(x, cell_start, grid_f, grid_i, world.material, *out, nl.nbr,
                          nl.count)
     nl.built_from = (f["x"].version, len(x))

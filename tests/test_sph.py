@@ -24,17 +24,24 @@ def scan_reference(world, density=True):
     return rho, a
 
 
-def test_neighbour_list_matches_cell_scan_and_widens():
+@pytest.mark.parametrize("width", [4, "widest"])
+def test_neighbour_list_matches_cell_scan_and_widens(width):
+    """Too narrow a list widens, down to the edge: the list holds its width less one
+    (sph.list_within's last place takes the writes past it), so a particle with exactly
+    `width` neighbours widens it too."""
     world = scenes.make("dam-break", resolution=8, depth_cells=4)
     for _ in range(3):
         world.step()
-    world.resources["sph.neighbours"] = sph.NeighbourList()
-    world.resources["sph.neighbours"].ensure(len(world.fluid), width=4)  # too narrow: widens
     world.scheduler.systems[0].impl("cpu")(world, 0.0)       # sort
+    sph.density_system_cpu(world, 0.0)
+    widest = int(world.resources["sph.neighbours"].count.max())
+    world.resources["sph.neighbours"] = sph.NeighbourList()
+    world.resources["sph.neighbours"].ensure(len(world.fluid),
+                                             width=widest if width == "widest" else width)
     sph.density_system_cpu(world, 0.0)
     sph.forces_system_cpu(world, 0.0)
     nl = world.resources["sph.neighbours"]
-    assert nl.nbr.shape[1] >= nl.count.max() > 4
+    assert nl.nbr.shape[1] > nl.count.max() == widest > 4
     rho, a = scan_reference(world)
     np.testing.assert_allclose(world.fluid.host("rho"), rho, rtol=LIST_VS_SCAN_REL_TOL)
     scale = np.abs(a).max()
