@@ -219,6 +219,24 @@ def test_body_forces_and_torques_match(pair):
         np.testing.assert_allclose(g, c, atol=FORCE_RTOL * scale, err_msg=key)
 
 
+@pytest.mark.parametrize("device", [0, 1])
+def test_dynamic_grid_buckets_keep_row_order(pair, device):
+    """Inside each real bucket of the dynamic grid the sorted slots keep rigid_particle row
+    order, on both devices (CUDA: atomic ranks, then stable_row), so each body's particles
+    are one run there: what dem.own_bucket's test of a bucket's first and last slot needs."""
+    w = pair[device]
+    srt = w.tables["rigid_sorted"]
+    start = w.tables["rigid_grid"].host("cell_start")
+    part, body = srt.host("particle"), srt.host("body")
+    n_flagged = int(start[-2])  # the sentinel bucket's start: the flagged prefix ends there
+    assert n_flagged > 0
+    bucket = np.repeat(np.arange(len(start) - 2), np.diff(start[:-1]))
+    same = bucket[1:] == bucket[:-1]
+    assert same.sum() > n_flagged // 2  # buckets of several particles
+    assert (np.diff(part[:n_flagged].astype(np.int64))[same[:n_flagged - 1]] > 0).all()
+    assert (np.diff(body[:n_flagged])[same[:n_flagged - 1]] >= 0).all()
+
+
 def test_particle_forces_match(pair):
     cpu, gpu = pair
     flagged = cpu.tables["body"].host("flags")[cpu.tables["rigid_particle"].host("body")] != 0
