@@ -94,6 +94,8 @@ def build(jit):
         M_SPIKY / 3: boundary particle k's shares of the density and of the gradient moment,
         sph.density_from_sum)."""
         r2 = dx * dx + dy * dy + dz * dz
+        if r2 >= mat[M_H2]:  # one test for both terms (each is 0 there): fewer mispredictions
+            return s
         return s[0] + psi * poly6_sum_term(r2, mat[M_H2]), s[1] + psi * moment_sum_term(r2, mat)
 
     @jit
