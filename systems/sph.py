@@ -386,8 +386,8 @@ SphFunctions = namedtuple("SphFunctions", (
 # there; the GPU scans the cells again instead of writing and reading a list). The list
 # holds its width less one (list_within's last place takes the writes past it): a particle
 # with as many neighbours or more makes the launcher widen the list and run the pass again,
-# nothing is dropped. density_cpu / forces_cpu are the CUDA path's
-# cell scans on the CPU (forces_cpu where the density ran on the GPU).
+# nothing is dropped. density_cpu / forces_cpu are the CUDA path's cell scans on the CPU
+# (forces_cpu where the density ran on the GPU).
 #
 # The CPU's list passes are the gathers not folded through gather.py: numba's parfors
 # drop the stores made through an array held in a tuple built inside the prange body (numba
@@ -413,9 +413,9 @@ def list_neighbours(i, xi, yi, zi, x, cell_start, grid_f, grid_i, h2, nbr):
     only the count is right, and the launcher widens the list). No branch on the distance
     test (list_within) and none for j != i (i's row is read as the two runs around i): in a
     disordered fluid the test of each of the ~200 candidates is unpredictable. Measured on
-    the 2-core CPU, the same list: settled S4's density pass 1.70 -> 1.09 ms; the 65k block
-    8.87 -> 8.94 ms on its seeded lattice (where the branch predicts well), 12.0 -> 9.4 ms
-    after 400 substeps."""
+    the 2-core CPU, the same list (docs/results.md): settled S4's density pass 1.66 -> 1.04
+    ms, the 65k block's after 400 substeps 12.1 -> 10.3 ms; on the block's seeded lattice,
+    where the branch predicts well, 1-7% slower."""
     ix, iy, iz = grid.cell_coords(xi, yi, zi, grid_f, grid_i)
     row = nbr[i]
     last = np.uint64(nbr.shape[1] - 1)
