@@ -16,8 +16,8 @@ integrators (5.5) advance.
 """
 import functools
 
-from hetflow.systems import (body_bins, boundary, broadphase, dem, fluid_box, grid,
-                             integrate, reduce, rigid, rigidgrid, sph)
+from hetflow.systems import (body_bins, boundary, boundary_list, broadphase, dem, fluid_box,
+                             grid, integrate, reduce, rigid, rigidgrid, sph)
 
 
 @functools.cache
@@ -29,7 +29,8 @@ def rigid_system_names():
 def make_resources():
     """The pipelines' shared CPU products that are not table rows (System.resources), by
     name: what world.resources starts with."""
-    return {"sph.neighbours": sph.NeighbourList()}
+    return {"sph.neighbours": sph.NeighbourList(),
+            "boundary.neighbours": boundary_list.BoundaryList()}
 
 
 def fluid_pipeline():

@@ -40,6 +40,9 @@ particle reads its 9 rows of contiguous cells of each, like its fluid query
 (gather.fluid_reach_gather): the F bodies' particles each substep (body_bin,
 systems/body_bins.py), the static particles within h of the fluid once (rigidgrid.
 bin_static_by_fluid_cell, Model). The rigid side gathers the fluid from the fluid grid.
+On the CPU the two fluid-side passes share a list of the boundary particles within h
+(systems/boundary_list.py: the density pass writes it, the pressure pass reads it), as the
+SPH passes do; CUDA scans the cells in both.
 
 Constants: one float32 array (`pack_boundary`), sph's material array (h, poly6, spiky,
 M_PGRAD, mass, eq. 9) followed by B_PSI = m_f / s^3: Psi_k = B_PSI (2 r_k)^3.
@@ -80,7 +83,7 @@ def build(jit):
     poly6_sum_term, pressure = sph_fns.poly6_sum_term, sph_fns.pressure
     moment_sum_term = sph_fns.moment_sum_term
     scaled_pressure = sph_fns.scaled_pressure
-    _, cell_coords, linear_cell, _, _, _ = grid.build(jit)
+    _, cell_coords, linear_cell, _, grid_rows, reach_cells = grid.build(jit)
     in_box = broadphase.build(jit)[3]
 
     @jit
@@ -282,6 +285,50 @@ def build(jit):
         return ux, uy, uz, tx, ty, tz
 
     @jit
+    def list_set(xi, yi, zi, gx, start, fgrid_f, fgrid_i, mat, sign, row, last, c):
+        """The CPU list form (boundary_list.py): the binned set's particles within h of the
+        point, in fluid_reach_gather's order, appended to `row` from its c-th place as
+        sign * (j + 1) (-1: body_bin, 1: a static set); every candidate is written at the
+        next place, which moves on only for one within h (no branch on the test), and past
+        `last` the writes go to `last`. Returns the new c (unsigned)."""
+        h2 = mat[M_H2]
+        x0, x1, y0, ny, z0, rows = grid_rows(xi, yi, zi, reach_cells(mat[M_H], fgrid_f),
+                                             fgrid_f, fgrid_i)
+        for r in range(rows):
+            base = fgrid_i[0] * (y0 + r % ny + fgrid_i[1] * (z0 + r // ny))
+            for j in range(start[base + x0], start[base + x1 + 1]):
+                dx, dy, dz = xi - gx[j, 0], yi - gx[j, 1], zi - gx[j, 2]
+                row[min(c, last)] = sign * (j + 1)
+                c += np.uint64(dx * dx + dy * dy + dz * dz < h2)
+        return c
+
+    @jit
+    def listed_density(row, count, xi, yi, zi, bx, brad, sx, srad, mat):
+        """fluid_density_share's sums over a list of list_set: the same pairs in the same
+        order (those past h add nothing there), so the same bits."""
+        s = (zero, zero)
+        for k in range(count):
+            e = row[k]
+            if e < 0:
+                s = density_pair(s, -e - 1, (xi, yi, zi, bx, brad, mat))
+            else:
+                s = density_pair(s, e - 1, (xi, yi, zi, sx, srad, mat))
+        return s
+
+    @jit
+    def listed_pressure(row, count, xi, yi, zi, bx, bv, brad, sx, srad, mat, fluid):
+        """fluid_pressure_share over a list of list_set (the same bits, as listed_density)."""
+        u = (zero, zero, zero)
+        t = (zero, zero, zero)
+        for k in range(count):
+            e = row[k]
+            if e < 0:
+                u = dynamic_pressure_pair(u, -e - 1, (xi, yi, zi, bx, bv, brad, mat, fluid))
+            else:
+                t = static_pressure_pair(t, e - 1, (xi, yi, zi, sx, srad, mat, fluid))
+        return u[0], u[1], u[2], t[0], t[1], t[2]
+
+    @jit
     def add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid):
         """a[i] += the boundary pressure force / m; f_rigid[i] += the dynamic bodies' part."""
         inv_m = one / mat[M_MASS]
@@ -295,32 +342,17 @@ def build(jit):
     return BoundaryFunctions(boundary_psi, boundary_density_term, boundary_force,
                              finish_density, rigid_pressure_at, add_rigid_pressure,
                              near_gates, fluid_density_share, fluid_pressure_share,
-                             add_pressure)
+                             add_pressure, list_set, listed_density, listed_pressure)
 
 
 BoundaryFunctions = namedtuple("BoundaryFunctions", (
     "boundary_psi", "boundary_density_term", "boundary_force", "finish_density",
     "rigid_pressure_at", "add_rigid_pressure", "near_gates", "fluid_density_share",
-    "fluid_pressure_share", "add_pressure"))
+    "fluid_pressure_share", "add_pressure", "list_set", "listed_density",
+    "listed_pressure"))
 (boundary_psi, boundary_density_term, boundary_force, finish_density, rigid_pressure_at,
  add_rigid_pressure, near_gates, fluid_density_share, fluid_pressure_share,
- add_pressure) = for_target(build, "cpu_exact")
-
-
-@BOUNDARY_KERNEL
-def boundary_density_cpu(fx, box, bx, brad, b_start, stx, strad, st_start, wx, wrad, w_start,
-                         near_h, fgrid_f, fgrid_i, mat,
-                         # in/out
-                         rho, p, moment, ps):
-    """rho += the boundary share for fluid particles within h of a boundary particle (F
-    bodies' particles inside `box`, static particles where the fluid cell is marked
-    near_h: near_gates); p, the moment and p / S again."""
-    for i in prange(fx.shape[0]):
-        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
-        s = fluid_density_share(i, near_dyn, near_st, fx, bx, brad, b_start, stx, strad,
-                                st_start, wx, wrad, w_start, fgrid_f, fgrid_i, mat, 0, 1)
-        if s[0] > 0:  # fluid away from boundary particles keeps rho, p, moment, ps bit for bit
-            rho[i], p[i], moment[i], ps[i] = finish_density(rho[i], moment[i], s, mat)
+ add_pressure, list_set, listed_density, listed_pressure) = for_target(build, "cpu_exact")
 
 
 @BOUNDARY_KERNEL
@@ -390,14 +422,6 @@ def _common(world):
             near_static_h(world), fgrid_f, fgrid_i, packed(world))
 
 
-def boundary_density_system_cpu(world, dt_s):
-    f = world.fluid
-    if len(f) == 0:
-        return
-    boundary_density_cpu(f["x"].host, *_common(world), f["rho"].host, f["p"].host,
-                         f["moment"].host, f["ps"].host)
-
-
 def boundary_pressure_rigid_system_cpu(world, dt_s):
     f = world.fluid
     srt, body = world.tables["rigid_sorted"], world.tables["body"]
@@ -415,18 +439,9 @@ def boundary_pressure_rigid_system_cpu(world, dt_s):
                                 world.tables["rigid_particle"]["force_fluid"].host)
 
 
-def boundary_pressure_fluid_system_cpu(world, dt_s):
-    f = world.fluid
-    if len(f) == 0:
-        return
-    c = _common(world)
-    boundary_pressure_fluid_cpu(f["x"].host, f["v"].host, f["p"].host, f["rho"].host, *c[:2],
-                                world.tables["body_bin"]["v"].host, *c[2:],
-                                step_constants(world, dt_s), f["a"].host, f["f_rigid"].host)
-
-
 def _systems():
     from hetflow.scheduler import System
+    from .boundary_list import boundary_density_system_cpu, boundary_pressure_fluid_system_cpu
     from .cuda_path import cuda_path
     rigid_reads = ("body_bin.x", "body_bin.radius_m", "body_bin_grid.cell_start",
                    "narrow.box")  # the static particles: Model (fluid_static)
@@ -438,14 +453,14 @@ def _systems():
                    writes=("fluid.rho", "fluid.p", "fluid.moment", "fluid.ps"),
                    cpu=boundary_density_system_cpu,
                    cuda=cuda_path("boundary_cuda", "boundary_density_cuda"),
-                   checks=("fluid.rho",), model=model,
+                   checks=("fluid.rho",), model=model, resources=("boundary.neighbours",),
                    doc="rigid and static particles in the SPH density (Akinci 2012); eq. 9"),
             System("boundary_pressure_fluid",
                    reads=fluid_side + ("fluid.a", "fluid.f_rigid", "body_bin.v")
                    + rigid_reads,
                    writes=("fluid.a", "fluid.f_rigid"), cpu=boundary_pressure_fluid_system_cpu,
                    cuda=cuda_path("boundary_cuda", "boundary_pressure_fluid_cuda"),
-                   checks=("fluid.a",), model=model,
+                   checks=("fluid.a",), model=model, resources=("boundary.neighbours",),
                    doc="boundary pressure force on the fluid from rigid and static particles "
                        "(Akinci 2012)"),
             System("boundary_pressure_rigid",

@@ -1,0 +1,145 @@
+"""The boundary passes' list form on the CPU (systems/boundary.py): boundary_density lists
+each fluid particle's boundary particles within h (body_bin's and the static set's) while it
+sums their density shares, and boundary_pressure_fluid of the same substep reads that list
+instead of scanning the cells again, as sph.py's density and force passes do. The pairs, and
+their order, are the scan's (boundary.list_set keeps fluid_reach_gather's order and those
+past h add nothing to the scan's sums), so the list form gives the scan's bits.
+
+A particle with more boundary particles within h than the list holds (its width less one:
+list_set's last place takes the writes past it) gets the scan in both passes; the launcher
+widens the list for the next substep. CUDA scans the cells in both passes (boundary_cuda.py):
+a list there would add a write and a read per particle to memory-bound passes, as for the SPH
+list (sph.py's comment).
+
+Measured at settled S4 on the 2-core CPU (docs/results.md): boundary_pressure_fluid 1.47 ->
+0.52 ms, boundary_density 1.35 -> 1.05 ms (its listing is branch-free), the substep 12.0 ->
+10.6 ms.
+"""
+import numpy as np
+from numba import prange
+
+from .boundary import (BOUNDARY_KERNEL, _common, add_pressure, boundary_pressure_fluid_cpu,
+                       finish_density, fluid_density_share, fluid_pressure_share, list_set,
+                       listed_density, listed_pressure, near_gates)
+from .integrate import step_constants
+
+LIST_WIDTH = 32  # places per fluid particle at first (a few more than S4's busiest need)
+
+
+class BoundaryList:
+    """world.resources["boundary.neighbours"]: per fluid particle the boundary particles
+    within h, as boundary.list_set writes them (-(j + 1): body_bin row j; j + 1: row j of
+    the static set the particle's gate reads), their count (past the width less one: the
+    scan was used), and what it was built from (`built_from`: the fluid.x and body_bin.x
+    versions and the static sets' identity), so a list from another substep, or from before
+    a pass that ran on CUDA, is never read."""
+    def __init__(self):
+        self.nbr = np.zeros((0, LIST_WIDTH), np.int32)
+        self.count = np.zeros(0, np.int64)
+        self.built_from = None
+        self.wanted_width = LIST_WIDTH  # widened where a substep's particle had more
+
+    def ensure(self, n):
+        width = self.wanted_width
+        if self.nbr.shape != (n, width):
+            self.nbr = np.empty((n, width), np.int32)
+            self.count = np.empty(n, np.int64)
+
+
+@BOUNDARY_KERNEL
+def boundary_density_list_cpu(fx, box, bx, brad, b_start, stx, strad, st_start, wx, wrad,
+                              w_start, near_h, fgrid_f, fgrid_i, mat,
+                              # in/out
+                              rho, p, moment, ps,
+                              # outputs
+                              nbr, count):
+    """rho += the boundary share for fluid particles within h of a boundary particle (F
+    bodies' particles inside `box`, static particles where the fluid cell is marked
+    near_h: near_gates); p, the moment and p / S again. Each particle's boundary particles
+    within h are listed into nbr[i] (count[i] of them) and summed over that list; past the
+    list's places, the scan (fluid_density_share, as CUDA's pass)."""
+    last = np.uint64(nbr.shape[1] - 1)
+    for i in prange(fx.shape[0]):
+        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+        xi, yi, zi = fx[i, 0], fx[i, 1], fx[i, 2]
+        row = nbr[i]
+        c = np.uint64(0)
+        if near_dyn:
+            c = list_set(xi, yi, zi, bx, b_start, fgrid_f, fgrid_i, mat, -1, row, last, c)
+        sx, srad = (stx, strad) if near_st == 1 else (wx, wrad)
+        if near_st != 0:
+            c = list_set(xi, yi, zi, sx, st_start if near_st == 1 else w_start, fgrid_f,
+                         fgrid_i, mat, 1, row, last, c)
+        count[i] = c
+        if c <= last:
+            s = listed_density(row, c, xi, yi, zi, bx, brad, sx, srad, mat)
+        else:
+            s = fluid_density_share(i, near_dyn, near_st, fx, bx, brad, b_start, stx, strad,
+                                    st_start, wx, wrad, w_start, fgrid_f, fgrid_i, mat, 0, 1)
+        if s[0] > 0:  # fluid away from boundary particles keeps rho, p, moment, ps bit for bit
+            rho[i], p[i], moment[i], ps[i] = finish_density(rho[i], moment[i], s, mat)
+
+
+@BOUNDARY_KERNEL
+def boundary_pressure_fluid_list_cpu(fx, fv, p, rho, box, bx, bv, brad, b_start, stx, strad,
+                                     st_start, wx, wrad, w_start, near_h, fgrid_f, fgrid_i,
+                                     mat, step, nbr, count,
+                                     # in/out
+                                     a, f_rigid):
+    """boundary.boundary_pressure_fluid_cpu over boundary_density_list_cpu's list (the scan
+    past its places)."""
+    last = nbr.shape[1] - 1
+    for i in prange(fx.shape[0]):
+        near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
+        if near_dyn or near_st:
+            if count[i] <= last:
+                sx, srad = (stx, strad) if near_st == 1 else (wx, wrad)
+                fluid = (fv[i, 0], fv[i, 1], fv[i, 2], p[i], rho[i], step, mat)
+                ux, uy, uz, tx, ty, tz = listed_pressure(
+                    nbr[i], count[i], fx[i, 0], fx[i, 1], fx[i, 2], bx, bv, brad, sx, srad,
+                    mat, fluid)
+            else:
+                ux, uy, uz, tx, ty, tz = fluid_pressure_share(
+                    i, near_dyn, near_st, fx, fv, p, rho, bx, bv, brad, b_start, stx, strad,
+                    st_start, wx, wrad, w_start, fgrid_f, fgrid_i, step, mat, 0, 1)
+            add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid)
+
+
+# --- host side ------------------------------------------------------------------------
+
+
+def list_key(world):
+    """What the list is made from: a list of another substep or state is not read."""
+    r = world.rigid
+    return (world.fluid["x"].version, len(world.fluid), world.tables["body_bin"]["x"].version,
+            id(r.fluid_static_x), id(r.fluid_static_wide[1]))
+
+
+def boundary_density_system_cpu(world, dt_s):
+    f = world.fluid
+    if len(f) == 0:
+        return
+    bl = world.resources["boundary.neighbours"]
+    bl.ensure(len(f))
+    boundary_density_list_cpu(f["x"].host, *_common(world), f["rho"].host, f["p"].host,
+                              f["moment"].host, f["ps"].host, bl.nbr, bl.count)
+    bl.built_from = list_key(world)
+    widest = int(bl.count.max())
+    if widest >= bl.nbr.shape[1]:  # those got the scan; the next substep's list is wider
+        bl.wanted_width = 1 << widest.bit_length()
+
+
+def boundary_pressure_fluid_system_cpu(world, dt_s):
+    f = world.fluid
+    if len(f) == 0:
+        return
+    c = _common(world)
+    bv = world.tables["body_bin"]["v"].host
+    bl = world.resources["boundary.neighbours"]
+    args = (f["x"].host, f["v"].host, f["p"].host, f["rho"].host, *c[:2], bv, *c[2:],
+            step_constants(world, dt_s))
+    if bl.built_from == list_key(world):
+        boundary_pressure_fluid_list_cpu(*args, bl.nbr, bl.count, f["a"].host,
+                                         f["f_rigid"].host)
+    else:  # no list of this state (e.g. the density pass ran on CUDA): the scan
+        boundary_pressure_fluid_cpu(*args, f["a"].host, f["f_rigid"].host)
