@@ -5,6 +5,10 @@ instead of scanning the cells again, as sph.py's density and force passes do. Th
 their order, are the scan's (boundary.list_set keeps fluid_reach_gather's order and those
 past h add nothing to the scan's sums), so the list form gives the scan's bits.
 
+dem_fluid reads the same list where every contact reach is inside h (contacts_within_h):
+the same pairs as its grid search (the static hash grid, the body bins), in the list's
+order.
+
 A particle with more boundary particles within h than the list holds (its width less one:
 list_set's last place takes the writes past it) gets the scan in both passes; the launcher
 widens the list for the next substep. CUDA scans the cells in both passes (boundary_cuda.py):
@@ -21,7 +25,9 @@ from numba import prange
 from .boundary import (BOUNDARY_KERNEL, _common, add_pressure, boundary_pressure_fluid_cpu,
                        finish_density, fluid_density_share, fluid_pressure_share, list_set,
                        listed_density, listed_pressure, near_gates)
-from .integrate import step_constants
+from .dem import (C_INV_MF, C_RF, C_RMAX, C_SMAX, DEM_KERNEL, fluid_contacts_at,
+                  fluid_contacts_listed)
+from .integrate import S_DT, step_constants
 
 LIST_WIDTH = 32  # places per fluid particle at first (a few more than S4's busiest need)
 
@@ -143,3 +149,44 @@ def boundary_pressure_fluid_system_cpu(world, dt_s):
                                          f["f_rigid"].host)
     else:  # no list of this state (e.g. the density pass ran on CUDA): the scan
         boundary_pressure_fluid_cpu(*args, f["a"].host, f["f_rigid"].host)
+
+
+@DEM_KERNEL
+def fluid_contacts_list_cpu(fx, fv, box, bx, bv, brad, bbody, bmass, b_start, hashes, stx,
+                            strad, st_start, near_static, fgrid_f, fgrid_i, dem, step, near_h,
+                            sets, nbr, count,
+                            # outputs
+                            a, f_rigid):
+    """dem.fluid_contacts_cpu over the boundary list (dem.fluid_contacts_listed) where every
+    contact partner lies within h, so in the list: sets = the static sets the list's entries
+    index (compact x, radius, wide x, radius); past the list's places, the hash grid search
+    (dem.fluid_contacts_at)."""
+    last = nbr.shape[1] - 1
+    inv_m = dem[C_INV_MF]
+    half_dt = np.float32(0.5) * step[S_DT]
+    for i in prange(fx.shape[0]):
+        if count[i] <= last:
+            near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)[1]
+            sx, srad = (sets[0], sets[1]) if near_st == 1 else (sets[2], sets[3])
+            ux, uy, uz, tx, ty, tz = fluid_contacts_listed(
+                i, fx, fv, nbr[i], count[i], bx, bv, brad, bbody, bmass, sx, srad, dem, half_dt)
+        else:
+            ux, uy, uz, tx, ty, tz = fluid_contacts_at(
+                i, fx, fv, box, bx, bv, brad, bbody, bmass, b_start, hashes, stx, strad,
+                st_start, near_static, fgrid_f, fgrid_i, dem, half_dt, 0, 1)
+        f_rigid[i, 0], f_rigid[i, 1], f_rigid[i, 2] = ux, uy, uz
+        a[i, 0] += (ux + tx) * inv_m
+        a[i, 1] += (uy + ty) * inv_m
+        a[i, 2] += (uz + tz) * inv_m
+
+
+def contacts_within_h(world):
+    """Every fluid contact partner lies within h (the fluid's contact radius plus the largest
+    rigid and static radius, dem.pack_dem's, with a margin for float32 rounding), so the
+    boundary list holds them all."""
+    dem = world.rigid.packed
+    reach = float(dem[C_RF]) + max(float(dem[C_RMAX]), float(dem[C_SMAX]))
+    return reach < CONTACT_MARGIN * world.params.fluid.smoothing_length_m
+
+
+CONTACT_MARGIN = 0.999

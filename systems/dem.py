@@ -361,10 +361,33 @@ def build(jit):
                                    half_dt * dem[C_INV_MF], tx, ty, tz, lane, lanes)
         return ux, uy, uz, tx, ty, tz
 
-    return contact_force, rigid_contacts_at, fluid_contacts_at
+    @jit
+    def fluid_contacts_listed(i, fx, fv, row, count, bx, bv, brad, bbody, bmass, sx, srad, dem,
+                              half_dt):
+        """fluid_contacts_at over the boundary list of fluid particle i (boundary_list.py:
+        -(j + 1) body_bin row j, j + 1 row j of the static set `sx`, `srad` its gate read),
+        the CPU form where every contact partner lies within h (dem_fluid_cpu checks the
+        reaches): the same pairs, in the list's order instead of the hash grid's."""
+        xi, yi, zi, vxi, vyi, vzi = fx[i, 0], fx[i, 1], fx[i, 2], fv[i, 0], fv[i, 1], fv[i, 2]
+        rf = dem[C_RF]
+        to_body = (xi, yi, zi, vxi, vyi, vzi, rf, bx, bv, brad, bbody, bmass, dem, half_dt)
+        to_static = (xi, yi, zi, vxi, vyi, vzi, rf, sx, srad, dem, K_FS,
+                     half_dt * dem[C_INV_MF])
+        u = (zero, zero, zero)
+        t = (zero, zero, zero)
+        for k in range(count):
+            e = row[k]
+            if e < 0:
+                u = fluid_rigid_pair(u, -e - 1, to_body)
+            else:
+                t = static_pair(t, e - 1, to_static)
+        return u[0], u[1], u[2], t[0], t[1], t[2]
+
+    return contact_force, rigid_contacts_at, fluid_contacts_at, fluid_contacts_listed
 
 
-contact_force, rigid_contacts_at, fluid_contacts_at = for_target(build, "cpu_exact")
+contact_force, rigid_contacts_at, fluid_contacts_at, fluid_contacts_listed = for_target(
+    build, "cpu_exact")
 
 
 @DEM_KERNEL
@@ -442,21 +465,29 @@ def dem_rigid_cpu(world, dt_s):
 
 def dem_fluid_cpu(world, dt_s):
     """dem_fluid: the DEM acceleration of every fluid particle from rigid and static
-    particles, added to fluid.a."""
+    particles, added to fluid.a. Where the boundary density pass of this substep listed
+    each fluid particle's boundary particles within h (systems/boundary_list.py) and every
+    contact reach is inside h, the contacts come from that list; else from the grids."""
+    from .boundary_list import contacts_within_h, fluid_contacts_list_cpu, list_key
     r, f = world.rigid, world.fluid
     if len(f) == 0:
         return
     bins, body, st = world.tables["body_bin"], world.tables["body"], \
         world.tables["static_particle"]
     fgrid_f, fgrid_i = world.fluid_grid_spec.packed()
-    fluid_contacts_cpu(f["x"].host, f["v"].host, broadphase.narrow_box(world, "cpu"),
-                       bins["x"].host, bins["v"].host, bins["radius_m"].host,
-                       bins["body"].host, damper_mass_kg(body),
-                       world.tables["body_bin_grid"]["cell_start"].host,
-                       gather.hash_grids(world), st["x"].host, st["radius_m"].host,
-                       world.tables["static_grid"]["cell_start"].host, r.near_static, fgrid_f,
-                       fgrid_i, r.packed, step_constants(world, dt_s), f["a"].host,
-                       f["f_rigid"].host)
+    args = (f["x"].host, f["v"].host, broadphase.narrow_box(world, "cpu"), bins["x"].host,
+            bins["v"].host, bins["radius_m"].host, bins["body"].host, damper_mass_kg(body),
+            world.tables["body_bin_grid"]["cell_start"].host, gather.hash_grids(world),
+            st["x"].host, st["radius_m"].host, world.tables["static_grid"]["cell_start"].host,
+            r.near_static, fgrid_f, fgrid_i, r.packed, step_constants(world, dt_s))
+    bl = world.resources["boundary.neighbours"]
+    if bl.built_from == list_key(world) and contacts_within_h(world):
+        sets = (r.fluid_static_x, r.fluid_static_radius_m, r.fluid_static_wide[1],
+                r.fluid_static_wide[2])
+        fluid_contacts_list_cpu(*args, r.near_static_h, sets, bl.nbr, bl.count, f["a"].host,
+                                f["f_rigid"].host)
+    else:
+        fluid_contacts_cpu(*args, f["a"].host, f["f_rigid"].host)
 
 
 def _systems():
@@ -482,6 +513,7 @@ def _systems():
                    writes=("fluid.a", "fluid.f_rigid"), cpu=dem_fluid_cpu,
                    cuda=cuda_path("dem_cuda", "dem_fluid_cuda"),
                    model=("rigid", "fluid_grid_spec", "params"),
+                   resources=("boundary.neighbours",),
                    doc="DEM forces on fluid particles from rigid and static particles, "
                        "eq. 12-13 (section 5.4)"))
 

@@ -23,7 +23,7 @@ def cuda_kernels():
         return _cuda
     global cuda
     from numba import cuda
-    _, rigid_contacts_at, fluid_contacts_at = for_target(dem.build, "cuda")
+    _, rigid_contacts_at, fluid_contacts_at, _ = for_target(dem.build, "cuda")
     _, group_thread, _, BLOCK = coop_cuda.group_tools()
     put_sum = coop_cuda.put_sum()
 

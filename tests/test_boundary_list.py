@@ -9,6 +9,8 @@ import pytest
 from hetflow.scenes.rigid import paper_scene
 from hetflow.systems import boundary, boundary_list
 
+CONTACT_SUM_RTOL = 1e-5  # the same float32 pair forces summed in another order
+
 
 @pytest.fixture(scope="module")
 def stepped():
@@ -85,3 +87,48 @@ def test_a_stale_list_is_not_read(stepped):
     np.testing.assert_array_equal(f.host("f_rigid"), want[5])
     for k, v in keep.items():
         f.host(k)[:] = v
+
+
+@pytest.mark.parametrize("width", [boundary_list.LIST_WIDTH, 3])
+def test_fluid_contacts_from_the_list_are_the_grid_searchs(width):
+    """dem_fluid through the boundary list (every contact reach inside h) against its hash
+    and bin grid search: the same pairs, summed in another order (to float32 rounding); with
+    3 places most particles overflow and search the grids. The 60 fluid particles nearest
+    the tank are moved to 6 mm of their nearest static particle first (static contacts: the
+    reach is 8.5 mm), besides the bodies in the fluid."""
+    from hetflow.systems import dem
+    w = paper_scene(1000, 12, into_fluid=1.0)
+    dt = w.loop.stable_dt(0.0)
+    for _ in range(3):
+        w.substep(dt)
+    f = w.fluid
+    x, st = f.host("x"), w.tables["static_particle"].host("x")
+    gap = x[:, None].astype(np.float64) - st[None]
+    nearest = np.linalg.norm(gap, axis=2).argmin(1)
+    d = gap[np.arange(len(x)), nearest]
+    r = np.linalg.norm(d, axis=1)
+    near = np.argsort(r)[:60]  # the 60 nearest the tank, moved to 6 mm of their static one
+    x[near] = (st[nearest[near]] + d[near] * (0.006 / r[near])[:, None]).astype(np.float32)
+    f["x"].written("cpu")
+    bl = w.resources["boundary.neighbours"] = boundary_list.BoundaryList()
+    bl.wanted_width = width
+    for hook in w.loop.pre_substep:  # the Model for the moved fluid (rigidgrid.refresh_model)
+        hook(w)
+    for s in w.scheduler.systems:  # then a substep's systems up to dem_fluid
+        if s.name == "dem_fluid":
+            break
+        s.impl("cpu")(w, dt)
+    assert boundary_list.contacts_within_h(w) and bl.built_from == boundary_list.list_key(w)
+    f.host("a")[:] = 0
+    dem.dem_fluid_cpu(w, dt)  # the list
+    listed = f.host("a").copy(), f.host("f_rigid").copy()
+    bl.built_from = None
+    f.host("a")[:] = 0
+    dem.dem_fluid_cpu(w, dt)  # the grids
+    for got, want in zip(listed, (f.host("a"), f.host("f_rigid"))):
+        scale = np.abs(want).max()
+        assert scale > 0
+        np.testing.assert_allclose(got, want, rtol=0, atol=CONTACT_SUM_RTOL * scale)
+    touched = np.abs(f.host("a")).max(1) > 0
+    by_bodies = np.abs(f.host("f_rigid")).max(1) > 0
+    assert (touched & ~by_bodies).sum() > 20 and by_bodies.sum() > 3  # floor and bodies
