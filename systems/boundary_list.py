@@ -29,7 +29,7 @@ from .dem import (C_INV_MF, C_RF, C_RMAX, C_SMAX, DEM_KERNEL, fluid_contacts_at,
                   fluid_contacts_listed)
 from .integrate import S_DT, step_constants
 
-LIST_WIDTH = 32  # places per fluid particle at first (a few more than S4's busiest need)
+LIST_WIDTH = 32  # places per fluid particle at first (settled S4: at most 21, 8.2 on average)
 
 
 class BoundaryList:
