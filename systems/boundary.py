@@ -302,31 +302,24 @@ def build(jit):
                 c += np.uint64(dx * dx + dy * dy + dz * dz < h2)
         return c
 
+    listed_density_gather = gather.list_gather(jit, density_pair, density_pair)
+    listed_pressure_gather = gather.list_gather(
+        jit, gather.first_of_two(jit, dynamic_pressure_pair),
+        gather.second_of_two(jit, static_pressure_pair))
+
     @jit
     def listed_density(row, count, xi, yi, zi, bx, brad, sx, srad, mat):
         """fluid_density_share's sums over a list of list_set: the same pairs in the same
         order (those past h add nothing there), so the same bits."""
-        s = (zero, zero)
-        for k in range(count):
-            e = row[k]
-            if e < 0:
-                s = density_pair(s, -e - 1, (xi, yi, zi, bx, brad, mat))
-            else:
-                s = density_pair(s, e - 1, (xi, yi, zi, sx, srad, mat))
-        return s
+        return listed_density_gather((zero, zero), row, count, (xi, yi, zi, bx, brad, mat),
+                                     (xi, yi, zi, sx, srad, mat))
 
     @jit
     def listed_pressure(row, count, xi, yi, zi, bx, bv, brad, sx, srad, mat, fluid):
         """fluid_pressure_share over a list of list_set (the same bits, as listed_density)."""
-        u = (zero, zero, zero)
-        t = (zero, zero, zero)
-        for k in range(count):
-            e = row[k]
-            if e < 0:
-                u = dynamic_pressure_pair(u, -e - 1, (xi, yi, zi, bx, bv, brad, mat, fluid))
-            else:
-                t = static_pressure_pair(t, e - 1, (xi, yi, zi, sx, srad, mat, fluid))
-        return u[0], u[1], u[2], t[0], t[1], t[2]
+        return listed_pressure_gather((zero, zero, zero, zero, zero, zero), row, count,
+                                      (xi, yi, zi, bx, bv, brad, mat, fluid),
+                                      (xi, yi, zi, sx, srad, mat, fluid))
 
     @jit
     def add_pressure(i, ux, uy, uz, tx, ty, tz, mat, a, f_rigid):

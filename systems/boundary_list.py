@@ -28,28 +28,23 @@ from .boundary import (BOUNDARY_KERNEL, _common, add_pressure, boundary_pressure
 from .dem import (C_INV_MF, C_RF, C_RMAX, C_SMAX, DEM_KERNEL, fluid_contacts_at,
                   fluid_contacts_listed)
 from .integrate import S_DT, step_constants
+from .sph import NeighbourList
 
 LIST_WIDTH = 32  # places per fluid particle at first (settled S4: at most 21, 8.2 on average)
+CONTACT_MARGIN = 0.999  # contacts_within_h: the reach under h by more than float32 rounding
 
 
-class BoundaryList:
-    """world.resources["boundary.neighbours"]: per fluid particle the boundary particles
-    within h, as boundary.list_set writes them (-(j + 1): body_bin row j; j + 1: row j of
-    the static set the particle's gate reads), their count (past the width less one: the
-    scan was used), and what it was built from (`built_from`: the fluid.x and body_bin.x
-    versions and the static sets' identity), so a list from another substep, or from before
-    a pass that ran on CUDA, is never read."""
+class BoundaryList(NeighbourList):
+    """world.resources["boundary.neighbours"]: sph.NeighbourList's arrays, per fluid
+    particle the boundary particles within h as boundary.list_set writes them (-(j + 1):
+    body_bin row j; j + 1: row j of the static set the particle's gate reads) and their
+    count (from the width less one on: the scan was used), and what it was built from
+    (`built_from`: list_key), so a list from another substep, or from before a pass that ran
+    on CUDA, is never read. `wanted_width`: the next substep's width, widened where a
+    particle of this one had more."""
     def __init__(self):
-        self.nbr = np.zeros((0, LIST_WIDTH), np.int32)
-        self.count = np.zeros(0, np.int64)
-        self.built_from = None
-        self.wanted_width = LIST_WIDTH  # widened where a substep's particle had more
-
-    def ensure(self, n):
-        width = self.wanted_width
-        if self.nbr.shape != (n, width):
-            self.nbr = np.empty((n, width), np.int32)
-            self.count = np.empty(n, np.int64)
+        super().__init__(LIST_WIDTH)
+        self.wanted_width = LIST_WIDTH
 
 
 @BOUNDARY_KERNEL
@@ -126,7 +121,7 @@ def boundary_density_system_cpu(world, dt_s):
     if len(f) == 0:
         return
     bl = world.resources["boundary.neighbours"]
-    bl.ensure(len(f))
+    bl.ensure(len(f), width=bl.wanted_width)
     boundary_density_list_cpu(f["x"].host, *_common(world), f["rho"].host, f["p"].host,
                               f["moment"].host, f["ps"].host, bl.nbr, bl.count)
     bl.built_from = list_key(world)
@@ -187,6 +182,3 @@ def contacts_within_h(world):
     dem = world.rigid.packed
     reach = float(dem[C_RF]) + max(float(dem[C_RMAX]), float(dem[C_SMAX]))
     return reach < CONTACT_MARGIN * world.params.fluid.smoothing_length_m
-
-
-CONTACT_MARGIN = 0.999

@@ -210,6 +210,8 @@ def build(jit):
     static_gather = gather.hash_gather(jit, static_pair)
     rigid_fluid_gather = gather.fluid_reach_gather(jit, rigid_fluid_pair)
     fluid_rigid_gather = gather.fluid_reach_gather(jit, fluid_rigid_pair)
+    listed_contacts_gather = gather.list_gather(jit, gather.first_of_two(jit, fluid_rigid_pair),
+                                                gather.second_of_two(jit, static_pair))
 
     @jit
     def near_overlap(obox, b, xi, yi, zi, pad):
@@ -373,15 +375,8 @@ def build(jit):
         to_body = (xi, yi, zi, vxi, vyi, vzi, rf, bx, bv, brad, bbody, bmass, dem, half_dt)
         to_static = (xi, yi, zi, vxi, vyi, vzi, rf, sx, srad, dem, K_FS,
                      half_dt * dem[C_INV_MF])
-        u = (zero, zero, zero)
-        t = (zero, zero, zero)
-        for k in range(count):
-            e = row[k]
-            if e < 0:
-                u = fluid_rigid_pair(u, -e - 1, to_body)
-            else:
-                t = static_pair(t, e - 1, to_static)
-        return u[0], u[1], u[2], t[0], t[1], t[2]
+        return listed_contacts_gather((zero, zero, zero, zero, zero, zero), row, count,
+                                      to_body, to_static)
 
     return contact_force, rigid_contacts_at, fluid_contacts_at, fluid_contacts_listed
 

@@ -62,6 +62,44 @@ def fluid_reach_gather(jit, pair):
     return gather
 
 
+def list_gather(jit, neg_pair, pos_pair):
+    """gather(acc, row, count, neg_env, pos_env) over the first `count` entries of a signed
+    list (boundary.list_set's: -(j + 1) for row j of one set, j + 1 for row j of the other):
+    neg_pair(acc, j, neg_env) or pos_pair(acc, j, pos_env) for each, in list order. The CPU
+    list form of the boundary passes and of dem_fluid (systems/boundary_list.py)."""
+    @jit
+    def gather(acc, row, count, neg_env, pos_env):
+        for k in range(count):
+            e = row[k]
+            if e < 0:
+                acc = neg_pair(acc, -e - 1, neg_env)
+            else:
+                acc = pos_pair(acc, e - 1, pos_env)
+        return acc
+
+    return gather
+
+
+def first_of_two(jit, pair):
+    """A 3-vector pair over the first half of an accumulator (ux, uy, uz, tx, ty, tz):
+    list_gather's neg_pair where the two kinds of neighbour sum apart (flat, not a pair of
+    tuples: numba's parfor array analysis fails on nested tuples in a prange body)."""
+    @jit
+    def into_first(acc, j, env):
+        u = pair((acc[0], acc[1], acc[2]), j, env)
+        return u[0], u[1], u[2], acc[3], acc[4], acc[5]
+    return into_first
+
+
+def second_of_two(jit, pair):
+    """A 3-vector pair over the second half of an accumulator (ux, uy, uz, tx, ty, tz)."""
+    @jit
+    def into_second(acc, j, env):
+        t = pair((acc[3], acc[4], acc[5]), j, env)
+        return acc[0], acc[1], acc[2], t[0], t[1], t[2]
+    return into_second
+
+
 def accept_all(jit):
     @jit
     def accept(j, env):

@@ -283,7 +283,7 @@ def build_static_grid(world):
         world, h, wide=False)
     r.fluid_static_wide = bin_static_by_fluid_cell(world, h, wide=True)
     # cells within h of a static particle: the boundary density/pressure (systems/boundary.py)
-    r.near_static_h = near_cells(world, world.params.fluid.smoothing_length_m)
+    r.near_static_h = near_cells(world, h)
     r.static_dirty = False
 
 
@@ -323,10 +323,11 @@ def bin_static_by_fluid_cell(world, reach_m, wide):
     Why two: at settled S4 the world's bounds hold the whole floor (2.4 x 2.4 m), so all 53,877
     static particles were kept and 46,072 of them, outside the grid, piled into its border
     cells: a fluid particle by the tank's wall read 128.5 static candidates for 7.7 within h;
-    the compact set keeps those within h of the grid only. The DEM's static contacts keep
-    the hash grid: the rigid particles roam the whole static geometry, and the fluid's
-    contact reach (~0.4 h) is better served by its cells of twice that reach (measured:
-    dem_fluid 2.5-3.1 -> 5.0 ms through the fluid grid's 27 cells of h)."""
+    the compact set keeps those within h of the grid only. The DEM's rigid-static contacts
+    keep the hash grid (the rigid particles roam the whole static geometry); so does
+    dem_fluid on CUDA (its contact reach, ~0.4 h, is better served by that grid's cells of
+    twice the reach than by the fluid grid's 27 cells of h: measured dem_fluid 2.5-3.1 ->
+    5.0 ms), while on the CPU it reads the boundary list (systems/boundary_list.py)."""
     spec = world.fluid_grid_spec
     grid_f, grid_i = spec.packed()
     st = world.tables["static_particle"]

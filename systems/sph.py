@@ -538,8 +538,8 @@ class NeighbourList:
     CPU force pass of the same substep reuses: `built_from` is the fluid.x column's version
     and row count it was built for, so a list from an earlier substep (or from before a
     density pass that ran on CUDA) is never read."""
-    def __init__(self):
-        self.nbr = np.zeros((0, 48), np.int32)
+    def __init__(self, width=48):
+        self.nbr = np.zeros((0, width), np.int32)
         self.count = np.zeros(0, np.int32)
         self.built_from = None
 
