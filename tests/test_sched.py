@@ -223,3 +223,19 @@ def test_auto_times_systems_one_by_one_and_measures_the_models_proposal():
     assert any(line.startswith("auto:   broad_phase@") for line in log)
     _, key, _ = w.scheduler.auto.decisions[0]
     assert key in w.scheduler.auto.measured_s
+
+
+def test_bench_placements_reports_autos_placement_beside_the_best_fixed():
+    """`bench paper --placements cpu,auto` (tools/bench_sched.py) end to end on a tiny
+    scene: auto's row says the placement it ran (every system named with its device) and
+    its ratio to the best fixed placement; a placement that fails is reported, not raised."""
+    from hetflow.tools import bench_sched
+    rows = bench_sched.bench_placements(["8x1"], ["cpu", "auto"], frames=1, warmup=0,
+                                        auto_cap=1)
+    (row,) = rows
+    assert "error" not in row["runs"]["cpu"] and "error" not in row["runs"]["auto"]
+    assert row["best_fixed"] == "cpu"
+    auto = row["auto_vs_best"]
+    assert auto["ratio"] > 0 and isinstance(auto["within_5pct"], bool)
+    assert "broad_phase@" in auto["auto_decision"]
+    assert auto["auto_decision"] == row["runs"]["auto"]["placement_now"]

@@ -45,6 +45,7 @@ def _backend(placement):
 
 def run_placement(tag, placement, frames, warmup, render_ms=0.0, auto_cap=60):
     from hetflow.frame_stats import summary
+    from hetflow.placer import describe
     from hetflow.render_load import RenderLoad
     from hetflow.scenes.rigid import paper_scene
     cf, rb = scene_size(tag)
@@ -80,20 +81,22 @@ def run_placement(tag, placement, frames, warmup, render_ms=0.0, auto_cap=60):
            "compile_s": compile_s, "render_load_ms": render_ms, "frame_stats": s,
            "devices": dict(sched.device_of)}
     if sched.auto is not None:
-        out.update(probing_frames=probing, probing_s=probe_s,
+        out.update(placement_now=describe(sched.auto.groups, sched.device_of),
+                   probing_frames=probing, probing_s=probe_s,
                    decisions=[list(d) for d in sched.auto.decisions],
                    measured_ms={k: 1e3 * v for k, v in sched.auto.measured_s.items()},
                    log=[line for line in sched.log if line.startswith(("auto", "overlap"))])
     return out
 
 
-def bench_placements(tags, placements, frames, warmup, render_ms=0.0, out_path=None):
+def bench_placements(tags, placements, frames, warmup, render_ms=0.0, out_path=None,
+                     auto_cap=60):
     rows = []
     for tag in tags:
         runs = {}
         for p in placements:
             try:
-                runs[p] = run_placement(tag, p, frames, warmup, render_ms)
+                runs[p] = run_placement(tag, p, frames, warmup, render_ms, auto_cap)
             except Exception as exc:  # noqa: BLE001 - a placement that fails is reported
                 runs[p] = {"error": f"{type(exc).__name__}: {exc}"}
         rows.append(compare(tag, runs))
