@@ -106,6 +106,8 @@ def test_density_and_forces_match_cpu_on_same_input(pair):
     sph.forces_system_cpu(cpu, 0.0)
     f = cpu.fluid
     rho_c, moment_c, ps_c = f.host("rho"), f.host("moment"), f.host("ps")
+    at_face = [sph.face_mask(*xi, cpu.material) != 0 for xi in f.host("x")]
+    assert 0 < sum(at_face) < len(at_face)  # particles with mirror images and without
     gpu.scheduler.cuda_context(gpu)
     for key in ("x", "v", "rho", "p", "moment", "ps"):
         gpu.fluid[key].replace(f.host(key).copy())
