@@ -246,7 +246,7 @@ class BoxContainer:
     wall_damping_1_s * v_normal backs them up.
     rigid_walls=True: the six faces hold the rigid bodies too (each body particle meets a
     face plane as a DEM rigid-static contact, systems/dem.py wall_at). On by default, so a
-    body cannot leave the world through a face; a scene whose bodies live outside the fluid's
+    body cannot leave the world through a face, nor start outside (check_holds); a scene whose bodies live outside the fluid's
     box (the paper scenes stack them around the tank) turns it off and holds them itself.
     world_min_m / world_max_m: the world's bounds (both or neither; default the container's
     faces pushed out by the smoothing length). A body whose centre, or a fluid particle
@@ -276,6 +276,22 @@ class BoxContainer:
         object.__setattr__(self, "rigid_walls", check_bool(f"{own}.rigid_walls",
                                                            self.rigid_walls))
         self._world_bounds(own)
+
+    def check_holds(self, points_m, what):
+        """ParameterError naming `what` if a face holds bodies (rigid_walls) and a point of
+        points_m (n, 3: a body's particles) lies outside the box: the wall contacts of
+        systems/dem.py would throw it in (a penalty as deep as it is out), or hold it out."""
+        if not self.rigid_walls:
+            return
+        pts = np.asarray(points_m, np.float64).reshape(-1, 3)
+        out = ~((pts >= self.min_m) & (pts <= self.max_m)).all(axis=1)
+        if out.any():
+            p = pts[np.argmax(out)]
+            raise ParameterError(
+                f"{what}: its particle at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m lies outside "
+                f"the container {self.min_m}..{self.max_m} m, whose faces hold bodies "
+                f"(BoxContainer.rigid_walls=True); place it inside, or set rigid_walls=False "
+                f"and hold it with static bodies")
 
     def _world_bounds(self, own):
         if (self.world_min_m is None) != (self.world_max_m is None):

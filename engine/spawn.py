@@ -44,6 +44,10 @@ class SpawnMixin:
         if not np.isfinite(x).all():
             raise ParameterError("add_bodies: positions_m must be finite")
         mass, inertia = shape.mass_properties(check_positive("density_kg_m3", density_kg_m3))
+        arms = np.stack([shape.offsets_m.astype(np.float64) @ quat_matrix(qi).T for qi in q])
+        particles = (x[:, None, :] + arms).reshape(-1, 3)
+        self.params.container.check_holds(particles, f"add_bodies (shape {shape.name!r}, "
+                                                     f"{n} bodies)")
         body, rp = self.tables["body"], self.tables["rigid_particle"]
         row0, first0, c = len(body), len(rp), shape.count
         eids = [self._new_entity_id() for _ in range(n)]
@@ -53,10 +57,9 @@ class SpawnMixin:
                     shape=np.full(n, sid), first_particle=first0 + c * np.arange(n),
                     particle_count=np.full(n, c), radius_m=np.full(n, shape.radius_m),
                     bound_m=np.full(n, shape.bound_m), entity=eids)
-        arms = np.stack([shape.offsets_m.astype(np.float64) @ quat_matrix(qi).T for qi in q])
         rp.append(n * c, offset=np.tile(shape.offsets_m, (n, 1)),
                   body=np.repeat(np.arange(row0, row0 + n, dtype=np.int32), c),
-                  x=(x[:, None, :] + arms).reshape(-1, 3),
+                  x=particles,
                   v=np.repeat(v, c, axis=0))
         from .world import Entity
         for k, eid in enumerate(eids):

@@ -179,14 +179,16 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         check_positive(f"mass of body (shape {shape.name!r})", mass)
         if np.linalg.eigvalsh(inertia).min() <= 0:
             raise ParameterError(f"shape {shape.name!r} has a non-positive-definite inertia")
+        rot = quat_matrix(q)
+        arm = shape.offsets_m.astype(np.float64) @ rot.T
+        self.params.container.check_holds(
+            x + arm, f"add_body (shape {shape.name!r}) at ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}) m")
         body, rp = self.tables["body"], self.tables["rigid_particle"]
         row, first, n = len(body), len(rp), shape.count
         eid = self._new_entity_id()
         body.append(1, x=x, q=q, v=v, w=w, mass_kg=mass, inertia_body=inertia,
                     inv_inertia_body=np.linalg.inv(inertia), shape=sid, first_particle=first,
                     particle_count=n, radius_m=shape.radius_m, bound_m=shape.bound_m, entity=eid)
-        rot = quat_matrix(q)
-        arm = shape.offsets_m.astype(np.float64) @ rot.T
         rp.append(n, offset=shape.offsets_m, body=np.full(n, row, np.int32), x=x + arm,
                   v=v + np.cross(w, arm))
         self.entities[eid] = Entity(eid, "body", "body", row, 1)

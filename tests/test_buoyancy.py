@@ -107,7 +107,7 @@ def test_fluid_is_bit_for_bit_the_fluid_only_world_when_no_body_is_near():
     fluid_only.add_fluid_block(ref.fluid_state()[0])
     with_body = World(ref.params, dem=ref.rigid.dem)
     with_body.add_fluid_block(ref.fluid_state()[0])
-    with_body.add_body(box_shape((4, 4, 4), 0.005), (0.05, 1.0, 0.05), density_kg_m3=650.0)
+    with_body.add_body(box_shape((4, 4, 4), 0.005), (0.05, 0.2, 0.05), density_kg_m3=650.0)
     assert len(with_body.scheduler.systems) > len(fluid_only.scheduler.systems)
     dt = ref.loop.stable_dt(0.0)
     for _ in range(5):

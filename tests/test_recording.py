@@ -313,7 +313,7 @@ def test_real_bodies_fall_in_the_recording(tmp_path):
     from hetflow.rigid import teapot_shape
     world = tiny_world()
     shape = teapot_shape(0.01)
-    bodies = [world.add_body(shape, (0.15 + 0.2 * i, 0.35, 0.02)) for i in range(2)]
+    bodies = [world.add_body(shape, (0.15 + 0.2 * i, 0.35, 0.0365)) for i in range(2)]
     out = tmp_path / "teapots.rrd"
     frames = 3
     with scenes_recorder(world, out) as rec:

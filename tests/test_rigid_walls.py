@@ -120,3 +120,22 @@ def test_cuda_matches_cpu_at_the_faces():
     np.testing.assert_allclose(out["cuda"][0], out["cpu"][0], rtol=0, atol=POSE_ATOL_M)
     np.testing.assert_allclose(out["cuda"][2], out["cpu"][2], rtol=0, atol=VEL_ATOL_M_S)
     assert out["cpu"][2][0] < 0.0  # the side face sent it back within these substeps
+
+
+@pytest.mark.parametrize("many", [False, True])
+def test_a_body_placed_outside_faces_that_hold_bodies_is_refused(many):
+    """A body whose particles reach outside a container whose faces hold bodies would be
+    thrown in by the wall contacts (or held out): add_body and add_bodies refuse it, naming
+    the particle and the box, and add nothing; with rigid_walls off it is placed."""
+    w = walled()
+    shape = box_shape(BOX_COUNTS, R)
+    before = len(w.tables["body"]), len(w.tables["rigid_particle"])
+    outside = (0.15, 0.4 - 0.5 * R, 0.15)  # centre inside, top particles past the ceiling
+    add = (lambda: w.add_bodies(shape, [(0.15, 0.1, 0.15), outside])) if many else \
+        (lambda: w.add_body(shape, outside))
+    with pytest.raises(ParameterError, match=r"outside the container .*rigid_walls=True"):
+        add()
+    assert (len(w.tables["body"]), len(w.tables["rigid_particle"])) == before
+    free = walled(rigid_walls=False)
+    free.add_body(shape, outside)
+    assert len(free.tables["body"]) == 2

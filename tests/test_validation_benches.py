@@ -82,6 +82,22 @@ def test_soak_samples_memory_and_reports_errors():
     assert bench_soak.summarise(r)["rss_growth_mib"] is None  # too few samples to judge
 
 
+def test_bench_gpu_teapots_start_inside_a_tank_tall_enough_and_apart():
+    """bench gpu's 'fluid N + T teapots' (tools/bench_gpu.teapot_world): the tank grows to
+    hold every layer (its faces hold bodies: add_bodies refuses one outside), and after a
+    frame the stack is still mostly culled (apart, in the air: the case measured on
+    2026-12-13), a few over the fluid F; no body thrown (|v| well below the fall speed)."""
+    from hetflow.schema import BODY_F
+    from hetflow.tools.bench_gpu import teapot_world
+    w = teapot_world(4096, 600, backend="cpu")
+    c, x = w.params.container, w.tables["body"].host("x")
+    assert len(x) == 600 and c.max_m[1] > 2 * w.fluid.host("x")[:, 1].max()
+    w.step()
+    flags, v = w.tables["body"].host("flags"), w.tables["body"].host("v")
+    assert (flags == 0).mean() > 0.8 and ((flags & BODY_F) != 0).any()
+    assert np.abs(v).max() < 1.0  # m/s: one frame of free fall is ~0.16
+
+
 def test_bench_gpu_without_a_device_is_cuda_unavailable(monkeypatch):
     from hetflow import backend
     from hetflow.errors import CudaUnavailableError
@@ -137,7 +153,8 @@ def test_soak_churn_spawns_and_despawns_through_the_game_api():
     from hetflow.scenes.rigid import plate
     from hetflow.world import World
     s = 0.02
-    world = World(WorldParams(FluidMaterial.water(s, 0.1), BoxContainer((0, 0, 0), (0.4, 0.4, 0.4))))
+    # tall enough for Churn's spawn sites (0.3-0.6 m above the plate): its faces hold bodies
+    world = World(WorldParams(FluidMaterial.water(s, 0.1), BoxContainer((0, 0, 0), (0.4, 0.8, 0.4))))
     world.add_fluid_block(lattice_block((0.15, 0.0, 0.15), (3, 2, 3), s))
     world.add_static(plate((0.02, 0.02), (0.38, 0.38), 0.02, 0.005), 0.01)
     shape = box_shape((2, 2, 2), 0.01)

@@ -141,58 +141,43 @@ def _driver_used_bytes():
     return int(total - free)
 
 
-def _add_teapots_bulk(world, count, seed=0):
-    """`count` teapots (76 particles each) on a jittered lattice over the container's floor
-    area, the lowest layer touching the fluid's surface (those over the block are flagged F),
-    the rest above it (culled). Appended in
-    bulk (one append per table, not one per body): the rows World.add_body would write."""
-    from hetflow.rigid import quat_matrix, teapot_shape
-    from hetflow.world import Entity
+TEAPOT_RADIUS_M = 0.006   # the bench's teapots: 76 particles of this radius
+TEAPOT_PITCH_BOUNDS = 2.2  # lattice pitch in bounding radii (jittered by +-5%)
+
+
+def teapot_lattice(count, lo, hi, fluid_top_m, bound_m, seed=0):
+    """(count, 3) centres of a jittered lattice over the floor area [lo, hi] (x, z), the
+    lowest layer just above fluid_top_m (those over the fluid touch it: F), the rest stacked
+    above (apart: culled)."""
     rng = np.random.default_rng(seed)
-    shape = teapot_shape(0.006)
-    x = world.fluid.host("x")
-    c = world.params.container
-    top = x.max(0)[1]
-    lo, hi = np.asarray(c.min_m), np.asarray(c.max_m)
-    pitch = 2.2 * shape.bound_m
+    pitch = TEAPOT_PITCH_BOUNDS * bound_m
     nx = max(1, int((hi[0] - lo[0]) // pitch))
     nz = max(1, int((hi[2] - lo[2]) // pitch))
     k = np.arange(count)
     pos = np.stack([lo[0] + (0.5 + k % nx) * pitch,
-                    top + shape.bound_m * 0.8 + (k // (nx * nz)) * pitch,
+                    fluid_top_m + bound_m * 0.8 + (k // (nx * nz)) * pitch,
                     lo[2] + (0.5 + (k // nx) % nz) * pitch], 1)
-    pos += rng.uniform(-0.05, 0.05, pos.shape) * pitch
-    world.add_body(shape, pos[0])  # rigid state, shape, pipeline, first row
-    if count > 1:
-        density = 1000.0
-        mass, inertia = shape.mass_properties(density)
-        body, rp = world.tables["body"], world.tables["rigid_particle"]
-        m = count - 1
-        row0, first0, npp = len(body), len(rp), shape.count
-        eid0 = len(world.entities)
-        q = np.tile([1.0, 0.0, 0.0, 0.0], (m, 1))
-        body.append(m, x=pos[1:], q=q, mass_kg=np.full(m, mass),
-                    inertia_body=np.tile(inertia, (m, 1, 1)),
-                    inv_inertia_body=np.tile(np.linalg.inv(inertia), (m, 1, 1)),
-                    shape=np.full(m, body.host("shape")[0]),
-                    first_particle=first0 + npp * np.arange(m),
-                    particle_count=np.full(m, npp), radius_m=np.full(m, shape.radius_m),
-                    bound_m=np.full(m, shape.bound_m), entity=eid0 + np.arange(m))
-        arm = shape.offsets_m.astype(np.float64) @ quat_matrix(q[0]).T
-        rp.append(m * npp, offset=np.tile(shape.offsets_m, (m, 1)),
-                  body=np.repeat(row0 + np.arange(m), npp).astype(np.int32),
-                  x=(pos[1:, None, :] + arm[None]).reshape(-1, 3))
-        for j in range(m):
-            world.entities[eid0 + j] = Entity(eid0 + j, "body", "body", row0 + j, 1)
-        world._rigid_changed()
+    return pos + rng.uniform(-0.05, 0.05, pos.shape) * pitch
+
+
+def teapot_world(n, teapots, backend="cuda"):
+    """fluid_block(n) with `teapots` teapots (teapot_lattice) in a tank tall enough for
+    their layers: the container's faces hold bodies, so none may start outside it."""
+    from hetflow.rigid import teapot_shape
+    from hetflow.scenes.fluid import block_counts, fluid_block
+    shape = teapot_shape(TEAPOT_RADIUS_M)
+    size = np.array(block_counts(n)) * 0.01  # spacing: fluid_block's default
+    probe = teapot_lattice(teapots, (0, 0, 0), 2.0 * size, size[1], shape.bound_m)  # high
+    height = max(2.0 * size[1], float(probe[:, 1].max()) + 2.0 * shape.bound_m)
+    world = fluid_block(particles=n, backend=backend, tank_height_m=height)
+    c, top = world.params.container, float(world.fluid.host("x")[:, 1].max())
+    world.add_bodies(shape, teapot_lattice(teapots, c.min_m, c.max_m, top, shape.bound_m))
     return world
 
 
 def fluid_case(n, teapots, steps, graphs, profile, checks=True):
     from hetflow.scenes.fluid import fluid_block
-    world = fluid_block(particles=n, backend="cuda")
-    if teapots:
-        _add_teapots_bulk(world, teapots)
+    world = teapot_world(n, teapots) if teapots else fluid_block(particles=n, backend="cuda")
     r = measure(world, steps, graphs, profile, checks)
     r.update(case=f"fluid {n}" + (f" + {teapots} teapots" if teapots else ""), teapots=teapots)
     return r

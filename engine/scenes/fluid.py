@@ -5,6 +5,7 @@ import numpy as np
 
 from ..errors import SceneError
 from ..params import BoxContainer, FluidMaterial, SolverParams, WorldParams
+from ..rigid import check_positive
 from ..world import World
 from . import scene
 
@@ -92,20 +93,32 @@ def resting_column(height_m=0.1, resolution=20, width_cells=8, backend=None,
 
 
 @scene("fluid-block")
-def fluid_block(particles=65536, spacing_m=0.01, h_over_spacing=2.0, backend=None, **solver):
+def fluid_block(particles=65536, spacing_m=0.01, h_over_spacing=2.0, backend=None,
+                tank_height_m=None, **solver):
     """A cube of exactly `particles` fluid particles at spacing h/2 collapsing in a tank twice
     as wide (the fluid benchmark: about 33 neighbours per particle): an n x n x m block, the
     last slab partly filled where `particles` is not n * n * m. h_over_spacing near 1 is
-    Warp's example_sph layout (`hetflow bench peer`)."""
-    n = max(2, round(particles ** (1 / 3)))
-    counts = (n, n, max(1, math.ceil(particles / (n * n))))
+    Warp's example_sph layout (`hetflow bench peer`). tank_height_m: the tank's height
+    (default twice the block's), e.g. room for bodies stacked above the fluid."""
     s = spacing_m
-    height = counts[1] * s
-    mat = FluidMaterial.water(s, height, h_over_spacing=h_over_spacing)
+    counts = block_counts(particles)
     size = np.array(counts) * s
-    box = BoxContainer((0.0, 0.0, 0.0), tuple(2.0 * size), **_wall_params(s, mat.sound_speed_m_s))
+    mat = FluidMaterial.water(s, size[1], h_over_spacing=h_over_spacing)
+    tank = 2.0 * size
+    if tank_height_m is not None:
+        tank[1] = check_positive("tank_height_m", tank_height_m)
+        if tank[1] < size[1]:
+            raise SceneError(f"fluid-block: tank_height_m {tank_height_m} is below the "
+                             f"block's height {size[1]:.4g} m")
+    box = BoxContainer((0.0, 0.0, 0.0), tuple(tank), **_wall_params(s, mat.sound_speed_m_s))
     world = World(WorldParams(mat, box, SolverParams(**solver)), backend=backend)
     block = lattice_block((0.0, 0.0, 0.0), counts, s)
     world.add_fluid_block(block[np.lexsort(block.T)][:particles])  # z-major: the last z slab
     world.scene_info = {"name": "fluid-block", "spacing_m": s}
     return world
+
+
+def block_counts(particles):
+    """fluid_block's lattice for `particles`: (n, n, m) cells, the last z slab partly full."""
+    n = max(2, round(particles ** (1 / 3)))
+    return n, n, max(1, math.ceil(particles / (n * n)))

@@ -124,7 +124,9 @@ SCENE_OPTIONS = {
         Option("particles", "int", 8, 100_000_000, "particles", "exact particle count"),
         Option("spacing_m", "float", 1.0e-4, 1.0, "m", "particle spacing"),
         Option("h_over_spacing", "float", 1.0, MAX_H_OVER_SPACING, "",
-               "smoothing length / spacing (2: ~33 neighbours)", lo_open=True)),
+               "smoothing length / spacing (2: ~33 neighbours)", lo_open=True),
+        Option("tank_height_m", "float", 1.0e-4, 1.0e3, "m",
+               "tank height (None: twice the block's)", none_ok=True)),
     "box-drop": _opts(
         Option("height_m", "float", 0.06, 0.45, "m", "centre height above the floor"),
         ZETA),
