@@ -246,8 +246,9 @@ class BoxContainer:
     wall_damping_1_s * v_normal backs them up.
     rigid_walls=True: the six faces hold the rigid bodies too (each body particle meets a
     face plane as a DEM rigid-static contact, systems/dem.py wall_at). On by default, so a
-    body cannot leave the world through a face, nor start outside (check_holds); a scene whose bodies live outside the fluid's
-    box (the paper scenes stack them around the tank) turns it off and holds them itself.
+    body cannot leave the world through a face, nor start outside it (check_holds); a scene
+    whose bodies live outside the fluid's box (the paper scenes stack them around the tank)
+    turns it off and holds them itself.
     world_min_m / world_max_m: the world's bounds (both or neither; default the container's
     faces pushed out by the smoothing length). A body whose centre, or a fluid particle
     that gets outside them is reported (engine/bounds.py): on_leave_world "event" (a

@@ -154,7 +154,8 @@ def test_soak_churn_spawns_and_despawns_through_the_game_api():
     from hetflow.world import World
     s = 0.02
     # tall enough for Churn's spawn sites (0.3-0.6 m above the plate): its faces hold bodies
-    world = World(WorldParams(FluidMaterial.water(s, 0.1), BoxContainer((0, 0, 0), (0.4, 0.8, 0.4))))
+    world = World(WorldParams(FluidMaterial.water(s, 0.1),
+                              BoxContainer((0, 0, 0), (0.4, 0.8, 0.4))))
     world.add_fluid_block(lattice_block((0.15, 0.0, 0.15), (3, 2, 3), s))
     world.add_static(plate((0.02, 0.02), (0.38, 0.38), 0.02, 0.005), 0.01)
     shape = box_shape((2, 2, 2), 0.01)
