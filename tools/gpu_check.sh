@@ -65,9 +65,11 @@ case "$what" in
     # a bare machine compiles every kernel first: the tests get the most time (2026-12-24: 13
     # fluid tests took ~180 s in one process); the broad phase bench went to `sched`. -v: a
     # line per test as it ends, so a run cut off by its limit still says what passed
-    step tests 300 $self tests -v tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
-    step startup 90 $self startup --scenes dam-break,paper-s4,paper-s1 --repeats 2 --json
-    step cmp_s4 80 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
+    # (2026-12-24, H200: the tests took 121 s; startup ran past 90 s and the S4 compare past
+    # 80 s, both compiling every kernel of a scene for the first time)
+    step tests 200 $self tests -v tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    step startup 150 $self startup --scenes dam-break,paper-s4,paper-s1 --repeats 2 --json
+    step cmp_s4 120 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
     step cmp_1m 100 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 100 --no-profile --json ;;
   short)  # `first` within ~8 min of device time left: tests, startup, S4 and 1M before/after
     out=${1:?usage: $0 short DIR}; mkdir -p "$out"; t0=$(date +%s)
@@ -97,7 +99,9 @@ case "$what" in
     # S4 once its teapots lie in the fluid and on the floor (30 untimed frames), all-CUDA
     timeout 60 python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'paper'] + sys.argv[1:]))" \
       --backend cuda --scenes S4 --settle-frames 30 --steps 200 --json > "$out/s4_settled.json" 2> "$out/s4_settled.log"
-    echo "s4_settled rc=$? at $(( $(date +%s) - t0 )) s" ;;
+    echo "s4_settled rc=$? at $(( $(date +%s) - t0 )) s"
+    # the device tool brings back at most 8 files: one archive of them all
+    (cd "$out" && tar czf sched.tgz --remove-files ./*.json ./*.log) ;;
   warp-stage)  # first of two calls that bring Warp (80 MB packed, over one call's carry)
     cp .gpu/warp.part0 /tmp/warp.part0 && ls -la /tmp/warp.part0 ;;
   peer)  # second call: join the halves into /tmp/site, then hetflow bench peer ARGS
