@@ -285,6 +285,32 @@ def test_every_launched_kernel_compiles_for_sm90_without_float64():
     assert launched >= 25, r.stdout  # every stage of the step reached its kernels
 
 
+def test_register_report_reads_ptxas_counts_for_sm90():
+    """tools/ptx_check.registers (`ptx_check --registers`): a kernel's PTX linked for sm_90
+    by nvJitLink reports its registers and spills; a kernel that keeps 40 float32 values
+    live uses more registers than one that keeps 1, and neither spills."""
+    if REAL_GPU:
+        pytest.skip("compiles PTX under the host's NVVM (CI); the card runs the kernels")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    code = ("from numba import cuda, float32\n"
+            "from hetflow.tools import ptx_check\n"
+            "def small(a):\n    a[cuda.grid(1)] += 1.0\n"
+            "def wide(a):\n    i = cuda.grid(1)\n"
+            + "".join(f"    v{k} = a[i + {k}] * a[i + {k + 1}]\n" for k in range(40))
+            + "    a[i] = " + " * ".join(f"v{k}" for k in range(40)) + "\n"
+            "for f in (small, wide):\n"
+            "    ptx, _ = cuda.compile_ptx(f, 'void(float32[::1])', cc=(9, 0))\n"
+            "    print(*ptx_check.registers(ptx))\n")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=300)
+    if r.returncode != 0 and "nvvm" in r.stderr.lower():
+        pytest.skip(f"could not compile PTX here: {r.stderr.strip().splitlines()[-1:]}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    (small, s_st, s_ld), (wide, w_st, w_ld) = [tuple(map(int, ln.split()))
+                                              for ln in r.stdout.split("\n") if ln]
+    assert 0 < small < wide <= 255 and s_st == s_ld == w_st == w_ld == 0
+
+
 def test_group_for_keeps_threads_within_the_fill_and_rejects_a_bad_setting(monkeypatch):
     from hetflow.errors import ParameterError
     from hetflow.systems.coop_cuda import FILL_THREADS_ENV, group_for

@@ -10,7 +10,8 @@
    compile it: a kernel that does not type or lower there fails here, and a float64 line
    (a bare Python float in float32 arithmetic runs 12x slower) is listed.
 It prints the kernels that did not compile, those with float64 and those that were made but
-never launched, and exits 1 on any of the first two.
+never launched, and exits 1 on any of the first two. `--registers` instead prints each
+launched kernel's registers and spill bytes for sm_90 (nvJitLink's ptxas report).
 """
 import hashlib
 import json
@@ -114,6 +115,46 @@ def compile_launched(launched):
     return out
 
 
+def registers(ptx):
+    """(registers, spill store bytes, spill load bytes) of one kernel's PTX once linked for
+    sm_90 by the venv's nvJitLink with ptxas' report (-Xptxas=-v), no GPU needed: how many
+    threads an SM keeps resident (65,536 registers) and whether it spills (2026-12-24: the
+    SPH kernels' 48 -> 88 registers halved them, docs/results.md)."""
+    import re
+    from cuda.bindings import nvjitlink
+    data = ptx.encode()
+    options = ["-arch=sm_90", "-Xptxas=-v"]
+    handle = nvjitlink.create(len(options), options)
+    try:
+        nvjitlink.add_data(handle, nvjitlink.InputType.PTX, data, len(data), "kernel.ptx")
+        nvjitlink.complete(handle)
+        log = bytearray(nvjitlink.get_info_log_size(handle))
+        nvjitlink.get_info_log(handle, log)
+    finally:
+        nvjitlink.destroy(handle)
+    text = log.decode(errors="replace")
+    found = [re.search(pattern, text) for pattern in (
+        r"Used (\d+) registers", r"(\d+) bytes spill stores", r"(\d+) bytes spill loads")]
+    if not all(found):
+        raise RuntimeError(f"no register report in nvJitLink's log: {text[-500:]}")
+    return tuple(int(m.group(1)) for m in found)
+
+
+def register_table(launched):
+    """{name + types: registers()} for each (name, types) launched (`--registers`)."""
+    from numba import cuda
+    from numba.cuda import dispatcher
+    if not cuda.is_available():
+        dispatcher.get_current_device = lambda: _Sm90()
+    kernels, out = make_every_kernel(), {}
+    for name, types in launched:
+        kernel = kernels[name]
+        ptx, _ = cuda.compile_ptx(kernel.py_func, types, cc=(9, 0),
+                                  fastmath=kernel.targetoptions.get("fastmath", False))
+        out[f"{name.rsplit('.', 1)[-1]}{types}"] = registers(ptx)
+    return out
+
+
 def _answer_path(kernel, sig, fastmath):
     from hetflow.systems import kcache
     if not kcache.enabled():
@@ -154,6 +195,10 @@ def main(argv=None):
         record_launches(argv[1])
         return 0
     rec = recorded_launches()
+    if argv[:1] == ["--registers"]:  # registers and spills of each launched kernel
+        for label, (regs, stores, loads) in register_table(rec["launched"]).items():
+            print(f"{regs:4d} registers, spills {stores}/{loads} B stored/loaded: {label}")
+        return 0
     answers = compile_launched(rec["launched"])
     broken = {k: v for k, v in answers.items() if v and v[0].startswith("does not compile")}
     f64 = {k: v for k, v in answers.items() if v and k not in broken}
