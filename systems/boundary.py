@@ -238,6 +238,16 @@ def build(jit):
         return in_box(box, fx, i), near
 
     @jit
+    def static_set(near_static, stx, strad, st_start, wx, wrad, w_start):
+        """(x, radius_m, cell_start) of the static set near_gates' near_static reads: the
+        compact set for 1, the wide one for 2 (for 0: the compact, read by no one). The CPU
+        list kernels' choice (boundary_list.py); the CUDA shares branch instead (registers,
+        ptx_check --registers)."""
+        if near_static == 2:
+            return wx, wrad, w_start
+        return stx, strad, st_start
+
+    @jit
     def fluid_density_share(i, near_dynamic, near_static, fx, bx, brad, b_start, stx, strad,
                             st_start, wx, wrad, w_start, fgrid_f, fgrid_i, mat, lane, lanes):
         """Fluid particle i's boundary (density, moment) sums (boundary_density_term) over
@@ -251,6 +261,7 @@ def build(jit):
         if near_dynamic:
             s = density_gather(s, xi, yi, zi, h, b_start, fgrid_f, fgrid_i,
                                (xi, yi, zi, bx, brad, mat), lane, lanes)
+        # two calls, not one on static_set's choice: 70 registers on CUDA instead of 72
         if near_static == 1:
             s = density_gather(s, xi, yi, zi, h, st_start, fgrid_f, fgrid_i,
                                (xi, yi, zi, stx, strad, mat), lane, lanes)
@@ -274,6 +285,7 @@ def build(jit):
             ux, uy, uz = dynamic_pressure_gather(
                 (zero, zero, zero), xi, yi, zi, h, b_start, fgrid_f, fgrid_i,
                 (xi, yi, zi, bx, bv, brad, mat, fluid), lane, lanes)
+        # two calls, as in fluid_density_share: 82 registers on CUDA instead of 87
         if near_static == 1:
             tx, ty, tz = static_pressure_gather(
                 (zero, zero, zero), xi, yi, zi, h, st_start, fgrid_f, fgrid_i,
@@ -290,7 +302,9 @@ def build(jit):
         point, in fluid_reach_gather's order, appended to `row` from its c-th place as
         sign * (j + 1) (-1: body_bin, 1: a static set); every candidate is written at the
         next place, which moves on only for one within h (no branch on the test), and past
-        `last` the writes go to `last`. Returns the new c (unsigned)."""
+        `last` the writes go to `last`. Returns the new c (unsigned). fluid_reach_gather's
+        rows written out, and sph.list_within's listing idiom: a gather's pair would hold
+        `row` in its env tuple, whose stores numba's parfors drop (sph.py's comment)."""
         h2 = mat[M_H2]
         x0, x1, y0, ny, z0, rows = grid_rows(xi, yi, zi, reach_cells(mat[M_H], fgrid_f),
                                              fgrid_f, fgrid_i)
@@ -334,17 +348,18 @@ def build(jit):
 
     return BoundaryFunctions(boundary_psi, boundary_density_term, boundary_force,
                              finish_density, rigid_pressure_at, add_rigid_pressure,
-                             near_gates, fluid_density_share, fluid_pressure_share,
-                             add_pressure, list_set, listed_density, listed_pressure)
+                             near_gates, static_set, fluid_density_share,
+                             fluid_pressure_share, add_pressure, list_set, listed_density,
+                             listed_pressure)
 
 
 BoundaryFunctions = namedtuple("BoundaryFunctions", (
     "boundary_psi", "boundary_density_term", "boundary_force", "finish_density",
-    "rigid_pressure_at", "add_rigid_pressure", "near_gates", "fluid_density_share",
-    "fluid_pressure_share", "add_pressure", "list_set", "listed_density",
-    "listed_pressure"))
+    "rigid_pressure_at", "add_rigid_pressure", "near_gates", "static_set",
+    "fluid_density_share", "fluid_pressure_share", "add_pressure", "list_set",
+    "listed_density", "listed_pressure"))
 (boundary_psi, boundary_density_term, boundary_force, finish_density, rigid_pressure_at,
- add_rigid_pressure, near_gates, fluid_density_share, fluid_pressure_share,
+ add_rigid_pressure, near_gates, static_set, fluid_density_share, fluid_pressure_share,
  add_pressure, list_set, listed_density, listed_pressure) = for_target(build, "cpu_exact")
 
 

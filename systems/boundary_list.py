@@ -24,7 +24,7 @@ from numba import prange
 
 from .boundary import (BOUNDARY_KERNEL, _common, add_pressure, boundary_pressure_fluid_cpu,
                        finish_density, fluid_density_share, fluid_pressure_share, list_set,
-                       listed_density, listed_pressure, near_gates)
+                       listed_density, listed_pressure, near_gates, static_set)
 from .dem import (C_INV_MF, C_RF, C_RMAX, C_SMAX, DEM_KERNEL, fluid_contacts_at,
                   fluid_contacts_listed)
 from .integrate import S_DT, step_constants
@@ -67,10 +67,9 @@ def boundary_density_list_cpu(fx, box, bx, brad, b_start, stx, strad, st_start, 
         c = np.uint64(0)
         if near_dyn:
             c = list_set(xi, yi, zi, bx, b_start, fgrid_f, fgrid_i, mat, -1, row, last, c)
-        sx, srad = (stx, strad) if near_st == 1 else (wx, wrad)
+        sx, srad, s_start = static_set(near_st, stx, strad, st_start, wx, wrad, w_start)
         if near_st != 0:
-            c = list_set(xi, yi, zi, sx, st_start if near_st == 1 else w_start, fgrid_f,
-                         fgrid_i, mat, 1, row, last, c)
+            c = list_set(xi, yi, zi, sx, s_start, fgrid_f, fgrid_i, mat, 1, row, last, c)
         count[i] = c
         if c <= last:
             s = listed_density(row, c, xi, yi, zi, bx, brad, sx, srad, mat)
@@ -94,7 +93,7 @@ def boundary_pressure_fluid_list_cpu(fx, fv, p, rho, box, bx, bv, brad, b_start,
         near_dyn, near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)
         if near_dyn or near_st:
             if count[i] <= last:
-                sx, srad = (stx, strad) if near_st == 1 else (wx, wrad)
+                sx, srad, _ = static_set(near_st, stx, strad, st_start, wx, wrad, w_start)
                 fluid = (fv[i, 0], fv[i, 1], fv[i, 2], p[i], rho[i], step, mat)
                 ux, uy, uz, tx, ty, tz = listed_pressure(
                     nbr[i], count[i], fx[i, 0], fx[i, 1], fx[i, 2], bx, bv, brad, sx, srad,
@@ -154,7 +153,7 @@ def fluid_contacts_list_cpu(fx, fv, box, bx, bv, brad, bbody, bmass, b_start, ha
                             a, f_rigid):
     """dem.fluid_contacts_cpu over the boundary list (dem.fluid_contacts_listed) where every
     contact partner lies within h, so in the list: sets = the static sets the list's entries
-    index (compact x, radius, wide x, radius); past the list's places, the hash grid search
+    index (boundary.fluid_static); past the list's places, the hash grid search
     (dem.fluid_contacts_at)."""
     last = nbr.shape[1] - 1
     inv_m = dem[C_INV_MF]
@@ -162,7 +161,8 @@ def fluid_contacts_list_cpu(fx, fv, box, bx, bv, brad, bbody, bmass, b_start, ha
     for i in prange(fx.shape[0]):
         if count[i] <= last:
             near_st = near_gates(fx, i, box, near_h, fgrid_f, fgrid_i)[1]
-            sx, srad = (sets[0], sets[1]) if near_st == 1 else (sets[2], sets[3])
+            sx, srad, _ = static_set(near_st, sets[0], sets[1], sets[2], sets[3], sets[4],
+                                     sets[5])
             ux, uy, uz, tx, ty, tz = fluid_contacts_listed(
                 i, fx, fv, nbr[i], count[i], bx, bv, brad, bbody, bmass, sx, srad, dem, half_dt)
         else:

@@ -463,6 +463,7 @@ def dem_fluid_cpu(world, dt_s):
     particles, added to fluid.a. Where the boundary density pass of this substep listed
     each fluid particle's boundary particles within h (systems/boundary_list.py) and every
     contact reach is inside h, the contacts come from that list; else from the grids."""
+    from .boundary import fluid_static
     from .boundary_list import contacts_within_h, fluid_contacts_list_cpu, list_key
     r, f = world.rigid, world.fluid
     if len(f) == 0:
@@ -477,10 +478,8 @@ def dem_fluid_cpu(world, dt_s):
             r.near_static, fgrid_f, fgrid_i, r.packed, step_constants(world, dt_s))
     bl = world.resources["boundary.neighbours"]
     if bl.built_from == list_key(world) and contacts_within_h(world):
-        sets = (r.fluid_static_x, r.fluid_static_radius_m, r.fluid_static_wide[1],
-                r.fluid_static_wide[2])
-        fluid_contacts_list_cpu(*args, r.near_static_h, sets, bl.nbr, bl.count, f["a"].host,
-                                f["f_rigid"].host)
+        fluid_contacts_list_cpu(*args, r.near_static_h, fluid_static(world), bl.nbr, bl.count,
+                                f["a"].host, f["f_rigid"].host)
     else:
         fluid_contacts_cpu(*args, f["a"].host, f["f_rigid"].host)
 
