@@ -165,11 +165,12 @@ def teapot_world(n, teapots, backend="cuda"):
     their layers: the container's faces hold bodies, so none may start outside it."""
     from hetflow.rigid import teapot_shape
     from hetflow.scenes.fluid import block_counts, fluid_block
-    shape = teapot_shape(TEAPOT_RADIUS_M)
-    size = np.array(block_counts(n)) * 0.01  # spacing: fluid_block's default
+    shape, spacing_m = teapot_shape(TEAPOT_RADIUS_M), 0.01
+    size = np.array(block_counts(n)) * spacing_m
     probe = teapot_lattice(teapots, (0, 0, 0), 2.0 * size, size[1], shape.bound_m)  # high
     height = max(2.0 * size[1], float(probe[:, 1].max()) + 2.0 * shape.bound_m)
-    world = fluid_block(particles=n, backend=backend, tank_height_m=height)
+    world = fluid_block(particles=n, spacing_m=spacing_m, backend=backend,
+                        tank_height_m=height)
     c, top = world.params.container, float(world.fluid.host("x")[:, 1].max())
     world.add_bodies(shape, teapot_lattice(teapots, c.min_m, c.max_m, top, shape.bound_m))
     return world

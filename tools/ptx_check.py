@@ -84,13 +84,20 @@ class _Sm90:
     compute_capability = (9, 0)
 
 
+def _pretend_sm90():
+    """Without a GPU, device functions that ask for the current device's compute capability
+    get sm_90's."""
+    from numba import cuda
+    from numba.cuda import dispatcher
+    if not cuda.is_available():
+        dispatcher.get_current_device = lambda: _Sm90()
+
+
 def compile_launched(launched):
     """{name + types: float64 lines} for each (name, types) launched; a kernel that does not
     compile is {..: ["does not compile: ..."]}."""
     from numba import cuda
-    from numba.cuda import dispatcher
-    if not cuda.is_available():  # device functions ask for the current device's cc
-        dispatcher.get_current_device = lambda: _Sm90()
+    _pretend_sm90()
     kernels, out = make_every_kernel(), {}
     for name, types in launched:
         label = f"{name}{types}"
@@ -143,9 +150,7 @@ def registers(ptx):
 def register_table(launched):
     """{name + types: registers()} for each (name, types) launched (`--registers`)."""
     from numba import cuda
-    from numba.cuda import dispatcher
-    if not cuda.is_available():
-        dispatcher.get_current_device = lambda: _Sm90()
+    _pretend_sm90()
     kernels, out = make_every_kernel(), {}
     for name, types in launched:
         kernel = kernels[name]
