@@ -18,6 +18,8 @@ gathers gained at 16 lanes with 8,192 particles, 0.5x the resident threads.)
 """
 import os
 
+import numpy as np
+
 from hetflow.cuda_graph import simulator_enabled
 from hetflow.errors import ParameterError
 
@@ -47,6 +49,14 @@ def resident_threads():
     return _resident[0]
 
 
+def fill_threads():
+    """$HETFLOW_CUDA_FILL_THREADS (for tuning), else resident_threads()."""
+    fill = os.environ.get(FILL_THREADS_ENV)
+    if fill is not None and (not fill.isdigit() or int(fill) < 1):
+        raise ParameterError(f"{FILL_THREADS_ENV}={fill!r}: must be a whole number >= 1")
+    return int(fill) if fill is not None else resident_threads()
+
+
 def group_for(particles, rows=MAX_GROUP):
     """Threads per particle: the largest power of two <= MAX_GROUP (or
     $HETFLOW_CUDA_MAX_GROUP, for tuning) and <= rows (the cell rows one query walks), keeping
@@ -55,10 +65,7 @@ def group_for(particles, rows=MAX_GROUP):
     if g < 1 or g & (g - 1) or BLOCK % g:
         raise ParameterError(f"{MAX_GROUP_ENV}={g}: threads per particle must be a power of "
                              f"two dividing {BLOCK}")
-    fill = os.environ.get(FILL_THREADS_ENV)
-    if fill is not None and (not fill.isdigit() or int(fill) < 1):
-        raise ParameterError(f"{FILL_THREADS_ENV}={fill!r}: must be a whole number >= 1")
-    fill = int(fill) if fill is not None else resident_threads()
+    fill = fill_threads()
     while g > 1 and (particles * g > fill or g > rows):
         g //= 2
     return g
@@ -124,8 +131,59 @@ def cuda_kernels():
             put(sh, t, vals)
         group_sum(sh, len(vals), t, group)
 
+    @cuda.jit(device=True)
+    def append_block(slots, want, item, out, counter):
+        """Append `item` of each thread with `want` to out[counter[0]...] (counter[0] += the
+        block's count), with one global atomic per block: the block's threads take their
+        places from the shared slots[0] first. Every thread of the block calls it."""
+        t = cuda.threadIdx.x
+        if t == 0:
+            slots[0] = 0
+        cuda.syncthreads()
+        k = 0
+        if want:
+            k = cuda.atomic.add(slots, 0, 1)
+        cuda.syncthreads()
+        if t == 0 and slots[0] > 0:
+            slots[1] = cuda.atomic.add(counter, 0, slots[0])
+        cuda.syncthreads()
+        if want:
+            out[slots[1] + k] = item
+
+    @cuda.jit(device=True)
+    def list_rounds(count, group):
+        """Rounds of a launch_list kernel over a list of `count` items (the same in every
+        block, so that the rounds' barriers match)."""
+        per_round = cuda.gridDim.x * (BLOCK // group)
+        return (count + per_round - 1) // per_round
+
+    @cuda.jit(device=True)
+    def listed_item(sh, nvals, group, items, count, rnd):
+        """group_thread for round rnd of a launch_list kernel: (items[e], lane, thread of
+        the block, live: e < count), e the thread's group in the grid, plus rnd times the
+        grid's groups. A thread past the list's end gets its last item (a valid row)."""
+        t = cuda.threadIdx.x
+        for v in range(nvals):
+            sh[v, t] = 0.0
+        per_block = BLOCK // group
+        e = (rnd * cuda.gridDim.x + cuda.blockIdx.x) * per_block + t // group
+        return items[min(e, count - 1)], t % group, t, e < count
+
+    @cuda.jit(device=True)
+    def last_block_resets(counter):
+        """The end of a launch_list kernel: the last block to finish zeroes its list's
+        counter ([count, blocks done]) for the next append_block, once every block has read
+        the count (each block's first thread counts itself done after the block's barrier)."""
+        cuda.syncthreads()
+        if cuda.threadIdx.x == 0:
+            cuda.threadfence()
+            if cuda.atomic.add(counter, 1, 1) == cuda.gridDim.x - 1:
+                counter[0] = 0
+                counter[1] = 0
+
     _cuda.update(group_sum=group_sum, group_thread=group_thread, put=put, put_sum=put_sum,
-                 block_max=block_max)
+                 block_max=block_max, append_block=append_block, list_rounds=list_rounds,
+                 listed_item=listed_item, last_block_resets=last_block_resets)
     return _cuda
 
 
@@ -146,3 +204,31 @@ def launch(ctx, kernel, particles, *args, rows=MAX_GROUP):
     last argument is the group size."""
     group = group_for(particles, rows)
     ctx.launch(kernel, particles * group, *args, group, block=BLOCK)
+
+
+def list_tools():
+    """(append_block, list_rounds, listed_item, last_block_resets): what a kernel over a
+    list that another kernel appends to closes over (launch_list)."""
+    k = cuda_kernels()
+    return k["append_block"], k["list_rounds"], k["listed_item"], k["last_block_resets"]
+
+
+def zeroed_counter(ctx, name):
+    """An append_block counter [count, blocks done]: zeroed once here, then kept zero by the
+    launch_list kernel that reads it (last_block_resets)."""
+    if name not in ctx.scratch:
+        ctx.scratch_array(name, 2, np.int32).copy_to_device(np.zeros(2, np.int32))
+    return ctx.scratch[name]
+
+
+def launch_list(ctx, kernel, capacity, lanes, *args):
+    """Launch a kernel over a list of at most `capacity` items that an earlier kernel
+    appended to (its length on the device only): a fixed grid, so that a CUDA graph can hold
+    it, of `lanes` threads per item (fewer under the simulator) and as many items per round
+    as the card keeps resident (resident_threads, or $HETFLOW_CUDA_FILL_THREADS), at most
+    `capacity`; the kernel takes items round after round (list_rounds, listed_item). The
+    kernel's last argument is the lanes."""
+    if simulator_enabled():
+        lanes = min(lanes, SIM_MAX_GROUP)
+    groups = max(1, min(int(capacity), fill_threads() // lanes))
+    ctx.launch_blocks(kernel, (groups * lanes + BLOCK - 1) // BLOCK, BLOCK, *args, lanes)

@@ -201,67 +201,77 @@ def build(jit):
         return two * mat[M_WALL_HI + axis] - c
 
     @jit
-    def image_sums(s, xi, yi, zi, xj, yj, zj, mask, mat):
-        """s = (poly6, moment) sums + (h^2 - r^2)^3, r (h - r)^2 of the mirror images of a
-        neighbour at (xj, yj, zj) across the faces in mask (eq. 4 and the gradient moment over
-        the ghost particles): each combination of at most one face per axis (axis_options,
-        image_coord), so a corner of three faces gives the 7 images of a mirrored octant."""
-        sw, sm = s
-        h2 = mat[M_H2]
-        nx, ny, nz = axis_options(mask, 0), axis_options(mask, 1), axis_options(mask, 2)
-        for k in range(1, nx * ny * nz):  # k = kx + nx (ky + ny kz); k = 0 is j itself
-            rx = xi - image_coord(xj, k % nx, mask, 0, mat)
-            ry = yi - image_coord(yj, (k // nx) % ny, mask, 1, mat)
-            rz = zi - image_coord(zj, k // (nx * ny), mask, 2, mat)
-            r2 = rx * rx + ry * ry + rz * rz
-            sw += poly6_sum_term(r2, h2)
-            sm += moment_sum_term(r2, mat)
-        return sw, sm
+    def image_count(mask):
+        """1 + the mirror images of a particle across the faces in mask: every combination
+        of at most one face per axis (axis_options), so a corner of three faces gives the 7
+        images of a mirrored octant; 1 (the particle alone) away from the faces."""
+        return axis_options(mask, 0) * axis_options(mask, 1) * axis_options(mask, 2)
 
     @jit
-    def image_force(f, xi, yi, zi, vxi, vyi, vzi, p_i, xj, yj, zj, vxj, vyj, vzj, ps_j, rho_j,
-                    s_j, mask, mat, step):
-        """f + the force density on i (eq. 7, 8) of the mirror images of neighbour j across
-        the faces in mask (the combinations of image_sums). An image has j's density, the
-        pressure carried from j along the hydrostatic gradient, p_j + rho_j g . (x_image -
-        x_j) (Adami et al. 2012 with the wall at rest; eq. 9's tension scaling below zero;
-        a side face's image is at j's height, so p_j), and velocity -v_j: the wall, halfway
-        between, at rest (no slip, Morris et al. 1997), with the container's viscosity
-        M_WALL_MU. g is step[S_G*], the step's (ramped) gravity. p_i and ps_j are i's and j's
-        scaled pressures (p / S) and s_j j's gradient sum: an image's neighbourhood is j's
-        mirrored, so the image's pressure is scaled by j's S, (p_j + rho_j g . d) / S_j =
-        ps_j + rho_j g . d / S_j (tension scaled below zero, as eq. 9: S_j > 0)."""
-        fx, fy, fz = f
-        h2 = mat[M_H2]
-        nx, ny, nz = axis_options(mask, 0), axis_options(mask, 1), axis_options(mask, 2)
-        for k in range(1, nx * ny * nz):
-            mx = image_coord(xj, k % nx, mask, 0, mat)
-            my = image_coord(yj, (k // nx) % ny, mask, 1, mat)
-            mz = image_coord(zj, k // (nx * ny), mask, 2, mat)
-            rx, ry, rz = xi - mx, yi - my, zi - mz
-            r2 = rx * rx + ry * ry + rz * rz
-            if r2 > zero and r2 < h2:
-                pk = ps_j + rho_j * (step[S_GX] * (mx - xj) + step[S_GY] * (my - yj)
-                                     + step[S_GZ] * (mz - zj)) / s_j
-                if pk < zero:
-                    pk = pk * mat[M_TENSION]
-                gx, gy, gz = pair_force_mu(rx, ry, rz, r2, -vxj - vxi, -vyj - vyi,
-                                           -vzj - vzi, p_i, pk, rho_j, mat[M_WALL_MU], mat)
-                fx, fy, fz = fx + gx, fy + gy, fz + gz
-        return fx, fy, fz
+    def image_query(xi, yi, zi, k, mask, mat):
+        """Query point k of a particle at (xi, yi, zi) (0 <= k < image_count(mask)): k = 0
+        the particle itself, k >= 1 its k-th mirror image (k = kx + nx (ky + ny kz), each
+        axis's choice as image_coord takes it). A mirror is an isometry and its own inverse,
+        so |x_i - image of x_j| = |image of x_i - x_j|: the images of i's neighbours that
+        lie within h of i are the particles within h of i's image, a gather at that point
+        with the pair terms of the particle itself."""
+        nx, ny = axis_options(mask, 0), axis_options(mask, 1)
+        return (image_coord(xi, k % nx, mask, 0, mat),
+                image_coord(yi, (k // nx) % ny, mask, 1, mat),
+                image_coord(zi, k // (nx * ny), mask, 2, mat))
 
     @jit
-    def images_at(f, i, j, x, v, ps_i, ps, rho, moment, mask, mat, step):
-        """f + image_force of neighbour j (j = i too: a particle's own image) on particle i,
-        for j within h of i (an image is never nearer to i than j is, for particles inside
-        the box: so the images within h are those of i's neighbours). ps: the scaled
-        pressures (scaled_pressure, the density pass's fluid.ps), ps_i = ps[i]."""
-        rx, ry, rz = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1], x[i, 2] - x[j, 2]
-        if rx * rx + ry * ry + rz * rz >= mat[M_H2]:
-            return f
-        return image_force(f, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], ps_i,
-                           x[j, 0], x[j, 1], x[j, 2], v[j, 0], v[j, 1], v[j, 2], ps[j],
-                           rho[j], gradient_sum(rho[j], moment[j], mat), mask, mat, step)
+    def image_frame(i, k, mask, x, v, ps, mat, step):
+        """What image_pair_at takes of particle i's query point k >= 1 (image_query): the
+        point; the signs of the mirrored axes (x_i - x_image is q - x_j with those axes'
+        signs turned); the step's (ramped) gravity g on the mirrored axes, zero on the
+        others, and gw = sum of g_a (q_a + x_i_a), so that g . (x_image - x_j) = gw - 2 g .
+        x_j (on a mirrored axis x_image - x_j = 2 w - 2 x_j, and the face is at w = (q +
+        x_i) / 2); i's velocity and scaled pressure. Floats only: the CPU list kernel passes
+        the columns beside it (an env tuple of arrays built in its prange body ran the
+        pass 35% slower)."""
+        xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
+        qx, qy, qz = image_query(xi, yi, zi, k, mask, mat)
+        nx, ny = axis_options(mask, 0), axis_options(mask, 1)
+        cx, cy, cz = k % nx, (k // nx) % ny, k // (nx * ny)
+        gx = step[S_GX] if cx != 0 else zero
+        gy = step[S_GY] if cy != 0 else zero
+        gz = step[S_GZ] if cz != 0 else zero
+        return (qx, qy, qz, -one if cx != 0 else one, -one if cy != 0 else one,
+                -one if cz != 0 else one, gx * (qx + xi) + gy * (qy + yi) + gz * (qz + zi),
+                gx, gy, gz, v[i, 0], v[i, 1], v[i, 2], ps[i])
+
+    @jit
+    def image_pair_at(f, j, fr, x, v, ps, rho, moment, mat):
+        """f + the force density on i (eq. 7, 8) of the mirror image of neighbour j (j = i
+        too: a particle's own image) found at i's query point (fr: image_frame). An image
+        has j's density, the pressure carried from j along the hydrostatic gradient, p_j +
+        rho_j g . (x_image - x_j) (Adami et al. 2012 with the wall at rest; eq. 9's tension
+        scaling below zero; a side face's image is at j's height, so p_j), and velocity
+        -v_j: the wall, halfway between, at rest (no slip, Morris et al. 1997), with the
+        container's viscosity M_WALL_MU. Pressures are scaled (p / S): an image's
+        neighbourhood is j's mirrored, so its pressure is scaled by j's S, (p_j + rho_j g .
+        d) / S_j = ps_j + rho_j g . d / S_j."""
+        qx, qy, qz, sx, sy, sz, gw, gx, gy, gz, vxi, vyi, vzi, ps_i = fr
+        dx, dy, dz = qx - x[j, 0], qy - x[j, 1], qz - x[j, 2]
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 > zero and r2 < mat[M_H2]:
+            rho_j = rho[j]
+            pk = ps[j] + rho_j * (gw - two * (gx * x[j, 0] + gy * x[j, 1] + gz * x[j, 2])) \
+                / gradient_sum(rho_j, moment[j], mat)
+            if pk < zero:
+                pk = pk * mat[M_TENSION]
+            g = pair_force_mu(sx * dx, sy * dy, sz * dz, r2, -v[j, 0] - vxi, -v[j, 1] - vyi,
+                              -v[j, 2] - vzi, ps_i, pk, rho_j, mat[M_WALL_MU], mat)
+            return f[0] + g[0], f[1] + g[1], f[2] + g[2]
+        return f
+
+    @jit
+    def image_pair(f, j, env):
+        """image_pair_at as a gather's pair; env = (image_frame, x, v, ps, rho, moment,
+        mat)."""
+        fr, x, v, ps, rho, moment, mat = env
+        return image_pair_at(f, j, fr, x, v, ps, rho, moment, mat)
 
     @jit
     def density_from_sum(sums, mat):
@@ -319,65 +329,82 @@ def build(jit):
 
     @jit
     def poly6_pair(s, j, env):
-        """s = (poly6, moment) sums + (h^2 - r^2)^3, r (h - r)^2 of neighbour j and of its
-        mirror images across the faces in mask (the sum of eq. 4, the gradient moment);
-        env = (xi, yi, zi, x, mask, mat)."""
-        xi, yi, zi, x, mask, mat = env
-        rx, ry, rz = xi - x[j, 0], yi - x[j, 1], zi - x[j, 2]
+        """s = (poly6, moment) sums + (h^2 - r^2)^3, r (h - r)^2 of neighbour j of the query
+        point (qx, qy, qz) (the sum of eq. 4, the gradient moment; zero past h): the
+        particle itself or one of its mirror images (image_query); env = (qx, qy, qz, x,
+        mat)."""
+        qx, qy, qz, x, mat = env
+        rx, ry, rz = qx - x[j, 0], qy - x[j, 1], qz - x[j, 2]
         r2 = rx * rx + ry * ry + rz * rz
-        term = poly6_sum_term(r2, mat[M_H2])
-        s = (s[0] + term, s[1] + moment_sum_term(r2, mat))
-        if mask != 0 and term > zero:
-            return image_sums(s, xi, yi, zi, x[j, 0], x[j, 1], x[j, 2], mask, mat)
-        return s
+        return s[0] + poly6_sum_term(r2, mat[M_H2]), s[1] + moment_sum_term(r2, mat)
 
     @jit
     def force_pair(f, j, env):
-        """f + pair_at(i, j) (eq. 7, 8) + j's mirror images (images_at); env = (i, x, v,
-        ps_i, ps, rho, moment, mask, mat, step)."""
-        i, x, v, ps_i, ps, rho, moment, mask, mat, step = env
+        """f + pair_at(i, j) (eq. 7, 8); env = (i, x, v, ps_i, ps, rho, mat)."""
+        i, x, v, ps_i, ps, rho, mat = env
         gx, gy, gz = pair_at(i, j, x, v, ps_i, ps, rho, mat)
-        f = (f[0] + gx, f[1] + gy, f[2] + gz)
-        if mask != 0:
-            return images_at(f, i, j, x, v, ps_i, ps, rho, moment, mask, mat, step)
-        return f
+        return f[0] + gx, f[1] + gy, f[2] + gz
 
     poly6_gather = gather.fluid_gather(jit, poly6_pair)
     force_gather = gather.fluid_gather(jit, force_pair)
+    image_gather = gather.fluid_gather(jit, image_pair)
 
     @jit
-    def poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane, lanes):
-        """(sum_j (h^2 - r^2)^3, sum_j r (h - r)^2) over the 27 neighbouring cells of
-        particle i (their 9 rows, rows lane, lane + lanes, ...)."""
+    def queries(i, x, mat):
+        """(face mask, query points) of particle i: image_count of the faces within h."""
+        mask = face_mask(x[i, 0], x[i, 1], x[i, 2], mat)
+        return mask, image_count(mask)
+
+    @jit
+    def poly6_sum_at(i, k0, k1, mask, x, cell_start, grid_f, grid_i, mat, lane, lanes):
+        """(sum_j (h^2 - r^2)^3, sum_j r (h - r)^2) over the 27 neighbouring cells (their 9
+        rows, rows lane, lane + lanes, ...) of particle i's query points k0 .. k1 - 1
+        (image_query; mask: i's faces, queries): 0, 1 the particle alone, 0, image_count
+        its whole sum, mirror images included."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
-        return poly6_gather((zero, zero), xi, yi, zi, cell_start, grid_f, grid_i,
-                            (xi, yi, zi, x, face_mask(xi, yi, zi, mat), mat), lane, lanes)
+        s = (zero, zero)
+        for k in range(k0, k1):
+            qx, qy, qz = image_query(xi, yi, zi, k, mask, mat)
+            s = poly6_gather(s, qx, qy, qz, cell_start, grid_f, grid_i, (qx, qy, qz, x, mat),
+                             lane, lanes)
+        return s
 
     @jit
-    def force_sum_at(i, x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat, step, lane,
-                     lanes):
-        """sum_j of pair_force_density on particle i, mirror images included, over the 9 rows
-        of its 27 neighbouring cells (rows lane, lane + lanes, ...); ps: the scaled
-        pressures (fluid.ps), moment for the images' S_j."""
+    def force_sum_at(i, x, v, rho, ps, cell_start, grid_f, grid_i, mat, lane, lanes):
+        """sum_j of pair_force_density on particle i over the 9 rows of its 27 neighbouring
+        cells (rows lane, lane + lanes, ...); ps: the scaled pressures (fluid.ps); no mirror
+        images (force_images_at)."""
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         return force_gather((zero, zero, zero), xi, yi, zi, cell_start, grid_f, grid_i,
-                            (i, x, v, ps[i], ps, rho, moment, face_mask(xi, yi, zi, mat), mat,
-                             step), lane, lanes)
+                            (i, x, v, ps[i], ps, rho, mat), lane, lanes)
+
+    @jit
+    def force_images_at(f, i, k1, mask, x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat,
+                        step, lane, lanes):
+        """f + the force density on particle i of its neighbours' mirror images (image_pair)
+        at its query points 1 .. k1 - 1 (queries), moment for the images' S_j."""
+        for k in range(1, k1):
+            fr = image_frame(i, k, mask, x, v, ps, mat, step)
+            f = image_gather(f, fr[0], fr[1], fr[2], cell_start, grid_f, grid_i,
+                             (fr, x, v, ps, rho, moment, mat), lane, lanes)
+        return f
 
     return SphFunctions(poly6_sum_term, moment_sum_term, gradient_sum, scaled_pressure,
-                        pressure, pair_force_density, face_mask, image_sums, image_force,
-                        images_at, density_from_sum, accel_from_sum, listed_pair, pair_at,
-                        poly6_sum_at, force_sum_at)
+                        pressure, pair_force_density, face_mask, image_count, image_query,
+                        image_frame, image_pair_at, image_pair, poly6_pair, density_from_sum,
+                        accel_from_sum, listed_pair, pair_at, queries, poly6_sum_at,
+                        force_sum_at, force_images_at)
 
 
 SphFunctions = namedtuple("SphFunctions", (
     "poly6_sum_term", "moment_sum_term", "gradient_sum", "scaled_pressure", "pressure",
-    "pair_force_density", "face_mask", "image_sums", "image_force", "images_at",
-    "density_from_sum", "accel_from_sum", "listed_pair", "pair_at", "poly6_sum_at",
-    "force_sum_at"))
+    "pair_force_density", "face_mask", "image_count", "image_query", "image_frame",
+    "image_pair_at", "image_pair", "poly6_pair", "density_from_sum", "accel_from_sum",
+    "listed_pair", "pair_at", "queries", "poly6_sum_at", "force_sum_at", "force_images_at"))
 (poly6_sum_term, moment_sum_term, gradient_sum, scaled_pressure, pressure, pair_force_density,
- face_mask, image_sums, image_force, images_at, density_from_sum, accel_from_sum, listed_pair,
- pair_at, poly6_sum_at, force_sum_at) = for_target(build, "cpu")
+ face_mask, image_count, image_query, image_frame, image_pair_at, image_pair, poly6_pair,
+ density_from_sum, accel_from_sum, listed_pair, pair_at, queries, poly6_sum_at, force_sum_at,
+ force_images_at) = for_target(build, "cpu")
 
 
 # One density pass on both devices: the fluid-grid gather of poly6_pair, then eq. 4 and 9
@@ -394,7 +421,7 @@ SphFunctions = namedtuple("SphFunctions", (
 # 0.68; the listing pair's env would hold nbr), and a chunked non-inlined call around the
 # gather ran 3x slower (measured; likely the reference counting of the env's arrays, which
 # made the list force pass ~35% slower as a gather too). The traversal is fluid_gather's 9
-# rows, the pair terms poly6_sum_term, moment_sum_term, image_sums and pair_at's
+# rows, the pair terms poly6_sum_term, moment_sum_term, poly6_pair, image_pair_at and pair_at's
 # (listed_pair: pair_at without the r < h test the list has already made).
 #
 # Why the two forms stay (issue 13 asks one algorithm per system where it is fastest
@@ -450,8 +477,10 @@ def list_within(xi, yi, zi, x, j0, j1, h2, row, last, c):
 @CPU_DEVICE
 def listed_sums(i, xi, yi, zi, x, nbr, count, mask, mat):
     """poly6_pair's (poly6, moment) sums of particle i over itself and its `count` listed
-    neighbours, then (mask != 0) the mirror images of itself and of them (image_sums): a
-    loop without branches for the moment's square root, apart from the listing's."""
+    neighbours, then those of its mirror images (image_query; mask: its faces): the
+    particles within h of an image are among the list (for particles inside the box a
+    mirror image of i is never nearer to j than i is). A loop without branches for the
+    moment's square root, apart from the listing's."""
     h2 = mat[M_H2]
     sw = poly6_sum_term(np.float32(0.0), h2)  # i itself; r = 0 adds no moment
     sm = np.float32(0.0)
@@ -461,12 +490,13 @@ def listed_sums(i, xi, yi, zi, x, nbr, count, mask, mat):
         r2 = rx * rx + ry * ry + rz * rz
         sw += poly6_sum_term(r2, h2)
         sm += moment_sum_term(r2, mat)
-    if mask == 0:
-        return sw, sm
-    s = image_sums((sw, sm), xi, yi, zi, xi, yi, zi, mask, mat)
-    for k in range(count):
-        j = nbr[i, k]
-        s = image_sums(s, xi, yi, zi, x[j, 0], x[j, 1], x[j, 2], mask, mat)
+    s = (sw, sm)
+    for q in range(1, image_count(mask)):
+        qx, qy, qz = image_query(xi, yi, zi, q, mask, mat)
+        env = (qx, qy, qz, x, mat)
+        s = poly6_pair(s, i, env)
+        for k in range(count):
+            s = poly6_pair(s, nbr[i, k], env)
     return s
 
 
@@ -508,28 +538,31 @@ def forces_list_cpu(x, v, rho, ps, moment, nbr, nbr_count, mat, step,
             fx += gx
             fy += gy
             fz += gz
-        mask = face_mask(x[i, 0], x[i, 1], x[i, 2], mat)
-        if mask != 0:  # force_pair's mirror images, the particle's own included
+        mask, k1 = queries(i, x, mat)
+        for q in range(1, k1):  # the mirror images (listed_sums), the particle's own included
+            fr = image_frame(i, q, mask, x, v, ps, mat, step)
+            fx, fy, fz = image_pair_at((fx, fy, fz), i, fr, x, v, ps, rho, moment, mat)
             for k in range(count):
-                fx, fy, fz = images_at((fx, fy, fz), i, nbr[i, k], x, v, ps_i, ps, rho,
-                                       moment, mask, mat, step)
-            fx, fy, fz = images_at((fx, fy, fz), i, i, x, v, ps_i, ps, rho, moment, mask, mat,
-                                   step)
+                fx, fy, fz = image_pair_at((fx, fy, fz), nbr[i, k], fr, x, v, ps, rho, moment,
+                                           mat)
         a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, rho[i])
 
 
 @CPU_KERNEL
 def density_cpu(x, cell_start, grid_f, grid_i, mat, rho, p, moment, ps):
     for i in prange(x.shape[0]):
-        s = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, 0, 1)
+        mask, k1 = queries(i, x, mat)
+        s = poly6_sum_at(i, 0, k1, mask, x, cell_start, grid_f, grid_i, mat, 0, 1)
         rho[i], p[i], moment[i], ps[i] = density_from_sum(s, mat)
 
 
 @CPU_KERNEL
 def forces_cpu(x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat, step, a):
     for i in prange(x.shape[0]):
-        fx, fy, fz = force_sum_at(i, x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat,
-                                  step, 0, 1)
+        f = force_sum_at(i, x, v, rho, ps, cell_start, grid_f, grid_i, mat, 0, 1)
+        mask, k1 = queries(i, x, mat)
+        fx, fy, fz = force_images_at(f, i, k1, mask, x, v, rho, ps, moment, cell_start, grid_f,
+                                     grid_i, mat, step, 0, 1)
         a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(fx, fy, fz, rho[i])
 
 

@@ -1,16 +1,36 @@
 """SPH density and forces on CUDA (paper section 3.1): thin kernels over systems/sph.py's
-`build` factory (poly6_sum_at, force_sum_at and the per-particle finishers), the same physics
-as the CPU passes, with the container's mirror faces included (density, pressure and the
-gradient moment and the scaled pressure p / S in one pass; eq. 7 over the scaled pressures
-in the other, one read per neighbour as before S).
+`build` factory (poly6_sum_at, force_sum_at, force_images_at and the per-particle
+finishers), the same physics as the CPU passes, with the container's mirror faces included
+(density, pressure, the gradient moment and the scaled pressure p / S in one pass; eq. 7 over
+the scaled pressures in the other, one read per neighbour).
+
+Two forms of each pass, the same sums:
+- fused: one kernel, every particle's query points (itself and its mirror images,
+  sph.image_query) in its thread group. The image loop takes the kernels from 48 / 56
+  registers to ~80 / ~95 (sm_90, `python -m hetflow.tools.ptx_check --registers`): half the
+  threads an SM keeps resident, which a card with few particles never misses.
+- split (many particles): the pair kernel without images (back at 48 / 56 registers), which
+  appends the particles within h of a face to a list (append_block: ~6% of the 1M block's
+  particles), then an image kernel over that list only, its groups dense (IMAGE_LANES
+  threads per listed particle: the images of 6% of the particles on one lane each left the
+  card waiting on their gathers, 0.49 ms of a 1.74 ms step on an H100, branch
+  exp-images-split). The density's pair kernel leaves a listed particle's sums in a scratch
+  for the image kernel to finish; the forces' image kernel adds the images' acceleration to
+  the pair kernel's (eq. 10 is linear in f).
 """
+import os
+
 import numpy as np
+
+from hetflow.errors import ParameterError
 
 from . import coop_cuda, sph
 from .jit import cuda_kernel, for_target
 
-# coop_cuda.group_for(n, 9) threads per sorted particle, each taking every group-th of the 9
-# cell rows; the same physics functions, compiled by cuda.jit.
+FORM_ENV = "HETFLOW_SPH_FORM"   # fused | split | auto (default): for measuring the two
+IMAGE_LANES = 8                 # threads per listed particle in the image kernels (9 rows)
+SPLIT_FILL = 0.5                # split once the particles are this many of the resident threads
+
 _cuda = {}
 
 
@@ -21,33 +41,125 @@ def cuda_kernels():
     from numba import cuda
     d = for_target(sph.build, "cuda")
     density_from_sum, accel_from_sum = d.density_from_sum, d.accel_from_sum
-    poly6_sum_at, force_sum_at = d.poly6_sum_at, d.force_sum_at
+    poly6_sum_at, force_sum_at, force_images_at = d.poly6_sum_at, d.force_sum_at, \
+        d.force_images_at
+    queries = d.queries
     group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
+    append_block, list_rounds, listed_item, last_block_resets = coop_cuda.list_tools()
 
     @cuda_kernel(fastmath=True)
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, moment, ps, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 2, group, x.shape[0])
         if live:
-            sh[0, t], sh[1, t] = poly6_sum_at(i, x, cell_start, grid_f, grid_i, mat, lane,
-                                              group)
+            mask, k1 = queries(i, x, mat)
+            sh[0, t], sh[1, t] = poly6_sum_at(i, 0, k1, mask, x, cell_start, grid_f, grid_i,
+                                              mat, lane, group)
         group_sum(sh, 2, t, group)
         if live and lane == 0:
             rho[i], p[i], moment[i], ps[i] = density_from_sum((sh[0, t], sh[1, t]), mat)
+
+    @cuda_kernel(fastmath=True)
+    def density_pairs_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, moment, ps, sums,
+                           faces, counter, group):
+        sh = cuda.shared.array((2, BLOCK), np.float32)
+        slots = cuda.shared.array(2, np.int32)
+        i, lane, t, live = group_thread(sh, 2, group, x.shape[0])
+        if live:
+            sh[0, t], sh[1, t] = poly6_sum_at(i, 0, 1, 0, x, cell_start, grid_f, grid_i,
+                                              mat, lane, group)
+        group_sum(sh, 2, t, group)
+        at_face = False
+        if live and lane == 0:
+            at_face = queries(i, x, mat)[1] > 1
+            if at_face:  # density_images_cuda finishes it
+                sums[i, 0], sums[i, 1] = sh[0, t], sh[1, t]
+            else:
+                rho[i], p[i], moment[i], ps[i] = density_from_sum((sh[0, t], sh[1, t]), mat)
+        append_block(slots, at_face, i, faces, counter)
+
+    @cuda_kernel(fastmath=True)
+    def density_images_cuda(x, cell_start, grid_f, grid_i, mat, sums, faces, counter, rho, p,
+                            moment, ps, group):
+        sh = cuda.shared.array((2, BLOCK), np.float32)
+        count = counter[0]
+        for rnd in range(list_rounds(count, group)):
+            i, lane, t, live = listed_item(sh, 2, group, faces, count, rnd)
+            if live:
+                mask, k1 = queries(i, x, mat)
+                sh[0, t], sh[1, t] = poly6_sum_at(i, 1, k1, mask, x, cell_start, grid_f,
+                                                  grid_i, mat, lane, group)
+            group_sum(sh, 2, t, group)
+            if live and lane == 0:
+                rho[i], p[i], moment[i], ps[i] = density_from_sum(
+                    (sums[i, 0] + sh[0, t], sums[i, 1] + sh[1, t]), mat)
+        last_block_resets(counter)
 
     @cuda_kernel(fastmath=True)
     def forces_cuda(x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat, step, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 3, group, x.shape[0])
         if live:
-            sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, ps, moment, cell_start,
-                                                        grid_f, grid_i, mat, step, lane, group)
+            f = force_sum_at(i, x, v, rho, ps, cell_start, grid_f, grid_i, mat, lane, group)
+            mask, k1 = queries(i, x, mat)
+            sh[0, t], sh[1, t], sh[2, t] = force_images_at(f, i, k1, mask, x, v, rho, ps,
+                                                           moment, cell_start, grid_f, grid_i,
+                                                           mat, step, lane, group)
         group_sum(sh, 3, t, group)
         if live and lane == 0:
             a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(sh[0, t], sh[1, t], sh[2, t], rho[i])
 
-    _cuda.update(density=density_cuda, forces=forces_cuda)
+    @cuda_kernel(fastmath=True)
+    def forces_pairs_cuda(x, v, rho, ps, cell_start, grid_f, grid_i, mat, a, faces, counter,
+                          group):
+        sh = cuda.shared.array((3, BLOCK), np.float32)
+        slots = cuda.shared.array(2, np.int32)
+        i, lane, t, live = group_thread(sh, 3, group, x.shape[0])
+        if live:
+            sh[0, t], sh[1, t], sh[2, t] = force_sum_at(i, x, v, rho, ps, cell_start, grid_f,
+                                                        grid_i, mat, lane, group)
+        group_sum(sh, 3, t, group)
+        at_face = False
+        if live and lane == 0:
+            a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(sh[0, t], sh[1, t], sh[2, t], rho[i])
+            at_face = queries(i, x, mat)[1] > 1
+        append_block(slots, at_face, i, faces, counter)
+
+    @cuda_kernel(fastmath=True)
+    def forces_images_cuda(x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat, step, faces,
+                           counter, a, group):
+        sh = cuda.shared.array((3, BLOCK), np.float32)
+        zero = np.float32(0.0)
+        count = counter[0]
+        for rnd in range(list_rounds(count, group)):
+            i, lane, t, live = listed_item(sh, 3, group, faces, count, rnd)
+            if live:
+                mask, k1 = queries(i, x, mat)
+                sh[0, t], sh[1, t], sh[2, t] = force_images_at(
+                    (zero, zero, zero), i, k1, mask, x, v, rho, ps, moment, cell_start,
+                    grid_f, grid_i, mat, step, lane, group)
+            group_sum(sh, 3, t, group)
+            if live and lane == 0:
+                ax, ay, az = accel_from_sum(sh[0, t], sh[1, t], sh[2, t], rho[i])
+                a[i, 0], a[i, 1], a[i, 2] = a[i, 0] + ax, a[i, 1] + ay, a[i, 2] + az
+        last_block_resets(counter)
+
+    _cuda.update(density=density_cuda, density_pairs=density_pairs_cuda,
+                 density_images=density_images_cuda, forces=forces_cuda,
+                 forces_pairs=forces_pairs_cuda, forces_images=forces_images_cuda)
     return _cuda
+
+
+def split_form(particles):
+    """True where the passes take the split form: $HETFLOW_SPH_FORM (fused, split) or, by
+    default, once the particles are SPLIT_FILL of the threads the card keeps resident (where
+    the fused kernels' registers cost resident threads the gathers need)."""
+    form = os.environ.get(FORM_ENV, "auto").strip() or "auto"
+    if form not in ("auto", "fused", "split"):
+        raise ParameterError(f"{FORM_ENV}={form!r}: use fused, split or auto")
+    if form != "auto":
+        return form == "split"
+    return particles >= SPLIT_FILL * coop_cuda.fill_threads()
 
 
 def _grid_args_cuda(world):
@@ -58,21 +170,46 @@ def _grid_args_cuda(world):
             ctx.const("fluid.material", world.material))
 
 
+def _face_list(ctx, system, n):
+    """The face list of `system`'s split form: rows (n,) and its [count, blocks done]
+    (zeroed here once, then back at zero after each image kernel: last_block_resets)."""
+    return (ctx.scratch_array(f"{system}.faces", n, np.int32),
+            coop_cuda.zeroed_counter(ctx, f"{system}.face_count"))
+
+
 def density_system_cuda(world, dt_s):
     f = world.fluid
     x = f["x"].on("cuda")
     n = x.shape[0]
-    coop_cuda.launch(world.cuda, cuda_kernels()["density"], n, x, *_grid_args_cuda(world),
-                     f["rho"].device_out((n,)), f["p"].device_out((n,)),
-                     f["moment"].device_out((n,)), f["ps"].device_out((n,)),
-                     rows=coop_cuda.FLUID_GRID_ROWS)
+    k, grid, ctx = cuda_kernels(), _grid_args_cuda(world), world.cuda
+    out = (f["rho"].device_out((n,)), f["p"].device_out((n,)), f["moment"].device_out((n,)),
+           f["ps"].device_out((n,)))
+    rows = coop_cuda.FLUID_GRID_ROWS
+    if not split_form(n):
+        coop_cuda.launch(ctx, k["density"], n, x, *grid, *out, rows=rows)
+        return
+    sums = ctx.scratch_array("sph_density.sums", (n, 2), np.float32)
+    faces, counter = _face_list(ctx, "sph_density", n)
+    coop_cuda.launch(ctx, k["density_pairs"], n, x, *grid, *out, sums, faces, counter,
+                     rows=rows)
+    coop_cuda.launch_list(ctx, k["density_images"], n, IMAGE_LANES, x, *grid, sums, faces,
+                          counter, *out)
 
 
 def forces_system_cuda(world, dt_s):
     f = world.fluid
     x = f["x"].on("cuda")
     n = x.shape[0]
-    coop_cuda.launch(world.cuda, cuda_kernels()["forces"], n, x, f["v"].on("cuda"),
-                     f["rho"].on("cuda"), f["ps"].on("cuda"), f["moment"].on("cuda"),
-                     *_grid_args_cuda(world),
-                     world.cuda.step, f["a"].device_out((n, 3)), rows=coop_cuda.FLUID_GRID_ROWS)
+    k, grid, ctx = cuda_kernels(), _grid_args_cuda(world), world.cuda
+    v, rho, ps, moment = (f[c].on("cuda") for c in ("v", "rho", "ps", "moment"))
+    a = f["a"].device_out((n, 3))
+    rows = coop_cuda.FLUID_GRID_ROWS
+    if not split_form(n):
+        coop_cuda.launch(ctx, k["forces"], n, x, v, rho, ps, moment, *grid, ctx.step, a,
+                         rows=rows)
+        return
+    faces, counter = _face_list(ctx, "sph_forces", n)
+    coop_cuda.launch(ctx, k["forces_pairs"], n, x, v, rho, ps, *grid, a, faces, counter,
+                     rows=rows)
+    coop_cuda.launch_list(ctx, k["forces_images"], n, IMAGE_LANES, x, v, rho, ps, moment,
+                          *grid, ctx.step, faces, counter, a)

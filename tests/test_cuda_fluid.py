@@ -95,7 +95,16 @@ def test_scan_and_scatter_match_numpy(monkeypatch, direct_tiles):
     assert not count_d.copy_to_host().any()
 
 
-def test_density_and_forces_match_cpu_on_same_input(pair):
+# sph_cuda's two forms; the split one with a fill of 64 threads: the image kernels take
+# their list in several rounds (launch_list)
+FORMS = [("fused", None), ("split", "64")]
+
+
+@pytest.mark.parametrize("form,fill", FORMS)
+def test_density_and_forces_match_cpu_on_same_input(pair, monkeypatch, form, fill):
+    monkeypatch.setenv(sph_cuda.FORM_ENV, form)
+    if fill and not REAL_GPU:
+        monkeypatch.setenv("HETFLOW_CUDA_FILL_THREADS", fill)
     cpu, gpu = pair
     np.testing.assert_array_equal(cpu.fluid.host("id"), gpu.fluid.host("id"))
     np.testing.assert_allclose(gpu.fluid.host("rho"), cpu.fluid.host("rho"),
@@ -128,6 +137,12 @@ def test_density_and_forces_match_cpu_on_same_input(pair):
     # p / S: p = k (rho - rho0) turns rho's round-off into ~1e-4 of the largest p
     np.testing.assert_allclose(gpu.fluid.host("ps"), ps_c, rtol=0,
                                atol=SCALED_P_TOL_OF_MAX * np.abs(ps_c).max())
+    if form == "split":  # both passes listed exactly the face particles, counters back at 0
+        want = np.flatnonzero(at_face)
+        for system in ("sph_density", "sph_forces"):
+            listed = gpu.cuda.scratch[f"{system}.faces"].copy_to_host()[:len(want)]
+            np.testing.assert_array_equal(np.sort(listed), want)
+            assert not gpu.cuda.scratch[f"{system}.face_count"].copy_to_host().any()
 
 
 def test_whole_steps_match_cpu(pair):

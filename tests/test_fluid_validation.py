@@ -214,7 +214,7 @@ def test_resting_column_comes_to_rest(settled_column):
 
 
 def test_floor_no_slip_matches_stokes_first_problem():
-    """The container faces' no-slip (mirror images at -v, sph.image_force) at the right place
+    """The container faces' no-slip (mirror images at -v, sph.image_pair_at) at the right place
     and strength: a fluid slab set moving at U along the floor (gravity off) loses the
     momentum of Stokes' first problem, 2 rho U sqrt(nu t / pi) per unit floor area, measured
     in the slab's middle (clear of the side faces' own boundary layers and of its ends)."""

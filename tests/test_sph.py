@@ -137,7 +137,7 @@ def ghost_reference(world):
 
 
 def test_mirror_faces_equal_explicit_ghost_particles():
-    """The container faces' mirror images (face_mask, image_sums, image_force: the CPU list
+    """The container faces' mirror images (face_mask, image_query, image_pair_at: the CPU list
     passes' and the cell scans' pair terms) give the density, gradient moment and
     acceleration of explicit ghost particles across the faces, at a corner (three faces)
     too."""

@@ -32,10 +32,10 @@ def launch_worlds():
     so one world of a few hundred particles and two substeps), so that every kernel of the
     step is launched with the types the engine gives it: the fluid's and every rigid stage's
     (scenes.rigid.every_contact), the debug checks, the broad phase's pair list and the
-    frame's count of fluid outside the world (bounds.py)."""
+    frame's count of fluid outside the world (bounds.py), and the SPH passes' split form."""
     from hetflow import bounds
     from hetflow.scenes.rigid import every_contact
-    from hetflow.systems import broadphase_cuda
+    from hetflow.systems import broadphase_cuda, sph_cuda
     w = every_contact("cuda")
     dt = w.loop.stable_dt(0.2) * 0.5
     w.substep(dt)
@@ -44,6 +44,12 @@ def launch_worlds():
     body = w.tables["body"]
     broadphase_cuda.pairs_cuda(w.cuda, body["aabb_min"].on("cuda"), body["aabb_max"].on("cuda"))
     bounds.count_outside_cuda(w, w.fluid["x"].on("cuda"), *bounds.world_bounds_m(w.params))
+    os.environ[sph_cuda.FORM_ENV] = "split"  # the SPH passes' form for many particles
+    try:
+        sph_cuda.density_system_cuda(w, dt)
+        sph_cuda.forces_system_cuda(w, dt)
+    finally:
+        del os.environ[sph_cuda.FORM_ENV]
 
 
 def record_launches(path):
