@@ -145,8 +145,37 @@ def test_density_and_forces_match_cpu_on_same_input(pair, monkeypatch, form, fil
             assert not gpu.cuda.scratch[f"{system}.face_count"].copy_to_host().any()
 
 
+def test_split_form_is_chosen_by_size_or_by_name(monkeypatch):
+    """sph_cuda.split_form: split from SPLIT_FILL of the resident threads on, or as
+    $HETFLOW_SPH_FORM names it; any other name is refused, not taken as auto."""
+    from hetflow.errors import ParameterError
+    monkeypatch.setenv("HETFLOW_CUDA_FILL_THREADS", "1000")
+    monkeypatch.delenv(sph_cuda.FORM_ENV, raising=False)
+    edge = int(sph_cuda.SPLIT_FILL * 1000)
+    assert not sph_cuda.split_form(edge - 1) and sph_cuda.split_form(edge)
+    monkeypatch.setenv(sph_cuda.FORM_ENV, "fused")
+    assert not sph_cuda.split_form(10 ** 9)
+    monkeypatch.setenv(sph_cuda.FORM_ENV, "split")
+    assert sph_cuda.split_form(1)
+    monkeypatch.setenv(sph_cuda.FORM_ENV, "fast")
+    with pytest.raises(ParameterError, match="HETFLOW_SPH_FORM"):
+        sph_cuda.split_form(1)
+
+
 def test_whole_steps_match_cpu(pair):
     cpu, gpu = pair
+    xc, vc = cpu.fluid_state()
+    xg, vg = gpu.fluid_state()
+    np.testing.assert_allclose(xg, xc, atol=X_ATOL_M)
+    np.testing.assert_allclose(vg, vc, atol=V_RTOL * np.abs(vc).max() + 1e-6)
+
+
+def test_whole_steps_match_cpu_in_the_split_form(monkeypatch):
+    """The split form stepped (on a card: graph replays, each reusing the face lists, whose
+    counters the image kernels zero) against the CPU, several rounds per image kernel."""
+    monkeypatch.setenv(sph_cuda.FORM_ENV, "split")
+    monkeypatch.setenv("HETFLOW_CUDA_FILL_THREADS", "64" if not REAL_GPU else "4096")
+    cpu, gpu = stepped_pair()
     xc, vc = cpu.fluid_state()
     xg, vg = gpu.fluid_state()
     np.testing.assert_allclose(xg, xc, atol=X_ATOL_M)
