@@ -6,10 +6,10 @@ the scaled pressures in the other, one read per neighbour).
 
 Two forms of each pass, the same sums:
 - fused: one kernel, every particle's query points (itself and its mirror images,
-  sph.image_query) in its thread group. The image loop takes the kernels from 48 / 56
-  registers to ~80 / ~95 (sm_90, `python -m hetflow.tools.ptx_check --registers`): half the
-  threads an SM keeps resident, which a card with few particles never misses.
-- split (many particles): the pair kernel without images (back at 48 / 56 registers), which
+  sph.image_query) in its thread group. The image loop takes the kernels from 56 / 58
+  registers to 79 / 95 (sm_90, `python -m hetflow.tools.ptx_check --registers`): fewer
+  threads an SM keeps resident, which costs less than two more kernels up to ~1M particles.
+- split (many particles): the pair kernel without images (56 / 58 registers), which
   appends the particles within h of a face to a list (append_block: ~6% of the 1M block's
   particles), then an image kernel over that list only, its groups dense (IMAGE_LANES
   threads per listed particle: the images of 6% of the particles on one lane each left the
@@ -29,7 +29,10 @@ from .jit import cuda_kernel, for_target
 
 FORM_ENV = "HETFLOW_SPH_FORM"   # fused | split | auto (default): for measuring the two
 IMAGE_LANES = 8                 # threads per listed particle in the image kernels (9 rows)
-SPLIT_FILL = 0.5                # split once the particles are this many of the resident threads
+# split once the particles are this many times the resident threads. Measured on an H200
+# (270k resident threads; bench gpu, ms per step, docs/results.md 2026-12-24 18:05): fused /
+# split 0.183 / 0.212 at 65k, 0.422 / 0.439 at 262k, 1.504 / 1.460 at 1M.
+SPLIT_FILL = 2.0
 
 _cuda = {}
 
@@ -152,8 +155,8 @@ def cuda_kernels():
 
 def split_form(particles):
     """True where the passes take the split form: $HETFLOW_SPH_FORM (fused, split) or, by
-    default, once the particles are SPLIT_FILL of the threads the card keeps resident (where
-    the fused kernels' registers cost resident threads the gathers need)."""
+    default, from SPLIT_FILL times the threads the card keeps resident on (where the fused
+    kernels' registers cost more than the image kernels' launches and sparse work)."""
     form = os.environ.get(FORM_ENV, "auto").strip() or "auto"
     if form not in ("auto", "fused", "split"):
         raise ParameterError(f"{FORM_ENV}={form!r}: use fused, split or auto")
