@@ -16,8 +16,9 @@
 #   tools/gpu_check.sh warp-stage     copy .gpu/warp.part0 (the first half of Warp) to /tmp
 #   tools/gpu_check.sh peer ARGS..     join it with .gpu/warp.part1, hetflow bench peer ARGS
 #   tools/gpu_check.sh first DIR       the call that resolves the most (<= 9.5 min): CUDA tests
-#                                      (with the broad phase's, access spy's, jit's), startup,
-#                                      S4 and 1M before/after (.gpu/base.tar.xz)
+#                                      (with the broad phase's, access spy's, jit's), the 1M
+#                                      step's kernel profile, S4 before/after
+#                                      (.gpu/base.tar.xz), startup
 #   tools/gpu_check.sh short DIR       `first` in ~7.8 min (paper-s4's start left out, fewer
 #                                      steps)
 #   tools/gpu_check.sh all DIR         everything one device call should bring back, each
@@ -62,15 +63,15 @@ case "$what" in
   first)
     out=${1:?usage: $0 first DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
-    # a bare machine compiles every kernel first: the tests get the most time (2026-12-24: 13
-    # fluid tests took ~180 s in one process); the broad phase bench went to `sched`. -v: a
-    # line per test as it ends, so a run cut off by its limit still says what passed
-    # (2026-12-24, H200: the tests took 121 s; startup ran past 90 s and the S4 compare past
-    # 80 s, both compiling every kernel of a scene for the first time)
-    step tests 200 $self tests -v tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
-    step startup 150 $self startup --scenes dam-break,paper-s4,paper-s1 --repeats 2 --json
+    # a bare machine compiles every kernel first: the tests get the most time (2026-12-24
+    # 18:05, H200: 20 of the 47 test items in 130 s, 8 processes; 121 s for 64 tests at
+    # 14:33 before the split-form tests). -v: a line per test as it ends, so a run cut off by
+    # its limit still says what passed. Then the per-kernel profile of the 1M step (the
+    # split SPH form: what its image kernels cost) and S4 before/after.
+    step tests 300 $self tests -v tests/test_broadphase.py tests/test_jit.py tests/test_access.py tests/test_dem_kinematic.py
+    step prof_1m 60 $self bench --fluid 1048576 --teapots 0,10000 --steps 50 --json
     step cmp_s4 120 $self compare .gpu/base.tar.xz --fluid 8 --paper --scenes S4 --steps 200 --no-profile --json
-    step cmp_1m 100 $self compare .gpu/base.tar.xz --fluid 1048576 --teapots 0,10000 --steps 100 --no-profile --json ;;
+    step startup 100 $self startup --scenes dam-break,paper-s1 --repeats 2 --json ;;
   short)  # `first` within ~8 min of device time left: tests, startup, S4 and 1M before/after
     out=${1:?usage: $0 short DIR}; mkdir -p "$out"; t0=$(date +%s)
     nvidia-smi -L
