@@ -147,7 +147,7 @@ def cuda_kernels():
         if t == 0 and slots[0] > 0:
             slots[1] = cuda.atomic.add(counter, 0, slots[0])
         cuda.syncthreads()
-        if want:
+        if want and slots[1] + k < out.shape[0]:  # never past the list (a step cut short)
             out[slots[1] + k] = item
 
     @cuda.jit(device=True)

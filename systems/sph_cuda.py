@@ -29,6 +29,7 @@ from .jit import cuda_kernel, for_target
 
 FORM_ENV = "HETFLOW_SPH_FORM"   # fused | split | auto (default): for measuring the two
 IMAGE_LANES = 8                 # threads per listed particle in the image kernels (9 rows)
+IMAGE_LANES_ENV = "HETFLOW_SPH_IMAGE_LANES"  # for tuning
 # split once the particles are this many times the resident threads. Measured on an H200
 # (270k resident threads; bench gpu, ms per step, docs/results.md 2026-12-24 18:05): fused /
 # split 0.183 / 0.212 at 65k, 0.422 / 0.439 at 262k, 1.504 / 1.460 at 1M.
@@ -85,7 +86,7 @@ def cuda_kernels():
     def density_images_cuda(x, cell_start, grid_f, grid_i, mat, sums, faces, counter, rho, p,
                             moment, ps, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
-        count = counter[0]
+        count = min(counter[0], faces.shape[0])
         for rnd in range(list_rounds(count, group)):
             i, lane, t, live = listed_item(sh, 2, group, faces, count, rnd)
             if live:
@@ -133,7 +134,7 @@ def cuda_kernels():
                            counter, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         zero = np.float32(0.0)
-        count = counter[0]
+        count = min(counter[0], faces.shape[0])
         for rnd in range(list_rounds(count, group)):
             i, lane, t, live = listed_item(sh, 3, group, faces, count, rnd)
             if live:
@@ -165,6 +166,17 @@ def split_form(particles):
     return particles >= SPLIT_FILL * coop_cuda.fill_threads()
 
 
+def image_lanes():
+    """Threads per listed particle of the image kernels: $HETFLOW_SPH_IMAGE_LANES (a power
+    of two dividing the block, for tuning) or IMAGE_LANES."""
+    lanes = os.environ.get(IMAGE_LANES_ENV, str(IMAGE_LANES))
+    if not lanes.isdigit() or int(lanes) < 1 or int(lanes) & (int(lanes) - 1) \
+            or coop_cuda.BLOCK % int(lanes):
+        raise ParameterError(f"{IMAGE_LANES_ENV}={lanes!r}: threads per listed particle must "
+                             f"be a power of two dividing {coop_cuda.BLOCK}")
+    return int(lanes)
+
+
 def _grid_args_cuda(world):
     ctx = world.cuda
     grid_f, grid_i = world.fluid_grid_spec.packed()
@@ -191,12 +203,13 @@ def density_system_cuda(world, dt_s):
     if not split_form(n):
         coop_cuda.launch(ctx, k["density"], n, x, *grid, *out, rows=rows)
         return
+    lanes = image_lanes()  # before the pair kernel appends: nothing raises between the two
     sums = ctx.scratch_array("sph_density.sums", (n, 2), np.float32)
     faces, counter = _face_list(ctx, "sph_density", n)
     coop_cuda.launch(ctx, k["density_pairs"], n, x, *grid, *out, sums, faces, counter,
                      rows=rows)
-    coop_cuda.launch_list(ctx, k["density_images"], n, IMAGE_LANES, x, *grid, sums, faces,
-                          counter, *out)
+    coop_cuda.launch_list(ctx, k["density_images"], n, lanes, x, *grid, sums, faces, counter,
+                          *out)
 
 
 def forces_system_cuda(world, dt_s):
@@ -211,8 +224,9 @@ def forces_system_cuda(world, dt_s):
         coop_cuda.launch(ctx, k["forces"], n, x, v, rho, ps, moment, *grid, ctx.step, a,
                          rows=rows)
         return
+    lanes = image_lanes()
     faces, counter = _face_list(ctx, "sph_forces", n)
     coop_cuda.launch(ctx, k["forces_pairs"], n, x, v, rho, ps, *grid, a, faces, counter,
                      rows=rows)
-    coop_cuda.launch_list(ctx, k["forces_images"], n, IMAGE_LANES, x, v, rho, ps, moment,
-                          *grid, ctx.step, faces, counter, a)
+    coop_cuda.launch_list(ctx, k["forces_images"], n, lanes, x, v, rho, ps, moment, *grid,
+                          ctx.step, faces, counter, a)
