@@ -145,9 +145,10 @@ def test_density_and_forces_match_cpu_on_same_input(pair, monkeypatch, form, fil
             assert not gpu.cuda.scratch[f"{system}.face_count"].copy_to_host().any()
 
 
-def test_split_form_is_chosen_by_size_or_by_name(monkeypatch):
-    """sph_cuda.split_form: split from SPLIT_FILL of the resident threads on, or as
-    $HETFLOW_SPH_FORM names it; any other name is refused, not taken as auto."""
+def test_split_form_and_image_lanes_are_chosen_by_size_or_by_name(monkeypatch):
+    """sph_cuda.split_form: split from SPLIT_FILL times the resident threads on, or as
+    $HETFLOW_SPH_FORM names it; any other name is refused, not taken as auto. The image
+    kernels' lanes: IMAGE_LANES, or a power of two dividing the block from the environment."""
     from hetflow.errors import ParameterError
     monkeypatch.setenv("HETFLOW_CUDA_FILL_THREADS", "1000")
     monkeypatch.delenv(sph_cuda.FORM_ENV, raising=False)
@@ -160,6 +161,13 @@ def test_split_form_is_chosen_by_size_or_by_name(monkeypatch):
     monkeypatch.setenv(sph_cuda.FORM_ENV, "fast")
     with pytest.raises(ParameterError, match="HETFLOW_SPH_FORM"):
         sph_cuda.split_form(1)
+    assert sph_cuda.image_lanes() == sph_cuda.IMAGE_LANES
+    monkeypatch.setenv(sph_cuda.IMAGE_LANES_ENV, "4")
+    assert sph_cuda.image_lanes() == 4
+    for bad in ("3", "0", "four"):
+        monkeypatch.setenv(sph_cuda.IMAGE_LANES_ENV, bad)
+        with pytest.raises(ParameterError, match=sph_cuda.IMAGE_LANES_ENV):
+            sph_cuda.image_lanes()
 
 
 def test_whole_steps_match_cpu(pair):
