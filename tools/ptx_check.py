@@ -44,12 +44,16 @@ def launch_worlds():
     body = w.tables["body"]
     broadphase_cuda.pairs_cuda(w.cuda, body["aabb_min"].on("cuda"), body["aabb_max"].on("cuda"))
     bounds.count_outside_cuda(w, w.fluid["x"].on("cuda"), *bounds.world_bounds_m(w.params))
+    before = os.environ.get(sph_cuda.FORM_ENV)
     os.environ[sph_cuda.FORM_ENV] = "split"  # the SPH passes' form for many particles
     try:
         sph_cuda.density_system_cuda(w, dt)
         sph_cuda.forces_system_cuda(w, dt)
     finally:
-        del os.environ[sph_cuda.FORM_ENV]
+        if before is None:
+            del os.environ[sph_cuda.FORM_ENV]
+        else:
+            os.environ[sph_cuda.FORM_ENV] = before
 
 
 def record_launches(path):
