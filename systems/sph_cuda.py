@@ -47,7 +47,7 @@ def cuda_kernels():
     density_from_sum, accel_from_sum = d.density_from_sum, d.accel_from_sum
     poly6_sum_at, force_sum_at, force_images_at = d.poly6_sum_at, d.force_sum_at, \
         d.force_images_at
-    queries = d.queries
+    queries, face_mask = d.queries, d.face_mask
     group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
     append_block, list_rounds, listed_item, last_block_resets = coop_cuda.list_tools()
 
@@ -75,7 +75,7 @@ def cuda_kernels():
         group_sum(sh, 2, t, group)
         at_face = False
         if live and lane == 0:
-            at_face = queries(i, x, mat)[1] > 1
+            at_face = face_mask(x[i, 0], x[i, 1], x[i, 2], mat) != 0
             if at_face:  # density_images_cuda finishes it
                 sums[i, 0], sums[i, 1] = sh[0, t], sh[1, t]
             else:
@@ -126,7 +126,7 @@ def cuda_kernels():
         at_face = False
         if live and lane == 0:
             a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(sh[0, t], sh[1, t], sh[2, t], rho[i])
-            at_face = queries(i, x, mat)[1] > 1
+            at_face = face_mask(x[i, 0], x[i, 1], x[i, 2], mat) != 0
         append_block(slots, at_face, i, faces, counter)
 
     @cuda_kernel(fastmath=True)
