@@ -49,8 +49,14 @@ def kernel_key(fn):
 
 
 def cuda_kernel(fn=None, **options):
-    """`@cuda_kernel` or `@cuda_kernel(fastmath=True)`: a CUDA kernel with the disk cache."""
+    """`@cuda_kernel` or `@cuda_kernel(fastmath=True)`: a CUDA kernel with the disk cache.
+    `max_registers=N` holds ptxas to N registers a thread (more resident threads, at the
+    price of spills; 0 or None: ptxas' own choice); the simulator has no registers and
+    takes no such option."""
     from numba import cuda
+    from numba.cuda import config
+    if not options.get("max_registers") or config.ENABLE_CUDASIM:
+        options.pop("max_registers", None)
 
     def make(f):
         kernel = kcache.on_disk(cuda.jit(**options)(f), "cuda")

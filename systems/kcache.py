@@ -230,7 +230,8 @@ def _cache_class(cache_base, impl_base, locator_base):
             self._cache_file.save = types.MethodType(_save_keyed, self._cache_file)
 
         def _index_key(self, sig, codegen):
-            key = (sig, codegen.magic_tuple(), closure_key(self._py_func))
+            key = (sig, codegen.magic_tuple(), closure_key(self._py_func),
+                   getattr(self, "options_key", ""))
             launch = getattr(self, "_launch_config_key", None)  # numba-cuda's, when it sets one
             return key if launch is None else key + (("launch_config", launch),)
 
@@ -324,6 +325,8 @@ def on_disk(dispatcher, target="cpu"):
     cls = _cuda_cache_class() if target == "cuda" else _cpu_cache_class()
     try:
         dispatcher._cache = cls(dispatcher.py_func)
+        # its own options (fastmath, max_registers) are part of what it compiles to
+        dispatcher._cache.options_key = repr(sorted(dispatcher.targetoptions.items()))
     except RuntimeError as exc:  # numba: no locator (the folder is not writable)
         _warn_once(f"hetflow: kernel cache off ({cache_dir()} is not writable: {exc}); "
                    "set NUMBA_CACHE_DIR to a writable folder")

@@ -34,6 +34,12 @@ IMAGE_LANES_ENV = "HETFLOW_SPH_IMAGE_LANES"  # for tuning
 # (270k resident threads; bench gpu, ms per step, docs/results.md 2026-12-24 18:05): fused /
 # split 0.183 / 0.212 at 65k, 0.422 / 0.439 at 262k, 1.504 / 1.460 at 1M.
 SPLIT_FILL = 2.0
+# registers a thread each kernel is held to (ptxas' -maxrregcount; 0: ptxas' choice). These
+# gathers are latency-bound, so resident threads matter: with 128-thread blocks an SM keeps
+# 10 blocks at 48 registers, 9 at 56, 8 at 64, 6 at 80, 5 at 96 (65,536 registers).
+MAX_REGISTERS = {"density": 0, "forces": 0, "density_pairs": 0, "forces_pairs": 0,
+                 "density_images": 0, "forces_images": 0}
+MAX_REGISTERS_ENV = "HETFLOW_SPH_MAX_REGISTERS"  # e.g. "density_pairs=48,forces=64"
 
 _cuda = {}
 
@@ -50,8 +56,9 @@ def cuda_kernels():
     queries, face_mask = d.queries, d.face_mask
     group_sum, group_thread, put, BLOCK = coop_cuda.group_tools()
     append_block, list_rounds, listed_item, last_block_resets = coop_cuda.list_tools()
+    caps = max_registers()
 
-    @cuda_kernel(fastmath=True)
+    @cuda_kernel(fastmath=True, max_registers=caps["density"])
     def density_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, moment, ps, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 2, group, x.shape[0])
@@ -63,7 +70,7 @@ def cuda_kernels():
         if live and lane == 0:
             rho[i], p[i], moment[i], ps[i] = density_from_sum((sh[0, t], sh[1, t]), mat)
 
-    @cuda_kernel(fastmath=True)
+    @cuda_kernel(fastmath=True, max_registers=caps["density_pairs"])
     def density_pairs_cuda(x, cell_start, grid_f, grid_i, mat, rho, p, moment, ps, sums,
                            faces, counter, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
@@ -82,7 +89,7 @@ def cuda_kernels():
                 rho[i], p[i], moment[i], ps[i] = density_from_sum((sh[0, t], sh[1, t]), mat)
         append_block(slots, at_face, i, faces, counter)
 
-    @cuda_kernel(fastmath=True)
+    @cuda_kernel(fastmath=True, max_registers=caps["density_images"])
     def density_images_cuda(x, cell_start, grid_f, grid_i, mat, sums, faces, counter, rho, p,
                             moment, ps, group):
         sh = cuda.shared.array((2, BLOCK), np.float32)
@@ -99,7 +106,7 @@ def cuda_kernels():
                     (sums[i, 0] + sh[0, t], sums[i, 1] + sh[1, t]), mat)
         last_block_resets(counter)
 
-    @cuda_kernel(fastmath=True)
+    @cuda_kernel(fastmath=True, max_registers=caps["forces"])
     def forces_cuda(x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat, step, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
         i, lane, t, live = group_thread(sh, 3, group, x.shape[0])
@@ -113,7 +120,7 @@ def cuda_kernels():
         if live and lane == 0:
             a[i, 0], a[i, 1], a[i, 2] = accel_from_sum(sh[0, t], sh[1, t], sh[2, t], rho[i])
 
-    @cuda_kernel(fastmath=True)
+    @cuda_kernel(fastmath=True, max_registers=caps["forces_pairs"])
     def forces_pairs_cuda(x, v, rho, ps, cell_start, grid_f, grid_i, mat, a, faces, counter,
                           group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
@@ -129,7 +136,7 @@ def cuda_kernels():
             at_face = face_mask(x[i, 0], x[i, 1], x[i, 2], mat) != 0
         append_block(slots, at_face, i, faces, counter)
 
-    @cuda_kernel(fastmath=True)
+    @cuda_kernel(fastmath=True, max_registers=caps["forces_images"])
     def forces_images_cuda(x, v, rho, ps, moment, cell_start, grid_f, grid_i, mat, step, faces,
                            counter, a, group):
         sh = cuda.shared.array((3, BLOCK), np.float32)
@@ -164,6 +171,19 @@ def split_form(particles):
     if form != "auto":
         return form == "split"
     return particles >= SPLIT_FILL * coop_cuda.fill_threads()
+
+
+def max_registers():
+    """MAX_REGISTERS with $HETFLOW_SPH_MAX_REGISTERS's "kernel=N,..." over it (for
+    measuring; read once, when the kernels are made)."""
+    caps = dict(MAX_REGISTERS)
+    for item in filter(None, os.environ.get(MAX_REGISTERS_ENV, "").replace(" ", "").split(",")):
+        name, _, value = item.partition("=")
+        if name not in caps or not value.isdigit() or 0 < int(value) < 16 or int(value) > 255:
+            raise ParameterError(f"{MAX_REGISTERS_ENV}: {item!r}: use kernel=N with a kernel "
+                                 f"of {sorted(caps)} and N 0 (ptxas' choice) or 16 to 255")
+        caps[name] = int(value)
+    return caps
 
 
 def image_lanes():

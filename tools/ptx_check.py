@@ -132,7 +132,7 @@ def compile_launched(launched):
     return out
 
 
-def registers(ptx):
+def registers(ptx, max_registers=None):
     """(registers, spill store bytes, spill load bytes) of one kernel's PTX once linked for
     sm_90 by the venv's nvJitLink with ptxas' report (-Xptxas=-v), no GPU needed: how many
     threads an SM keeps resident (65,536 registers) and whether it spills (2026-12-24: the
@@ -140,7 +140,8 @@ def registers(ptx):
     import re
     from cuda.bindings import nvjitlink
     data = ptx.encode()
-    options = ["-arch=sm_90", "-Xptxas=-v"]
+    options = ["-arch=sm_90", "-Xptxas=-v"] + (
+        [f"-maxrregcount={max_registers}"] if max_registers else [])
     handle = nvjitlink.create(len(options), options)
     try:
         nvjitlink.add_data(handle, nvjitlink.InputType.PTX, data, len(data), "kernel.ptx")
@@ -166,7 +167,8 @@ def register_table(launched):
         kernel = kernels[name]
         ptx, _ = cuda.compile_ptx(kernel.py_func, types, cc=(9, 0),
                                   fastmath=kernel.targetoptions.get("fastmath", False))
-        out[f"{name.rsplit('.', 1)[-1]}{types}"] = registers(ptx)
+        out[f"{name.rsplit('.', 1)[-1]}{types}"] = registers(
+            ptx, kernel.targetoptions.get("max_registers"))
     return out
 
 
