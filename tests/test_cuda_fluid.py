@@ -145,6 +145,23 @@ def test_density_and_forces_match_cpu_on_same_input(pair, monkeypatch, form, fil
             assert not gpu.cuda.scratch[f"{system}.face_count"].copy_to_host().any()
 
 
+def test_register_caps_are_read_by_kernel_name_and_bad_ones_refused(monkeypatch):
+    """sph_cuda.max_registers: MAX_REGISTERS with $HETFLOW_SPH_MAX_REGISTERS over it, by
+    kernel name; an unknown kernel or a cap ptxas cannot honour is refused, not dropped."""
+    from hetflow.errors import ParameterError
+    monkeypatch.delenv(sph_cuda.MAX_REGISTERS_ENV, raising=False)
+    assert sph_cuda.max_registers() == sph_cuda.MAX_REGISTERS
+    monkeypatch.setenv(sph_cuda.MAX_REGISTERS_ENV, "density_pairs=48, forces=0")
+    caps = sph_cuda.max_registers()
+    assert caps["density_pairs"] == 48 and caps["forces"] == 0
+    assert {k: v for k, v in caps.items() if k != "density_pairs"} == \
+        {k: v for k, v in sph_cuda.MAX_REGISTERS.items() if k != "density_pairs"}
+    for bad in ("density=8", "density=300", "densty=48", "density", "density=-1"):
+        monkeypatch.setenv(sph_cuda.MAX_REGISTERS_ENV, bad)
+        with pytest.raises(ParameterError, match=sph_cuda.MAX_REGISTERS_ENV):
+            sph_cuda.max_registers()
+
+
 def test_split_form_and_image_lanes_are_chosen_by_size_or_by_name(monkeypatch):
     """sph_cuda.split_form: split from SPLIT_FILL times the resident threads on, or as
     $HETFLOW_SPH_FORM names it; any other name is refused, not taken as auto. The image

@@ -162,6 +162,20 @@ def test_key_is_stable_across_processes_and_tells_builds_apart():
     assert kcache.closure_key(fast) == kcache.closure_key(kernel_over("cpu"))
 
 
+def test_a_kernels_own_options_are_part_of_its_key():
+    """Two kernels of one source built with other options (fastmath, a register cap) never
+    share a cache entry: the options are in the index key."""
+    def kernel(a):
+        a[0] = 1.0
+    made = [kcache.on_disk(numba.njit(**options)(kernel), "cpu")
+            for options in ({}, {"fastmath": True}, {"fastmath": True})]
+    keys = [k._cache.options_key for k in made]
+    assert keys[0] != keys[1] and keys[1] == keys[2]
+    sig = numba.types.void(numba.types.float64[:])
+    index = [k._cache._index_key(sig, k.targetctx.codegen()) for k in made[:2]]
+    assert index[0] != index[1]
+
+
 def _a_kernel_of(module):
     return next(v for v in vars(module).values()
                 if hasattr(v, "py_func") and v in kcache._registered)
