@@ -21,7 +21,9 @@ from numba import prange
 from .jit import CPU_KERNEL, CPU_SERIAL, for_target
 
 
-MAX_CELLS = 1 << 24  # 64 MiB of cell_start
+# 256 MiB of cell_start (int32): room for the 16M-particle block of `bench gpu` (1.72e7
+# cells of h over its tank twice as wide), a bound on what a mistyped size allocates
+MAX_CELLS = 1 << 26
 
 
 @dataclass(frozen=True)

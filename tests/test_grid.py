@@ -2,6 +2,7 @@
 particles on cell boundaries and outside the grid's nominal box."""
 import numba
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from hetflow.systems import grid
@@ -81,3 +82,15 @@ def test_sort_is_stable_and_cell_start_is_a_scan():
     assert np.all(np.diff(cells) >= 0)
     for c in np.unique(cells):  # stable: rows of one cell keep their old relative order
         assert np.all(np.diff(order[cells == c]) > 0)
+
+
+def test_a_grid_over_max_cells_is_refused_before_it_is_allocated():
+    """GridSpec.covering names the cells a box needs past MAX_CELLS (a ParameterError, no
+    allocation); the 16M-particle block's grid (bench gpu, 1.72e7 cells) fits."""
+    from hetflow.errors import ParameterError
+    from hetflow.systems.grid import MAX_CELLS
+    big = GridSpec.covering((0, 0, 0), (5.12, 5.12, 5.12), 0.02)
+    assert big.ncells == 258 ** 3 <= MAX_CELLS
+    edge = 0.02 * (round(MAX_CELLS ** (1 / 3)) + 8)
+    with pytest.raises(ParameterError, match="cells, more than"):
+        GridSpec.covering((0, 0, 0), (edge, edge, edge), 0.02)
