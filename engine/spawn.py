@@ -22,36 +22,36 @@ def keep_rows(table, keep):
 
 class SpawnMixin:
     def add_bodies(self, shape, positions_m, orientations=None, velocities_m_s=None,
-                   density_kg_m3=1000.0) -> list:
+                   density_kg_m3=1000.0, angular_velocities_rad_s=None, where="") -> list:
         """Many bodies of one shape at once (one table append, not one per body): positions
-        (n, 3), optional orientations (n, 4) unit quaternions and velocities (n, 3).
-        Returns their entity ids."""
+        (n, 3), optional orientations (n, 4) unit quaternions, velocities (n, 3) and angular
+        velocities (n, 3); `shape` a Shape or an index into world.shapes. Returns their
+        entity ids (World.add_body: one body)."""
         from .params import check_points
-        if isinstance(shape, (int, np.integer)) and not isinstance(shape, (bool, np.bool_)):
-            if not 0 <= shape < len(self.shapes):
-                raise ParameterError(f"shape index {shape} is not in world.shapes")
-            shape = self.shapes[int(shape)]
+        shape = self._shape_of(shape)
         sid = self.add_shape(shape)
         x = check_points("positions_m", positions_m)
         n = len(x)
         q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) if orientations is None else \
             np.array([check_quaternion(o) for o in orientations]).reshape(-1, 4)
-        v = np.zeros((n, 3)) if velocities_m_s is None else \
-            np.array([check_vec3("velocities_m_s", u) for u in velocities_m_s]).reshape(-1, 3)
-        if len(q) != n or len(v) != n:
-            raise ParameterError(f"add_bodies: {n} positions but {len(q)} orientations and "
-                                 f"{len(v)} velocities")
+        v, w = (np.zeros((n, 3)) if vec is None else
+                np.array([check_vec3(name, u) for u in vec]).reshape(-1, 3)
+                for name, vec in (("velocities_m_s", velocities_m_s),
+                                  ("angular_velocities_rad_s", angular_velocities_rad_s)))
+        if len(q) != n or len(v) != n or len(w) != n:
+            raise ParameterError(f"add_bodies: {n} positions but {len(q)} orientations, "
+                                 f"{len(v)} velocities and {len(w)} angular velocities")
         if not np.isfinite(x).all():
             raise ParameterError("add_bodies: positions_m must be finite")
-        mass, inertia = shape.mass_properties(check_positive("density_kg_m3", density_kg_m3))
+        mass, inertia = self._mass_properties(shape, density_kg_m3)
         arms = np.stack([shape.offsets_m.astype(np.float64) @ quat_matrix(qi).T for qi in q])
         particles = (x[:, None, :] + arms).reshape(-1, 3)
-        self.params.container.check_holds(particles, f"add_bodies (shape {shape.name!r}, "
-                                                     f"{n} bodies)")
+        self.params.container.check_holds(
+            particles, f"add_bodies (shape {shape.name!r}, {n} bodies){where}")
         body, rp = self.tables["body"], self.tables["rigid_particle"]
         row0, first0, c = len(body), len(rp), shape.count
         eids = [self._new_entity_id() for _ in range(n)]
-        body.append(n, x=x, q=q, v=v, mass_kg=np.full(n, mass),
+        body.append(n, x=x, q=q, v=v, w=w, mass_kg=np.full(n, mass),
                     inertia_body=np.broadcast_to(inertia, (n, 3, 3)),
                     inv_inertia_body=np.broadcast_to(np.linalg.inv(inertia), (n, 3, 3)),
                     shape=np.full(n, sid), first_particle=first0 + c * np.arange(n),
@@ -60,13 +60,32 @@ class SpawnMixin:
         rp.append(n * c, offset=np.tile(shape.offsets_m, (n, 1)),
                   body=np.repeat(np.arange(row0, row0 + n, dtype=np.int32), c),
                   x=particles,
-                  v=np.repeat(v, c, axis=0))
+                  v=np.repeat(v, c, axis=0) + np.cross(np.repeat(w, c, axis=0),
+                                                       arms.reshape(-1, 3)))
         from .world import Entity
         for k, eid in enumerate(eids):
             self.entities[eid] = Entity(eid, "body", "body", row0 + k, 1)
         self.rigid.add_rigid_radius(shape.radius_m)
         self._rigid_changed()
         return eids
+
+    def _shape_of(self, shape):
+        """A Shape, or the Shape at that index of world.shapes."""
+        if isinstance(shape, (int, np.integer)) and not isinstance(shape, (bool, np.bool_)):
+            if not 0 <= shape < len(self.shapes):
+                raise ParameterError(f"shape index {shape} is not in world.shapes "
+                                     f"({len(self.shapes)} shapes)")
+            shape = self.shapes[int(shape)]
+        return shape
+
+    @staticmethod
+    def _mass_properties(shape, density_kg_m3):
+        """(mass, inertia) of a body of `shape` at density_kg_m3, both checked positive."""
+        mass, inertia = shape.mass_properties(check_positive("density_kg_m3", density_kg_m3))
+        check_positive(f"mass of body (shape {shape.name!r})", mass)
+        if np.linalg.eigvalsh(inertia).min() <= 0:
+            raise ParameterError(f"shape {shape.name!r} has a non-positive-definite inertia")
+        return mass, inertia
 
     def despawn(self, entity):
         """Remove an entity (body, fluid block or static body) now; the others keep their

@@ -26,7 +26,7 @@ from .params import WorldParams, check_points
 from .placer import AutoParams
 from .pipeline import fluid_pipeline, make_resources, rigid_pipeline, rigid_system_names
 from .rigid import (DemParams, RigidCounters, RigidState, Shape, check_positive,
-                    check_quaternion, check_vec3, contact_dt_bound, quat_matrix, rigid_stats)
+                    check_quaternion, check_vec3, contact_dt_bound, rigid_stats)
 from .scheduler import Scheduler
 from .table import Table
 from hetflow.systems.checks import describe_row
@@ -164,38 +164,13 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         density_kg_m3. grow_frames > 0: its particles' contact radius grows from 1/N of the
         shape's to all of it over the next N frames (engine/game.py), so a body spawned
         inside fluid or another body pushes it aside gently. Returns the entity id."""
-        if isinstance(shape, (int, np.integer)) and not isinstance(shape, (bool, np.bool_)):
-            if not 0 <= shape < len(self.shapes):
-                raise ParameterError(f"shape index {shape} is not in world.shapes "
-                                     f"({len(self.shapes)} shapes)")
-            shape = self.shapes[int(shape)]
-        sid = self.add_shape(shape)
-        density = check_positive("density_kg_m3", density_kg_m3)
-        x = check_vec3("position_m", position_m)
-        v = check_vec3("velocity_m_s", velocity_m_s)
+        x, v = check_vec3("position_m", position_m), check_vec3("velocity_m_s", velocity_m_s)
         w = check_vec3("angular_velocity_rad_s", angular_velocity_rad_s)
-        q = check_quaternion(orientation)
-        mass, inertia = shape.mass_properties(density)
-        check_positive(f"mass of body (shape {shape.name!r})", mass)
-        if np.linalg.eigvalsh(inertia).min() <= 0:
-            raise ParameterError(f"shape {shape.name!r} has a non-positive-definite inertia")
-        rot = quat_matrix(q)
-        arm = shape.offsets_m.astype(np.float64) @ rot.T
-        self.params.container.check_holds(
-            x + arm, f"add_body (shape {shape.name!r}) at ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}) m")
-        body, rp = self.tables["body"], self.tables["rigid_particle"]
-        row, first, n = len(body), len(rp), shape.count
-        eid = self._new_entity_id()
-        body.append(1, x=x, q=q, v=v, w=w, mass_kg=mass, inertia_body=inertia,
-                    inv_inertia_body=np.linalg.inv(inertia), shape=sid, first_particle=first,
-                    particle_count=n, radius_m=shape.radius_m, bound_m=shape.bound_m, entity=eid)
-        rp.append(n, offset=shape.offsets_m, body=np.full(n, row, np.int32), x=x + arm,
-                  v=v + np.cross(w, arm))
-        self.entities[eid] = Entity(eid, "body", "body", row, 1)
+        eid, = self.add_bodies(shape, [x], [check_quaternion(orientation)], [v],
+                               density_kg_m3, angular_velocities_rad_s=[w],
+                               where=f" at ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}) m")
         if grow_frames:
             self.grow_body(eid, grow_frames)
-        self.rigid.add_rigid_radius(shape.radius_m)
-        self._rigid_changed()
         return eid
 
     def add_static(self, positions_m, radius_m) -> int:
@@ -209,8 +184,8 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
                                       index=row)
         st = self.tables["static_particle"]
         eid, first = self._new_entity_id(), len(st)
-        st.append(len(x), x=x, radius_m=np.full(len(x), radius), id=np.arange(first, first + len(x)),
-                  entity=np.full(len(x), eid, np.int32))
+        st.append(len(x), x=x, radius_m=np.full(len(x), radius),
+                  id=np.arange(first, first + len(x)), entity=np.full(len(x), eid, np.int32))
         self.entities[eid] = Entity(eid, "static", "static_particle", first, len(x))
         r = self.rigid
         r.static_lo = np.vstack([r.static_lo, (x.min(0) - radius)[None]]).astype(np.float32)
