@@ -319,25 +319,26 @@ class CudaContext:
     # --- graphs -------------------------------------------------------------------------
     def run(self, key, launch_all, columns):
         """Run `launch_all()` (the launches of one step segment): plainly, or captured once
-        per `key` and replayed. `columns` are the Column objects the launches touch."""
+        per `key` and replayed. `columns` are the Column objects the launches touch.
+        Returns how: "plain", "captured" (captured now, then launched) or "graph"."""
         if not self.use_graphs:
             launch_all()
             return "plain"
         key = (key, self.generation)
-        entry = self.graphs.get(key)
+        entry, how = self.graphs.get(key), "graph"
         if entry is None:
             if key not in self.seen:
                 self.seen.add(key)
                 launch_all()
                 return "plain"
-            entry = self._capture(key, launch_all, columns)
+            entry, how = self._capture(key, launch_all, columns), "captured"
             if entry is None:
                 return "plain"
         entry.launch(self._handle or self.stream_handle())
         self.graph_launches += 1
         for col, state in entry.end_state:
             col.restore_device_state(state)
-        return "graph"
+        return how
 
     def _capture(self, key, launch_all, columns):
         from cuda.bindings import driver

@@ -84,7 +84,8 @@ class CudaSegments:
             ev0, ev1 = self._events(ctx)
             ev0.record(ctx.stream)
             t0 = time.perf_counter()
-        ctx.run(key, launch_all, cols)
+        if ctx.run(key, launch_all, cols) != "graph" and ctx.use_graphs:
+            self._frame_settled = False  # a first run or a capture: not a steady frame
         if timed:
             host_s = time.perf_counter() - t0
             ev1.record(ctx.stream)

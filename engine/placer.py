@@ -2,26 +2,29 @@
 
 `placement="auto"` (or HETFLOW_BACKEND=auto) hands the choice to an AutoPlacer. The
 pipeline is cut into groups of contiguous systems (placement_groups; System.own_group marks
-one that stands alone) that exchange large columns every substep, so a group is judged as one unit and its data
-does not bounce between devices: the fluid pipeline is one group; the rigid pipeline is the
-broad phase (the paper runs it on the CPU cores while the GPU sorts, Fig. 5) and the rest.
+one that stands alone) that exchange large columns every substep, so a group is judged as
+one unit and its data does not bounce between devices: the fluid pipeline is one group;
+the rigid pipeline is the broad phase (the paper runs it on the CPU cores while the GPU
+sorts, Fig. 5) and the rest.
 A candidate is one device per group; candidates that would leave a CPU reader with a column
 CUDA does not produce are dropped (Scheduler's PlacementError).
 
 Without a CUDA device every candidate is the CPU one: auto is then "cpu", said in the log.
-With one, the placer measures each candidate for real: `warmup_frames` frames (compilation,
-graph capture, the columns' one-time move) that do not count, then `probe_frames` frames
-timed from the first substep to the end of the frame with the device synchronised, in
-seconds per substep (frames differ in substep count); one over `far_ratio` times the best so
-far needs no more frames. It takes the fastest. While running it
-keeps a moving average of the current candidate's time per substep and measures the other
-candidates again every `retest_frames` frames, when the workload changes (fluid, body,
-static particle counts) or when the average drifts by more than `drift` from what was
-measured (on the timer it leaves out candidates over far_ratio times slower: a game should
-not stall on a CPU frame of a million particles every few seconds); it switches only to a
-candidate faster by more than `margin` (hysteresis), so
-that noise does not make it flap. Every measurement and decision goes to the scheduler's
-log, which the Rerun recording shows.
+With one, the placer measures each candidate for real: `warmup_frames` frames (the
+columns' one-time move) and then every frame that is not settled (a kernel compiled, or a
+CUDA segment ran plainly or was captured into its graph: a placement's first two or three
+frames; at most `settle_frames` of them) do not count; then `probe_frames` frames timed from
+the first substep to the end of the frame with the device synchronised, in seconds per
+substep (frames differ in substep count); one over `far_ratio` times the best so far needs
+no more frames. It takes the fastest. While running it keeps a moving average of the current
+candidate's time per substep and measures the other candidates again every `retest_frames`
+frames, when the workload changes (fluid, body, static particle counts) or when the average
+grows past `drift` over what was measured (a placement that got faster is still the best:
+its measurement follows it down instead); except on a workload change it leaves out the
+candidates over far_ratio times slower (a game should not stall on a CPU frame of a million
+particles every few seconds). It switches only to a candidate faster by more than `margin`
+(hysteresis), so that noise does not make it flap. Every measurement and decision goes to
+the scheduler's log, which the Rerun recording shows.
 """
 from dataclasses import dataclass
 
@@ -33,6 +36,7 @@ from .table import CPU, CUDA
 class AutoParams:
     """How the auto placement measures and when it switches (see module doc)."""
     warmup_frames: int = 1
+    settle_frames: int = 4  # unsettled frames (compiles, first runs, captures) skipped at most
     probe_frames: int = 3
     retest_frames: int = 300
     margin: float = 0.15   # switch only to a candidate at least 15% faster per substep
@@ -48,9 +52,11 @@ class AutoParams:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ParameterError(f"AutoParams.{name} must be an integer >= 1, got {value!r}")
-        if not isinstance(self.warmup_frames, int) or self.warmup_frames < 0:
-            raise ParameterError(f"AutoParams.warmup_frames must be an integer >= 0, got "
-                                 f"{self.warmup_frames!r}")
+        for name in ("warmup_frames", "settle_frames"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                raise ParameterError(f"AutoParams.{name} must be an integer >= 0, got "
+                                     f"{value!r}")
         if not (isinstance(self.far_ratio, (int, float)) and self.far_ratio > 1.0):
             raise ParameterError(f"AutoParams.far_ratio must be a number > 1, got "
                                  f"{self.far_ratio!r}")
@@ -147,8 +153,11 @@ class AutoPlacer:
         self.queue = list(self.keys) if len(self.keys) > 1 else []  # keys left to measure
         self.ema_s = None          # running average of the current key
         self.frames_in, self.samples = 0, []  # frames on the running key since it started
+        self.unsettled = 0         # of those, frames skipped as not settled
         self.since_test, self.load = 0, None
         self.decisions = []        # (frame, key, reason) at the end of every round
+        self.frames_seen = 0       # frames handed to frame_done (world.step frames, or the
+        # substeps of a world driven by world.substep: each is a frame to the scheduler)
 
     def first(self):
         """The placement to start with: the first to measure, or the only candidate."""
@@ -174,17 +183,22 @@ class AutoPlacer:
         return (key not in self.profiled and self.frames_in == self.params.warmup_frames
                 and CUDA in self.options[self.keys.index(key)].values())
 
-    def frame_done(self, world, wall_s, substeps, profiled=False):
-        """Account one frame run on the placement this placer last asked for. Returns (the
+    def frame_done(self, world, wall_s, substeps, profiled=False, settled=True):
+        """Account one frame run on the placement this placer last asked for; `settled`:
+        no kernel compiled in it and every CUDA segment replayed its graph. Returns (the
         placement to switch to or None, log lines)."""
         if not substeps or len(self.keys) == 1:
             return None, []
+        self.frames_seen += 1
         if profiled:
             self.profiled.add(self.queue[0] if self.queue else self.current)
             return None, []
         self.frames_in += 1
         if self.frames_in <= self.params.warmup_frames:
-            return None, []  # compilation, capture, the columns' move: not steady state
+            return None, []  # the columns' move: not steady state
+        if not settled and self.unsettled < self.params.settle_frames:
+            self.unsettled += 1
+            return None, []  # compiles, a first plain run, a capture
         if self.queue:
             return self._probe(world, wall_s / substeps)
         return self._watch(world, wall_s / substeps)
@@ -210,8 +224,8 @@ class AutoPlacer:
         reason = ("fastest" if keep is None else
                   f"kept: no other {100 * p.margin:.0f}% faster" if self.current == keep else
                   f"faster than {keep} by over {100 * p.margin:.0f}%")
-        self.decisions.append((world.frame, self.current, reason))
-        lines.append(f"auto: frame {world.frame}: {self.current} ({reason})")
+        self.decisions.append((self.frames_seen, self.current, reason))
+        lines.append(f"auto: frame {self.frames_seen}: {self.current} ({reason})")
         self.ema_s, self.since_test, self.load = self.round_s[self.current], 0, workload(world)
         return self._start(self.current, keep_frames=self.current == key), lines
 
@@ -240,25 +254,27 @@ class AutoPlacer:
         self.ema_s = (1 - p.ema_alpha) * self.ema_s + p.ema_alpha * per_substep
         self.since_test += 1
         base = self.measured_s[self.current]
+        if self.ema_s < (1 - p.drift) * base:  # faster than measured: still the best
+            base = self.measured_s[self.current] = self.ema_s
         changed = workload(world) != self.load
         why = ("workload changed" if changed else
-               "time drifted" if abs(self.ema_s - base) > p.drift * base else
+               "time drifted" if self.ema_s > (1 + p.drift) * base else
                f"{p.retest_frames} frames" if self.since_test >= p.retest_frames else None)
         if why is None:
             return None, []
         others = [k for k in self.keys if k != self.current]
-        if why.endswith("frames"):  # on the timer, leave out what was far slower
+        if not changed:  # leave out what was far slower: a stall, not a contender
             others = [k for k in others if self.measured_s[k] <= p.far_ratio * self.ema_s]
         self.since_test = 0
         if not others:
             return None, []
         self.round_s = {self.current: self.ema_s}
         self.queue = others
-        return self._start(others[0]), [f"auto: frame {world.frame}: re-test ({why})"]
+        return self._start(others[0]), [f"auto: frame {self.frames_seen}: re-test ({why})"]
 
     def _start(self, key, keep_frames=False):
         """The placement of `key`, its frame count restarted (None: it is running)."""
         if keep_frames:
             return None
-        self.frames_in, self.samples = 0, []
+        self.frames_in, self.samples, self.unsettled = 0, [], 0
         return self.options[self.keys.index(key)]

@@ -28,6 +28,7 @@ from .placer import AutoParams, AutoPlacer, describe, placement_groups
 from .scheduler_auto import AutoScheduling
 from .table import CPU, CUDA
 from hetflow.systems.checks import check_state, check_step_state, check_written, non_finite_error
+from hetflow.systems.kcache import compile_count
 
 
 @dataclass
@@ -115,6 +116,7 @@ class Scheduler(CudaSegments, AutoScheduling):
         self.system_s = {}  # (system, device) -> moving average of seconds per call
         self._plans = {}
         self.auto, self._frame_t0, self._frame_substeps = None, None, 0
+        self._frame_settled, self._frame_compiles = True, 0
         device_of = self._resolve(self.placement)
         if AUTO in device_of.values():
             pins = {s.name: CPU if device_of[s.name] == AUTO else device_of[s.name]
@@ -209,6 +211,9 @@ class Scheduler(CudaSegments, AutoScheduling):
         if self._frame_t0 is None:
             self._frame_t0 = self.clock()
             frames.begin(world)
+            # settled: no kernel compiled and every CUDA segment replayed its graph (a
+            # placement's first frames run plainly and capture: not its steady time)
+            self._frame_settled, self._frame_compiles = True, compile_count()
             self._profiling = self.auto is not None and self.auto.wants_profile()
             if self.render_load is not None:  # the host game's GPU work of this frame
                 self.render_load.launch(world, self.cuda_context(world))
@@ -299,7 +304,8 @@ class Scheduler(CudaSegments, AutoScheduling):
         substeps = self._frame_substeps
         self._frame_t0, self._frame_substeps = None, 0
         if self.auto is not None:
-            self._auto_frame(world, wall_s, substeps)
+            settled = self._frame_settled and compile_count() == self._frame_compiles
+            self._auto_frame(world, wall_s, substeps, settled)
 
     def timing_table(self):
         rows = [(name, t.device, t.calls, t.mean_ms) for name, t in self.timings.items()]

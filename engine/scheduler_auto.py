@@ -48,13 +48,14 @@ class AutoScheduling:
         rows = list(self.frames.history)[-10:]
         return sum(r.substeps for r in rows) / len(rows) if rows else 1
 
-    def _auto_frame(self, world, wall_s, substeps):
-        new, lines = self.auto.frame_done(world, wall_s, substeps, profiled=self._profiling)
+    def _auto_frame(self, world, wall_s, substeps, settled=True):
+        new, lines = self.auto.frame_done(world, wall_s, substeps, profiled=self._profiling,
+                                          settled=settled)
         self.log.extend(lines)
         if new is not None and new != self.device_of:
             to_host(world)
             self._place(new)
-            self.log.append(f"auto: frame {world.frame}: now "
+            self.log.append(f"auto: frame {self.auto.frames_seen}: now "
                             f"{describe(self.auto.groups, self.device_of)}")
 
 

@@ -57,15 +57,15 @@ def fill_threads():
     return int(fill) if fill is not None else resident_threads()
 
 
-def group_for(particles, rows=MAX_GROUP):
+def group_for(particles, rows=MAX_GROUP, fill=None):
     """Threads per particle: the largest power of two <= MAX_GROUP (or
     $HETFLOW_CUDA_MAX_GROUP, for tuning) and <= rows (the cell rows one query walks), keeping
-    particles * group <= the resident threads (or $HETFLOW_CUDA_FILL_THREADS)."""
+    particles * group <= `fill` (default: the resident threads, fill_threads)."""
     g = SIM_MAX_GROUP if simulator_enabled() else int(os.environ.get(MAX_GROUP_ENV, MAX_GROUP))
     if g < 1 or g & (g - 1) or BLOCK % g:
         raise ParameterError(f"{MAX_GROUP_ENV}={g}: threads per particle must be a power of "
                              f"two dividing {BLOCK}")
-    fill = fill_threads()
+    fill = fill_threads() if fill is None else fill
     while g > 1 and (particles * g > fill or g > rows):
         g //= 2
     return g
@@ -199,11 +199,51 @@ def put_sum():
     return cuda_kernels()["put_sum"]
 
 
-def launch(ctx, kernel, particles, *args, rows=MAX_GROUP):
+def launch(ctx, kernel, particles, *args, rows=MAX_GROUP, occupancy=False):
     """Launch `kernel` with group_for(particles, rows) threads per particle; the kernel's
-    last argument is the group size."""
-    group = group_for(particles, rows)
+    last argument is the group size. occupancy: fill what the card keeps resident of this
+    kernel (kernel_fill: its registers), not of the device's thread limit."""
+    fill = kernel_fill(kernel, args) if occupancy else None
+    group = group_for(particles, rows, fill)
     ctx.launch(kernel, particles * group, *args, group, block=BLOCK)
+
+
+_kernel_fill = {}
+
+
+def kernel_fill(kernel, args):
+    """Threads the card keeps resident of `kernel`: SMs x the BLOCK-thread blocks an SM
+    holds at the kernel's registers (compiled here for `args` + the group, as its launch
+    would: the same signature, from the disk cache where it is there), at most the device's
+    threads per SM. fill_threads() under the simulator or with $HETFLOW_CUDA_FILL_THREADS.
+    (The SPH kernels at 80-96 registers: 640-768 threads an SM, not 2048; 65,536 particles
+    then fill an H200 at one thread each, 0.163 ms a step against 0.182 at four, measured
+    2026-12-24 20:09, docs/results.md.)"""
+    if simulator_enabled() or os.environ.get(FILL_THREADS_ENV) is not None:
+        return fill_threads()
+    fill = _kernel_fill.get(kernel)
+    if fill is None:
+        try:
+            types = tuple(kernel.typeof_pyval(a) for a in args) + (kernel.typeof_pyval(1),)
+            fill = resident_at(kernel.compile(types).regs_per_thread)
+        except Exception as exc:  # noqa: BLE001 - a tuning figure: the launch says the rest
+            import sys
+            print(f"hetflow: no register count for {kernel.py_func.__name__} ({exc!r}); its "
+                  "threads per particle follow the device's resident threads", file=sys.stderr)
+            fill = fill_threads()
+        _kernel_fill[kernel] = fill
+    return fill
+
+
+def resident_at(regs):
+    """Threads the current device keeps resident of a kernel of `regs` registers a thread
+    in BLOCK-thread blocks (registers are given a warp at a time, in 256s)."""
+    from numba import cuda
+    dev = cuda.get_current_device()
+    per_warp = -(-regs * 32 // 256) * 256
+    blocks = getattr(dev, "MAX_REGISTERS_PER_MULTIPROCESSOR", 65536) // (per_warp * BLOCK // 32)
+    per_sm = min(getattr(dev, "MAX_THREADS_PER_MULTI_PROCESSOR", 2048), max(blocks, 1) * BLOCK)
+    return getattr(dev, "MULTIPROCESSOR_COUNT", 132) * per_sm
 
 
 def list_tools():

@@ -411,6 +411,11 @@ def clear() -> int:
     return len(removed)
 
 
+def compile_count() -> int:
+    """Kernels compiled (cache misses) in this process so far."""
+    return _compiled["count"]
+
+
 def compile_stats() -> dict:
     """Kernels compiled (cache misses) in this process and the seconds they took."""
     return {"compiled": _compiled["count"], "compile_s": round(_compiled["seconds"], 3),

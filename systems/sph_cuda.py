@@ -221,13 +221,13 @@ def density_system_cuda(world, dt_s):
            f["ps"].device_out((n,)))
     rows = coop_cuda.FLUID_GRID_ROWS
     if not split_form(n):
-        coop_cuda.launch(ctx, k["density"], n, x, *grid, *out, rows=rows)
+        coop_cuda.launch(ctx, k["density"], n, x, *grid, *out, rows=rows, occupancy=True)
         return
     lanes = image_lanes()  # before the pair kernel appends: nothing raises between the two
     sums = ctx.scratch_array("sph_density.sums", (n, 2), np.float32)
     faces, counter = _face_list(ctx, "sph_density", n)
     coop_cuda.launch(ctx, k["density_pairs"], n, x, *grid, *out, sums, faces, counter,
-                     rows=rows)
+                     rows=rows, occupancy=True)
     coop_cuda.launch_list(ctx, k["density_images"], n, lanes, x, *grid, sums, faces, counter,
                           *out)
 
@@ -242,11 +242,11 @@ def forces_system_cuda(world, dt_s):
     rows = coop_cuda.FLUID_GRID_ROWS
     if not split_form(n):
         coop_cuda.launch(ctx, k["forces"], n, x, v, rho, ps, moment, *grid, ctx.step, a,
-                         rows=rows)
+                         rows=rows, occupancy=True)
         return
     lanes = image_lanes()
     faces, counter = _face_list(ctx, "sph_forces", n)
     coop_cuda.launch(ctx, k["forces_pairs"], n, x, v, rho, ps, *grid, a, faces, counter,
-                     rows=rows)
+                     rows=rows, occupancy=True)
     coop_cuda.launch_list(ctx, k["forces_images"], n, lanes, x, v, rho, ps, moment, *grid,
                           ctx.step, faces, counter, a)

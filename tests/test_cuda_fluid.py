@@ -407,6 +407,57 @@ def test_group_for_gives_no_lane_without_a_row(monkeypatch):
     assert coop_cuda.group_for(1 << 17, rows=25) == 8  # 2^17 x 8 = the fill
 
 
+def test_the_sph_group_fills_what_the_card_keeps_resident_of_its_kernel(monkeypatch, capsys):
+    """coop_cuda.kernel_fill: SMs x the 128-thread blocks an SM holds at the kernel's
+    registers (a warp's registers in 256s, 65,536 an SM), at most its threads an SM; the SPH
+    launches take their group from it, so 65,536 particles of a 96-register kernel get one
+    thread each where the device's 2,048 threads an SM would give four. A kernel whose
+    registers cannot be read keeps the device rule, said on stderr."""
+    from types import SimpleNamespace
+
+    import numba.cuda
+    from hetflow.systems import coop_cuda
+    dev = SimpleNamespace(MULTIPROCESSOR_COUNT=132, MAX_THREADS_PER_MULTI_PROCESSOR=2048,
+                          MAX_REGISTERS_PER_MULTIPROCESSOR=65536)
+    monkeypatch.setattr(numba.cuda, "get_current_device", lambda: dev, raising=False)
+    assert coop_cuda.resident_at(96) == 132 * 640   # 5 blocks
+    assert coop_cuda.resident_at(80) == 132 * 768   # 6
+    assert coop_cuda.resident_at(56) == 132 * 1152  # 9
+    assert coop_cuda.resident_at(48) == 132 * 1280  # 10
+    assert coop_cuda.resident_at(16) == 132 * 2048  # the thread limit
+    monkeypatch.setattr(coop_cuda, "simulator_enabled", lambda: False)
+    monkeypatch.delenv(coop_cuda.FILL_THREADS_ENV, raising=False)
+    monkeypatch.setenv(coop_cuda.MAX_GROUP_ENV, "16")
+    monkeypatch.setattr(coop_cuda, "_resident", [132 * 2048])
+
+    class Kernel:
+        py_func = SimpleNamespace(__name__="forces_like")
+
+        def __init__(self, regs):
+            self.regs, self.compiled = regs, []
+
+        def typeof_pyval(self, value):
+            return type(value).__name__
+
+        def compile(self, types):
+            if self.regs is None:
+                raise RuntimeError("no cufunc")
+            self.compiled.append(types)
+            return SimpleNamespace(regs_per_thread=self.regs)
+    heavy = Kernel(96)
+    fill = coop_cuda.kernel_fill(heavy, (np.zeros(3), 1.5))
+    assert fill == 132 * 640 and heavy.compiled == [("ndarray", "float", "int")]
+    assert coop_cuda.kernel_fill(heavy, ()) == fill and len(heavy.compiled) == 1  # once
+    rows = coop_cuda.FLUID_GRID_ROWS
+    assert coop_cuda.group_for(65536, rows, fill) == 1
+    assert coop_cuda.group_for(65536, rows) == 4     # the device's threads alone
+    assert coop_cuda.group_for(8192, rows, fill) == 8  # S4's fluid: unchanged
+    assert coop_cuda.kernel_fill(Kernel(None), ()) == 132 * 2048
+    assert "no register count for forces_like" in capsys.readouterr().err
+    monkeypatch.setenv(coop_cuda.FILL_THREADS_ENV, "1000")  # tuning overrides the kernel's
+    assert coop_cuda.kernel_fill(Kernel(96), ()) == 1000
+
+
 def test_device_bytes_account_for_the_fluid_columns():
     """`hetflow bench gpu` reports bytes per particle on the device (issue 17) from
     CudaContext.device_bytes: at least the fluid's float32 x, v, a, rho, p device copies."""

@@ -122,6 +122,48 @@ def test_retest_on_the_timer_workload_change_and_drift_with_hysteresis():
     assert ALL_CUDA in seen[:5] and placer.current == ALL_CUDA
 
 
+def test_unsettled_frames_do_not_count_and_faster_is_no_drift():
+    """A placement's first frames (a plain first run, the graph capture, a compile) are not
+    its steady time: frames_done with settled=False are skipped (settle_frames at most), so
+    the capture's 5x does not make the fastest look slow. Once it runs, getting faster is no
+    reason to re-test (the measurement follows it down); getting slower past `drift` is, and
+    then the far slower candidates are left out."""
+    p = AutoParams(warmup_frames=1, probe_frames=2, settle_frames=2, retest_frames=10 ** 6)
+    placer = rigid_placer(p)
+    cost = {ALL_CUDA: 1.0, PAPER_MIX: 1.6, ALL_CPU: 4.0}
+    running, seen, world, fresh = placer.first(), [], fake_world(), 0
+    for _ in range(40):
+        key = placer.keys[placer.options.index(running)]
+        seen.append(key)
+        fresh = fresh + 1 if seen[-2:-1] == [key] else 1
+        settled = fresh > 3  # the warm-up frame, then two unsettled (plain run, capture)
+        wall = 1e-3 * cost[key] * (1 if settled else 5)
+        new, _ = placer.frame_done(world, wall, 1, settled=settled)
+        running = new or running
+    assert placer.current == ALL_CUDA
+    assert placer.measured_s[ALL_CUDA] == pytest.approx(1.0e-3)
+    assert placer.measured_s[PAPER_MIX] == pytest.approx(1.6e-3)
+    assert seen[:5] == [ALL_CUDA] * 5  # warm-up, 2 unsettled, 2 timed
+    tested = len(placer.decisions)
+    cost[ALL_CUDA] = 0.4
+    drive(placer, cost, 60, world, substeps=1)
+    assert len(placer.decisions) == tested and placer.current == ALL_CUDA
+    assert placer.measured_s[ALL_CUDA] < 0.5e-3 * (1 + p.drift)
+    cost[ALL_CUDA] = 1.5  # slower than measured past drift: a re-test, the CPU left out
+    seen = drive(placer, cost, 40, world, substeps=1)
+    assert PAPER_MIX in seen and ALL_CPU not in seen
+    assert len(placer.decisions) > tested
+
+
+def test_a_frame_that_never_settles_still_counts_after_settle_frames():
+    p = AutoParams(warmup_frames=0, probe_frames=1, settle_frames=3)
+    placer = rigid_placer(p)
+    for _ in range(3):
+        assert placer.frame_done(fake_world(), 1e-3, 1, settled=False) == (None, [])
+    new, lines = placer.frame_done(fake_world(), 1e-3, 1, settled=False)
+    assert new is not None and "measured" in lines[0]
+
+
 def test_auto_params_are_checked():
     with pytest.raises(ParameterError, match="margin"):
         AutoParams(margin=0.0)
