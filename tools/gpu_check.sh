@@ -13,6 +13,8 @@
 #                                      scenes, render load 4 ms, overlap off), JSON in DIR;
 #                                      then the body-grid broad phase and S4 settled (30
 #                                      frames) on CUDA
+#   tools/gpu_check.sh frame [CF RB]  host profile of all-CUDA frames (tools/prof_frame.py;
+#                                      ~90 s of compiles first on a bare machine)
 #   tools/gpu_check.sh warp-stage     copy .gpu/warp.part0 (the first half of Warp) to /tmp
 #   tools/gpu_check.sh peer ARGS..     join it with .gpu/warp.part1, hetflow bench peer ARGS
 #   tools/gpu_check.sh first DIR       the call that resolves the most (<= 9.5 min): CUDA tests
@@ -46,6 +48,7 @@ case "$what" in
     python3 -m pytest -q -p no:cacheprovider $jobs tests/test_cuda_*.py \
       --deselect tests/test_cuda_fluid.py::test_every_launched_kernel_compiles_for_sm90_without_float64 "$@" ;;
   bench) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'gpu'] + sys.argv[1:]))" "$@" ;;
+  frame) python3 -m hetflow.tools.prof_frame "$@" ;;
   startup) python3 -c "from hetflow.cli import main; import sys; sys.exit(main(['bench', 'startup', '--backend', 'cuda'] + sys.argv[1:]))" "$@" ;;
   all)
     out=${1:?usage: $0 all DIR}; mkdir -p "$out"; t0=$(date +%s)
@@ -118,5 +121,5 @@ case "$what" in
       echo "== before (round $round)"; PYTHONPATH=/tmp/site:/tmp/base/hf bench "$@"
       echo "== after (round $round)"; bench "$@"
     done ;;
-  *) echo "usage: $0 tests|bench|startup|compare|groups|sched|warp-stage|peer|first|short|all ..."; exit 2 ;;
+  *) echo "usage: $0 tests|bench|startup|frame|compare|groups|sched|warp-stage|peer|first|short|all ..."; exit 2 ;;
 esac
