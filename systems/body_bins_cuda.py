@@ -5,18 +5,17 @@ the fluid sort's scan and scatter, then each F slot copied to its stable row
 (grid_cuda.stable_row: slot order inside a cell, as the CPU's counting sort). Every sorted
 slot is keyed (the culled and non-F ones get the sentinel), so the launch shapes are fixed
 (graph replay)."""
+import functools
+
 import numpy as np
 
 from . import grid_cuda, rigidgrid_cuda
 from .body_bins import build
 from .jit import cuda_kernel, for_target
 
-_cuda = {}
 
-
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     sentinel_key, bin_key, put_bin_row = for_target(build, "cuda")
@@ -47,8 +46,7 @@ def cuda_kernels():
             i, r = stable_row(order, key, cell_start, k)
             put_bin_row(r, i, sx, sv, sbody, bradius, bx, bv, brad, bbody)
 
-    _cuda.update(count=bin_count_cuda, gather=gather_bins_cuda)
-    return _cuda
+    return dict(count=bin_count_cuda, gather=gather_bins_cuda)
 
 
 def bin_body_particles_cuda(world, dt_s):

@@ -10,6 +10,8 @@ where the fluid cell is marked within h of one (near_static_h), and the F bodies
 (body_bin, systems/body_bins.py), queried inside narrow.box: boundary.near_gates, the same
 gates as on the CPU.
 """
+import functools
+
 import numpy as np
 
 from hetflow.schema import BODY_F
@@ -17,12 +19,9 @@ from hetflow.schema import BODY_F
 from . import boundary, broadphase, coop_cuda
 from .jit import cuda_kernel, for_target
 
-_cuda = {}
 
-
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     b = for_target(boundary.build, "cuda")
@@ -85,9 +84,8 @@ def cuda_kernels():
         if active and lane == 0:
             add_rigid_pressure(spart[k], sh[0, t], sh[1, t], sh[2, t], pforce, pforce_fluid)
 
-    _cuda.update(density=boundary_density_cuda, pressure_fluid=boundary_pressure_fluid_cuda,
-                 pressure_rigid=boundary_pressure_rigid_cuda)
-    return _cuda
+    return dict(density=boundary_density_cuda, pressure_fluid=boundary_pressure_fluid_cuda,
+                pressure_rigid=boundary_pressure_rigid_cuda)
 
 
 def _rigid_args(world):

@@ -21,6 +21,8 @@ launch shapes never depend on how many bodies were flagged (the capturable form 
 culling). The pair list is variable-length, so it is not made per substep: `pairs_cuda`
 makes it on request from the per-body counts (the same list as the CPU's, same order).
 """
+import functools
+
 import numpy as np
 
 from hetflow.cuda_graph import simulator_enabled
@@ -35,12 +37,10 @@ from .jit import cuda_kernel, for_target
 # every thread is a Python thread.
 BIN_THREADS = 64 if simulator_enabled() else 1024
 TILE = coop_cuda.BLOCK  # threads per block of the flags kernel (its box reduction's width)
-_cuda = {}
 
 
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     body_aabb, widest, set_grid, body_key, flag_body, _ = for_target(broadphase.build_grid,
@@ -160,9 +160,8 @@ def cuda_kernels():
             cuda.atomic.min(fbox, (0, t), ub[t, 0])
             cuda.atomic.max(fbox, (0, 3 + t), ub[3 + t, 0])
 
-    _cuda.update(bin=bin_bodies_cuda, flags=flag_bodies_cuda,
-                 pairs=broadphase.BODY_PAIRS.cuda())
-    return _cuda
+    return dict(bin=bin_bodies_cuda, flags=flag_bodies_cuda,
+                pairs=broadphase.BODY_PAIRS.cuda())
 
 
 def _grid_scratch(ctx, n):

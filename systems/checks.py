@@ -24,6 +24,7 @@ max per block, 4 bytes back). A non-finite speed or position comes back as +inf 
 then looks on the host for the particle to name). The check kernels are compiled without
 fastmath, which would let the compiler assume no NaN/inf and drop the tests.
 """
+import functools
 import math
 
 import numpy as np
@@ -180,13 +181,11 @@ def check_step_state(world):
 from . import coop_cuda
 from .jit import cuda_kernel
 
-_cuda = {}
 BLOCK = 256
 
 
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     block_max = coop_cuda.cuda_kernels()["block_max"]
@@ -233,8 +232,7 @@ def cuda_kernels():
         if t == 0:
             cuda.atomic.max(out, 0, sh[0])
 
-    _cuda.update(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row)
-    return _cuda
+    return dict(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row)
 
 
 def check_columns_cuda(ctx, world, column_names, system_name):

@@ -16,6 +16,7 @@ on an H100 under the old rule, a 4x fill and no row cap: 65,536 fluid particles 
 0.174 ms at 16 lanes, 262,144 0.307 -> 0.433 ms at 4 lanes; the paper scenes' hash-grid
 gathers gained at 16 lanes with 8,192 particles, 0.5x the resident threads.)
 """
+import functools
 import os
 
 import numpy as np
@@ -31,7 +32,6 @@ FILL_THREADS = 132 * 2048  # what an H100 keeps resident; the device's own count
 FILL_THREADS_ENV = "HETFLOW_CUDA_FILL_THREADS"  # for tuning
 FLUID_GRID_ROWS = 9  # a fluid-grid query (cell = h): 3 x 3 rows of 3 cells (gather.py)
 
-_cuda = {}
 _resident = []
 
 
@@ -71,9 +71,8 @@ def group_for(particles, rows=MAX_GROUP, fill=None):
     return g
 
 
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda  # a module global: the simulator swaps it for its own while a kernel runs
     from numba import cuda
 
@@ -181,10 +180,9 @@ def cuda_kernels():
                 counter[0] = 0
                 counter[1] = 0
 
-    _cuda.update(group_sum=group_sum, group_thread=group_thread, put=put, put_sum=put_sum,
-                 block_max=block_max, append_block=append_block, list_rounds=list_rounds,
-                 listed_item=listed_item, last_block_resets=last_block_resets)
-    return _cuda
+    return dict(group_sum=group_sum, group_thread=group_thread, put=put, put_sum=put_sum,
+                block_max=block_max, append_block=append_block, list_rounds=list_rounds,
+                listed_item=listed_item, last_block_resets=last_block_resets)
 
 
 def group_tools():

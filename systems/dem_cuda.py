@@ -7,6 +7,8 @@ forces without atomics; fluid particles outside narrow.box (the broad phase's pa
 of the F bodies) skip the rigid search. Compiled without fastmath, like the CPU kernels
 (both sides of a pair must round alike).
 """
+import functools
+
 import numpy as np
 
 
@@ -14,13 +16,11 @@ from . import broadphase, coop_cuda, dem, gather
 from .dem import C_INV_MF
 from .jit import cuda_kernel, for_target
 
-_cuda = {}
 INF32 = np.float32(np.inf)  # a kinematic body's damper mass (dem.damper_mass_kg)
 
 
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     _, rigid_contacts_at, fluid_contacts_at, _ = for_target(dem.build, "cuda")
@@ -74,9 +74,8 @@ def cuda_kernels():
         if b < out.shape[0]:
             out[b] = INF32 if kinematic[b] != 0 else mass[b]
 
-    _cuda.update(rigid_contacts=rigid_contacts_cuda,
-                 fluid_contacts=fluid_contacts_cuda, damper_mass=damper_mass_cuda)
-    return _cuda
+    return dict(rigid_contacts=rigid_contacts_cuda,
+                fluid_contacts=fluid_contacts_cuda, damper_mass=damper_mass_cuda)
 
 
 def _damper_mass(world, system):

@@ -2,6 +2,7 @@
 shared memory (no atomics), then one block reduces the partials into the row
 `fluid_box.box`: two launches of fixed shape (a graph replays them), deterministic.
 """
+import functools
 import math
 
 import numpy as np
@@ -11,12 +12,10 @@ from hetflow.schema import EMPTY_BOX
 from .jit import cuda_kernel
 
 BLOCK = 256
-_cuda = {}
 
 
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
 
@@ -81,9 +80,8 @@ def cuda_kernels():
             box[0, t] = np.float32(EMPTY_BOX[0])
             box[0, 3 + t] = np.float32(EMPTY_BOX[3])
 
-    _cuda.update(partials=box_partials_cuda, finish=box_finish_cuda, empty=box_empty_cuda,
-                 box_reduce=box_reduce, rows_box=rows_box)
-    return _cuda
+    return dict(partials=box_partials_cuda, finish=box_finish_cuda, empty=box_empty_cuda,
+                box_reduce=box_reduce, rows_box=rows_box)
 
 
 def fluid_box_cuda(world, dt_s):

@@ -1,6 +1,8 @@
 """The fluid grid's counting sort on CUDA (paper section 4): the twin of systems/grid.py's
 `sort_by_cell`, the same stable order, with the cell arithmetic of grid.py's `build` factory.
 """
+import functools
+
 import numpy as np
 
 from . import grid
@@ -20,12 +22,10 @@ SCAN_THREADS = 256
 SCAN_ITEMS = 8
 SCAN_TILE = SCAN_THREADS * SCAN_ITEMS
 DIRECT_SCAN_TILES = 64  # up to this many tiles (131,072 cells) the scan is one launch
-_cuda = {}
 
 
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     _, cell_coords_d, linear_cell_d, _, _, _ = for_target(grid.build, "cuda")
@@ -169,13 +169,12 @@ def cuda_kernels():
             for d in range(src.shape[1]):
                 dst[k, d] = src[perm[k], d]
 
-    _cuda.update(stable_row=stable_row, block_sum=block_sum, count=count_cells_cuda,
-                 tile_sums=tile_sums_cuda,
-                 scan=scan_cells_cuda,
-                 scatter=scatter_cuda, gather_stable=gather_stable_cuda,
-                 gather_fluid=gather_fluid_cuda, gather_rows=gather_rows_cuda,
-                 gather_rows3=gather_rows3_cuda)
-    return _cuda
+    return dict(stable_row=stable_row, block_sum=block_sum, count=count_cells_cuda,
+                tile_sums=tile_sums_cuda,
+                scan=scan_cells_cuda,
+                scatter=scatter_cuda, gather_stable=gather_stable_cuda,
+                gather_fluid=gather_fluid_cuda, gather_rows=gather_rows_cuda,
+                gather_rows3=gather_rows3_cuda)
 
 
 def counting_sort_cuda(ctx, x_dev, spec: GridSpec, cell_start_dev, tag):

@@ -2,15 +2,14 @@
 kernel generated with the CPU's from integrate.py's per-item function (`INTEGRATE`,
 jit.item_kernels), so the two cannot drift.
 """
+import functools
+
 from .integrate import INTEGRATE
 
-_cuda = {}
 
-
+@functools.cache
 def cuda_kernels():
-    if not _cuda:
-        _cuda.update(integrate=INTEGRATE.cuda())
-    return _cuda
+    return dict(integrate=INTEGRATE.cuda())
 
 
 def integrate_system_cuda(world, dt_s):

@@ -3,6 +3,8 @@ systems/reduce.py (its `body_sums_at`), one warp per body. Lane l sums particles
 body's contiguous range in order, then a fixed shared-memory tree adds the 32 partial sums: a
 fixed order, so the result is deterministic (no float atomics). It differs from the CPU's
 sequential sum only by rounding."""
+import functools
+
 import numpy as np
 
 from . import reduce
@@ -10,12 +12,10 @@ from .jit import cuda_kernel, for_target
 
 WARP = 32
 BODIES_PER_BLOCK = 4
-_cuda = {}
 
 
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     (body_sums_at,) = for_target(reduce.build, "cuda")
@@ -53,8 +53,7 @@ def cuda_kernels():
             torque[b, 0], torque[b, 1] = sh[slot, 3, 0], sh[slot, 4, 0]
             torque[b, 2] = sh[slot, 5, 0]
 
-    _cuda.update(reduce_bodies=reduce_bodies_cuda)
-    return _cuda
+    return dict(reduce_bodies=reduce_bodies_cuda)
 
 
 def reduce_bodies_system_cuda(world, dt_s):

@@ -7,15 +7,14 @@ body (external force/torque body.ext and the kinematic flag as on the CPU); dt a
 gravity are the first four entries of ctx.step (integrate.pack_step's layout:
 [dt, gx, gy, gz, ...]), so the launch is the same every substep.
 """
+import functools
+
 from . import rigid
 from .jit import cuda_kernel, for_target
 
-_cuda = {}
 
-
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     transform_at, integrate_body_at = for_target(rigid.build, "cuda")[4:6]
@@ -40,8 +39,7 @@ def cuda_kernels():
          v[b, 2], w[b, 0], w[b, 1], w[b, 2]) = integrate_body_at(
             b, x, q, v, w, mass, inertia, inv_inertia, force, torque, ext, kinematic, s)
 
-    _cuda.update(transform=transform_cuda, integrate_bodies=integrate_bodies_cuda)
-    return _cuda
+    return dict(transform=transform_cuda, integrate_bodies=integrate_bodies_cuda)
 
 
 def transform_bodies_cuda(world, dt_s):

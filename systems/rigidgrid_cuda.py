@@ -11,17 +11,16 @@ physics never depends on the culled ones' order, so they keep the scatter's).
 The static grid is built on the host when static bodies change (rare; Model, see
 rigidgrid.refresh_model) and uploaded.
 """
+import functools
+
 import numpy as np
 
 from . import grid_cuda, rigidgrid
 from .jit import cuda_kernel, for_target
 
-_cuda = {}
 
-
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     sort_key = for_target(rigidgrid.build, "cuda")[4]
@@ -80,9 +79,8 @@ def cuda_kernels():
             spart[r] = i
             sbody[r] = pbody[i]
 
-    _cuda.update(hash_count=hash_count_cuda, gather_sorted=gather_sorted_cuda,
-                 rank_with_sentinel=rank_with_sentinel)
-    return _cuda
+    return dict(hash_count=hash_count_cuda, gather_sorted=gather_sorted_cuda,
+                rank_with_sentinel=rank_with_sentinel)
 
 
 def sort_rigid_cuda(world, dt_s):

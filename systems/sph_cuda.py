@@ -18,6 +18,7 @@ Two forms of each pass, the same sums:
   for the image kernel to finish; the forces' image kernel adds the images' acceleration to
   the pair kernel's (eq. 10 is linear in f).
 """
+import functools
 import os
 
 import numpy as np
@@ -41,12 +42,9 @@ MAX_REGISTERS = {"density": 0, "forces": 0, "density_pairs": 0, "forces_pairs": 
                  "density_images": 0, "forces_images": 0}
 MAX_REGISTERS_ENV = "HETFLOW_SPH_MAX_REGISTERS"  # e.g. "density_pairs=48,forces=64"
 
-_cuda = {}
 
-
+@functools.cache
 def cuda_kernels():
-    if _cuda:
-        return _cuda
     global cuda
     from numba import cuda
     d = for_target(sph.build, "cuda")
@@ -155,10 +153,9 @@ def cuda_kernels():
                 a[i, 0], a[i, 1], a[i, 2] = a[i, 0] + ax, a[i, 1] + ay, a[i, 2] + az
         last_block_resets(counter)
 
-    _cuda.update(density=density_cuda, density_pairs=density_pairs_cuda,
-                 density_images=density_images_cuda, forces=forces_cuda,
-                 forces_pairs=forces_pairs_cuda, forces_images=forces_images_cuda)
-    return _cuda
+    return dict(density=density_cuda, density_pairs=density_pairs_cuda,
+                density_images=density_images_cuda, forces=forces_cuda,
+                forces_pairs=forces_pairs_cuda, forces_images=forces_images_cuda)
 
 
 def split_form(particles):
