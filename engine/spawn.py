@@ -22,11 +22,11 @@ def keep_rows(table, keep):
 
 class SpawnMixin:
     def add_bodies(self, shape, positions_m, orientations=None, velocities_m_s=None,
-                   density_kg_m3=1000.0, angular_velocities_rad_s=None, where="") -> list:
+                   density_kg_m3=1000.0, angular_velocities_rad_s=None, what=None) -> list:
         """Many bodies of one shape at once (one table append, not one per body): positions
         (n, 3), optional orientations (n, 4) unit quaternions, velocities (n, 3) and angular
         velocities (n, 3); `shape` a Shape or an index into world.shapes. Returns their
-        entity ids (World.add_body: one body)."""
+        entity ids (World.add_body: one body). `what`: the call a refusal names."""
         from .params import check_points
         shape = self._shape_of(shape)
         sid = self.add_shape(shape)
@@ -47,7 +47,7 @@ class SpawnMixin:
         arms = np.stack([shape.offsets_m.astype(np.float64) @ quat_matrix(qi).T for qi in q])
         particles = (x[:, None, :] + arms).reshape(-1, 3)
         self.params.container.check_holds(
-            particles, f"add_bodies (shape {shape.name!r}, {n} bodies){where}")
+            particles, what or f"add_bodies (shape {shape.name!r}, {n} bodies)")
         body, rp = self.tables["body"], self.tables["rigid_particle"]
         row0, first0, c = len(body), len(rp), shape.count
         eids = [self._new_entity_id() for _ in range(n)]

@@ -164,11 +164,13 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         density_kg_m3. grow_frames > 0: its particles' contact radius grows from 1/N of the
         shape's to all of it over the next N frames (engine/game.py), so a body spawned
         inside fluid or another body pushes it aside gently. Returns the entity id."""
+        shape = self._shape_of(shape)
         x, v = check_vec3("position_m", position_m), check_vec3("velocity_m_s", velocity_m_s)
         w = check_vec3("angular_velocity_rad_s", angular_velocity_rad_s)
         eid, = self.add_bodies(shape, [x], [check_quaternion(orientation)], [v],
                                density_kg_m3, angular_velocities_rad_s=[w],
-                               where=f" at ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}) m")
+                               what=f"add_body (shape {shape.name!r}) at ({x[0]:.4g}, "
+                                    f"{x[1]:.4g}, {x[2]:.4g}) m")
         if grow_frames:
             self.grow_body(eid, grow_frames)
         return eid
