@@ -1,8 +1,8 @@
 """Per-body force and torque on CUDA (paper section 5.5): the segmented reduction of
-systems/reduce.py (its `body_sums_at`), one warp per body. Lane l sums particles first+l, first+l+32, ... of the
-body's contiguous range in order, then a fixed shared-memory tree adds the 32 partial sums: a
-fixed order, so the result is deterministic (no float atomics). It differs from the CPU's
-sequential sum only by rounding."""
+systems/reduce.py (its `body_sums_at`), one warp per body. Lane l sums particles first+l,
+first+l+32, ... of the body's contiguous range in order, then a fixed shared-memory tree
+adds the 32 partial sums: a fixed order, so the result is deterministic (no float atomics).
+It differs from the CPU's sequential sum only by rounding."""
 import functools
 
 import numpy as np
@@ -65,4 +65,5 @@ def reduce_bodies_system_cuda(world, dt_s):
     world.cuda.launch_blocks(
         cuda_kernels()["reduce_bodies"], blocks, WARP * BODIES_PER_BLOCK, b["flags"].on("cuda"),
         b["first_particle"].on("cuda"), b["particle_count"].on("cuda"), b["x"].on("cuda"),
-        rp["x"].on("cuda"), rp["force"].on("cuda"), b["force"].device_out((n, 3)), b["torque"].device_out((n, 3)))
+        rp["x"].on("cuda"), rp["force"].on("cuda"), b["force"].device_out((n, 3)),
+        b["torque"].device_out((n, 3)))
