@@ -28,8 +28,7 @@ class SpawnMixin:
         velocities (n, 3); `shape` a Shape or an index into world.shapes. Returns their
         entity ids (World.add_body: one body). `what`: the call a refusal names."""
         from .params import check_points
-        shape = self._shape_of(shape)
-        sid = self.add_shape(shape)
+        shape, sid = self._registered_shape(shape)
         x = check_points("positions_m", positions_m)
         n = len(x)
         q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) if orientations is None else \
@@ -69,14 +68,15 @@ class SpawnMixin:
         self._rigid_changed()
         return eids
 
-    def _shape_of(self, shape):
-        """A Shape, or the Shape at that index of world.shapes."""
+    def _registered_shape(self, shape):
+        """(Shape, its index in world.shapes) of a Shape (registered here: add_shape, which
+        refuses anything else) or of an index into world.shapes."""
         if isinstance(shape, (int, np.integer)) and not isinstance(shape, (bool, np.bool_)):
             if not 0 <= shape < len(self.shapes):
                 raise ParameterError(f"shape index {shape} is not in world.shapes "
                                      f"({len(self.shapes)} shapes)")
-            shape = self.shapes[int(shape)]
-        return shape
+            return self.shapes[int(shape)], int(shape)
+        return shape, self.add_shape(shape)
 
     @staticmethod
     def _mass_properties(shape, density_kg_m3):

@@ -164,7 +164,7 @@ class World(GameMixin, SpawnMixin, EventsMixin, EmitterMixin, BoundsMixin):
         density_kg_m3. grow_frames > 0: its particles' contact radius grows from 1/N of the
         shape's to all of it over the next N frames (engine/game.py), so a body spawned
         inside fluid or another body pushes it aside gently. Returns the entity id."""
-        shape = self.shapes[self.add_shape(self._shape_of(shape))]  # a Shape, or refused
+        shape, _ = self._registered_shape(shape)
         x, v = check_vec3("position_m", position_m), check_vec3("velocity_m_s", velocity_m_s)
         w = check_vec3("angular_velocity_rad_s", angular_velocity_rad_s)
         eid, = self.add_bodies(shape, [x], [check_quaternion(orientation)], [v],
