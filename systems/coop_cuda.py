@@ -57,12 +57,17 @@ def fill_threads():
     return int(fill) if fill is not None else resident_threads()
 
 
+def divides_block(lanes):
+    """Whether `lanes` threads can share an item: a power of two dividing BLOCK."""
+    return lanes >= 1 and not lanes & (lanes - 1) and BLOCK % lanes == 0
+
+
 def group_for(particles, rows=MAX_GROUP, fill=None):
     """Threads per particle: the largest power of two <= MAX_GROUP (or
     $HETFLOW_CUDA_MAX_GROUP, for tuning) and <= rows (the cell rows one query walks), keeping
     particles * group <= `fill` (default: the resident threads, fill_threads)."""
     g = SIM_MAX_GROUP if simulator_enabled() else int(os.environ.get(MAX_GROUP_ENV, MAX_GROUP))
-    if g < 1 or g & (g - 1) or BLOCK % g:
+    if not divides_block(g):
         raise ParameterError(f"{MAX_GROUP_ENV}={g}: threads per particle must be a power of "
                              f"two dividing {BLOCK}")
     fill = fill_threads() if fill is None else fill
@@ -235,13 +240,14 @@ def kernel_fill(kernel, args):
 
 def resident_at(regs):
     """Threads the current device keeps resident of a kernel of `regs` registers a thread
-    in BLOCK-thread blocks (registers are given a warp at a time, in 256s)."""
+    in BLOCK-thread blocks (registers are given a warp at a time, in 256s), at most
+    resident_threads()."""
     from numba import cuda
     dev = cuda.get_current_device()
     per_warp = -(-regs * 32 // 256) * 256
     blocks = getattr(dev, "MAX_REGISTERS_PER_MULTIPROCESSOR", 65536) // (per_warp * BLOCK // 32)
-    per_sm = min(getattr(dev, "MAX_THREADS_PER_MULTI_PROCESSOR", 2048), max(blocks, 1) * BLOCK)
-    return getattr(dev, "MULTIPROCESSOR_COUNT", 132) * per_sm
+    sms = getattr(dev, "MULTIPROCESSOR_COUNT", 0) or FILL_THREADS // 2048
+    return min(resident_threads(), sms * max(blocks, 1) * BLOCK)
 
 
 def list_tools():

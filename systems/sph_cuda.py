@@ -187,8 +187,7 @@ def image_lanes():
     """Threads per listed particle of the image kernels: $HETFLOW_SPH_IMAGE_LANES (a power
     of two dividing the block, for tuning) or IMAGE_LANES."""
     lanes = os.environ.get(IMAGE_LANES_ENV, str(IMAGE_LANES))
-    if not lanes.isdigit() or int(lanes) < 1 or int(lanes) & (int(lanes) - 1) \
-            or coop_cuda.BLOCK % int(lanes):
+    if not lanes.isdigit() or not coop_cuda.divides_block(int(lanes)):
         raise ParameterError(f"{IMAGE_LANES_ENV}={lanes!r}: threads per listed particle must "
                              f"be a power of two dividing {coop_cuda.BLOCK}")
     return int(lanes)

@@ -420,6 +420,7 @@ def test_the_sph_group_fills_what_the_card_keeps_resident_of_its_kernel(monkeypa
     dev = SimpleNamespace(MULTIPROCESSOR_COUNT=132, MAX_THREADS_PER_MULTI_PROCESSOR=2048,
                           MAX_REGISTERS_PER_MULTIPROCESSOR=65536)
     monkeypatch.setattr(numba.cuda, "get_current_device", lambda: dev, raising=False)
+    monkeypatch.setattr(coop_cuda, "_resident", [132 * 2048])  # the device's thread limit
     assert coop_cuda.resident_at(96) == 132 * 640   # 5 blocks
     assert coop_cuda.resident_at(80) == 132 * 768   # 6
     assert coop_cuda.resident_at(56) == 132 * 1152  # 9
@@ -428,7 +429,6 @@ def test_the_sph_group_fills_what_the_card_keeps_resident_of_its_kernel(monkeypa
     monkeypatch.setattr(coop_cuda, "simulator_enabled", lambda: False)
     monkeypatch.delenv(coop_cuda.FILL_THREADS_ENV, raising=False)
     monkeypatch.setenv(coop_cuda.MAX_GROUP_ENV, "16")
-    monkeypatch.setattr(coop_cuda, "_resident", [132 * 2048])
 
     class Kernel:
         py_func = SimpleNamespace(__name__="forces_like")
