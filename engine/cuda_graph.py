@@ -109,8 +109,15 @@ class CudaContext:
         self._step_bytes = None
         self.check_slots = []  # device-side checks, see check_slot
         self.profile_kernels = None  # a list: record (kernel, start, end) events per launch
-        self.flags = None
-        self._host_flags = None
+        # the frame record: [first flagged check slot, its row, its entity, |v|max^2 of the
+        # fluid as float32 bits], 16 bytes that come back once a frame (read_record) into
+        # pinned memory; flags and max_speed2 are views of it that kernels write
+        self._flags_init = np.full(3, NO_FLAG, np.int32)
+        self.record = cuda.to_device(np.append(self._flags_init, np.int32(0)))
+        self.flags = self.record[:3]
+        self.max_speed2 = self.record[3:].view(np.float32)
+        self._host_record = cuda.pinned_array(4, np.int32)
+        self.speed = None  # (stamp of the fluid's v and x, |v|max m/s) the last probe found
 
     # --- launching ----------------------------------------------------------------------
     def launch(self, kernel, n, *args, block=BLOCK):
@@ -296,25 +303,25 @@ class CudaContext:
         key = (system_name, column)
         if key not in self.check_slots:
             self.check_slots.append(key)
-        if self.flags is None:
-            self._changing("check flags")
-            self._host_flags = np.empty(3, np.int32)
-            self._flags_init = np.full(3, NO_FLAG, np.int32)
-            self.flags = self.cuda.to_device(self._flags_init)
         return self.check_slots.index(key)
 
-    def read_flags(self):
-        """Copy the flag record back (12 bytes, synchronising) and reset it if set.
-        Returns None, or (system, column, row, entity) of the first value flagged."""
-        if self.flags is None:
-            return None
-        self.flags.copy_to_host(self._host_flags, stream=self.stream)
+    def read_record(self):
+        """Copy the frame record back (16 bytes into pinned memory; synchronises the stream)
+        and reset its flag if set. Returns (None or (system, column, row, entity) of the
+        first value flagged, the |v|max^2 the last speed probe wrote)."""
+        self.record.copy_to_host(self._host_record, stream=self.stream)
         self.stream.synchronize()
-        slot, row, entity = (int(v) for v in self._host_flags)
+        slot, row, entity = (int(v) for v in self._host_record[:3])
+        speed2 = float(self._host_record[3:].view(np.float32)[0])
         if slot == NO_FLAG:
-            return None
+            return None, speed2
         self.flags.copy_to_device(self._flags_init, stream=self.stream)
-        return (*self.check_slots[slot], row, entity)
+        return (*self.check_slots[slot], row, entity), speed2
+
+    def read_flags(self):
+        """The flag of the frame record (see read_record): None or (system, column, row,
+        entity) of the first value flagged."""
+        return self.read_record()[0]
 
     # --- graphs -------------------------------------------------------------------------
     def run(self, key, launch_all, columns):

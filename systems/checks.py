@@ -6,7 +6,7 @@ frame, `check_finite=False` turns them off):
   from (`STATE_COLUMNS`: fluid, bodies, rigid offsets, static particles) where its host copy
   is current (a value planted from outside the step is named as found there, system
   `FRAME_START`), and at its end the State the frame's step left, on whichever device holds
-  it (system `FRAME_STEP`; device copies by one row-check launch per column, 12 bytes back).
+  it (system `FRAME_STEP`; device copies by the probe below).
   A NaN anywhere in a substep reaches the State within it (rho -> p -> a -> v -> x), so the
   pass finds it in the frame it happened; it names the table, row, entity and particle.
 - the debug pass (`HETFLOW_DEBUG_CHECKS=1` or `Scheduler(debug_checks=True)`): after every
@@ -19,9 +19,13 @@ Every report names the table, column, row, entity and particle (`describe_row`).
 physics kernels take no check arguments; compiled with numba's numpy error model, a bad
 divisor gives inf/NaN for a pass to find, not an exception.
 
-`max_speed_cuda` is the frame loop's |v|max (every frame: a block reduction and one atomic
-max per block, 4 bytes back). A non-finite speed or position comes back as +inf (the loop
-then looks on the host for the particle to name). The check kernels are compiled without
+On CUDA the end-of-frame pass is one probe (`probe_cuda`): the row checks of the device
+columns and the fluid's |v|max reduction, captured into a CUDA graph, then the 16-byte frame
+record ([flagged slot, row, entity, |v|max^2], `CudaContext.read_record`) back into pinned
+memory: one graph launch, one copy and one synchronisation a frame. `max_speed_cuda` is the
+frame loop's |v|max: the probe's, when neither fluid column was written since, else a probe
+of its own. A non-finite speed or position comes back as +inf (the loop then looks on the
+host for the particle to name). The check kernels are compiled without
 fastmath, which would let the compiler assume no NaN/inf and drop the tests.
 """
 import functools
@@ -143,37 +147,38 @@ STEP_COLUMNS = {"fluid": ("x", "v"), "body": ("x", "q", "v", "w")}
 
 def check_step_state(world):
     """At the end of a checked frame: the State the step wrote (STEP_COLUMNS), where its
-    current copy is. Host copies by numpy; the fluid's device copies by the |v|max reduction
-    (4 bytes back; only if it finds a bad row does the column come to the host, to name it);
-    the bodies' device copies by one row-check launch per column and the 12-byte flag record.
-    Raises NonFiniteStateError with system FRAME_STEP."""
+    current copy is. Host copies by numpy; device copies by one probe (`probe_cuda`: the
+    fluid's |v|max reduction and a row check of each body column, one captured graph, 16
+    bytes back; only if the fluid's speed is bad does its column come to the host, to name
+    the row). Raises NonFiniteStateError with system FRAME_STEP."""
     where = (f"left by the step of frame {world.frame} (set HETFLOW_DEBUG_CHECKS=1 to check "
              f"after every system and name the one that produced it)")
-    on_device = []
+    on_device, fluid = [], None
     for table, keys in STEP_COLUMNS.items():
         t = world.tables.get(table)
         if t is None or len(t) == 0:
             continue
-        if table == "fluid" and "cpu" not in t["v"].current and "cpu" not in t["x"].current:
-            vmax = max_speed_cuda(world, t["v"].on("cuda"), t["x"].on("cuda"))
-            if math.isfinite(vmax) and vmax <= world.params.solver.speed_limit_m_s:
-                continue  # else: to the host below, which names the row
+        if table == "fluid" and _device_only(t["v"]) and _device_only(t["x"]):
+            fluid = (t["v"], t["x"])
+            continue
+        on_device += [t[key].name for key in keys if _device_only(t[key])]
         for key in keys:
-            col = t[key]
-            if table != "fluid" and "cpu" not in col.current:
-                on_device.append(col.name)
-                continue
-            bad = first_bad_row(col.on("cpu"), _limit_for(world, col.name))
-            if bad is not None:
-                raise non_finite_error(world, FRAME_STEP, col.name, bad[0], bad[1], where)
-    if on_device:
-        ctx = world.cuda
-        check_columns_cuda(ctx, world, on_device, FRAME_STEP)
-        bad = ctx.read_flags()
-        if bad is not None:
-            _, column, row, _ = bad
-            raise non_finite_error(world, FRAME_STEP, column, row, "non-finite or over-limit",
-                                   where)
+            if not _device_only(t[key]):
+                bad = first_bad_row(t[key].on("cpu"), _limit_for(world, t[key].name))
+                if bad is not None:
+                    raise non_finite_error(world, FRAME_STEP, t[key].name, bad[0], bad[1],
+                                           where)
+    if on_device or fluid:
+        vmax = probe_cuda(world, on_device, fluid, where)
+        if fluid and not (math.isfinite(vmax) and vmax <= world.params.solver.speed_limit_m_s):
+            for col in fluid:  # to the host, which names the row
+                bad = first_bad_row(col.on("cpu"), _limit_for(world, col.name))
+                if bad is not None:
+                    raise non_finite_error(world, FRAME_STEP, col.name, bad[0], bad[1], where)
+
+
+def _device_only(col):
+    return "cpu" not in col.current
 
 
 # --- device side -----------------------------------------------------------------------------
@@ -232,26 +237,40 @@ def cuda_kernels():
         if t == 0:
             cuda.atomic.max(out, 0, sh[0])
 
-    return dict(check=check_rows_cuda, max_speed2=max_speed2_cuda, flag_row=flag_row)
+    @cuda_kernel
+    def reset_max_cuda(out):
+        if cuda.grid(1) == 0:
+            out[0] = np.float32(0.0)
+
+    return dict(check=check_rows_cuda, max_speed2=max_speed2_cuda, reset_max=reset_max_cuda,
+                flag_row=flag_row)
 
 
 def check_columns_cuda(ctx, world, column_names, system_name):
     """Launch one row check per float column in `column_names` (qualified names) that
     `system_name` wrote; flags go to the (system, column) slot."""
-    k = cuda_kernels()["check"]
-    limit2 = speed_limit2(world)
+    _launch_checks(ctx, _row_checks(ctx, world, column_names, system_name), speed_limit2(world))
+
+
+def _row_checks(ctx, world, column_names, system_name):
+    """[(slot, column, owner column)] of the float columns among `column_names`: the slots
+    taken before any launch (a capture must not grow the slot list)."""
     checked = []
     for name in column_names:
         col = world.column(name)
         owner = _owner_column(world.tables[name.split(".")[0]])
         if np.dtype(col.spec.dtype).kind == "f" and owner is not None and len(col):
-            checked.append((name, col, owner))
-    slots = [ctx.check_slot(system_name, name) for name, _, _ in checked]  # before launching
-    for slot, (name, col, owner) in zip(slots, checked):
+            checked.append((ctx.check_slot(system_name, name), col, owner))
+    return checked
+
+
+def _launch_checks(ctx, checked, limit2):
+    k = cuda_kernels()["check"]
+    for slot, col, owner in checked:
         arr = col.on("cuda")
         n = arr.shape[0]
         arr2 = arr.reshape(n, int(np.prod(arr.shape[1:], dtype=np.int64)))
-        ctx.launch(k, n, arr2, owner.on("cuda"), limit2, name.endswith(".v"),
+        ctx.launch(k, n, arr2, owner.on("cuda"), limit2, col.name.endswith(".v"),
                    ctx.flags, np.int32(slot), block=BLOCK)
 
 
@@ -270,12 +289,49 @@ def speed_limit2(world):
     return np.float32(np.float32(world.params.solver.speed_limit_m_s) ** 2)
 
 
-def max_speed_cuda(world, v_dev, x_dev):
-    """max |v| over rows (float; +inf if any v or x is not finite). Moves 4 bytes."""
+def max_speed_cuda(world, v_col, x_col):
+    """max |v| in m/s of the fluid columns' device copies (+inf if any v or x is not
+    finite): what the last probe found if neither column was written since (the end of the
+    last checked frame), else a probe of the speed alone (16 bytes back)."""
+    speed = world.cuda.speed
+    if speed is not None and speed[0] == _speed_stamp(v_col, x_col):
+        return speed[1]
+    return probe_cuda(world, (), (v_col, x_col), f"found at the start of frame {world.frame}")
+
+
+def _speed_stamp(v_col, x_col):
+    return (v_col.version, x_col.version, id(v_col.device), id(x_col.device), len(v_col))
+
+
+def probe_cuda(world, column_names, fluid, where):
+    """One launch sequence, captured into a CUDA graph and replayed from its second run: the
+    row check of every column in `column_names` (system FRAME_STEP) and, if `fluid` is its
+    (v, x) columns, the |v|max^2 reduction into the frame record; then the record's 16 bytes
+    back (one synchronisation). Raises NonFiniteStateError for a flagged row; returns the
+    fluid's |v|max in m/s (None without `fluid`), kept as `ctx.speed` for the next frame."""
     ctx = world.cuda
-    out = ctx.scratch_array("max_speed2", 1, np.float32)
-    out.copy_to_device(np.zeros(1, np.float32), stream=ctx.stream)
-    ctx.launch(cuda_kernels()["max_speed2"], v_dev.shape[0], v_dev, x_dev, out, block=BLOCK)
-    host = out.copy_to_host(stream=ctx.stream)
-    ctx.stream.synchronize()
-    return float(np.sqrt(np.float64(host[0])))
+    k = cuda_kernels()
+    checked = _row_checks(ctx, world, column_names, FRAME_STEP)
+    limit2 = speed_limit2(world)
+    cols = [c for _, col, owner in checked for c in (col, owner)] + list(fluid or ())
+
+    def launch_all():
+        if fluid is not None:
+            v, x = (c.on("cuda") for c in fluid)
+            ctx.launch(k["reset_max"], 1, ctx.max_speed2)
+            ctx.launch(k["max_speed2"], v.shape[0], v, x, ctx.max_speed2, block=BLOCK)
+        _launch_checks(ctx, checked, limit2)
+    key = ("probe", *((c.name, id(c.device), len(c)) for c in cols))
+    for col in cols:
+        col.on("cuda", stream=ctx.stream)  # current there already: nothing moves
+    ctx.run(key, launch_all, cols)
+    bad, speed2 = ctx.read_record()
+    if bad is not None:
+        _, column, row, _ = bad
+        raise non_finite_error(world, FRAME_STEP, column, row, "non-finite or over-limit",
+                               where)
+    if fluid is None:
+        return None
+    vmax = float(np.sqrt(np.float64(speed2)))
+    ctx.speed = (_speed_stamp(*fluid), vmax)
+    return vmax

@@ -215,7 +215,7 @@ def test_state_stays_on_device_across_steps():
     for _ in range(2):
         w.substep(dt)
     moved = {k: n for k, n in TRANSFERS.by_column.items()}
-    assert moved == {}, moved  # no column moved either way; max |v| came back as 4 bytes
+    assert moved == {}, moved  # no column moved either way; the frame record's 16 bytes
     x, _ = w.fluid_state()  # a user query moves x (and v, id) to the host, counted
     assert TRANSFERS.by_column[("fluid.x", "cpu")] == 1
     assert np.isfinite(x).all()
@@ -232,6 +232,24 @@ def test_device_max_speed_matches_host():
         w.fluid[key].written(CUDA)
     got = w.loop._device_max_speed()
     assert got == pytest.approx(want, rel=1e-6)
+
+
+def test_frame_start_speed_is_the_end_of_frame_probes_until_the_fluid_is_written():
+    """The end-of-frame probe's |v|max (one graph, 16 bytes back) is the next frame's: no
+    launch at the frame start; a write to the fluid's velocities makes a new probe."""
+    w = fluid_block(particles=FLUID_PARTICLES, backend="cuda")
+    dt = w.loop.stable_dt(0.0) * 0.5
+    for _ in range(3):
+        w.substep(dt)
+    ctx = w.cuda
+    n0 = ctx.launches + ctx.graph_launches
+    got = w.loop.max_speed()
+    assert ctx.launches + ctx.graph_launches == n0
+    v = w.fluid["v"].on(CUDA).copy_to_host().astype(np.float64)
+    assert got == pytest.approx(float(np.sqrt((v ** 2).sum(1).max())), rel=1e-6)
+    w.fluid["v"].written(CUDA)  # as a system writing it would
+    assert w.loop.max_speed() == pytest.approx(got, rel=1e-6)
+    assert ctx.launches + ctx.graph_launches > n0
 
 
 @pytest.mark.parametrize("debug, system", [(True, "integrate_fluid"), (False, FRAME_STEP)])
@@ -288,8 +306,10 @@ def test_graph_replay_matches_plain_launches():
         for _ in range(8):
             w.substep(dt)
         out[graphs] = w.fluid_state()
-        if graphs:
-            assert w.cuda.graph_launches >= 4 and len(w.cuda.graphs) == 2
+        if graphs:  # the step's two (double buffers), and the end-of-frame probe's
+            step = [k for k in w.cuda.graphs if k[0][0] != "probe"]
+            assert w.cuda.graph_launches >= 4 and len(step) == 2
+            assert len(w.cuda.graphs) > len(step)
     np.testing.assert_array_equal(out[True][0], out[False][0])
     np.testing.assert_array_equal(out[True][1], out[False][1])
 
