@@ -292,7 +292,6 @@ FLAG_BODIES = item_kernels(build_grid, "flag_body", (
     "static_hi", "walls", "culling", "no_pairs", "flags", "pair_count", "obox"))
 BODY_PAIRS = item_kernels(build_grid, "body_pairs", (
     "lo", "hi", "order", "start", "gridf", "mask", "pair_start", "pairs"))
-body_aabb_cpu = BODY_AABB.cpu
 NO_PAIRS = np.zeros((0, 2), np.int32)
 
 
@@ -408,7 +407,9 @@ def broad_phase_cpu(world, dt_s):
     body = world.tables["body"]
     n = len(body)
     lo, hi = body["aabb_min"].host, body["aabb_max"].host
-    body_aabb_cpu(body["x"].host, body["bound_m"].host, lo, hi)
+    # serial below SERIAL_BELOW: 400 bodies took 62 us by prange, 1.7 us serially (2 cores)
+    (BODY_AABB.serial if n < SERIAL_BELOW else BODY_AABB.cpu)(body["x"].host,
+                                                              body["bound_m"].host, lo, hi)
     flo, fhi = fluid_aabb(world, r.fluid_radius_m)
     flags = body["flags"].host
     pairs = grid_pairs(lo, hi, flo, fhi, r.static_lo, r.static_hi, r.culling, flags,
