@@ -47,7 +47,7 @@ def cpu_broad(x, bound, flo, fhi, slo, shi, culling=True):
     with radii bound."""
     n = len(x)
     lo, hi = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
-    broadphase.body_aabb_cpu(x, bound, lo, hi)
+    broadphase.BODY_AABB.cpu(x, bound, lo, hi)
     flags, obox = np.empty(n, np.int32), np.empty((n, 6), np.float32)
     pairs = broadphase.grid_pairs(lo, hi, flo, fhi, slo, shi, culling, flags, obox)
     return lo, hi, flags, pairs.reshape(-1, 2), obox
@@ -134,7 +134,7 @@ def test_pair_writer_never_passes_a_bodys_slots():
     n = 6
     x = np.tile(np.float32([0.3, 0.3, 0.3]), (n, 1))  # one pile: body b overlaps every j > b
     lo, hi = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
-    broadphase.body_aabb_cpu(x, np.full(n, 0.1, np.float32), lo, hi)
+    broadphase.BODY_AABB.cpu(x, np.full(n, 0.1, np.float32), lo, hi)
     nb = rigidgrid.bucket_count(n)
     key, order = np.empty(n, np.int32), np.empty(n, np.int32)
     start, gridf = np.empty(nb + 1, np.int32), np.empty(2, np.float32)
