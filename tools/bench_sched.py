@@ -36,7 +36,9 @@ def scene_size(tag):
     return cf, rb
 
 
-def _backend(placement):
+def backend_of(placement):
+    """The world's backend for a placement name of PLACEMENTS (gpu-bound: all CUDA, its
+    culling turned off by the caller; paper: the broad phase on the CPU, the rest CUDA)."""
     from hetflow.pipeline import rigid_system_names
     if placement == "paper":
         return {n: "cpu" if n == "broad_phase" else "cuda" for n in rigid_system_names()}
@@ -49,7 +51,7 @@ def run_placement(tag, placement, frames, warmup, render_ms=0.0, auto_cap=60):
     from hetflow.render_load import RenderLoad
     from hetflow.scenes.rigid import paper_scene
     cf, rb = scene_size(tag)
-    world = paper_scene(cf, rb, backend=_backend(placement))
+    world = paper_scene(cf, rb, backend=backend_of(placement))
     world.rigid.culling = placement != "gpu-bound"
     sched = world.scheduler
     sched.cuda_timing_every = 1

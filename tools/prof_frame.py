@@ -1,5 +1,6 @@
 """Where an all-CUDA frame's host time goes: `python -m hetflow.tools.prof_frame [CF RB
-[BACKEND]]` (default 8192 400 cuda; cpu for the same on the cores).
+[PLACEMENT]]` (default 8192 400 cuda; any of bench paper's placements: cpu, gpu-bound,
+paper, cuda, auto).
 
 bench paper drives its frames with `world.substep`; on an H200 (2026-12-24 20:06) each
 all-CUDA S4 frame took 1.3-1.7 ms of wall time over 0.16-0.25 ms of GPU work. This times
@@ -16,9 +17,12 @@ import time
 
 def main(argv=None):
     from hetflow.scenes.rigid import paper_scene
+    from hetflow.tools.bench_sched import backend_of
     argv = sys.argv[1:] if argv is None else argv
     cf, rb = (int(v) for v in argv[:2]) if len(argv) >= 2 else (8192, 400)
-    w = paper_scene(cf, rb, backend=argv[2] if len(argv) > 2 else "cuda")
+    placement = argv[2] if len(argv) > 2 else "cuda"
+    w = paper_scene(cf, rb, backend=backend_of(placement))
+    w.rigid.culling = placement != "gpu-bound"
     dt = w.loop.stable_dt(0.0)
     for _ in range(20):  # compiles, first runs, the captures
         w.substep(dt)
