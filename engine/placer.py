@@ -16,8 +16,8 @@ CUDA segment ran plainly or was captured into its graph: a placement's first two
 frames; at most `settle_frames` of them) do not count; then `probe_frames` frames timed from
 the first substep to the end of the frame with the device synchronised, in seconds per
 substep (frames differ in substep count); one over `far_ratio` times the best so far needs
-no more frames. It takes the fastest. While running it keeps a moving average of the current
-candidate's time per substep and measures the other candidates again every `retest_frames`
+no more frames. It takes the fastest. While running it keeps the current candidate's running
+time per substep (the median of its last `drift_frames` frames) and measures the other candidates again every `retest_frames`
 frames, when the workload changes (fluid, body, static particle counts) or when the average
 grows past `drift` over what was measured (a placement that got faster is still the best:
 its measurement follows it down instead); except on a workload change it leaves out the
@@ -40,15 +40,18 @@ class AutoParams:
     probe_frames: int = 3
     retest_frames: int = 300
     margin: float = 0.15   # switch only to a candidate at least 15% faster per substep
-    drift: float = 0.5     # re-test when the running average leaves +-50% of the measured
-    ema_alpha: float = 0.1
+    drift: float = 0.5     # re-test when the running time grows past +50% of the measured
+    # the running time: the median of the last drift_frames frames (at least 3), so that one
+    # slow frame (a GC pause, the OS) is no drift (an average of 0.1 weight re-tested S1 on
+    # an H200 after one spike: 2.2x the all-CUDA frame over the run)
+    drift_frames: int = 8
     far_ratio: float = 3.0  # a candidate this many times the best so far: one frame is enough
     # after the fixed candidates: time each CUDA candidate's systems one by one (a frame that
     # does not count) and measure the cost model's per-system placement too
     per_system: bool = True
 
     def __post_init__(self):
-        for name in ("probe_frames", "retest_frames"):
+        for name in ("probe_frames", "retest_frames", "drift_frames"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ParameterError(f"AutoParams.{name} must be an integer >= 1, got {value!r}")
@@ -60,7 +63,7 @@ class AutoParams:
         if not (isinstance(self.far_ratio, (int, float)) and self.far_ratio > 1.0):
             raise ParameterError(f"AutoParams.far_ratio must be a number > 1, got "
                                  f"{self.far_ratio!r}")
-        for name in ("margin", "drift", "ema_alpha"):
+        for name in ("margin", "drift"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 < value < 1.0):
                 raise ParameterError(f"AutoParams.{name} must be in (0, 1), got {value!r}")
@@ -151,7 +154,8 @@ class AutoPlacer:
         self.measured_s = {}       # key -> seconds per substep, last measurement
         self.round_s = {}          # this round's measurements (what a decision compares)
         self.queue = list(self.keys) if len(self.keys) > 1 else []  # keys left to measure
-        self.ema_s = None          # running average of the current key
+        self.running_s = None      # running time of the current key (median of `recent`)
+        self.recent = []           # its last drift_frames frames, seconds per substep
         self.frames_in, self.samples = 0, []  # frames on the running key since it started
         self.unsettled = 0         # of those, frames skipped as not settled
         self.since_test, self.load = 0, None
@@ -226,7 +230,8 @@ class AutoPlacer:
                   f"faster than {keep} by over {100 * p.margin:.0f}%")
         self.decisions.append((self.frames_seen, self.current, reason))
         lines.append(f"auto: frame {self.frames_seen}: {self.current} ({reason})")
-        self.ema_s, self.since_test, self.load = self.round_s[self.current], 0, workload(world)
+        self.running_s, self.recent = self.round_s[self.current], []
+        self.since_test, self.load = 0, workload(world)
         return self._start(self.current, keep_frames=self.current == key), lines
 
     def _proposal(self, world, lines):
@@ -251,24 +256,26 @@ class AutoPlacer:
 
     def _watch(self, world, per_substep):
         p = self.params
-        self.ema_s = (1 - p.ema_alpha) * self.ema_s + p.ema_alpha * per_substep
+        self.recent = (self.recent + [per_substep])[-p.drift_frames:]
+        if len(self.recent) >= min(3, p.drift_frames):
+            self.running_s = sorted(self.recent)[len(self.recent) // 2]
         self.since_test += 1
         base = self.measured_s[self.current]
-        if self.ema_s < (1 - p.drift) * base:  # faster than measured: still the best
-            base = self.measured_s[self.current] = self.ema_s
+        if self.running_s < (1 - p.drift) * base:  # faster than measured: still the best
+            base = self.measured_s[self.current] = self.running_s
         changed = workload(world) != self.load
         why = ("workload changed" if changed else
-               "time drifted" if self.ema_s > (1 + p.drift) * base else
+               "time drifted" if self.running_s > (1 + p.drift) * base else
                f"{p.retest_frames} frames" if self.since_test >= p.retest_frames else None)
         if why is None:
             return None, []
         others = [k for k in self.keys if k != self.current]
         if not changed:  # leave out what was far slower: a stall, not a contender
-            others = [k for k in others if self.measured_s[k] <= p.far_ratio * self.ema_s]
+            others = [k for k in others if self.measured_s[k] <= p.far_ratio * self.running_s]
         self.since_test = 0
         if not others:
             return None, []
-        self.round_s = {self.current: self.ema_s}
+        self.round_s = {self.current: self.running_s}
         self.queue = others
         return self._start(others[0]), [f"auto: frame {self.frames_seen}: re-test ({why})"]
 

@@ -130,7 +130,7 @@ def test_unsettled_frames_do_not_count_and_faster_is_no_drift():
     then the far slower candidates are left out."""
     p = AutoParams(warmup_frames=1, probe_frames=2, settle_frames=2, retest_frames=10 ** 6)
     placer = rigid_placer(p)
-    cost = {ALL_CUDA: 1.0, PAPER_MIX: 1.6, ALL_CPU: 4.0}
+    cost = {ALL_CUDA: 1.0, PAPER_MIX: 1.6, ALL_CPU: 5.0}  # the CPU: over 3x the slowed 1.5
     running, seen, world, fresh = placer.first(), [], fake_world(), 0
     for _ in range(40):
         key = placer.keys[placer.options.index(running)]
@@ -153,6 +153,24 @@ def test_unsettled_frames_do_not_count_and_faster_is_no_drift():
     seen = drive(placer, cost, 40, world, substeps=1)
     assert PAPER_MIX in seen and ALL_CPU not in seen
     assert len(placer.decisions) > tested
+
+
+def test_one_slow_frame_is_no_drift_but_slow_frames_are():
+    """The running time is the median of the last drift_frames frames: one frame 20x slow
+    (a GC pause, the OS: an H200 run of S1 re-tested on one) starts no re-test; a run of
+    them does."""
+    p = AutoParams(warmup_frames=0, probe_frames=1, retest_frames=10 ** 6, drift_frames=8)
+    placer = rigid_placer(p)
+    world = fake_world()
+    drive(placer, {ALL_CUDA: 1.0, PAPER_MIX: 1.6, ALL_CPU: 4.0}, 5, world, substeps=1)
+    assert placer.current == ALL_CUDA
+    tested = len(placer.decisions)
+    for _ in range(3):
+        drive(placer, {ALL_CUDA: 1.0}, 6, world, substeps=1)
+        assert placer.frame_done(world, 20e-3, 1) == (None, [])  # one spike
+    assert len(placer.decisions) == tested and placer.queue == []
+    new = [placer.frame_done(world, 2e-3, 1)[0] for _ in range(8)]  # slow frames
+    assert any(n is not None for n in new) and len(placer.decisions) > tested  # re-tested
 
 
 def test_a_frame_that_never_settles_still_counts_after_settle_frames():
