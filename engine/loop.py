@@ -102,9 +102,10 @@ class FrameLoop:
 
     def _device_max_speed(self):
         """|v|max by a reduction on the GPU when the velocities live there (16 bytes move,
-        not the column; none when the last frame's end-of-frame probe found it already: see
-        systems/checks.py max_speed_cuda); None (use the host path) when they are on the host, or when the
-        result is non-finite or over the limit, so the host path names the particle."""
+        not the column; nothing when the last frame's end-of-frame probe found it already:
+        systems/checks.py max_speed_cuda); None (use the host path) when they are on the
+        host, or when the result is non-finite or over the limit, so the host path names the
+        particle."""
         w = self.world
         v_col, x_col = w.fluid["v"], w.fluid["x"]
         if getattr(w, "cuda", None) is None or "cpu" in v_col.current \

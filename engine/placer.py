@@ -16,10 +16,11 @@ CUDA segment ran plainly or was captured into its graph: a placement's first two
 frames; at most `settle_frames` of them) do not count; then `probe_frames` frames timed from
 the first substep to the end of the frame with the device synchronised, in seconds per
 substep (frames differ in substep count); one over `far_ratio` times the best so far needs
-no more frames. It takes the fastest. While running it keeps the current candidate's running
-time per substep (the median of its last `drift_frames` frames) and measures the other candidates again every `retest_frames`
-frames, when the workload changes (fluid, body, static particle counts) or when the average
-grows past `drift` over what was measured (a placement that got faster is still the best:
+no more frames. It takes the fastest. While running it keeps the current candidate's
+running time per substep (the median of its last `drift_frames` frames) and measures the
+other candidates again every `retest_frames` frames, when the workload changes (fluid,
+body, static particle counts) or when the running time grows past `drift` over what was
+measured (a placement that got faster is still the best:
 its measurement follows it down instead); except on a workload change it leaves out the
 candidates over far_ratio times slower (a game should not stall on a CPU frame of a million
 particles every few seconds). It switches only to a candidate faster by more than `margin`

@@ -161,20 +161,22 @@ def check_step_state(world):
         if table == "fluid" and _device_only(t["v"]) and _device_only(t["x"]):
             fluid = (t["v"], t["x"])
             continue
-        on_device += [t[key].name for key in keys if _device_only(t[key])]
-        for key in keys:
-            if not _device_only(t[key]):
-                bad = first_bad_row(t[key].on("cpu"), _limit_for(world, t[key].name))
-                if bad is not None:
-                    raise non_finite_error(world, FRAME_STEP, t[key].name, bad[0], bad[1],
-                                           where)
+        for col in (t[key] for key in keys):
+            if _device_only(col):
+                on_device.append(col.name)
+                continue
+            _check_on_host(world, col, where)
     if on_device or fluid:
         vmax = probe_cuda(world, on_device, fluid, where)
         if fluid and not (math.isfinite(vmax) and vmax <= world.params.solver.speed_limit_m_s):
             for col in fluid:  # to the host, which names the row
-                bad = first_bad_row(col.on("cpu"), _limit_for(world, col.name))
-                if bad is not None:
-                    raise non_finite_error(world, FRAME_STEP, col.name, bad[0], bad[1], where)
+                _check_on_host(world, col, where)
+
+
+def _check_on_host(world, col, where):
+    bad = first_bad_row(col.on("cpu"), _limit_for(world, col.name))
+    if bad is not None:
+        raise non_finite_error(world, FRAME_STEP, col.name, bad[0], bad[1], where)
 
 
 def _device_only(col):
@@ -321,9 +323,9 @@ def probe_cuda(world, column_names, fluid, where):
             ctx.launch(k["reset_max"], 1, ctx.max_speed2)
             ctx.launch(k["max_speed2"], v.shape[0], v, x, ctx.max_speed2, block=BLOCK)
         _launch_checks(ctx, checked, limit2)
-    key = ("probe", *((c.name, id(c.device), len(c)) for c in cols))
-    for col in cols:
-        col.on("cuda", stream=ctx.stream)  # current there already: nothing moves
+    for col in cols:  # the owner columns (entity, body) may be stale there: before the
+        col.on("cuda", stream=ctx.stream)  # graph, which replays without calling launch_all
+    key = ("probe", *((c.name, id(c.device), len(c)) for c in cols))  # the uploaded buffers
     ctx.run(key, launch_all, cols)
     bad, speed2 = ctx.read_record()
     if bad is not None:

@@ -13,8 +13,9 @@
 #                                      scenes, render load 4 ms, overlap off), JSON in DIR;
 #                                      then the body-grid broad phase and S4 settled (30
 #                                      frames) on CUDA
-#   tools/gpu_check.sh frame [CF RB]  host profile of all-CUDA frames (tools/prof_frame.py;
-#                                      ~90 s of compiles first on a bare machine)
+#   tools/gpu_check.sh frame [CF RB [PLACEMENT]]  host profile of frames (tools/prof_frame.py;
+#                                      all CUDA by default; ~90 s of compiles first on a
+#                                      bare machine)
 #   tools/gpu_check.sh warp-stage     copy .gpu/warp.part0 (the first half of Warp) to /tmp
 #   tools/gpu_check.sh peer ARGS..     join it with .gpu/warp.part1, hetflow bench peer ARGS
 #   tools/gpu_check.sh first DIR       the call that resolves the most (<= 9.5 min): CUDA tests
